@@ -1,0 +1,145 @@
+"""``localillum demo``: the embedded default job behind ``make demo``.
+
+Shades a synthetic 1 MP G-buffer (analytic sphere on a plane, 8 lights of
+every type) with the Dr.Jit kernels and the NumPy oracle, prints a timing
+and agreement table, and writes the image as a layered EXR and a PNG.
+"""
+
+from __future__ import annotations
+
+import math
+import sys
+from pathlib import Path
+
+import numpy as np
+
+__all__ = ["run_demo", "kernel_table"]
+
+
+def _oracle_lights(lights):
+    from .scene.lights import DirectionalLight, PointLight, SpotLight
+
+    out = []
+    for x in lights:
+        if isinstance(x, DirectionalLight):
+            out.append(
+                {"kind": "directional", "direction": x.direction, "irradiance": x.irradiance}
+            )
+            continue
+        a = x.attenuation
+        d = {
+            "kind": x.kind,
+            "position": x.position,
+            "intensity": x.intensity,
+            "abc": (a.constant, a.linear, a.quadratic),
+        }
+        if isinstance(x, SpotLight):
+            d.update(
+                axis=x.direction,
+                falloff=x.falloff,
+                cutoff=math.radians(x.cutoff_angle),
+                beam=math.radians(x.beam_width),
+                exponent=x.exponent,
+                has_cone=x.has_cone,
+            )
+        out.append(d)
+    assert all(isinstance(x, (PointLight, SpotLight, DirectionalLight)) for x in lights)
+    return out
+
+
+def kernel_table(width: int = 1024, height: int = 1024, n_lights: int = 8, runs: int = 5):
+    """Time one shading pass in Dr.Jit (cold, warm) and in the NumPy oracle.
+
+    Returns ``(rows, images)``: rows of the table and the Dr.Jit result as
+    (H, W, 3) NumPy arrays per part.
+    """
+    import drjit as dr
+    import mitsuba as mi
+
+    from . import oracle
+    from .shading.model import ShadingPoints, pack_lights, shade
+    from .synthetic import synthetic_gbuffer, synthetic_lights
+    from .timing import time_jit, time_numpy
+
+    g = synthetic_gbuffer(width, height)
+    lights = synthetic_lights(n_lights)
+    V3 = lambda a, cls=mi.Vector3f: cls(a[:, 0], a[:, 1], a[:, 2])  # noqa: E731
+    pts = ShadingPoints(
+        p=V3(g.p, mi.Point3f),
+        n=V3(g.n),
+        v=V3(g.v),
+        k_a=V3(g.k_d, mi.Color3f),
+        k_d=V3(g.k_d, mi.Color3f),
+        k_s=V3(g.k_s, mi.Color3f),
+        alpha=mi.Float(g.alpha),
+        is_phong=mi.Bool(g.is_phong),
+        valid=mi.Bool(g.valid),
+    )
+    dr.eval(pts.p, pts.n, pts.v, pts.k_d, pts.k_s, pts.alpha, pts.is_phong, pts.valid)
+    packed = pack_lights(lights)
+    result = {}
+
+    def run_jit():
+        result["out"] = shade(pts, packed)
+        return result["out"]
+
+    t_jit = time_jit(run_jit, runs)
+    olights = _oracle_lights(lights)
+    p64 = [x.astype(np.float64) for x in (g.p, g.n, g.v, g.k_d, g.k_s, g.alpha)]
+
+    def run_np():
+        result["np"] = oracle.shade_points(
+            p64[0], p64[1], p64[2], p64[3], p64[3], p64[4], p64[5], g.is_phong, olights
+        )
+
+    t_np = time_numpy(run_np, runs=1)
+    parts = [np.asarray(x.numpy(), np.float64).reshape(3, -1).T for x in result["out"]]
+    valid = g.valid[:, None]
+    ref = [np.where(valid, r, 0) for r in result["np"]]
+    tot, ref_tot = sum(parts), sum(ref)
+    err = np.abs(tot - ref_tot).max() / max(np.abs(ref_tot).max(), 1e-30)
+    px = width * height
+    rows = [
+        (f"Dr.Jit warm (median of {runs})", t_jit.warm, t_jit.warm / (px * n_lights) * 1e9),
+        ("Dr.Jit cold (trace + JIT)", t_jit.cold, float("nan")),
+        ("NumPy oracle", t_np.warm, t_np.warm / (px * n_lights) * 1e9),
+    ]
+    images = {
+        k: v.reshape(height, width, 3) for k, v in zip(("ambient", "diffuse", "specular"), parts)
+    }
+    return (
+        rows,
+        images,
+        {"speedup": t_np.warm / t_jit.warm, "max_rel_diff": err, "pixels": px, "lights": n_lights},
+    )
+
+
+def run_demo(out_dir: str | Path = "out", width: int = 1024, height: int = 1024) -> int:
+    """Run the demo into ``out_dir``; returns the exit status."""
+    from . import __version__
+    from .outputs.exr import write_exr
+    from .outputs.png import write_png_preview
+
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    rows, images, info = kernel_table(width, height)
+    print(
+        f"localillum {__version__} demo: shading kernel on a synthetic {width}x{height} "
+        f"G-buffer x {info['lights']} lights (Blinn-Phong/Phong, energy normalization)"
+    )
+    print(f"{'':30s} {'time [ms]':>10s} {'ns / pixel·light':>17s}")
+    for name, t, ns in rows:
+        print(f"{name:30s} {t * 1e3:10.2f} {ns:17.3f}")
+    print(
+        f"speed-up Dr.Jit vs NumPy (warm): {info['speedup']:.1f}x; "
+        f"max |Dr.Jit - NumPy| / max: {info['max_rel_diff']:.2e}"
+    )
+    beauty = images["ambient"] + images["diffuse"] + images["specular"]
+    exr = write_exr(
+        out / "synthetic.exr",
+        {"beauty": beauty, **images},
+        {"localillum.version": __version__, "localillum.scene": "synthetic"},
+    )
+    png = write_png_preview(out / "synthetic.png", beauty)
+    print(f"wrote {exr} and {png}", file=sys.stderr)
+    return 0

@@ -1,0 +1,215 @@
+"""NumPy oracle of the local model, written from design.md §5.
+
+An independent, plain NumPy (float64) implementation of every formula the
+Dr.Jit kernels compute; the tests check the kernels against it on seeded
+random inputs and ``localillum bench`` times it as the CPU baseline. It
+does not import or call the Dr.Jit code.
+
+Arrays: vectors are ``(N, 3)``, scalars ``(N,)``; everything broadcasts.
+Non-finite results map to 0, as in the kernels.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+__all__ = [
+    "dot",
+    "normalize",
+    "reflect",
+    "half_vector",
+    "clamped_power",
+    "phong_lobe",
+    "blinn_phong_lobe",
+    "attenuation",
+    "spot_linear",
+    "spot_cosine",
+    "shade_light",
+    "face_normals",
+    "vertex_normals",
+    "normal_matrix",
+    "shade_points",
+]
+
+
+def dot(a, b):
+    return np.sum(np.asarray(a, np.float64) * np.asarray(b, np.float64), axis=-1)
+
+
+def normalize(x):
+    x = np.asarray(x, np.float64)
+    n = np.linalg.norm(x, axis=-1, keepdims=True)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        out = x / n
+    return np.where((n > 0) & np.isfinite(n), out, 0.0)
+
+
+def _finite(x):
+    return np.where(np.isfinite(x), x, 0.0)
+
+
+def reflect(l, n):
+    """r = 2 (n·l) n − l."""
+    return 2.0 * dot(n, l)[..., None] * n - l
+
+
+def half_vector(l, v, eps=1e-12):
+    """h = (l + v)/|l + v|; the zero vector where |l + v|² <= eps."""
+    s = np.asarray(l, np.float64) + v
+    n2 = np.sum(s * s, axis=-1, keepdims=True)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        h = s / np.sqrt(n2)
+    return np.where(n2 > eps, h, 0.0)
+
+
+def clamped_power(c, alpha):
+    """max(c, 0)^α with 0^0 = 1."""
+    c = np.maximum(np.asarray(c, np.float64), 0.0)
+    alpha = np.asarray(alpha, np.float64)
+    with np.errstate(divide="ignore", invalid="ignore", under="ignore"):
+        p = np.power(c, alpha)
+    return np.where(alpha == 0, 1.0, np.where(c > 0, p, 0.0))
+
+
+def phong_lobe(n, l, v, alpha):
+    return clamped_power(dot(reflect(l, n), v), alpha)
+
+
+def blinn_phong_lobe(n, l, v, alpha):
+    return clamped_power(dot(n, half_vector(l, v)), alpha)
+
+
+def attenuation(d, a, b, c):
+    den = a + b * d + c * np.asarray(d, np.float64) ** 2
+    with np.errstate(divide="ignore", invalid="ignore"):
+        out = 1.0 / den
+    return np.where(den > 0, _finite(out), 0.0)
+
+
+def spot_linear(cos_theta, cutoff, beam):
+    """Mitsuba spot: 1 inside the beam, linear in angle to the cutoff [rad]."""
+    cos_theta = np.clip(cos_theta, -1.0, 1.0)
+    theta = np.arccos(cos_theta)
+    width = np.asarray(cutoff - beam, np.float64)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        ramp = (cutoff - theta) / np.where(width > 0, width, 1.0)
+    inner = np.where(cos_theta >= np.cos(beam), 1.0, ramp)
+    return np.where(cos_theta > np.cos(cutoff), inner, 0.0)
+
+
+def spot_cosine(cos_theta, cos_cutoff, exponent, has_cone=True):
+    """Lecture/OpenGL spot: max(cos θ, 0)^e inside the cone, 1 without a cone."""
+    s = np.where(cos_theta >= cos_cutoff, clamped_power(cos_theta, exponent), 0.0)
+    return np.where(has_cone, s, 1.0)
+
+
+def shade_light(n, v, l, E, k_d, k_s, alpha, is_phong, normalization="energy"):
+    """(L_d, L_s) of one light with light term E, as design.md §5."""
+    cos_l = dot(n, l)
+    lit = (cos_l > 0)[..., None]
+    c = np.maximum(cos_l, 0.0)[..., None]
+    E = np.asarray(E, np.float64)
+    alpha = np.asarray(alpha, np.float64)
+    is_phong = np.asarray(is_phong, bool)
+    lobe = np.where(is_phong, phong_lobe(n, l, v, alpha), blinn_phong_lobe(n, l, v, alpha))
+    L_d = E / np.pi * k_d * c
+    if normalization == "energy":
+        norm = np.where(is_phong, (alpha + 2) / (2 * np.pi), (alpha + 8) / (8 * np.pi))
+        L_s = k_s * (norm * lobe)[..., None] * E * c
+    else:
+        L_s = E / np.pi * k_s * lobe[..., None]
+    return np.where(lit, _finite(L_d), 0.0), np.where(lit, _finite(L_s), 0.0)
+
+
+def face_normals(P, F):
+    """Unnormalized (p1 − p0) × (p2 − p0) per face; P (V,3), F (T,3)."""
+    p0, p1, p2 = P[F[:, 0]], P[F[:, 1]], P[F[:, 2]]
+    return np.cross(p1 - p0, p2 - p0)
+
+
+def _corner(a, b):
+    a, b = normalize(a), normalize(b)
+    ang = np.arccos(np.clip(dot(a, b), -1, 1))
+    return np.where((np.sum(a * a, -1) > 0) & (np.sum(b * b, -1) > 0), ang, 0.0)
+
+
+def vertex_normals(P, F, weighting="uniform"):
+    """Vertex normals averaged over adjacent faces (uniform/area/angle)."""
+    P = np.asarray(P, np.float64)
+    fn = face_normals(P, F)
+    un = normalize(fn)
+    acc = np.zeros_like(P)
+    p0, p1, p2 = P[F[:, 0]], P[F[:, 1]], P[F[:, 2]]
+    if weighting == "uniform":
+        w = [un, un, un]
+    elif weighting == "area":
+        w = [0.5 * fn] * 3
+    elif weighting == "angle":
+        ang = [_corner(p1 - p0, p2 - p0), _corner(p2 - p1, p0 - p1), _corner(p0 - p2, p1 - p2)]
+        w = [un * a[:, None] for a in ang]
+    else:
+        raise ValueError(weighting)
+    for k in range(3):
+        np.add.at(acc, F[:, k], w[k])
+    return normalize(acc)
+
+
+def normal_matrix(M):
+    """G = (M⁻¹)ᵀ of the upper 3×3."""
+    return np.linalg.inv(np.asarray(M, np.float64)[:3, :3]).T
+
+
+def shade_points(
+    p,
+    n,
+    v,
+    k_a,
+    k_d,
+    k_s,
+    alpha,
+    is_phong,
+    lights,
+    normalization="energy",
+    two_sided=False,
+    L_a=None,
+):
+    """Sum of all lights at each point; returns (ambient, diffuse, specular).
+
+    ``lights`` is a list of dicts: ``{"kind": "point", "position", "intensity",
+    "abc"}``, ``{"kind": "spot", ..., "axis", "falloff": "linear"|"cosine",
+    "cutoff" [rad], "beam" [rad], "exponent", "has_cone"}`` or
+    ``{"kind": "directional", "direction" (travel), "irradiance"}``.
+    """
+    n = normalize(n)
+    cos_v = dot(n, v)
+    if two_sided:
+        n = np.where((cos_v < 0)[..., None], -n, n)
+        front = np.abs(cos_v) > 0
+    else:
+        front = cos_v > 0
+    L_d = np.zeros_like(np.asarray(p, np.float64))
+    L_s = np.zeros_like(L_d)
+    for light in lights:
+        if light["kind"] == "directional":
+            l = np.broadcast_to(-normalize(light["direction"]), L_d.shape)
+            E = np.broadcast_to(light["irradiance"], L_d.shape)
+        else:
+            delta = light["position"] - p
+            d = np.linalg.norm(delta, axis=-1)
+            l = normalize(delta)
+            att = attenuation(d, *light.get("abc", (0.0, 0.0, 1.0)))
+            if light["kind"] == "spot":
+                ct = dot(-l, normalize(light["axis"]))
+                if light.get("falloff", "linear") == "linear":
+                    att = att * spot_linear(ct, light["cutoff"], light["beam"])
+                else:
+                    att = att * spot_cosine(
+                        ct, np.cos(light["cutoff"]), light["exponent"], light.get("has_cone", True)
+                    )
+            E = att[..., None] * light["intensity"]
+        d_i, s_i = shade_light(n, v, l, E, k_d, k_s, alpha, is_phong, normalization)
+        L_d += d_i
+        L_s += s_i
+    m = front[..., None]
+    amb = np.zeros_like(L_d) if L_a is None else np.broadcast_to(np.asarray(k_a) * L_a, L_d.shape)
+    return np.where(m, amb, 0.0), np.where(m, L_d, 0.0), np.where(m, L_s, 0.0)

@@ -1,0 +1,1 @@
+"""Scene stage: lights, materials, Mitsuba plugins and scene loading."""

@@ -1,0 +1,1 @@
+"""Shading stage: Dr.Jit kernels of the local model (design.md §5)."""
