@@ -1,0 +1,450 @@
+"""Multi-layer OpenEXR output (design §6).
+
+A render is stored as one single-part, scanline, ZIP-compressed, float32
+OpenEXR file. Each layer is a group of channels named ``<layer>.<suffix>``
+(:data:`LAYER_CHANNELS`); the beauty image uses the top-level channels
+``R, G, B`` so that any viewer shows it by default. Row 0 of every array is
+the top of the image, as in Mitsuba's film (``lineOrder`` is
+``INCREASING_Y`` and the data window starts at the origin).
+
+Files are written atomically (:func:`atomic_output`): the data goes to a
+hidden temporary file in the destination directory, is flushed to disk and
+then renamed over the final path, so that a crash or an error leaves either
+the previous file or no file, never a partial one. :func:`is_complete_exr`
+tells a batch driver whether an existing output can be kept.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import os
+import secrets
+from collections.abc import Iterator, Mapping
+from pathlib import Path
+from typing import BinaryIO
+
+import numpy as np
+import OpenEXR
+
+from localillum.errors import BadInputError
+
+__all__ = [
+    "BEAUTY",
+    "LAYER_CHANNELS",
+    "atomic_output",
+    "channel_names",
+    "is_complete_exr",
+    "read_exr",
+    "write_exr",
+]
+
+BEAUTY = "beauty"
+"""Name of the layer stored in the top-level ``R, G, B`` channels."""
+
+_RGB = ("R", "G", "B")
+_XYZ = ("X", "Y", "Z")
+_SCALAR = ("Y",)
+
+LAYER_CHANNELS: Mapping[str, tuple[str, ...]] = {
+    BEAUTY: _RGB,  # top-level R, G, B (no prefix)
+    "ambient": _RGB,
+    "diffuse": _RGB,
+    "specular": _RGB,
+    "albedo": _RGB,  # k_d
+    "position": _XYZ,  # world space
+    "normal": _XYZ,  # shading normal, world space
+    "depth": ("Z",),  # distance along the primary ray
+}
+"""Channel suffixes of the layers named in the design contract.
+
+Any other layer is stored as ``.R, .G, .B`` when it has three channels and
+as ``.Y`` when it has one (e.g. ``variance.R``, ``delta_e.Y``, ``flip.Y``).
+"""
+
+# Attributes that OpenEXR itself defines; user attributes must not shadow them.
+_RESERVED_ATTRIBUTES = frozenset(
+    {
+        "channels",
+        "chunkCount",
+        "compression",
+        "dataWindow",
+        "displayWindow",
+        "lineOrder",
+        "name",
+        "pixelAspectRatio",
+        "screenWindowCenter",
+        "screenWindowWidth",
+        "tiles",
+        "type",
+        "version",
+    }
+)
+
+
+def channel_names(layer: str, n_channels: int) -> tuple[str, ...]:
+    """Return the EXR channel names of a layer.
+
+    Parameters
+    ----------
+    layer
+        Layer name, e.g. ``"beauty"``, ``"depth"`` or ``"delta_e"``.
+    n_channels
+        Number of channels of the layer's array (1 or 3).
+
+    Returns
+    -------
+    tuple of str
+        Full channel names, in array order.
+
+    Raises
+    ------
+    BadInputError
+        If the channel count does not fit the layer.
+
+    Examples
+    --------
+    >>> channel_names("beauty", 3)
+    ('R', 'G', 'B')
+    >>> channel_names("normal", 3)
+    ('normal.X', 'normal.Y', 'normal.Z')
+    >>> channel_names("flip", 1)
+    ('flip.Y',)
+    """
+    names = _channel_names(layer, n_channels)
+    if names is None:
+        raise BadInputError(
+            f"Layer {layer!r} has {n_channels} channels, expected {_expected_channels(layer)}."
+        )
+    return names
+
+
+def _channel_names(layer: str, n_channels: int) -> tuple[str, ...] | None:
+    """:func:`channel_names`, or None when the channel count does not fit."""
+    suffixes = LAYER_CHANNELS.get(layer) or {3: _RGB, 1: _SCALAR}.get(n_channels)
+    if suffixes is None or len(suffixes) != n_channels:
+        return None
+    if layer == BEAUTY:
+        return suffixes
+    return tuple(f"{layer}.{suffix}" for suffix in suffixes)
+
+
+def _expected_channels(layer: str) -> str:
+    known = LAYER_CHANNELS.get(layer)
+    return "1 or 3" if known is None else str(len(known))
+
+
+@contextlib.contextmanager
+def atomic_output(path: str | os.PathLike[str]) -> Iterator[BinaryIO]:
+    """Open a binary file that appears at ``path`` only once fully written.
+
+    The data is written to ``.<name>.<random>.tmp`` in the same directory,
+    flushed and ``fsync``-ed, then moved onto ``path`` with
+    :func:`os.replace` (atomic on POSIX and Windows). If the ``with`` body
+    or any of these steps fails, the temporary file is removed, an existing
+    file at ``path`` is left untouched, and the exception propagates.
+
+    Parameters
+    ----------
+    path
+        Final output path; its directory must exist and be writable.
+
+    Yields
+    ------
+    BinaryIO
+        The open temporary file.
+
+    Raises
+    ------
+    BadInputError
+        If the directory does not exist or cannot be written, or ``path``
+        is a directory.
+    """
+    path = Path(path)
+    parent = path.parent
+    if not parent.is_dir():
+        raise BadInputError(
+            f"Cannot write {path}: the directory {parent} does not exist or is not a directory."
+        )
+    if path.is_dir():
+        raise BadInputError(f"Cannot write {path}: it is a directory.")
+    tmp = parent / f".{path.name}.{secrets.token_hex(6)}.tmp"
+    flags = os.O_WRONLY | os.O_CREAT | os.O_EXCL | getattr(os, "O_BINARY", 0)
+    try:
+        fd = os.open(tmp, flags, 0o666)  # honours the umask, unlike mkstemp
+    except OSError as exc:
+        raise BadInputError(
+            f"Cannot write {path}: the directory {parent} is not writable ({exc.strerror})."
+        ) from exc
+    try:
+        with os.fdopen(fd, "wb") as file:
+            yield file
+            file.flush()
+            os.fsync(file.fileno())
+        os.replace(tmp, path)
+    except BaseException:
+        with contextlib.suppress(OSError):
+            os.unlink(tmp)
+        raise
+    _fsync_directory(parent)
+
+
+def _fsync_directory(directory: Path) -> None:
+    """Persist a rename in ``directory`` (best effort; a no-op on Windows)."""
+    try:
+        fd = os.open(directory, os.O_RDONLY)
+    except OSError:
+        return
+    try:
+        os.fsync(fd)
+    except OSError:
+        pass
+    finally:
+        os.close(fd)
+
+
+def _check_exr_suffix(path: Path) -> None:
+    if path.suffix.lower() != ".exr":
+        raise BadInputError(f"Cannot write {path}: the suffix {path.suffix!r} is not '.exr'.")
+
+
+def _layer_channels(
+    path: Path, name: str, array: np.ndarray
+) -> tuple[tuple[int, int], dict[str, np.ndarray]]:
+    """Validate one layer and split it into float32 channel planes."""
+    if not isinstance(name, str) or not name or name.startswith(".") or name.endswith("."):
+        raise BadInputError(f"Cannot write {path}: invalid layer name {name!r}.")
+    if not (np.issubdtype(array.dtype, np.integer) or np.issubdtype(array.dtype, np.floating)):
+        raise TypeError(
+            f"Layer {name!r} of {path} has dtype {array.dtype}, expected a real number type."
+        )
+    if array.ndim == 2:
+        array = array[..., np.newaxis]
+    if array.ndim != 3 or array.shape[2] not in (1, 3):
+        raise BadInputError(
+            f"Cannot write {path}: layer {name!r} has shape {array.shape},"
+            " expected HxW, HxWx1 or HxWx3."
+        )
+    height, width, n_channels = array.shape
+    if height == 0 or width == 0:
+        raise BadInputError(f"Cannot write {path}: layer {name!r} is empty (shape {array.shape}).")
+    names = _channel_names(name, n_channels)
+    if names is None:
+        raise BadInputError(
+            f"Cannot write {path}: layer {name!r} has {n_channels} channels,"
+            f" expected {_expected_channels(name)}."
+        )
+    with np.errstate(over="ignore"):
+        planes = array.astype(np.float32)
+    if not np.isfinite(planes).all():
+        raise ValueError(
+            f"Layer {name!r} written to {path} contains NaN or infinite values"
+            " (after conversion to float32)."
+        )
+    channels = {channel: np.ascontiguousarray(planes[..., i]) for i, channel in enumerate(names)}
+    return (height, width), channels
+
+
+def write_exr(
+    path: str | os.PathLike[str],
+    layers: Mapping[str, np.ndarray],
+    attributes: Mapping[str, str] | None = None,
+) -> Path:
+    """Write layers and string attributes to a float32 OpenEXR file.
+
+    Parameters
+    ----------
+    path
+        Output path, ending in ``.exr``; its directory must exist.
+    layers
+        Layer name → array of shape HxWx3 or HxW (or HxWx1), in the units of
+        the layer (radiance [W/(m²·sr)] for ``beauty``/``ambient``/
+        ``diffuse``/``specular``, metres for ``position`` and ``depth``).
+        Row 0 is the top of the image. All layers share H and W. Channel
+        names follow :data:`LAYER_CHANNELS`.
+    attributes
+        Header attributes stored as strings under their exact names, e.g.
+        ``{"localillum.version": "0.1.0", "mitsuba.version": "3.6.0"}``.
+
+    Returns
+    -------
+    Path
+        ``path``.
+
+    Raises
+    ------
+    BadInputError
+        If the suffix is not ``.exr``, the directory is missing or not
+        writable, a layer has a bad name, shape or channel count, layers
+        differ in size, an image is empty, or an attribute name is empty or
+        reserved by OpenEXR.
+    TypeError
+        If a layer is not numeric or an attribute value is not a string.
+    ValueError
+        If a layer contains NaN or infinite values (a programming error).
+
+    Notes
+    -----
+    The file is single-part scanline, ZIP-compressed (16 rows per block),
+    pixel type FLOAT, written atomically (:func:`atomic_output`).
+    """
+    path = Path(path)
+    _check_exr_suffix(path)
+    if not layers:
+        raise BadInputError(f"Cannot write {path}: no layers were given.")
+
+    channels: dict[str, np.ndarray] = {}
+    size: tuple[int, int] | None = None
+    first = ""
+    for name, array in layers.items():
+        layer_size, layer_channels = _layer_channels(path, name, np.asarray(array))
+        if size is None:
+            size, first = layer_size, name
+        elif layer_size != size:
+            raise BadInputError(
+                f"Cannot write {path}: layer {name!r} is"
+                f" {layer_size[0]}x{layer_size[1]}"
+                f" pixels but layer {first!r} is {size[0]}x{size[1]}."
+            )
+        channels.update(layer_channels)
+
+    header: dict[str, object] = {
+        "compression": OpenEXR.ZIP_COMPRESSION,
+        "type": OpenEXR.scanlineimage,
+        "lineOrder": OpenEXR.INCREASING_Y,
+    }
+    for key, value in (attributes or {}).items():
+        if not isinstance(key, str) or not key or key in _RESERVED_ATTRIBUTES:
+            raise BadInputError(
+                f"Cannot write {path}: the attribute name {key!r} is empty or reserved."
+            )
+        if not isinstance(value, str):
+            raise TypeError(
+                f"Attribute {key!r} of {path} is a {type(value).__name__}, expected str."
+            )
+        header[key] = value
+
+    image = OpenEXR.File(header, channels)
+    with atomic_output(path) as file:
+        image.write(file)
+    return path
+
+
+def _group_channels(path: Path, names: list[str]) -> dict[str, list[tuple[str, str]]]:
+    """Group channel names into layers: ``{layer: [(suffix, channel), ...]}``."""
+    groups: dict[str, list[tuple[str, str]]] = {}
+    for channel in names:
+        layer, _, suffix = channel.rpartition(".")
+        if not layer:
+            layer = BEAUTY
+        if layer == BEAUTY and channel != suffix:
+            raise BadInputError(
+                f"EXR file {path} has a channel {channel!r} that clashes with"
+                " the top-level beauty channels."
+            )
+        groups.setdefault(layer, []).append((suffix, channel))
+    return groups
+
+
+def _order_suffixes(path: Path, layer: str, suffixes: set[str]) -> tuple[str, ...]:
+    """Array order of a layer's channel suffixes."""
+    known = LAYER_CHANNELS.get(layer)
+    candidates = (known,) if known is not None else (_RGB, _XYZ)
+    for order in candidates:
+        if suffixes == set(order):
+            return order
+    if known is None and len(suffixes) == 1:
+        return tuple(suffixes)
+    raise BadInputError(
+        f"EXR file {path} has channels {sorted(suffixes)} for layer {layer!r},"
+        f" expected {list(known) if known else 'R,G,B, X,Y,Z or a single channel'}."
+    )
+
+
+def read_exr(
+    path: str | os.PathLike[str],
+) -> tuple[dict[str, np.ndarray], dict[str, str]]:
+    """Read a file written by :func:`write_exr`.
+
+    Parameters
+    ----------
+    path
+        Path of an OpenEXR file.
+
+    Returns
+    -------
+    layers : dict of str to numpy.ndarray
+        Layer name → float32 array, HxWx3 for three-channel layers (in
+        ``R, G, B`` or ``X, Y, Z`` order) and HxW for one-channel layers;
+        the top-level ``R, G, B`` channels are returned as ``"beauty"``.
+        Row 0 is the top of the image.
+    attributes : dict of str to str
+        All string-valued header attributes.
+
+    Raises
+    ------
+    BadInputError
+        If the file is missing, truncated or corrupt, or its channels do not
+        form layers as :data:`LAYER_CHANNELS` describes.
+
+    Notes
+    -----
+    Only the first part of a multi-part file is read; half and uint
+    channels are converted to float32.
+    """
+    path = Path(path)
+    if not path.is_file():
+        raise BadInputError(f"Cannot read {path}: the file does not exist.")
+    try:
+        # Copy out inside the block: leaving it clears the header and channels.
+        with OpenEXR.File(str(path), separate_channels=True) as image:
+            header = dict(image.header())
+            planes = {name: c.pixels for name, c in image.channels().items()}
+    except Exception as exc:  # the bindings raise RuntimeError and ValueError
+        raise BadInputError(
+            f"Cannot read {path}: it is truncated or not a valid OpenEXR file."
+        ) from exc
+
+    layers: dict[str, np.ndarray] = {}
+    for layer, members in _group_channels(path, sorted(planes)).items():
+        by_suffix = dict(members)
+        order = _order_suffixes(path, layer, set(by_suffix))
+        arrays = [np.asarray(planes[by_suffix[s]], dtype=np.float32) for s in order]
+        if len({a.shape for a in arrays}) != 1 or arrays[0].ndim != 2:
+            raise BadInputError(
+                f"EXR file {path} has subsampled or mis-shaped channels in layer {layer!r}."
+            )
+        layers[layer] = arrays[0] if len(arrays) == 1 else np.stack(arrays, axis=-1)
+    attributes = {k: v for k, v in header.items() if isinstance(v, str)}
+    return layers, attributes
+
+
+def is_complete_exr(
+    path: str | os.PathLike[str],
+    required_layers: tuple[str, ...] = (BEAUTY,),
+) -> bool:
+    """Tell whether an EXR file is complete and usable.
+
+    Used by batch jobs to decide whether an output left by an earlier
+    (possibly crashed) run must be rendered again.
+
+    Parameters
+    ----------
+    path
+        Path of an OpenEXR file.
+    required_layers
+        Layers that must be present.
+
+    Returns
+    -------
+    bool
+        True only if the file opens, all its pixel data decodes, every
+        required layer is present and every pixel value is finite. Never
+        raises for a missing, truncated or corrupt file.
+    """
+    try:
+        layers, _ = read_exr(path)
+    except Exception:  # noqa: BLE001 - any failure means "redo the job"
+        return False
+    if any(layer not in layers for layer in required_layers):
+        return False
+    return all(bool(np.isfinite(array).all()) for array in layers.values())

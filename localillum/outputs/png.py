@@ -1,0 +1,193 @@
+"""8-bit PNG previews and false-colour error maps.
+
+PNGs are for people looking at results, never for measurement: the EXR
+files (:mod:`localillum.outputs.exr`) hold the data. Both writers are
+atomic, like the EXR writer (:func:`localillum.outputs.exr.atomic_output`).
+"""
+
+from __future__ import annotations
+
+import math
+import os
+from pathlib import Path
+
+import numpy as np
+from PIL import Image
+
+from localillum.errors import BadInputError
+from localillum.outputs.exr import atomic_output
+
+__all__ = ["false_colour_png", "srgb_oetf", "write_png_preview"]
+
+_SRGB_LINEAR_CUTOFF = 0.0031308
+"""Linear value where the sRGB OETF switches from linear to power law."""
+
+
+def srgb_oetf(x: np.ndarray | float) -> np.ndarray:
+    r"""Encode linear sRGB values with the sRGB opto-electronic transfer function.
+
+    .. math::
+
+        V = \begin{cases}
+            12.92\,L & L \le 0.0031308 \\
+            1.055\,L^{1/2.4} - 0.055 & L > 0.0031308
+        \end{cases}
+
+    Parameters
+    ----------
+    x
+        Linear relative values, 1 = reference white. Not clipped: values
+        below 0 follow the linear segment, values above 1 the power law.
+
+    Returns
+    -------
+    numpy.ndarray
+        Non-linear encoded values ``V``, same shape; float inputs keep their
+        dtype, others become float64. NaN stays NaN.
+
+    References
+    ----------
+    IEC 61966-2-1:1999, Multimedia systems and equipment - Colour measurement
+    and management - Part 2-1: Default RGB colour space - sRGB.
+
+    Examples
+    --------
+    >>> srgb_oetf(np.array([0.0, 0.0031308, 0.5, 1.0])).round(6)
+    array([0.      , 0.04045 , 0.735357, 1.      ])
+    """
+    x = np.asarray(x)
+    if not np.issubdtype(x.dtype, np.floating):
+        x = x.astype(np.float64)
+    linear = x <= _SRGB_LINEAR_CUTOFF
+    # Clamp the power-law branch's input so that x < 0 raises no warning.
+    power = 1.055 * np.power(np.maximum(x, _SRGB_LINEAR_CUTOFF), 1.0 / 2.4) - 0.055
+    return np.where(linear, 12.92 * x, power).astype(x.dtype, copy=False)
+
+
+def _check_png_suffix(path: Path) -> None:
+    if path.suffix.lower() != ".png":
+        raise BadInputError(f"Cannot write {path}: the suffix {path.suffix!r} is not '.png'.")
+
+
+def _save_png(path: Path, pixels: np.ndarray) -> Path:
+    """Write an HxWx3 uint8 array atomically."""
+    image = Image.fromarray(pixels)
+    with atomic_output(path) as file:
+        image.save(file, format="PNG")
+    return path
+
+
+def write_png_preview(
+    path: str | os.PathLike[str],
+    rgb_linear: np.ndarray,
+    exposure: float = 0.0,
+) -> Path:
+    """Write a linear RGB image as an 8-bit sRGB PNG preview.
+
+    Each value is scaled by ``2**exposure``, encoded with :func:`srgb_oetf`,
+    clipped to [0, 1] and rounded to the nearest of 256 levels. NaN shows
+    black, +inf white.
+
+    Parameters
+    ----------
+    path
+        Output path, ending in ``.png``; its directory must exist.
+    rgb_linear
+        HxWx3 linear sRGB values (e.g. radiance [W/(m²·sr)]), row 0 at the
+        top.
+    exposure
+        Exposure adjustment [stops].
+
+    Returns
+    -------
+    Path
+        ``path``.
+
+    Raises
+    ------
+    BadInputError
+        If the suffix is not ``.png``, the directory is missing or not
+        writable, the image is not HxWx3 or empty, or ``exposure`` is not
+        finite.
+    """
+    path = Path(path)
+    _check_png_suffix(path)
+    rgb = np.asarray(rgb_linear, dtype=np.float64)
+    if rgb.ndim != 3 or rgb.shape[2] != 3 or rgb.shape[0] == 0 or rgb.shape[1] == 0:
+        raise BadInputError(
+            f"Cannot write {path}: the image has shape {rgb.shape}, expected HxWx3."
+        )
+    if not math.isfinite(exposure):
+        raise BadInputError(f"Cannot write {path}: the exposure {exposure!r} is not finite.")
+    with np.errstate(over="ignore", invalid="ignore"):
+        encoded = srgb_oetf(rgb * 2.0**exposure)
+    encoded = np.clip(np.nan_to_num(encoded, nan=0.0, posinf=1.0, neginf=0.0), 0, 1)
+    return _save_png(path, np.rint(encoded * 255.0).astype(np.uint8))
+
+
+def false_colour_png(
+    path: str | os.PathLike[str],
+    values: np.ndarray,
+    vmin: float = 0.0,
+    vmax: float | None = None,
+    cmap: str = "magma",
+) -> Path:
+    """Write a scalar map (e.g. ΔE or FLIP error) as a false-colour PNG.
+
+    Values are mapped linearly from [``vmin``, ``vmax``] onto the colour map
+    and clipped at both ends; non-finite values (NaN, ±inf) are shown black.
+
+    Parameters
+    ----------
+    path
+        Output path, ending in ``.png``; its directory must exist.
+    values
+        HxW scalar values, row 0 at the top.
+    vmin
+        Value shown with the lowest colour.
+    vmax
+        Value shown with the highest colour; by default the largest finite
+        value. If it is not above ``vmin``, every finite pixel gets the
+        lowest colour.
+    cmap
+        Name of a Matplotlib colour map.
+
+    Returns
+    -------
+    Path
+        ``path``.
+
+    Raises
+    ------
+    BadInputError
+        If the suffix is not ``.png``, the directory is missing or not
+        writable, ``values`` is not HxW or empty, ``vmin``/``vmax`` is not
+        finite, or ``cmap`` is not a Matplotlib colour map.
+    """
+    from matplotlib import colormaps  # deferred: slow to import
+
+    path = Path(path)
+    _check_png_suffix(path)
+    values = np.asarray(values, dtype=np.float64)
+    if values.ndim != 2 or values.size == 0:
+        raise BadInputError(f"Cannot write {path}: the map has shape {values.shape}, expected HxW.")
+    finite = np.isfinite(values)
+    if vmax is None:
+        vmax = float(values[finite].max()) if finite.any() else vmin
+    for name, bound in (("vmin", vmin), ("vmax", vmax)):
+        if not math.isfinite(bound):
+            raise BadInputError(f"Cannot write {path}: {name} = {bound!r} is not finite.")
+    try:
+        colour_map = colormaps[cmap]
+    except KeyError:
+        raise BadInputError(
+            f"Cannot write {path}: {cmap!r} is not a Matplotlib colour map."
+        ) from None
+
+    span = vmax - vmin
+    t = np.zeros_like(values)
+    if span > 0:
+        t[finite] = np.clip((values[finite] - vmin) / span, 0.0, 1.0)
+    rgb = colour_map(t, bytes=True)[..., :3]
+    rgb[~finite] = 0
+    return _save_png(path, np.ascontiguousarray(rgb))
