@@ -35,6 +35,7 @@ __all__ = [
     "PointLight",
     "SpotLight",
     "DirectionalLight",
+    "AreaSampleLight",
     "AmbientLight",
     "Light",
 ]
@@ -188,6 +189,28 @@ class DirectionalLight:
 
 
 @dataclass(frozen=True)
+class AreaSampleLight:
+    """One of K point lights standing in for an ``area`` emitter (design §4).
+
+    A point on the emitter's surface with unit ``normal`` and a cosine lobe:
+    :math:`I(\\omega) = I\\,\\max(\\mathbf n_e\\cdot\\omega, 0)` with ``I = L·A/K``
+    [W/sr] (radiance × area / sample count), inverse-square falloff. It emits
+    only on its front side, as Mitsuba's ``area``.
+    """
+
+    position: np.ndarray
+    normal: np.ndarray
+    intensity: np.ndarray
+    name: str = "area"
+    kind: Literal["area"] = field(default="area", init=False)
+
+    def __post_init__(self) -> None:
+        object.__setattr__(self, "position", check_vec3(self.name, "position", self.position))
+        object.__setattr__(self, "normal", check_direction(self.name, "normal", self.normal))
+        object.__setattr__(self, "intensity", _rgb(self.name, "intensity", self.intensity))
+
+
+@dataclass(frozen=True)
 class AmbientLight:
     """Global ambient radiance ``L_a`` [W/(m²·sr)] (Mitsuba ``constant``)."""
 
@@ -199,4 +222,4 @@ class AmbientLight:
         object.__setattr__(self, "radiance", _rgb(self.name, "radiance", self.radiance))
 
 
-Light = PointLight | SpotLight | DirectionalLight | AmbientLight
+Light = PointLight | SpotLight | DirectionalLight | AreaSampleLight | AmbientLight

@@ -20,7 +20,7 @@ from typing import Any
 import drjit as dr
 import numpy as np
 
-from ..scene.lights import AmbientLight, DirectionalLight, PointLight, SpotLight
+from ..scene.lights import AmbientLight, AreaSampleLight, DirectionalLight, PointLight, SpotLight
 from . import kernels as K
 
 __all__ = ["ShadingPoints", "PackedLights", "pack_lights", "light_sample", "shade"]
@@ -56,9 +56,11 @@ class PackedLights:
     n_point: int
     n_spot: int
     n_directional: int
+    n_area: int
     point: dict[str, Any]
     spot: dict[str, Any]
     directional: dict[str, Any]
+    area: dict[str, Any]
     ambient_radiance: Any  # Color3f width 1: total L_a
     has_ambient: bool
     has_light_ambient: bool
@@ -66,7 +68,17 @@ class PackedLights:
 
     @property
     def count(self) -> int:
-        return self.n_point + self.n_spot + self.n_directional
+        return self.n_point + self.n_spot + self.n_directional + self.n_area
+
+    def groups(self) -> tuple[tuple[str, int], ...]:
+        """``(kind, count)`` of every light group present."""
+        counts = (
+            ("point", self.n_point),
+            ("spot", self.n_spot),
+            ("directional", self.n_directional),
+            ("area", self.n_area),
+        )
+        return tuple((k, c) for k, c in counts if c)
 
 
 def _col(mi, rows: Sequence[np.ndarray], cls):
@@ -82,6 +94,7 @@ def pack_lights(lights: Sequence[Any]) -> PackedLights:
     spots = [x for x in lights if isinstance(x, SpotLight)]
     dirs = [x for x in lights if isinstance(x, DirectionalLight)]
     amb = [x for x in lights if isinstance(x, AmbientLight)]
+    areas = [x for x in lights if isinstance(x, AreaSampleLight)]
     F, C, P, V, B = mi.Float, mi.Color3f, mi.Point3f, mi.Vector3f, mi.Bool
 
     def att(group):
@@ -122,14 +135,23 @@ def pack_lights(lights: Sequence[Any]) -> PackedLights:
             "l": _col(mi, [-x.direction for x in dirs], V),
             "irradiance": _col(mi, [x.irradiance for x in dirs], C),
         }
+    area = {}
+    if areas:
+        area = {
+            "position": _col(mi, [x.position for x in areas], P),
+            "normal": _col(mi, [x.normal for x in areas], V),
+            "intensity": _col(mi, [x.intensity for x in areas], C),
+        }
     L_a = np.sum([x.radiance for x in amb], axis=0) if amb else np.zeros(3)
     return PackedLights(
         n_point=len(pts),
         n_spot=len(spots),
         n_directional=len(dirs),
+        n_area=len(areas),
         point=point,
         spot=spot,
         directional=directional,
+        area=area,
         ambient_radiance=C(*[float(c) for c in L_a]),
         has_ambient=bool(np.any(L_a > 0)),
         has_light_ambient=any(np.any(x.ambient > 0) for x in pts + spots),
@@ -156,6 +178,11 @@ def light_sample(lights: PackedLights, kind: str, i, p):
         l = _get(g, "l", i)
         E = _get(g, "irradiance", i)
         return mi.Vector3f(l), dr.full(mi.Float, dr.inf, 1), mi.Color3f(E), mi.Float(1)
+    if kind == "area":
+        g = lights.area
+        l, d = K.point_light_geometry(p, _get(g, "position", i))
+        att = K.attenuation(d, 0.0, 0.0, 1.0) * dr.maximum(dr.dot(_get(g, "normal", i), -l), 0)
+        return l, d, _get(g, "intensity", i) * att, att
     g = lights.point if kind == "point" else lights.spot
     l, d = K.point_light_geometry(p, _get(g, "position", i))
     att = K.attenuation(d, _get(g, "a", i), _get(g, "b", i), _get(g, "c", i))
@@ -215,11 +242,7 @@ def shade(
     zero = dr.zeros(mi.Color3f, dr.width(pts.p))
     L_d, L_s, L_amb = zero, zero, zero
     per_light_ambient = normalization == "classic" and lights.has_light_ambient
-    for kind, count in (
-        ("point", lights.n_point),
-        ("spot", lights.n_spot),
-        ("directional", lights.n_directional),
-    ):
+    for kind, count in lights.groups():
         for i in range(count):
             idx = mi.UInt32(i)
             l, d, E, att = light_sample(lights, kind, idx, pts.p)
@@ -242,7 +265,7 @@ def shade(
             L_d = L_d + d_i
             if specular:
                 L_s = L_s + s_i
-            if per_light_ambient and kind != "directional":
+            if per_light_ambient and kind in ("point", "spot"):
                 g = lights.point if kind == "point" else lights.spot
                 L_amb = L_amb + K.light_ambient(pts.k_a, _get(g, "ambient", idx), att, active)
     if lights.has_ambient:
