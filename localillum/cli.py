@@ -11,26 +11,199 @@ import os
 import sys
 import traceback
 from collections.abc import Sequence
+from pathlib import Path
 
 __all__ = ["main", "build_parser"]
 
 
 class _Parser(argparse.ArgumentParser):
-    def error(self, message: str):  # argparse's usage errors are bad input: exit 2, one line
+    def error(self, message: str):  # usage errors are bad input: exit 2, one line
         self.exit(2, f"{self.prog}: error: {message}\n")
 
 
-def build_parser() -> argparse.ArgumentParser:
-    p = _Parser(prog="localillum", description=__doc__.splitlines()[0])
-    from . import __version__
+def _positive_int(name):
+    def parse(text):
+        try:
+            v = int(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"{name} {text!r} is not an integer") from None
+        if v < 1:
+            raise argparse.ArgumentTypeError(f"{name} {v} must be >= 1")
+        return v
 
+    return parse
+
+
+def _nonneg_int(name):
+    def parse(text):
+        try:
+            v = int(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"{name} {text!r} is not an integer") from None
+        if v < 0:
+            raise argparse.ArgumentTypeError(f"{name} {v} must be >= 0")
+        return v
+
+    return parse
+
+
+def _add_scene_args(p, *, resolution=True):
+    if resolution:
+        p.add_argument("--resolution", metavar="WxH", help="override the film size")
+    p.add_argument(
+        "--variant", default=None, help="Mitsuba variant [llvm_ad_rgb]; cuda_ad_rgb on a GPU"
+    )
+    p.add_argument(
+        "--area-samples",
+        type=_positive_int("--area-samples"),
+        default=None,
+        metavar="K",
+        help="point lights per area emitter [16]",
+    )
+
+
+def build_parser() -> argparse.ArgumentParser:
+    from . import __version__
+    from .render import MODELS, NORMALIZATIONS, SHADING_MODES
+    from .shading.normals import VERTEX_NORMAL_WEIGHTS
+
+    p = _Parser(
+        prog="localillum", description="Classic local illumination validated against Mitsuba 3."
+    )
     p.add_argument("--version", action="version", version=f"localillum {__version__}")
     sub = p.add_subparsers(dest="command", required=True, parser_class=_Parser)
 
+    r = sub.add_parser("render", help="render a scene with the local model to a layered EXR")
+    r.add_argument("scene", help="Mitsuba XML file or builtin:NAME")
+    r.add_argument("-o", "--output", required=True, help="output .exr")
+    r.add_argument("--model", choices=MODELS, default="scene")
+    r.add_argument("--normalization", choices=NORMALIZATIONS, default="energy")
+    r.add_argument("--shading", choices=SHADING_MODES, default="phong")
+    r.add_argument("--shadows", dest="shadows", action="store_true", default=True)
+    r.add_argument("--no-shadows", dest="shadows", action="store_false")
+    r.add_argument("--ao", type=_nonneg_int("--ao"), default=0, metavar="SAMPLES")
+    r.add_argument("--spp", type=_positive_int("--spp"), default=1)
+    r.add_argument("--seed", type=_nonneg_int("--seed"), default=0)
+    r.add_argument("--vertex-normals", choices=VERTEX_NORMAL_WEIGHTS, default="uniform")
+    r.add_argument("--preview", metavar="PNG", help="also write an sRGB PNG preview")
+    _add_scene_args(r)
+
+    f = sub.add_parser(
+        "reference", help="render Mitsuba's direct integrator, one emitter at a time"
+    )
+    f.add_argument("scene")
+    f.add_argument("-o", "--output", required=True, help="output .exr")
+    f.add_argument("--spp", type=_positive_int("--spp"), default=1)
+    f.add_argument("--seed", type=_nonneg_int("--seed"), default=0)
+    _add_scene_args(f)
+
+    sub.add_parser("scenes", help="list the builtin scenes")
+
     d = sub.add_parser("demo", help="the embedded default job (make demo)")
     d.add_argument("-o", "--output", default="out", help="output folder [out]")
-    d.add_argument("--variant", default=None, help="Mitsuba variant [llvm_ad_rgb]")
+    d.add_argument("--scene", default="builtin:spheres")
+    d.add_argument("--variant", default=None)
     return p
+
+
+def check_output_path(path: str, suffix: str = ".exr") -> Path:
+    """Reject an output path before any work is done (bad input, exit 2)."""
+    from .errors import BadInputError
+
+    out = Path(path)
+    if out.suffix.lower() != suffix:
+        raise BadInputError(f"{path}: output must end in {suffix}")
+    parent = out.parent if str(out.parent) else Path(".")
+    if not parent.is_dir():
+        raise BadInputError(f"{path}: output folder {str(parent)!r} does not exist")
+    if not os.access(parent, os.W_OK):
+        raise BadInputError(f"{path}: output folder {str(parent)!r} is not writable")
+    if out.is_dir():
+        raise BadInputError(f"{path}: is a directory")
+    return out
+
+
+def _load(args):
+    from .scene.loader import DEFAULT_AREA_SAMPLES, load_scene, parse_resolution
+    from .variant import set_variant
+
+    set_variant(args.variant)
+    res = parse_resolution(getattr(args, "resolution", None))
+    k = args.area_samples or DEFAULT_AREA_SAMPLES
+    return load_scene(args.scene, resolution=res, area_samples=k, seed=getattr(args, "seed", 0))
+
+
+def _cmd_render(args) -> int:
+    from .outputs.exr import write_exr
+    from .outputs.png import write_png_preview
+    from .progress import stages
+    from .render import RenderConfig, render
+
+    out = check_output_path(args.output)
+    if args.preview:
+        check_output_path(args.preview, ".png")
+    cfg = RenderConfig(
+        model=args.model,
+        normalization=args.normalization,
+        shading=args.shading,
+        shadows=args.shadows,
+        ao_samples=args.ao,
+        spp=args.spp,
+        seed=args.seed,
+        vertex_normals=args.vertex_normals,
+    )
+    with stages(["load", "render", "write"], desc="render") as step:
+        loaded = _load(args)
+        step("load")
+        result = render(loaded, cfg)
+        step("render")
+        write_exr(out, result.layers, result.attributes)
+        if args.preview:
+            write_png_preview(args.preview, result.beauty)
+        step("write")
+    w, h = loaded.resolution
+    print(
+        f"{out}: {w}x{h}, {cfg.label()}, {result.timings['total_s'] * 1e3:.1f} ms", file=sys.stderr
+    )
+    return 0
+
+
+def _cmd_reference(args) -> int:
+    import mitsuba as mi
+
+    from . import __version__
+    from .outputs.exr import write_exr
+    from .progress import progress
+    from .reference import render_direct
+
+    out = check_output_path(args.output)
+    loaded = _load(args)
+    bar = progress(total=len(loaded.emitter_keys), desc="reference")
+    try:
+        ref = render_direct(
+            loaded, args.spp, args.seed, moment=True, progress=lambda key: bar.update(1)
+        )
+    finally:
+        bar.close()
+    attrs = {
+        "localillum.version": __version__,
+        "localillum.model": "mitsuba-direct",
+        "localillum.scene": loaded.label,
+        "localillum.spp": str(args.spp),
+        "localillum.seed": str(args.seed),
+        "mitsuba.version": mi.__version__,
+    }
+    write_exr(out, {"beauty": ref.image, "variance": ref.variance}, attrs)
+    return 0
+
+
+def _cmd_scenes(args) -> int:
+    from .scene.builtin import BUILTIN_SCENES
+
+    width = max(len(n) for n in BUILTIN_SCENES) + len("builtin:")
+    for name, s in BUILTIN_SCENES.items():
+        print(f"{'builtin:' + name:{width}s}  {s.description}")
+    return 0
 
 
 def _cmd_demo(args) -> int:
@@ -38,10 +211,15 @@ def _cmd_demo(args) -> int:
     from .variant import set_variant
 
     set_variant(args.variant)
-    return run_demo(args.output)
+    return run_demo(args.output, scene=args.scene)
 
 
-COMMANDS = {"demo": _cmd_demo}
+COMMANDS = {
+    "render": _cmd_render,
+    "reference": _cmd_reference,
+    "scenes": _cmd_scenes,
+    "demo": _cmd_demo,
+}
 
 
 def main(argv: Sequence[str] | None = None) -> int:
@@ -51,7 +229,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     try:
         return COMMANDS[args.command](args)
     except (BadInputError, LLVMNotFoundError) as e:
-        print(f"localillum {args.command}: error: {e}", file=sys.stderr)
+        msg = " ".join(str(e).split())
+        print(f"localillum {args.command}: error: {msg}", file=sys.stderr)
         return 2
     except KeyboardInterrupt:
         print("localillum: interrupted", file=sys.stderr)
@@ -60,8 +239,8 @@ def main(argv: Sequence[str] | None = None) -> int:
         if os.environ.get("LOCALILLUM_DEBUG"):
             traceback.print_exc()
         print(
-            f"localillum {args.command}: internal error: {type(e).__name__}: {e} "
-            "(set LOCALILLUM_DEBUG=1 for a traceback)",
+            f"localillum {args.command}: internal error: {type(e).__name__}: "
+            f"{' '.join(str(e).split())[:500]} (set LOCALILLUM_DEBUG=1 for a traceback)",
             file=sys.stderr,
         )
         return 1

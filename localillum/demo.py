@@ -8,7 +8,6 @@ and agreement table, and writes the image as a layered EXR and a PNG.
 from __future__ import annotations
 
 import math
-import sys
 from pathlib import Path
 
 import numpy as np
@@ -114,7 +113,69 @@ def kernel_table(width: int = 1024, height: int = 1024, n_lights: int = 8, runs:
     )
 
 
-def run_demo(out_dir: str | Path = "out", width: int = 1024, height: int = 1024) -> int:
+def _scene_table(scene: str, out: Path) -> None:
+    """Render ``scene`` in every shading mode, compare with Mitsuba ``direct``."""
+    import time
+
+    from .outputs.exr import write_exr
+    from .outputs.png import false_colour_png, write_png_preview
+    from .reference import render_direct
+    from .render import RenderConfig, render
+    from .scene.loader import load_scene
+
+    loaded = load_scene(scene)
+    stem = scene.split(":", 1)[-1].replace("/", "_")
+    t0 = time.perf_counter()
+    ref = render_direct(loaded)
+    t_ref = time.perf_counter() - t0
+    w, h = loaded.resolution
+    print(
+        f"\n{scene}: {w}x{h}, {len(loaded.lights)} lights, "
+        f"{len(loaded.shapes)} shapes; Mitsuba direct (one emitter at a time, "
+        f"pixel centres) {t_ref * 1e3:.0f} ms"
+    )
+    print(f"{'configuration':38s} {'time [ms]':>9s} {'RMSE':>10s} {'max rel err':>12s}")
+    b = np.maximum(np.abs(ref.image), 1e-3)
+    for shading in ("phong", "gouraud", "flat"):
+        for shadows in (True, False):
+            cfg = RenderConfig(shading=shading, shadows=shadows)
+            try:
+                render(loaded, cfg)  # warm-up (JIT compile)
+                res = render(loaded, cfg)
+            except Exception as e:  # analytic shapes cannot be flat/Gouraud shaded
+                print(f"{cfg.label():38s} skipped: {e}")
+                continue
+            err = res.beauty - ref.image
+            rmse = float(np.sqrt(np.mean(err**2)))
+            rel = float(np.max(np.abs(err) / b))
+            print(f"{cfg.label():38s} {res.timings['total_s'] * 1e3:9.1f} {rmse:10.2e} {rel:12.2e}")
+            if shading == "phong" and shadows:
+                write_exr(out / f"{stem}.exr", res.layers, res.attributes)
+                write_png_preview(out / f"{stem}.png", res.beauty)
+                write_exr(
+                    out / f"{stem}_mitsuba.exr",
+                    {"beauty": ref.image},
+                    {"localillum.model": "mitsuba-direct", "localillum.scene": scene},
+                )
+                write_png_preview(out / f"{stem}_mitsuba.png", ref.image)
+                false_colour_png(
+                    out / f"{stem}_relerr.png", np.max(np.abs(err) / b, axis=-1), vmax=1e-4
+                )
+                exact = rel <= 1e-4
+    print(
+        f"local phong/energy/shadows vs Mitsuba direct: "
+        f"{'EXACT (<= 1e-4 relative per pixel)' if exact else 'MISMATCH'}"
+    )
+    print(f"wrote {out / (stem + '.exr')}, {stem}.png, {stem}_mitsuba.exr/.png, {stem}_relerr.png")
+    return exact
+
+
+def run_demo(
+    out_dir: str | Path = "out",
+    scene: str = "builtin:spheres",
+    width: int = 1024,
+    height: int = 1024,
+) -> int:
     """Run the demo into ``out_dir``; returns the exit status."""
     from . import __version__
     from .outputs.exr import write_exr
@@ -122,10 +183,11 @@ def run_demo(out_dir: str | Path = "out", width: int = 1024, height: int = 1024)
 
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
+    exact = _scene_table(scene, out)
     rows, images, info = kernel_table(width, height)
     print(
-        f"localillum {__version__} demo: shading kernel on a synthetic {width}x{height} "
-        f"G-buffer x {info['lights']} lights (Blinn-Phong/Phong, energy normalization)"
+        f"\nshading kernel alone on a synthetic {width}x{height} G-buffer x "
+        f"{info['lights']} lights (localillum {__version__})"
     )
     print(f"{'':30s} {'time [ms]':>10s} {'ns / pixel·light':>17s}")
     for name, t, ns in rows:
@@ -135,11 +197,10 @@ def run_demo(out_dir: str | Path = "out", width: int = 1024, height: int = 1024)
         f"max |Dr.Jit - NumPy| / max: {info['max_rel_diff']:.2e}"
     )
     beauty = images["ambient"] + images["diffuse"] + images["specular"]
-    exr = write_exr(
+    write_exr(
         out / "synthetic.exr",
         {"beauty": beauty, **images},
         {"localillum.version": __version__, "localillum.scene": "synthetic"},
     )
-    png = write_png_preview(out / "synthetic.png", beauty)
-    print(f"wrote {exr} and {png}", file=sys.stderr)
-    return 0
+    write_png_preview(out / "synthetic.png", beauty)
+    return 0 if exact else 1

@@ -199,7 +199,10 @@ def shade_points(
             l = normalize(delta)
             att = attenuation(d, *light.get("abc", (0.0, 0.0, 1.0)))
             if light["kind"] == "spot":
-                ct = dot(-l, normalize(light["axis"]))
+                if "to_local" in light:
+                    ct = normalize((-l) @ np.asarray(light["to_local"]).T)[..., 2]
+                else:
+                    ct = dot(-l, normalize(light["axis"]))
                 if light.get("falloff", "linear") == "linear":
                     att = att * spot_linear(ct, light["cutoff"], light["beam"])
                 else:

@@ -64,8 +64,9 @@ def render_direct(
         scene = instantiate(loaded.source, loaded.source.with_only_emitter(key))
         sensor = make_sensor(loaded.sensor, loaded.resolution, spp, seed + 7919 * j, loaded.label)
         img = np.asarray(
-            mi.render(scene, sensor=sensor, integrator=_integrator(moment), spp=spp,
-                      seed=seed + 7919 * j),
+            mi.render(
+                scene, sensor=sensor, integrator=_integrator(moment), spp=spp, seed=seed + 7919 * j
+            ),
             np.float64,
         )
         mean = img[..., :3]
@@ -77,5 +78,6 @@ def render_direct(
         total += mean
         if progress is not None:
             progress(key)
-    return DirectRender(total.astype(np.float32), None if var is None else var.astype(np.float32),
-                        per, spp, seed)
+    return DirectRender(
+        total.astype(np.float32), None if var is None else var.astype(np.float32), per, spp, seed
+    )

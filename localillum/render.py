@@ -163,7 +163,9 @@ def _points_materials(table: _MaterialTable, shape_index, k_d, k_a=None):
         k_a=k_d if k_a is None else k_a,
         k_s=g(mi.Color3f, table.k_s),
         alpha=g(mi.Float, table.alpha),
-        is_phong=table.static_phong if table.static_phong is not None else g(mi.Bool, table.is_phong),
+        is_phong=table.static_phong
+        if table.static_phong is not None
+        else g(mi.Bool, table.is_phong),
         two_sided=(
             table.static_two_sided
             if table.static_two_sided is not None
@@ -238,9 +240,9 @@ def _np3(x) -> np.ndarray:
     return np.asarray(x.numpy(), np.float32).reshape(3, -1).T
 
 
-def _to3(a: np.ndarray, cls=mi.Vector3f):
+def _to3(a: np.ndarray, cls=None):
     a = np.ascontiguousarray(a, dtype=np.float32).reshape(-1, 3)
-    return cls(a[:, 0], a[:, 1], a[:, 2])
+    return (cls or mi.Vector3f)(a[:, 0], a[:, 1], a[:, 2])
 
 
 @dataclass
@@ -351,7 +353,9 @@ def header_attributes(loaded: LoadedScene, cfg: RenderConfig, variant: str) -> d
     }
 
 
-def render(loaded: LoadedScene, cfg: RenderConfig = RenderConfig(), *, gbuffer=None) -> RenderOutput:
+def render(
+    loaded: LoadedScene, cfg: RenderConfig = RenderConfig(), *, gbuffer=None
+) -> RenderOutput:
     """Render ``loaded`` with the local model; returns the EXR layers."""
     t0 = time.perf_counter()
     scene = loaded.mi_scene
@@ -373,9 +377,19 @@ def render(loaded: LoadedScene, cfg: RenderConfig = RenderConfig(), *, gbuffer=N
         pts = ShadingPoints(p=si.p, n=si.sh_frame.n, v=gb.v, valid=valid, **mat)
         n_used, _ = K.orient_normal(pts.n, pts.v, pts.two_sided)
         vis = _visibility(scene, si, lights, valid) if cfg.shadows else None
-        A = ambient_occlusion(scene, si, n_used, cfg.ao_samples, cfg.seed, valid) if use_ao else None
-        out = shade(pts, lights, normalization=cfg.normalization, specular=specular,
-                    visibility=vis, occlusion=A)
+        A = (
+            ambient_occlusion(scene, si, n_used, cfg.ao_samples, cfg.seed, valid)
+            if use_ao
+            else None
+        )
+        out = shade(
+            pts,
+            lights,
+            normalization=cfg.normalization,
+            specular=specular,
+            visibility=vis,
+            occlusion=A,
+        )
         parts = list(out)
         albedo = mat["k_d"]
     else:
@@ -393,13 +407,22 @@ def render(loaded: LoadedScene, cfg: RenderConfig = RenderConfig(), *, gbuffer=N
         n_el, _ = K.orient_normal(pts.n, pts.v, pts.two_sided)
         vis = _visibility(scene, esi, lights, True) if cfg.shadows else None
         A = ambient_occlusion(scene, esi, n_el, cfg.ao_samples, cfg.seed, True) if use_ao else None
-        out = shade(pts, lights, normalization=cfg.normalization, specular=specular,
-                    visibility=vis, occlusion=A)
+        out = shade(
+            pts,
+            lights,
+            normalization=cfg.normalization,
+            specular=specular,
+            visibility=vis,
+            occlusion=A,
+        )
         dr.eval(*out, mat["k_d"], n_el)
         offs = mi.UInt32(el.offsets)
         if cfg.shading == "flat":
             idx = dr.gather(mi.UInt32, offs, gb.shape_index) + gb.pi.prim_index
-            pick = lambda x, T=mi.Color3f: dr.gather(T, x, idx, valid)  # noqa: E731
+
+            def pick(x, T=None):
+                return dr.gather(T or mi.Color3f, x, idx, valid)
+
             parts = [pick(x) for x in out]
             albedo = pick(mat["k_d"])
             n_used = pick(n_el, mi.Vector3f)
@@ -410,7 +433,8 @@ def render(loaded: LoadedScene, cfg: RenderConfig = RenderConfig(), *, gbuffer=N
             b1, b2 = gb.pi.prim_uv.x, gb.pi.prim_uv.y
             b = (1.0 - b1 - b2, b1, b2)
 
-            def interp(x, T=mi.Color3f):
+            def interp(x, T=None):
+                T = T or mi.Color3f
                 return sum(b[k] * dr.gather(T, x, f[k], valid) for k in range(3))
 
             parts = [interp(x) for x in out]
@@ -435,18 +459,27 @@ def render(loaded: LoadedScene, cfg: RenderConfig = RenderConfig(), *, gbuffer=N
     dr.sync_thread()
     t_shade = time.perf_counter()
     w, h = loaded.resolution
-    layers = {k: np.asarray(v.numpy(), np.float32).reshape(3, h, w).transpose(1, 2, 0).copy()
-              for k, v in reduced.items()}
+    layers = {
+        k: np.asarray(v.numpy(), np.float32).reshape(3, h, w).transpose(1, 2, 0).copy()
+        for k, v in reduced.items()
+    }
     layers["depth"] = np.asarray(depth.numpy(), np.float32).reshape(h, w)
     for k, v in layers.items():
         if not np.all(np.isfinite(v)):  # the kernels guard every term: this is a bug
             raise RuntimeError(f"non-finite values in layer {k!r} of {loaded.label}")
     t_end = time.perf_counter()
     attrs = header_attributes(loaded, cfg, mi.variant())
-    return RenderOutput(layers, cfg, attrs, {
-        "trace_s": t_trace - t0, "shade_s": t_shade - t_trace, "readback_s": t_end - t_shade,
-        "total_s": t_end - t0,
-    })
+    return RenderOutput(
+        layers,
+        cfg,
+        attrs,
+        {
+            "trace_s": t_trace - t0,
+            "shade_s": t_shade - t_trace,
+            "readback_s": t_end - t_shade,
+            "total_s": t_end - t0,
+        },
+    )
 
 
 _ = (asdict, replace, GBuffer)

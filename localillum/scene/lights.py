@@ -116,6 +116,9 @@ class SpotLight:
         ``cosine``: [0, 90] or exactly 180 (no cone).
     beam_width : full-intensity half-angle [deg] (``linear``; default 0.75·cutoff).
     exponent : cos^e exponent (``cosine``), >= 0.
+    to_local : 3×3 world-to-light matrix (rows), default a frame whose +z is
+        ``direction``; cos θ = normalize(to_local · ω).z exactly as Mitsuba's
+        ``spot`` (which matters in float32 near the cone edge).
     """
 
     position: np.ndarray
@@ -127,6 +130,7 @@ class SpotLight:
     exponent: float = 0.0
     attenuation: Attenuation = Attenuation()
     ambient: np.ndarray = field(default_factory=lambda: np.zeros(3))
+    to_local: np.ndarray | None = None
     name: str = "spot"
     kind: Literal["spot"] = field(default="spot", init=False)
 
@@ -161,6 +165,17 @@ class SpotLight:
                 f"{n}: parameter 'beam_width' = {beam} exceeds cutoff_angle = {cut}"
             )
         object.__setattr__(self, "beam_width", beam)
+        if self.to_local is None:
+            z = self.direction
+            a = np.array([1.0, 0, 0]) if abs(z[0]) < 0.9 else np.array([0, 1.0, 0])
+            x = np.cross(a, z)
+            x /= np.linalg.norm(x)
+            object.__setattr__(self, "to_local", np.stack([x, np.cross(z, x), z]))
+        else:
+            m = np.asarray(self.to_local, np.float64).reshape(3, 3)
+            if not np.all(np.isfinite(m)) or abs(np.linalg.det(m)) < 1e-12:
+                raise BadInputError(f"{n}: parameter 'to_world' is singular or not finite")
+            object.__setattr__(self, "to_local", m)
 
     @property
     def has_cone(self) -> bool:

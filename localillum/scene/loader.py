@@ -61,10 +61,22 @@ DEFAULT_AREA_SAMPLES = 16
 MIN_ROUGHNESS = 0.01
 
 SUPPORTED_EMITTERS = (
-    "point", "spot", "directional", "constant", "area", "attenuated_point", "attenuated_spot",
+    "point",
+    "spot",
+    "directional",
+    "constant",
+    "area",
+    "attenuated_point",
+    "attenuated_spot",
 )
 SUPPORTED_BSDFS = (
-    "phong", "blinnphong", "diffuse", "roughplastic", "plastic", "roughconductor", "twosided",
+    "phong",
+    "blinnphong",
+    "diffuse",
+    "roughplastic",
+    "plastic",
+    "roughconductor",
+    "twosided",
 )
 
 _EMITTER_CLASS = {
@@ -267,10 +279,16 @@ def _material(label: str, shape, bsdf, two_sided: bool = False) -> ShapeMaterial
         amb = getattr(bsdf, "ambient_reflectance", None)
         k_a_tex = None if amb is None or amb is bsdf.diffuse_reflectance else amb
         return ShapeMaterial(
-            sid, bid, "phong" if bsdf.is_phong else "blinnphong",
+            sid,
+            bid,
+            "phong" if bsdf.is_phong else "blinnphong",
             "phong" if bsdf.is_phong else "blinn-phong",
-            np.zeros(3) if k_s is None else k_s, float(bsdf.exponent), two_sided,
-            "exact (plugin)", bsdf, k_a_tex,
+            np.zeros(3) if k_s is None else k_s,
+            float(bsdf.exponent),
+            two_sided,
+            "exact (plugin)",
+            bsdf,
+            k_a_tex,
             None if k_s is not None else bsdf.specular_reflectance,
         )
     cls = bsdf.class_name()
@@ -282,8 +300,17 @@ def _material(label: str, shape, bsdf, two_sided: bool = False) -> ShapeMaterial
             raise BadInputError(f"{where}: twosided without a nested BSDF")
         return _material(label, shape, inner[0], two_sided=True)
     if kind == "diffuse":
-        return ShapeMaterial(sid, bid, "diffuse", "blinn-phong", np.zeros(3), 1.0, two_sided,
-                             "diffuse → k_d (exact)", bsdf)
+        return ShapeMaterial(
+            sid,
+            bid,
+            "diffuse",
+            "blinn-phong",
+            np.zeros(3),
+            1.0,
+            two_sided,
+            "diffuse → k_d (exact)",
+            bsdf,
+        )
     if kind in ("roughplastic", "plastic"):
         eta = _scalar(p.get("eta", 1.5)) if "eta" in p else _eta_from_str(bsdf, 1.49)
         spec = _rgb(p["specular_reflectance.value"]) if "specular_reflectance.value" in p else 1.0
@@ -293,9 +320,16 @@ def _material(label: str, shape, bsdf, two_sided: bool = False) -> ShapeMaterial
         k_s = _fresnel_f0_dielectric(eta) * np.broadcast_to(spec, 3).astype(np.float64)
         a = _walter_alpha(alpha_b)
         return ShapeMaterial(
-            sid, bid, kind, "blinn-phong", k_s, a, two_sided,
+            sid,
+            bid,
+            kind,
+            "blinn-phong",
+            k_s,
+            a,
+            two_sided,
             f"{kind} → k_d + Blinn-Phong (k_s = F0(η={eta:.3g})·spec = {k_s[0]:.3g}, "
-            f"α = 2/α_b² − 2 = {a:.3g} from α_b = {alpha_b:.3g})", bsdf,
+            f"α = 2/α_b² − 2 = {a:.3g} from α_b = {alpha_b:.3g})",
+            bsdf,
         )
     if kind == "roughconductor":
         eta = _rgb(p["eta.value"]) if "eta.value" in p else np.full(3, 0.2)
@@ -307,9 +341,16 @@ def _material(label: str, shape, bsdf, two_sided: bool = False) -> ShapeMaterial
             alpha_b = math.sqrt(_scalar(p["alpha_u"]) * _scalar(p["alpha_v"]))
         a = _walter_alpha(alpha_b)
         return ShapeMaterial(
-            sid, bid, kind, "blinn-phong", f0, a, two_sided,
+            sid,
+            bid,
+            kind,
+            "blinn-phong",
+            f0,
+            a,
+            two_sided,
             f"roughconductor → Blinn-Phong lobe (k_s = F0 = {np.round(f0, 3).tolist()}, "
-            f"α = {a:.3g} from α_b = {alpha_b:.3g}), k_d = 0", bsdf,
+            f"α = {a:.3g} from α_b = {alpha_b:.3g}), k_d = 0",
+            bsdf,
         )
     raise BadInputError(
         f"{where}: BSDF type {cls} has no local-model mapping "
@@ -350,26 +391,40 @@ def _nested_bsdfs(bsdf) -> list:
 
 
 def _emitter_lights(label: str, emitter, key: str, area_samples: int, seed: int) -> list:
-    import mitsuba as mi
 
     eid = emitter.id() or key
     where = f"{label}: emitter '{eid}'"
     if hasattr(emitter, "intensity_rgb"):  # localillum plugins
         att = Attenuation(
-            emitter.constant_attenuation, emitter.linear_attenuation,
-            emitter.quadratic_attenuation, owner=where,
+            emitter.constant_attenuation,
+            emitter.linear_attenuation,
+            emitter.quadratic_attenuation,
+            owner=where,
         )
         if hasattr(emitter, "cutoff_angle"):
-            return [SpotLight(
-                np.array(emitter.position), np.array(emitter.direction),
-                np.array(emitter.intensity_rgb), falloff="cosine",
-                cutoff_angle=emitter.cutoff_angle, exponent=emitter.exponent,
-                attenuation=att, ambient=np.array(emitter.ambient_rgb), name=where,
-            )]
-        return [PointLight(
-            np.array(emitter.position), np.array(emitter.intensity_rgb), att,
-            ambient=np.array(emitter.ambient_rgb), name=where,
-        )]
+            return [
+                SpotLight(
+                    np.array(emitter.position),
+                    np.array(emitter.direction),
+                    np.array(emitter.intensity_rgb),
+                    falloff="cosine",
+                    cutoff_angle=emitter.cutoff_angle,
+                    exponent=emitter.exponent,
+                    attenuation=att,
+                    ambient=np.array(emitter.ambient_rgb),
+                    name=where,
+                    to_local=np.array(emitter.to_local.matrix, np.float64).reshape(4, 4)[:3, :3],
+                )
+            ]
+        return [
+            PointLight(
+                np.array(emitter.position),
+                np.array(emitter.intensity_rgb),
+                att,
+                ambient=np.array(emitter.ambient_rgb),
+                name=where,
+            )
+        ]
     cls = emitter.class_name()
     kind = _EMITTER_CLASS.get(cls)
     p = _params(emitter)
@@ -378,21 +433,35 @@ def _emitter_lights(label: str, emitter, key: str, area_samples: int, seed: int)
         return [PointLight(_rgb(p["position"]), _rgb(p["intensity.value"]), name=where)]
     if kind == "spot":
         _require_constant(where, emitter, p, "intensity")
-        if "texture.value" not in p and "texture" in str(emitter) and "UniformSpectrum" not in str(emitter):
+        if (
+            "texture.value" not in p
+            and "texture" in str(emitter)
+            and "UniformSpectrum" not in str(emitter)
+        ):
             raise BadInputError(f"{where}: textured spot lights are not supported")
         M = np.array(p["to_world"].matrix, dtype=np.float64).reshape(4, 4)
         axis = M[:3, :3] @ np.array([0, 0, 1.0])
         tex = _rgb(p["texture.value"]) if "texture.value" in p else np.ones(3)
-        return [SpotLight(
-            M[:3, 3].copy(), axis, _rgb(p["intensity.value"]) * tex, falloff="linear",
-            cutoff_angle=_scalar(p["cutoff_angle"]), beam_width=_scalar(p["beam_width"]),
-            name=where,
-        )]
+        return [
+            SpotLight(
+                M[:3, 3].copy(),
+                axis,
+                _rgb(p["intensity.value"]) * tex,
+                falloff="linear",
+                cutoff_angle=_scalar(p["cutoff_angle"]),
+                beam_width=_scalar(p["beam_width"]),
+                name=where,
+                to_local=np.array(p["to_world"].inverse().matrix, np.float64).reshape(4, 4)[:3, :3],
+            )
+        ]
     if kind == "directional":
         _require_constant(where, emitter, p, "irradiance")
         M = np.array(p["to_world"].matrix, dtype=np.float64).reshape(4, 4)
-        return [DirectionalLight(M[:3, :3] @ np.array([0, 0, 1.0]), _rgb(p["irradiance.value"]),
-                                 name=where)]
+        return [
+            DirectionalLight(
+                M[:3, :3] @ np.array([0, 0, 1.0]), _rgb(p["irradiance.value"]), name=where
+            )
+        ]
     if kind == "constant":
         _require_constant(where, emitter, p, "radiance")
         return [AmbientLight(_rgb(p["radiance.value"]), name=where)]
@@ -514,7 +583,7 @@ def instantiate(source: SceneSource, variant_data=None):
     try:
         if source.kind == "xml":
             text = source.text if variant_data is None else variant_data
-            resolver = mi.Thread.thread().file_resolver()
+            resolver = mi.file_resolver()
             if source.base_dir and source.base_dir not in [str(p) for p in resolver]:
                 resolver.prepend(source.base_dir)
             return mi.load_string(text, optimize=False)
@@ -577,11 +646,11 @@ def load_scene(
             raise BadInputError(f"{label}: shape '{sh.id()}' has no BSDF")
         materials.append(_material(label, sh, b))
     _ = mi  # variant must be set by the caller
-    return LoadedScene(source, scene, lights, keys, materials, shapes, sensor, resolution,
-                       area_samples)
+    return LoadedScene(
+        source, scene, lights, keys, materials, shapes, sensor, resolution, area_samples
+    )
 
 
 def scene_copy_with_emitter(loaded: LoadedScene, key: str | None):
     """A new ``mi.Scene`` of the same source with only emitter ``key``."""
     return instantiate(loaded.source, loaded.source.with_only_emitter(key))
-

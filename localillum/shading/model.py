@@ -117,6 +117,9 @@ def pack_lights(lights: Sequence[Any]) -> PackedLights:
         spot = {
             "position": _col(mi, [x.position for x in spots], P),
             "axis": _col(mi, [x.direction for x in spots], V),
+            "r0": _col(mi, [x.to_local[0] for x in spots], V),
+            "r1": _col(mi, [x.to_local[1] for x in spots], V),
+            "r2": _col(mi, [x.to_local[2] for x in spots], V),
             "intensity": _col(mi, [x.intensity for x in spots], C),
             "ambient": _col(mi, [x.ambient for x in spots], C),
             "cutoff": F(np.radians([x.cutoff_angle for x in spots]).astype(np.float32)),
@@ -187,7 +190,11 @@ def light_sample(lights: PackedLights, kind: str, i, p):
     l, d = K.point_light_geometry(p, _get(g, "position", i))
     att = K.attenuation(d, _get(g, "a", i), _get(g, "b", i), _get(g, "c", i))
     if kind == "spot":
-        cos_theta = dr.dot(-l, _get(g, "axis", i))
+        w = -mi.Vector3f(l)  # direction from the light to the point, in its local frame:
+        local = mi.Vector3f(
+            dr.dot(_get(g, "r0", i), w), dr.dot(_get(g, "r1", i), w), dr.dot(_get(g, "r2", i), w)
+        )
+        cos_theta = K.safe_normalize(local).z  # as Mitsuba's spot (normalize(to_local·ω).z)
         kinds = lights.spot_kinds
         if kinds == ("linear",):
             s = K.spot_falloff_linear(cos_theta, _get(g, "cutoff", i), _get(g, "beam", i))

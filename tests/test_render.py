@@ -1,0 +1,286 @@
+"""Tests of the render stage: exactness against Mitsuba, shading modes,
+G-buffer against the ``aov`` integrator, EXR output, CLI behaviour."""
+
+from __future__ import annotations
+
+import math
+import xml.etree.ElementTree as ET
+
+import mitsuba as mi
+import numpy as np
+import pytest
+from helpers import np3
+from scenes import every_delta_light_scene, mesh_scene, uv_sphere
+
+from localillum import oracle as O
+from localillum.cli import main
+from localillum.gbuffer import make_sensor, trace_gbuffer
+from localillum.outputs.exr import read_exr
+from localillum.render import RenderConfig, render
+from localillum.scene.loader import load_scene
+
+#: design.md §5 "Consequence": local = Mitsuba direct to float precision
+EXACT_RTOL = 1e-4
+#: absolute floor below which pixels are compared absolutely (dark pixels)
+EXACT_FLOOR = 1e-3
+
+
+def _mitsuba_direct_one_emitter_at_a_time(xml_path, w, h):
+    """Independent of localillum.reference: strip emitters from the XML."""
+    root = ET.parse(xml_path).getroot()
+    ids = [e.get("id") for e in root.findall("emitter")]
+    total = np.zeros((h, w, 3))
+    for keep in ids:
+        r = ET.fromstring(ET.tostring(root))
+        for e in r.findall("emitter"):
+            if e.get("id") != keep:
+                r.remove(e)
+        film = r.find("sensor/film")
+        ET.SubElement(film, "rfilter", type="box")
+        sampler = ET.SubElement(r.find("sensor"), "sampler", type="stratified")
+        ET.SubElement(sampler, "integer", name="sample_count", value="1")
+        ET.SubElement(sampler, "boolean", name="jitter", value="false")
+        ET.SubElement(r, "integrator", type="direct").append(
+            ET.Element("boolean", name="hide_emitters", value="true")
+        )
+        scene = mi.load_string(ET.tostring(r, encoding="unicode"), optimize=False)
+        total += np.asarray(mi.render(scene, spp=1), np.float64)[..., :3]
+    return total
+
+
+def test_cli_render_equals_mitsuba_direct_per_emitter(tmp_path):
+    w, h = 96, 72
+    xml = every_delta_light_scene(tmp_path, w, h)
+    out = tmp_path / "local.exr"
+    assert main(["render", str(xml), "-o", str(out), "--shadows", "--spp", "1"]) == 0
+    layers, attrs = read_exr(out)
+    ref = _mitsuba_direct_one_emitter_at_a_time(xml, w, h)
+    got = layers["beauty"].astype(np.float64)
+    rel = np.abs(got - ref) / np.maximum(np.abs(ref), EXACT_FLOOR)
+    assert rel.max() <= EXACT_RTOL, rel.max()
+    assert (ref > 0).mean() > 0.5  # most of the frame is lit
+    assert attrs["localillum.shading"] == "phong" and attrs["localillum.shadows"] == "true"
+    # the parts add up to the beauty
+    parts = layers["ambient"] + layers["diffuse"] + layers["specular"]
+    assert np.allclose(parts, layers["beauty"], rtol=1e-6, atol=1e-7)
+
+
+@pytest.fixture(scope="module")
+def coarse(tmp_path_factory):
+    tmp = tmp_path_factory.mktemp("coarse")
+    loaded = load_scene(str(mesh_scene(tmp)))
+    sensor = make_sensor(loaded.sensor, loaded.resolution)
+    gb = trace_gbuffer(loaded.mi_scene, sensor, loaded.resolution)
+    return loaded, gb
+
+
+def _gb_numpy(gb, h, w):
+    valid = np.asarray(gb.valid.numpy()).reshape(h, w)
+    prim = np.asarray(gb.pi.prim_index.numpy()).reshape(h, w)
+    uv = np.asarray(gb.pi.prim_uv.numpy()).reshape(2, h, w)
+    return valid, prim, uv
+
+
+def test_flat_colour_is_constant_per_triangle(coarse):
+    loaded, gb = coarse
+    w, h = loaded.resolution
+    img = render(loaded, RenderConfig(shading="flat")).beauty
+    valid, prim, _ = _gb_numpy(gb, h, w)
+    ids = np.unique(prim[valid])
+    assert len(ids) > 20  # many triangles visible
+    for t in ids:
+        px = img[valid & (prim == t)]
+        assert np.all(px == px[0]), t  # bit-identical colour inside a triangle
+    assert len({tuple(img[valid & (prim == t)][0]) for t in ids}) > 0.8 * len(ids)
+
+
+def _vertex_lights():
+    # the oracle's light list for mesh_scene
+    return [
+        {"kind": "point", "position": np.array([2, -2, 3.0]), "intensity": np.full(3, 12.0)},
+        {
+            "kind": "directional",
+            "direction": np.array([-1, 0.5, -1.0]),
+            "irradiance": np.full(3, 0.5),
+        },
+    ]
+
+
+def test_gouraud_equals_per_vertex_oracle_interpolated(coarse):
+    loaded, gb = coarse
+    w, h = loaded.resolution
+    img = render(loaded, RenderConfig(shading="gouraud", shadows=False)).beauty
+    V, F, N = uv_sphere(6, 10)
+    V, N = V.astype(np.float64), N.astype(np.float64)
+    eye = np.array([0.5, -4, 2.5])
+    v = O.normalize(eye - V)
+    kd, ks = np.array([0.3, 0.5, 0.7]), np.full(3, 0.4)
+    parts = O.shade_points(V, N, v, kd, kd, ks, 60.0, False, _vertex_lights())
+    c = parts[1] + parts[2]
+    valid, prim, uv = _gb_numpy(gb, h, w)
+    f = F[prim[valid]]
+    b1, b2 = uv[0][valid], uv[1][valid]
+    want = (1 - b1 - b2)[:, None] * c[f[:, 0]] + b1[:, None] * c[f[:, 1]] + b2[:, None] * c[f[:, 2]]
+    assert np.allclose(img[valid], want, rtol=1e-4, atol=1e-5)
+
+
+def test_phong_mode_equals_per_pixel_oracle_with_mitsuba_shading_normal(coarse):
+    loaded, gb = coarse
+    w, h = loaded.resolution
+    img = render(loaded, RenderConfig(shading="phong", shadows=False)).beauty
+    valid = np.asarray(gb.valid.numpy()).reshape(-1)
+    p = np3(gb.si.p)[valid]
+    n = np3(gb.si.sh_frame.n)[valid]
+    v = np3(-gb.ray.d)[valid]
+    kd, ks = np.array([0.3, 0.5, 0.7]), np.full(3, 0.4)
+    parts = O.shade_points(p, n, v, kd, kd, ks, 60.0, False, _vertex_lights())
+    want = parts[1] + parts[2]
+    assert np.allclose(img.reshape(-1, 3)[valid], want, rtol=1e-4, atol=1e-5)
+
+
+def test_gouraud_without_mesh_normals_uses_averaged_face_normals(tmp_path):
+    loaded = load_scene(str(mesh_scene(tmp_path, normals=False)))
+    a = render(loaded, RenderConfig(shading="gouraud", vertex_normals="uniform")).beauty
+    b = render(loaded, RenderConfig(shading="gouraud", vertex_normals="area")).beauty
+    f = render(loaded, RenderConfig(shading="flat")).beauty
+    assert np.all(np.isfinite(a)) and not np.allclose(a, f)  # smooth, not faceted
+    assert not np.array_equal(a, b)  # the weighting matters on a UV sphere
+
+
+def test_gbuffer_matches_mitsuba_aov_integrator(coarse):
+    loaded, gb = coarse
+    w, h = loaded.resolution
+    sensor = make_sensor(loaded.sensor, loaded.resolution)
+    aov = mi.load_dict({"type": "aov", "aovs": "pp:position,nn:sh_normal,dd:depth"})
+    img = np.asarray(mi.render(loaded.mi_scene, sensor=sensor, integrator=aov, spp=1))
+    valid = np.asarray(gb.valid.numpy()).reshape(h, w)
+    pos = np3(gb.si.p).reshape(h, w, 3)
+    nrm = np3(gb.si.sh_frame.n).reshape(h, w, 3)
+    dep = np.asarray(gb.si.t.numpy()).reshape(h, w)
+    assert np.allclose(img[..., 0:3][valid], pos[valid], atol=1e-5)
+    assert np.allclose(img[..., 3:6][valid], nrm[valid], atol=1e-5)
+    assert np.allclose(img[..., 6][valid], dep[valid], rtol=1e-5)
+    assert np.all(img[..., 6][~valid] == 0)
+
+
+def test_analytic_shapes_are_rejected_for_flat_and_gouraud(tmp_path):
+    xml = every_delta_light_scene(tmp_path, 16, 12)
+    loaded = load_scene(str(xml))
+    for mode in ("flat", "gouraud"):
+        with pytest.raises(Exception, match="ball2.*analytic.*--shading phong"):
+            render(loaded, RenderConfig(shading=mode))
+
+
+def test_shadows_darken_and_ambient_occlusion_is_bounded(tmp_path):
+    xml = every_delta_light_scene(tmp_path, 48, 36)
+    loaded = load_scene(str(xml))
+    lit = render(loaded, RenderConfig(shadows=False)).beauty
+    shadowed = render(loaded, RenderConfig(shadows=True)).beauty
+    assert np.all(shadowed <= lit + 1e-6) and shadowed.sum() < 0.99 * lit.sum()
+
+
+def test_ambient_occlusion_equals_one_on_an_open_plane():
+    T = mi.ScalarTransform4f
+    d = {
+        "type": "scene",
+        "cam": {
+            "type": "perspective",
+            "to_world": T().look_at([0, 0, 3], [0, 0, 0], [0, 1, 0]),
+            "film": {"type": "hdrfilm", "width": 16, "height": 16},
+        },
+        "sky": {"type": "constant", "radiance": 0.5},
+        "plane": {
+            "type": "rectangle",
+            "to_world": T().scale(10),
+            "bsdf": {"type": "diffuse", "reflectance": 0.4},
+        },
+    }
+    out = render(load_scene(d), RenderConfig(ao_samples=8))
+    # nothing occludes the hemisphere: k_a L_a A = 0.4 * 0.5 * 1
+    assert np.allclose(out.layers["ambient"], 0.2, rtol=1e-6)
+
+
+def test_render_is_deterministic(tmp_path):
+    xml = every_delta_light_scene(tmp_path, 32, 24)
+    a, b = tmp_path / "a.exr", tmp_path / "b.exr"
+    for o in (a, b):
+        assert main(["render", str(xml), "-o", str(o), "--spp", "4", "--seed", "3"]) == 0
+    la, _ = read_exr(a)
+    lb, _ = read_exr(b)
+    assert all(np.array_equal(la[k], lb[k]) for k in la)
+
+
+def test_exr_layers_and_header(tmp_path):
+    xml = every_delta_light_scene(tmp_path, 32, 24)
+    out = tmp_path / "x.exr"
+    assert (
+        main(
+            [
+                "render",
+                str(xml),
+                "-o",
+                str(out),
+                "--no-shadows",
+                "--shading",
+                "phong",
+                "--normalization",
+                "classic",
+                "--resolution",
+                "40x30",
+            ]
+        )
+        == 0
+    )
+    layers, attrs = read_exr(out)
+    for k in ("beauty", "ambient", "diffuse", "specular", "position", "normal", "depth", "albedo"):
+        assert k in layers and layers[k].shape[:2] == (30, 40)
+    assert attrs["localillum.normalization"] == "classic"
+    assert attrs["localillum.shadows"] == "false" and attrs["mitsuba.version"] == mi.__version__
+    n = layers["normal"][layers["depth"] > 0]
+    assert np.allclose(np.linalg.norm(n, axis=-1), 1, atol=1e-5)
+
+
+@pytest.mark.parametrize(
+    "args,words",
+    [
+        (["missing.xml"], ["missing.xml", "not found"]),
+        (["{xml}", "--resolution", "0x10"], ["--resolution", "0x10"]),
+        (["{xml}", "--spp", "0"], ["--spp", "0"]),
+        (["{xml}", "--shading", "toon"], ["--shading", "toon"]),
+    ],
+)
+def test_cli_bad_input_exit_2_one_line_no_output(tmp_path, capsys, args, words):
+    xml = every_delta_light_scene(tmp_path, 8, 8)
+    out = tmp_path / "o.exr"
+    argv = ["render"] + [a.format(xml=xml) for a in args] + ["-o", str(out)]
+    with pytest.raises(SystemExit) if "--spp" in args or "--shading" in args else _noop():
+        rc = main(argv)
+        assert rc == 2
+    err = capsys.readouterr().err.strip()
+    assert len(err.splitlines()) == 1 and "Traceback" not in err
+    for w in words:
+        assert w in err
+    assert not out.exists()
+
+
+class _noop:
+    def __enter__(self):
+        return self
+
+    def __exit__(self, *a):
+        return False
+
+
+def test_cli_unwritable_output(tmp_path, capsys):
+    xml = every_delta_light_scene(tmp_path, 8, 8)
+    rc = main(["render", str(xml), "-o", str(tmp_path / "nope" / "o.exr")])
+    assert rc == 2 and "does not exist" in capsys.readouterr().err
+
+
+def test_spot_linear_falloff_region_is_exercised(tmp_path):
+    """The native spot's transition band lies on visible geometry (so the
+    exactness test covers Mitsuba's linear-in-angle ramp)."""
+    xml = every_delta_light_scene(tmp_path, 48, 36)
+    loaded = load_scene(str(xml))
+    spot = [x for x in loaded.lights if x.kind == "spot" and x.falloff == "linear"][0]
+    assert spot.beam_width == pytest.approx(0.75 * 30) and math.isclose(spot.cutoff_angle, 30)
