@@ -81,3 +81,114 @@ def render_direct(
     return DirectRender(
         total.astype(np.float32), None if var is None else var.astype(np.float32), per, spp, seed
     )
+
+
+#: Largest wavefront (pixels × samples) traced in one pass.
+MAX_LANES = 1 << 22
+
+
+def _direct(emitter_samples: int = 1):
+    return mi.load_dict(
+        {
+            "type": "direct",
+            "hide_emitters": True,
+            "emitter_samples": emitter_samples,
+            "bsdf_samples": 1,
+        }
+    )
+
+
+def pixel_centre_rays(loaded: LoadedScene):
+    """Primary rays through the pixel centres (as the local model's G-buffer)."""
+    import drjit as dr
+
+    w, h = loaded.resolution
+    sensor = make_sensor(loaded.sensor, loaded.resolution, 1, 0, loaded.label)
+    idx = dr.arange(mi.UInt32, w * h)
+    y = idx // w
+    x = idx - y * w
+    pos = (mi.Point2f(mi.Float(x), mi.Float(y)) + 0.5) * mi.ScalarVector2f(1 / w, 1 / h)
+    ray, _ = sensor.sample_ray_differential(
+        mi.Float(sensor.shutter_open()), 0.0, pos, mi.Point2f(0.5)
+    )
+    return ray
+
+
+def sample_direct(scene, rays, spp: int, seed: int, integrator=None):
+    """Mitsuba ``direct`` estimates along fixed rays: per-ray mean and the
+    variance of that mean [(P, 3) float64 each].
+
+    Each ray gets ``spp`` independent samples (seeded ``independent``
+    sampler), in passes of at most :data:`MAX_LANES` lanes.
+    """
+    import drjit as dr
+
+    integrator = integrator or _direct()
+    P = dr.width(rays.o)
+    per_pass = max(1, min(spp, MAX_LANES // max(P, 1)))
+    s1 = np.zeros((P, 3))
+    s2 = np.zeros((P, 3))
+    done, k = 0, 0
+    while done < spp:
+        s = min(per_pass, spp - done)
+        n = P * s
+        pix = dr.arange(mi.UInt32, n) // s
+        ray = dr.gather(type(rays), rays, pix)
+        sampler = mi.load_dict({"type": "independent", "sample_count": s})
+        sampler.seed(mi.UInt32((seed * 1_000_003 + k) % (1 << 32)), n)
+        L, _, _ = integrator.sample(scene, sampler, ray)
+        a = dr.block_sum(L, s)
+        b = dr.block_sum(L * L, s)
+        dr.eval(a, b)
+        s1 += np.asarray(a.numpy(), np.float64).reshape(3, -1).T
+        s2 += np.asarray(b.numpy(), np.float64).reshape(3, -1).T
+        done += s
+        k += 1
+    mean = s1 / spp
+    var_sample = np.maximum(s2 / spp - mean * mean, 0.0) * (spp / max(spp - 1, 1))
+    return mean, var_sample / spp
+
+
+def render_direct_centres(
+    loaded: LoadedScene,
+    spp: int = 1,
+    seed: int = 0,
+    *,
+    per_emitter: bool = True,
+    emitters: list[str] | None = None,
+    progress: Callable[[str], None] | None = None,
+) -> DirectRender:
+    """Mitsuba ``direct`` with pixel-centre primary rays and ``spp`` light /
+    BSDF samples per pixel.
+
+    ``per_emitter=True`` is the reference (each emitter alone, summed; exact
+    for delta lights at ``spp = 1``); ``False`` is Mitsuba's usual one-pass
+    render with all emitters (one emitter picked at random per sample), used
+    for the spp ladder. Pixel-centre rays keep geometric aliasing out of the
+    comparison, so local and Mitsuba differ only in the lighting model.
+    """
+    w, h = loaded.resolution
+    rays = pixel_centre_rays(loaded)
+    keys = (emitters if emitters is not None else loaded.emitter_keys) if per_emitter else [None]
+    total = np.zeros((w * h, 3))
+    var = np.zeros((w * h, 3))
+    per = {}
+    for j, key in enumerate(keys):
+        if key is None:
+            scene = loaded.mi_scene
+        else:
+            scene = instantiate(loaded.source, loaded.source.with_only_emitter(key))
+        mean, v = sample_direct(scene, rays, spp, seed + 7919 * j)
+        total += mean
+        var += v
+        if key is not None:
+            per[key] = mean.reshape(h, w, 3).astype(np.float32)
+        if progress is not None:
+            progress(str(key))
+    return DirectRender(
+        total.reshape(h, w, 3).astype(np.float32),
+        var.reshape(h, w, 3).astype(np.float32),
+        per,
+        spp,
+        seed,
+    )

@@ -1,0 +1,1 @@
+"""Validation stage: references, metrics, the configuration grid and reports."""

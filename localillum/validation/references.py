@@ -1,0 +1,99 @@
+"""Cached Mitsuba references (design.md §8).
+
+A reference is Mitsuba ``direct`` rendered one emitter at a time with
+pixel-centre primary rays (:func:`localillum.reference.render_direct_centres`),
+its per-pixel variance of the mean stored as an EXR layer. References are
+cached on disk keyed by a hash of (scene content, resolution, area samples,
+spp, seed, Mitsuba version) in ``$LOCALILLUM_CACHE`` (default
+``~/.cache/localillum``)/references.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import os
+import time
+from dataclasses import dataclass
+from pathlib import Path
+
+import mitsuba as mi
+import numpy as np
+
+from ..outputs.exr import is_complete_exr, read_exr, write_exr
+from ..reference import render_direct_centres
+from ..scene.loader import LoadedScene
+
+__all__ = ["Reference", "cache_dir", "reference_key", "get_reference", "is_delta_only"]
+
+
+def cache_dir() -> Path:
+    """Folder of cached references (created on demand)."""
+    root = Path(os.environ.get("LOCALILLUM_CACHE", Path.home() / ".cache" / "localillum"))
+    return root / "references"
+
+
+def is_delta_only(loaded: LoadedScene) -> bool:
+    """True when every emitter is a delta light (point, spot, directional)."""
+    return all(x.kind in ("point", "spot", "directional") for x in loaded.lights) and not any(
+        k for k in loaded.emitter_keys if k.endswith(".emitter")
+    )
+
+
+def reference_key(loaded: LoadedScene, spp: int, seed: int) -> str:
+    h = hashlib.sha256()
+    h.update(loaded.source.content_hash().encode())
+    h.update(
+        json.dumps(
+            [
+                list(loaded.resolution),
+                int(spp),
+                int(seed),
+                mi.__version__,
+                mi.variant(),
+                "direct-centres-v1",
+            ]
+        ).encode()
+    )
+    return h.hexdigest()[:32]
+
+
+@dataclass
+class Reference:
+    image: np.ndarray  # (H, W, 3)
+    variance: np.ndarray  # variance of the per-pixel mean
+    spp: int
+    seed: int
+    time_s: float  # render time (0 when cached; see ``render_time_s``)
+    render_time_s: float  # time it took to render when it was made
+    cached: bool
+    path: Path
+
+
+def get_reference(
+    loaded: LoadedScene, spp: int, seed: int = 0, *, use_cache: bool = True, progress=None
+) -> Reference:
+    """The reference of ``loaded`` at ``spp`` and ``seed``, from the cache if present."""
+    key = reference_key(loaded, spp, seed)
+    path = cache_dir() / f"{key}.exr"
+    if use_cache and is_complete_exr(path, ("beauty", "variance")):
+        layers, attrs = read_exr(path)
+        t = float(attrs.get("localillum.render_time_s", "0"))
+        return Reference(layers["beauty"], layers["variance"], spp, seed, 0.0, t, True, path)
+    t0 = time.perf_counter()
+    ref = render_direct_centres(loaded, spp, seed, progress=progress)
+    t = time.perf_counter() - t0
+    if use_cache:
+        path.parent.mkdir(parents=True, exist_ok=True)
+        write_exr(
+            path,
+            {"beauty": ref.image, "variance": ref.variance},
+            {
+                "localillum.scene": loaded.label,
+                "localillum.spp": str(spp),
+                "localillum.seed": str(seed),
+                "localillum.render_time_s": repr(t),
+                "mitsuba.version": mi.__version__,
+            },
+        )
+    return Reference(ref.image, ref.variance, spp, seed, t, t, False, path)
