@@ -103,6 +103,9 @@ class RenderOutput:
     config: RenderConfig
     attributes: dict[str, str]
     timings: dict[str, float] = field(default_factory=dict)
+    #: (H, W, 3) variance of the per-pixel estimate from the Monte Carlo
+    #: ambient occlusion (phong shading), None when the render is deterministic
+    variance: np.ndarray | None = None
 
     @property
     def beauty(self) -> np.ndarray:
@@ -201,6 +204,17 @@ def _visibility(scene, si, lights: PackedLights, active):
         return ~scene.ray_test(ray, active)
 
     return vis
+
+
+def ao_variance(k_a, L_a, A, samples: int):
+    """Variance of the AO estimate of the ambient term, (k_a L_a)² p(1−p)/n.
+
+    ``p`` is the add-one (Laplace) estimate of the unoccluded fraction,
+    (n·A + 1)/(n + 2), so the variance is never exactly 0 for a finite n.
+    """
+    p = (A * samples + 1.0) / (samples + 2.0)
+    c = k_a * L_a
+    return c * c * (p * (1.0 - p) / samples)
 
 
 def ambient_occlusion(scene, si, n, samples: int, seed: int, active):
@@ -369,6 +383,7 @@ def render(
     si, valid = gb.si, gb.valid
     specular = table.specular
     use_ao = lights.has_ambient and cfg.ao_samples > 0
+    variance = None  # of the Monte Carlo AO estimate (phong shading)
     if cfg.shading == "phong":
         k_d = si.bsdf().eval_diffuse_reflectance(si, valid)
         k_d = dr.select(valid, k_d, 0)
@@ -392,6 +407,10 @@ def render(
         )
         parts = list(out)
         albedo = mat["k_d"]
+        if A is not None:
+            variance = dr.select(
+                valid, ao_variance(mat["k_a"], lights.ambient_radiance, A, cfg.ao_samples), 0
+            )
     else:
         el = _elements(loaded, cfg.shading, cfg.vertex_normals)
         if gb.orthographic:
@@ -464,6 +483,10 @@ def render(
         for k, v in reduced.items()
     }
     layers["depth"] = np.asarray(depth.numpy(), np.float32).reshape(h, w)
+    var_np = None
+    if variance is not None:  # variance of a pixel mean of spp lanes: mean(var) / spp
+        v = pixel_average(variance, spp) * (1.0 / spp)
+        var_np = np.asarray(v.numpy(), np.float32).reshape(3, h, w).transpose(1, 2, 0).copy()
     for k, v in layers.items():
         if not np.all(np.isfinite(v)):  # the kernels guard every term: this is a bug
             raise RuntimeError(f"non-finite values in layer {k!r} of {loaded.label}")
@@ -479,6 +502,7 @@ def render(
             "readback_s": t_end - t_shade,
             "total_s": t_end - t0,
         },
+        var_np,
     )
 
 

@@ -127,8 +127,10 @@ def validate_scene(
     grid_area = sorted({c.area_samples for c in candidates}, key=lambda x: x or 0)
     runs = runs or (3 if quick else 5)
     deterministic = traits.delta_only
-    if reference_spp is None:
-        reference_spp = 1 if deterministic else (REFERENCE_SPP_QUICK if quick else REFERENCE_SPP)
+    if deterministic:  # delta lights only: one pixel-centre sample is exact
+        reference_spp = 1
+    elif reference_spp is None:
+        reference_spp = REFERENCE_SPP_QUICK if quick else REFERENCE_SPP
     log(f"{spec}: {res[0]}x{res[1]}, reference {reference_spp} spp, {len(candidates)} configs")
     exact_rtol = exact_tolerance(base)
     ref = get_reference(base, reference_spp, seed, use_cache=use_cache)
@@ -154,7 +156,7 @@ def validate_scene(
         finite = bool(np.all(np.isfinite(img)))
         var = None
         if not deterministic:
-            local_var = out.layers.get("_variance")
+            local_var = out.variance
             var = ref.variance + (0 if local_var is None else local_var)
         m, maps = metrics_and_maps(
             img,
@@ -166,7 +168,7 @@ def validate_scene(
         )
         name = _safe_name(cand.label)
         exr = scene_dir / f"{name}.exr"
-        layers = {k: v for k, v in out.layers.items() if not k.startswith("_")}
+        layers = out.layers
         write_exr(exr, {**layers, "delta_e": maps["delta_e"], "flip": maps["flip"]}, out.attributes)
         entry = {
             "config": cand.report_config(),
