@@ -125,11 +125,26 @@ def build_parser() -> argparse.ArgumentParser:
 
     sub.add_parser("scenes", help="list the builtin scenes")
 
+    import importlib.util
+
+    for name in _PLUGGED:  # commands whose parser lives beside their implementation
+        if importlib.util.find_spec(f"localillum.{name}") is not None:
+            _plugged(name).add_parser(sub)
+
     d = sub.add_parser("demo", help="the embedded default job (make demo)")
     d.add_argument("-o", "--output", default="out", help="output folder [out]")
     d.add_argument("--scene", default="builtin:spheres")
     d.add_argument("--variant", default=None)
     return p
+
+
+_PLUGGED = ("batch", "bench")
+
+
+def _plugged(name: str):
+    import importlib
+
+    return importlib.import_module(f"localillum.{name}")
 
 
 def check_output_path(path: str, suffix: str = ".exr") -> Path:
@@ -326,6 +341,8 @@ COMMANDS = {
     "validate": _cmd_validate,
     "scenes": _cmd_scenes,
     "demo": _cmd_demo,
+    "batch": lambda args: _plugged("batch").run(args),
+    "bench": lambda args: _plugged("bench").run(args),
 }
 
 
@@ -334,6 +351,8 @@ def main(argv: Sequence[str] | None = None) -> int:
 
     args = build_parser().parse_args(argv)
     try:
+        if args.command in _PLUGGED:
+            return _plugged(args.command).run(args)
         return COMMANDS[args.command](args)
     except (BadInputError, LLVMNotFoundError) as e:
         msg = " ".join(str(e).split())
