@@ -273,6 +273,16 @@ class _Elements:
 
 
 def _elements(loaded: LoadedScene, mode: str, weighting: str) -> _Elements:
+    """Per-vertex / per-face shading points, cached on the loaded scene (they
+    depend only on its meshes, not on the configuration)."""
+    cache = loaded.__dict__.setdefault("_element_cache", {})
+    key = (mode, weighting if mode == "gouraud" else None)
+    if key not in cache:
+        cache[key] = _build_elements(loaded, mode, weighting)
+    return cache[key]
+
+
+def _build_elements(loaded: LoadedScene, mode: str, weighting: str) -> _Elements:
     ps, ns, uvs, sidx, offs, faces_g, foffs = [], [], [], [], [], [], []
     count = fcount = 0
     for s, sh in enumerate(loaded.shapes):
