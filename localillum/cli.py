@@ -78,7 +78,25 @@ def build_parser() -> argparse.ArgumentParser:
     r = sub.add_parser("render", help="render a scene with the local model to a layered EXR")
     r.add_argument("scene", help="Mitsuba XML file or builtin:NAME")
     r.add_argument("-o", "--output", required=True, help="output .exr")
-    r.add_argument("--model", choices=MODELS, default="scene")
+    r.add_argument(
+        "--model",
+        choices=MODELS + ("auto",),
+        default="scene",
+        help="auto: the cheapest configuration meeting --tolerance on this scene",
+    )
+    r.add_argument(
+        "--tolerance",
+        metavar="METRIC=VALUE",
+        default=None,
+        help="for --model auto: delta_e2000_mean=1.0 (default) or flip_mean=VALUE",
+    )
+    r.add_argument("--explain", action="store_true", help="--model auto: print the candidates")
+    r.add_argument(
+        "--best-effort",
+        action="store_true",
+        help="--model auto: render the closest configuration when none meets the "
+        "tolerance (exit 0)",
+    )
     r.add_argument("--normalization", choices=NORMALIZATIONS, default="energy")
     r.add_argument("--shading", choices=SHADING_MODES, default="phong")
     r.add_argument("--shadows", dest="shadows", action="store_true", default=True)
@@ -183,6 +201,8 @@ def _cmd_render(args) -> int:
     out = check_output_path(args.output)
     if args.preview:
         check_output_path(args.preview, ".png")
+    if args.model == "auto":
+        return _render_auto(args, out)
     cfg = RenderConfig(
         model=args.model,
         normalization=args.normalization,
@@ -206,6 +226,37 @@ def _cmd_render(args) -> int:
     print(
         f"{out}: {w}x{h}, {cfg.label()}, {result.timings['total_s'] * 1e3:.1f} ms", file=sys.stderr
     )
+    return 0
+
+
+def _render_auto(args, out: Path) -> int:
+    from .outputs.exr import write_exr
+    from .outputs.png import write_png_preview
+    from .planner import format_table, loaded_for, parse_tolerance, plan
+    from .render import render
+    from .scene.loader import parse_resolution
+    from .variant import set_variant
+
+    tol = parse_tolerance(args.tolerance)
+    set_variant(args.variant)
+    res = parse_resolution(args.resolution)
+    p = plan(args.scene, resolution=res, tolerance=tol, seed=args.seed)
+    if args.explain:
+        print(format_table(p), file=sys.stderr)
+    print(p.summary(), file=sys.stderr)
+    if not p.met and not args.best_effort:
+        print(
+            "localillum render: no output written (use --best-effort to render the closest "
+            "configuration)",
+            file=sys.stderr,
+        )
+        return 1
+    choice = p.chosen or p.closest
+    loaded = loaded_for(p, args.scene, res, args.seed)
+    result = render(loaded, choice.config)
+    write_exr(out, result.layers, {**result.attributes, **p.attributes()})
+    if args.preview:
+        write_png_preview(args.preview, result.beauty)
     return 0
 
 

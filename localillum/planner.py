@@ -1,0 +1,409 @@
+"""``--model auto``: the cheapest configuration that meets an error tolerance.
+
+1. **Scene analysis** (at a low calibration resolution): light types; whether
+   any k_s > 0; whether anything can occlude a light from a visible surface
+   (a render with shadows differs from one without); how coarse the meshes
+   are against the highlight size (adjacent vertex normals vs the lobe's
+   half-width); how far visible surfaces are from area lights (in light
+   sizes). The analysis prunes the candidates and explains the choice.
+2. **Calibration**: every candidate is rendered at the calibration
+   resolution and compared with a cached Mitsuba reference (the error), and
+   timed at the *full* resolution (warm median; the cost a user pays).
+   Results are cached per scene content.
+3. **Choice**: the fastest candidate whose predicted error is within
+   ``SAFETY`` × tolerance (margin for the low-resolution estimate); among
+   candidates within ``TIME_TIE`` of it (timing noise) the simplest model
+   wins (flat < Gouraud < Phong shading, no shadows < shadows, fewer AO /
+   area samples) — model no more than the scene needs.
+
+When nothing meets the tolerance the planner says so and names the closest
+configuration; ``render`` then exits 1 unless ``--best-effort``.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import itertools
+import json
+import math
+import statistics
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from .errors import BadInputError
+from .render import RenderConfig, render
+from .scene.loader import DEFAULT_AREA_SAMPLES, LoadedScene, load_scene
+
+__all__ = [
+    "TOLERANCE_METRICS",
+    "DEFAULT_TOLERANCE",
+    "parse_tolerance",
+    "SceneAnalysis",
+    "analyze",
+    "Candidate",
+    "Plan",
+    "plan",
+    "format_table",
+]
+
+TOLERANCE_METRICS = ("delta_e2000_mean", "flip_mean")
+DEFAULT_TOLERANCE = ("delta_e2000_mean", 1.0)
+#: long side of the calibration renders [pixels]
+CALIBRATION_MAX_SIDE = 96
+#: predicted error must be <= SAFETY x tolerance
+SAFETY = 0.85
+#: candidates this close in time count as equally fast
+TIME_TIE = 1.15
+#: reference spp for scenes with area or constant emitters
+CALIBRATION_REFERENCE_SPP = 1024
+AO_OPTIONS = (0, 4, 16, 64)
+AREA_OPTIONS = (1, 4, 16, 64)
+TIMING_RUNS = 3
+SHADING_COST = {"flat": 0, "gouraud": 1, "phong": 2}
+
+
+def parse_tolerance(text: str | None) -> tuple[str, float]:
+    """``"delta_e2000_mean=1.0"`` → ``("delta_e2000_mean", 1.0)``."""
+    if text is None:
+        return DEFAULT_TOLERANCE
+    metric, sep, value = str(text).partition("=")
+    metric = metric.strip()
+    if not sep or metric not in TOLERANCE_METRICS:
+        raise BadInputError(
+            f"--tolerance {text!r}: expected METRIC=VALUE with METRIC one of "
+            f"{', '.join(TOLERANCE_METRICS)}"
+        )
+    try:
+        v = float(value)
+    except ValueError:
+        raise BadInputError(f"--tolerance {text!r}: {value!r} is not a number") from None
+    if not (math.isfinite(v) and v > 0):
+        raise BadInputError(f"--tolerance {text!r}: the value must be finite and > 0")
+    return metric, v
+
+
+# --------------------------------------------------------------------------- analysis
+
+
+@dataclass
+class SceneAnalysis:
+    light_kinds: list[str]
+    has_specular: bool
+    all_meshes: bool
+    has_occluders: bool
+    coarse_for_highlight: bool
+    max_normal_step_deg: float
+    min_lobe_halfwidth_deg: float
+    area_distance_in_sizes: float | None
+    notes: list[str] = field(default_factory=list)
+
+
+def _lobe_halfwidth_deg(alpha: float) -> float:
+    """Half-width at half maximum of cos^α [deg] (∞ for α = 0)."""
+    if alpha <= 0:
+        return 180.0
+    return math.degrees(math.acos(0.5 ** (1.0 / alpha)))
+
+
+def _normal_step_deg(shape) -> float:
+    """Largest angle between the vertex normals of a triangle's corners [deg]."""
+    import drjit as dr
+    import mitsuba as mi
+
+    F = shape.face_count()
+    fi = shape.face_indices(dr.arange(mi.UInt32, F))
+    if shape.has_vertex_normals():
+        n = [np.asarray(shape.vertex_normal(fi[k]).numpy()).reshape(3, -1).T for k in range(3)]
+    else:  # faceted: the normal jumps across every edge; use the face's own size instead
+        return 180.0
+    n = [x / np.maximum(np.linalg.norm(x, axis=1, keepdims=True), 1e-12) for x in n]
+    c = np.minimum.reduce([np.sum(n[0] * n[1], 1), np.sum(n[1] * n[2], 1), np.sum(n[0] * n[2], 1)])
+    return float(np.degrees(np.arccos(np.clip(np.min(c), -1, 1)))) if F else 0.0
+
+
+def analyze(low: LoadedScene) -> SceneAnalysis:
+    """Scene analysis at the calibration resolution (see module docs)."""
+    kinds = sorted(low.light_kinds)
+    all_meshes = all(s.is_mesh() for s in low.shapes)
+    spec = [m for m in low.materials if m.has_specular]
+    lobe = min((_lobe_halfwidth_deg(m.alpha) for m in spec), default=180.0)
+    step = max(
+        (
+            _normal_step_deg(s)
+            for s, m in zip(low.shapes, low.materials)
+            if s.is_mesh() and m.has_specular
+        ),
+        default=0.0,
+    )
+    a = render(low, RenderConfig(shadows=True)).beauty
+    b = render(low, RenderConfig(shadows=False)).beauty
+    occluders = not np.array_equal(a, b)
+    area_d = None
+    if "area" in kinds:
+        from .scene.lights import AreaSampleLight
+
+        pts = [x.position for x in low.lights if isinstance(x, AreaSampleLight)]
+        size = float(np.max(np.ptp(np.array(pts), axis=0))) if len(pts) > 1 else 1.0
+        out = render(low, RenderConfig(shadows=False))
+        p = out.layers["position"][out.layers["depth"] > 0].reshape(-1, 3)
+        if len(p):
+            d = np.min(np.linalg.norm(p[:, None, :] - np.array(pts)[None, :, :], axis=-1))
+            area_d = float(d / max(size, 1e-9))
+    notes = [f"lights: {', '.join(kinds)}"]
+    notes.append("specular materials" if spec else "no specular material: specular code omitted")
+    notes.append(
+        "occluders between lights and visible surfaces"
+        if occluders
+        else "nothing occludes any light: shadows cannot change the image"
+    )
+    coarse = bool(spec) and step > lobe
+    if spec and all_meshes:
+        notes.append(
+            f"largest normal step across a triangle {step:.1f}° vs highlight half-width "
+            f"{lobe:.1f}°: " + ("coarse for its highlight" if coarse else "fine enough")
+        )
+    if not all_meshes:
+        notes.append("analytic shapes: only Phong shading")
+    if area_d is not None:
+        notes.append(f"nearest visible surface {area_d:.2f} area-light sizes from the light")
+    return SceneAnalysis(
+        kinds, bool(spec), all_meshes, occluders, coarse, step, lobe, area_d, notes
+    )
+
+
+# --------------------------------------------------------------------------- candidates
+
+
+@dataclass
+class Candidate:
+    config: RenderConfig
+    area_samples: int | None
+    error: float = math.nan
+    metrics: dict = field(default_factory=dict)
+    time_s: float = math.nan
+    passed: bool = False
+
+    @property
+    def label(self) -> str:
+        s = f"{self.config.shading}/{'shadows' if self.config.shadows else 'no-shadows'}"
+        if self.config.ao_samples:
+            s += f"/ao{self.config.ao_samples}"
+        if self.area_samples:
+            s += f"/area{self.area_samples}"
+        return s
+
+    @property
+    def complexity(self) -> tuple:
+        return (
+            SHADING_COST[self.config.shading],
+            int(self.config.shadows),
+            self.config.ao_samples,
+            self.area_samples or 0,
+        )
+
+
+def _candidates(an: SceneAnalysis) -> list[Candidate]:
+    shadings = ("flat", "gouraud", "phong") if an.all_meshes else ("phong",)
+    shadows = (False, True) if an.has_occluders else (False,)
+    ao = AO_OPTIONS if "ambient" in an.light_kinds else (0,)
+    area = AREA_OPTIONS if "area" in an.light_kinds else (None,)
+    return [
+        Candidate(RenderConfig(shading=s, shadows=sh, ao_samples=a), k)
+        for s, sh, a, k in itertools.product(shadings, shadows, ao, area)
+    ]
+
+
+@dataclass
+class Plan:
+    scene: str
+    metric: str
+    tolerance: float
+    analysis: SceneAnalysis
+    candidates: list[Candidate]  # sorted by time
+    chosen: Candidate | None
+    runner_up: Candidate | None  # the fastest cheaper candidate that failed
+    closest: Candidate
+    calibration_resolution: tuple[int, int]
+    cached: bool
+
+    @property
+    def met(self) -> bool:
+        return self.chosen is not None
+
+    def summary(self) -> str:
+        m = {"delta_e2000_mean": "ΔE2000 mean", "flip_mean": "ꟻLIP mean"}[self.metric]
+        if self.chosen is None:
+            c = self.closest
+            return (
+                f"auto: no configuration meets {m} <= {self.tolerance:g} on {self.scene}; "
+                f"closest is {c.label} ({m} {c.error:.3g}, {c.time_s * 1e3:.1f} ms)"
+            )
+        c = self.chosen
+        s = (
+            f"auto: chose {c.label} (predicted {m} {c.error:.3g} <= {self.tolerance:g}, "
+            f"{c.time_s * 1e3:.1f} ms)"
+        )
+        if self.runner_up is not None:
+            r = self.runner_up
+            s += f"; runner-up {r.label} failed ({m} {r.error:.3g}, {r.time_s * 1e3:.1f} ms)"
+        else:
+            s += "; no faster configuration exists"
+        return s
+
+    def attributes(self) -> dict[str, str]:
+        a = {
+            "localillum.auto.metric": self.metric,
+            "localillum.auto.tolerance": repr(self.tolerance),
+            "localillum.auto.summary": self.summary(),
+        }
+        if self.chosen is not None:
+            a["localillum.auto.choice"] = self.chosen.label
+            a["localillum.auto.predicted_error"] = repr(self.chosen.error)
+        if self.runner_up is not None:
+            a["localillum.auto.runner_up"] = f"{self.runner_up.label} ({self.runner_up.error:.4g})"
+        return a
+
+
+def format_table(p: Plan) -> str:
+    """The whole candidate table (``--explain``)."""
+    lines = [
+        f"{p.scene}: calibration {p.calibration_resolution[0]}x"
+        f"{p.calibration_resolution[1]} against Mitsuba, timing at full resolution"
+        + (" (cached)" if p.cached else "")
+    ]
+    lines += [f"  analysis: {n}" for n in p.analysis.notes]
+    lines.append(f"  {'configuration':28s} {'time [ms]':>9s} {p.metric:>17s}  verdict")
+    for c in p.candidates:
+        mark = "CHOSEN" if c is p.chosen else ("pass" if c.passed else "fail")
+        lines.append(f"  {c.label:28s} {c.time_s * 1e3:9.2f} {c.error:17.4g}  {mark}")
+    lines.append("  " + p.summary())
+    return "\n".join(lines)
+
+
+def _cache_path(key: str) -> Path:
+    from .validation.references import cache_dir
+
+    return cache_dir().parent / "planner" / f"{key}.json"
+
+
+def _time(loaded, cfg) -> float:
+    render(loaded, cfg)
+    ts = []
+    for _ in range(TIMING_RUNS):
+        t0 = time.perf_counter()
+        render(loaded, cfg)
+        ts.append(time.perf_counter() - t0)
+    return statistics.median(ts)
+
+
+def plan(
+    spec: str,
+    *,
+    resolution: tuple[int, int] | None = None,
+    tolerance=DEFAULT_TOLERANCE,
+    seed: int = 0,
+    use_cache: bool = True,
+) -> Plan:
+    """Analyse, calibrate and choose (see module docs)."""
+    import mitsuba as mi
+
+    from . import __version__
+    from .validation.metrics import compute_metrics
+    from .validation.references import get_reference, is_delta_only
+
+    metric, tol = tolerance
+    full = load_scene(spec, resolution=resolution, seed=seed)
+    w, h = full.resolution
+    s = min(1.0, CALIBRATION_MAX_SIDE / max(w, h))
+    low_res = (max(8, round(w * s)), max(8, round(h * s)))
+    loaded_low: dict = {}
+    loaded_full: dict = {None: full}
+
+    def low(k):
+        if k not in loaded_low:
+            loaded_low[k] = load_scene(
+                spec, resolution=low_res, area_samples=k or DEFAULT_AREA_SAMPLES, seed=seed
+            )
+        return loaded_low[k]
+
+    def fullk(k):
+        if k not in loaded_full:
+            loaded_full[k] = load_scene(
+                spec, resolution=(w, h), area_samples=k or DEFAULT_AREA_SAMPLES, seed=seed
+            )
+        return loaded_full[k]
+
+    an = analyze(low(None))
+    cands = _candidates(an)
+    key = hashlib.sha256(
+        json.dumps(
+            [
+                full.source.content_hash(),
+                [w, h],
+                list(low_res),
+                metric,
+                seed,
+                [c.label for c in cands],
+                mi.__version__,
+                __version__,
+                mi.variant(),
+                "planner-v1",
+            ]
+        ).encode()
+    ).hexdigest()[:32]
+    path = _cache_path(key)
+    cached = False
+    if use_cache and path.is_file():
+        data = json.loads(path.read_text())
+        for c in cands:
+            c.error, c.time_s, c.metrics = (
+                data[c.label]["error"],
+                data[c.label]["time_s"],
+                data[c.label]["metrics"],
+            )
+        cached = True
+    else:
+        spp = 1 if is_delta_only(low(None)) else CALIBRATION_REFERENCE_SPP
+        ref = get_reference(low(None), spp, seed)
+        for c in cands:
+            img = render(low(c.area_samples), c.config).beauty
+            c.metrics = compute_metrics(img, ref.image)
+            c.error = c.metrics[metric]
+            c.time_s = _time(fullk(c.area_samples), c.config)
+        if use_cache:
+            path.parent.mkdir(parents=True, exist_ok=True)
+            path.write_text(
+                json.dumps(
+                    {
+                        c.label: {"error": c.error, "time_s": c.time_s, "metrics": c.metrics}
+                        for c in cands
+                    }
+                )
+            )
+    for c in cands:
+        c.passed = c.error <= SAFETY * tol
+    cands.sort(key=lambda c: (c.time_s, c.complexity))
+    passing = [c for c in cands if c.passed]
+    chosen = None
+    if passing:
+        fastest = passing[0].time_s
+        tied = [c for c in passing if c.time_s <= TIME_TIE * fastest]
+        chosen = min(tied, key=lambda c: (c.complexity, c.time_s))
+    runner = None
+    if chosen is not None:
+        # the most accurate of the faster candidates: what one would have liked to pick
+        cheaper_failed = [c for c in cands if not c.passed and c.time_s <= chosen.time_s]
+        runner = min(cheaper_failed, key=lambda c: c.error) if cheaper_failed else None
+    closest = min(cands, key=lambda c: (c.error, c.time_s))
+    return Plan(spec, metric, tol, an, cands, chosen, runner, closest, low_res, cached)
+
+
+def loaded_for(p: Plan, spec: str, resolution, seed: int = 0) -> LoadedScene:
+    """The full-resolution scene with the chosen (or closest) area sample count."""
+    c = p.chosen or p.closest
+    return load_scene(
+        spec, resolution=resolution, area_samples=c.area_samples or DEFAULT_AREA_SAMPLES, seed=seed
+    )
