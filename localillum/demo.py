@@ -113,61 +113,67 @@ def kernel_table(width: int = 1024, height: int = 1024, n_lights: int = 8, runs:
     )
 
 
-def _scene_table(scene: str, out: Path) -> None:
-    """Render ``scene`` in every shading mode, compare with Mitsuba ``direct``."""
-    import time
+def _render_and_validate(scene: str, out: Path) -> bool:
+    """Render ``scene`` (default configuration) and validate it (--quick)."""
+    import mitsuba as mi
 
+    from . import __version__
     from .outputs.exr import write_exr
-    from .outputs.png import false_colour_png, write_png_preview
-    from .reference import render_direct
+    from .outputs.png import write_png_preview
     from .render import RenderConfig, render
     from .scene.loader import load_scene
+    from .validation.report import write_reports
+    from .validation.runner import validate_scene
 
     loaded = load_scene(scene)
     stem = scene.split(":", 1)[-1].replace("/", "_")
-    t0 = time.perf_counter()
-    ref = render_direct(loaded)
-    t_ref = time.perf_counter() - t0
+    render(loaded, RenderConfig())  # compile
+    res = render(loaded, RenderConfig())
+    write_exr(out / f"{stem}.exr", res.layers, res.attributes)
+    write_png_preview(out / f"{stem}.png", res.beauty)
     w, h = loaded.resolution
     print(
-        f"\n{scene}: {w}x{h}, {len(loaded.lights)} lights, "
-        f"{len(loaded.shapes)} shapes; Mitsuba direct (one emitter at a time, "
-        f"pixel centres) {t_ref * 1e3:.0f} ms"
+        f"{scene}: {w}x{h}, {len(loaded.lights)} lights, {len(loaded.shapes)} shapes; "
+        f"rendered {RenderConfig().label()} in {res.timings['total_s'] * 1e3:.1f} ms "
+        f"-> {out / (stem + '.exr')}, {stem}.png"
     )
-    print(f"{'configuration':38s} {'time [ms]':>9s} {'RMSE':>10s} {'max rel err':>12s}")
-    b = np.maximum(np.abs(ref.image), 1e-3)
-    for shading in ("phong", "gouraud", "flat"):
-        for shadows in (True, False):
-            cfg = RenderConfig(shading=shading, shadows=shadows)
-            try:
-                render(loaded, cfg)  # warm-up (JIT compile)
-                res = render(loaded, cfg)
-            except Exception as e:  # analytic shapes cannot be flat/Gouraud shaded
-                print(f"{cfg.label():38s} skipped: {e}")
-                continue
-            err = res.beauty - ref.image
-            rmse = float(np.sqrt(np.mean(err**2)))
-            rel = float(np.max(np.abs(err) / b))
-            print(f"{cfg.label():38s} {res.timings['total_s'] * 1e3:9.1f} {rmse:10.2e} {rel:12.2e}")
-            if shading == "phong" and shadows:
-                write_exr(out / f"{stem}.exr", res.layers, res.attributes)
-                write_png_preview(out / f"{stem}.png", res.beauty)
-                write_exr(
-                    out / f"{stem}_mitsuba.exr",
-                    {"beauty": ref.image},
-                    {"localillum.model": "mitsuba-direct", "localillum.scene": scene},
-                )
-                write_png_preview(out / f"{stem}_mitsuba.png", ref.image)
-                false_colour_png(
-                    out / f"{stem}_relerr.png", np.max(np.abs(err) / b, axis=-1), vmax=1e-4
-                )
-                exact = rel <= 1e-4
+    entry = validate_scene(scene, out / "report", quick=True)
+    report = {
+        "localillum_version": __version__,
+        "mitsuba_version": mi.__version__,
+        "variant": mi.variant(),
+        "quick": True,
+        "scenes": [entry],
+    }
+    paths = write_reports(report, out / "report")
     print(
-        f"local phong/energy/shadows vs Mitsuba direct: "
-        f"{'EXACT (<= 1e-4 relative per pixel)' if exact else 'MISMATCH'}"
+        f"\nvalidation against Mitsuba direct ({entry['resolution'][0]}x"
+        f"{entry['resolution'][1]}, --quick):"
     )
-    print(f"wrote {out / (stem + '.exr')}, {stem}.png, {stem}_mitsuba.exr/.png, {stem}_relerr.png")
-    return exact
+    print(
+        f"{'configuration':40s} {'kind':15s} {'time [ms]':>9s} {'ΔE2000':>9s} {'ꟻLIP':>8s}"
+        f" {'z-test':>7s}"
+    )
+    for r in entry["results"]:
+        m = r["metrics"]
+        print(
+            f"{r['label']:40s} {r['kind']:15s} {r['time_s'] * 1e3:9.2f} "
+            f"{m['delta_e2000_mean']:9.3g} {m['flip_mean']:8.3g} "
+            f"{m['ztest_pass_fraction']:7.4f}{'  ★ Pareto' if r.get('pareto') else ''}"
+        )
+    for x in entry["mitsuba_ladder"]:
+        m = x["metrics"]
+        print(
+            f"{'Mitsuba direct ' + str(x['spp']) + ' spp':40s} {'ladder':15s} "
+            f"{x['time_s'] * 1e3:9.2f} {m['delta_e2000_mean']:9.3g} {m['flip_mean']:8.3g}"
+        )
+    impl = [r for r in entry["results"] if r["kind"] == "implementation"]
+    ok = bool(impl) and all(r["passed"] for r in impl)
+    print(
+        f"implementation check (local = Mitsuba for the same BRDF): "
+        f"{'PASS' if ok else 'FAIL'}; reports: {paths['html']}"
+    )
+    return ok
 
 
 def run_demo(
@@ -183,7 +189,7 @@ def run_demo(
 
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
-    exact = _scene_table(scene, out)
+    exact = _render_and_validate(scene, out)
     rows, images, info = kernel_table(width, height)
     print(
         f"\nshading kernel alone on a synthetic {width}x{height} G-buffer x "
