@@ -316,7 +316,14 @@ def _cmd_validate(args) -> int:
     baselines = load_baselines(args.baselines) if args.baselines else None
     if args.write_baselines:
         check_output_path(args.write_baselines, ".json")
-    out.mkdir(parents=True, exist_ok=True)
+    from .scene.loader import load_scene
+
+    for spec in specs:  # bad scenes are reported before anything is written
+        load_scene(spec)
+    try:
+        out.mkdir(parents=True, exist_ok=True)
+    except OSError as e:
+        raise BadInputError(f"{args.output}: cannot create output folder ({e.strerror})") from None
     scenes = []
     bar = progress(specs, desc="validate")
     for spec in bar:

@@ -559,20 +559,102 @@ def _load_source(spec, resolution) -> SceneSource:
     except (OSError, UnicodeDecodeError) as e:
         raise BadInputError(f"{spec}: cannot read scene file ({e})") from None
     try:
-        ET.fromstring(text)
+        root = ET.fromstring(text)
     except ET.ParseError as e:
         raise BadInputError(f"{spec}: malformed XML ({e})") from None
+    _check_xml_numbers(spec, root)
     return SceneSource(str(path), "xml", text=text, base_dir=str(path.resolve().parent))
 
 
+#: XML elements whose attributes hold numbers (Mitsuba's scene language)
+_XML_NUMERIC_TAGS = frozenset(
+    {"float", "integer", "rgb", "point", "vector", "spectrum", "translate", "scale", "rotate"}
+    | {"matrix", "lookat"}
+)
+_XML_NUMERIC_ATTRS = ("value", "x", "y", "z", "angle", "origin", "target", "up")
+#: Mitsuba 3 emitters that the local model cannot represent
+_MITSUBA_EMITTERS = frozenset({"envmap", "sunsky", "projector", "directionalarea"})
+#: elements that name a scene object in error messages
+_XML_OBJECT_TAGS = frozenset(
+    {"scene", "sensor", "film", "rfilter", "sampler", "integrator", "emitter", "shape"}
+    | {"bsdf", "texture", "medium", "phase", "volume"}
+)
+
+
+def _check_xml_numbers(spec: str, root) -> None:
+    """Reject unsupported emitters and NaN / infinite numbers in an XML scene
+    before Mitsuba parses it (so a missing ``envmap`` image is not the error).
+
+    Mitsuba accepts ``nan`` and ``inf`` in most numeric properties (and some
+    plugins then fail with unrelated messages); the local model needs finite
+    parameters (design.md §8). The message names the object (the nearest
+    enclosing ``<emitter>``, ``<bsdf>``, … by id, else by type), the
+    parameter (its ``name``) and the value.
+    """
+    parents = {child: parent for parent in root.iter() for child in parent}
+    for el in root.iter("emitter"):
+        kind = el.get("type")
+        if kind is not None and kind not in SUPPORTED_EMITTERS:
+            what = "has no local-model meaning" if kind in _MITSUBA_EMITTERS else "is unknown"
+            raise BadInputError(
+                f"{spec}: emitter '{el.get('id') or kind}': type '{kind}' {what} "
+                f"(supported: {', '.join(SUPPORTED_EMITTERS)})"
+            )
+    for el in root.iter():
+        if el.tag not in _XML_NUMERIC_TAGS:
+            continue
+        for attr in _XML_NUMERIC_ATTRS:
+            text = el.get(attr)
+            if text is None or not any(
+                _non_finite(tok) for tok in re.split(r"[\s,:]+", text.strip())
+            ):
+                continue
+            name, node = el.get("name"), el
+            while node is not None and node.tag not in _XML_OBJECT_TAGS:
+                node = parents.get(node)
+                if name is None and node is not None:
+                    name = node.get("name")
+            owner = "scene"
+            if node is not None and node.tag != "scene":
+                owner = f"{node.tag} '{node.get('id') or node.get('type') or '?'}'"
+            raise BadInputError(
+                f"{spec}: {owner}: parameter '{name or el.tag}' = {text!r} is not finite"
+            )
+
+
+def _non_finite(token: str) -> bool:
+    try:
+        return not math.isfinite(float(token))
+    except ValueError:  # not a number ($variables, spectrum file names, ...)
+        return False
+
+
 def _mitsuba_message(e: Exception) -> str:
-    msg = str(e).strip()
-    lines = [ln.strip() for ln in msg.splitlines() if ln.strip()]
-    # Mitsuba prefixes messages with "[xml.cpp:123] ..." and nests causes
-    for ln in reversed(lines):
-        if "BadInputError" in ln or "parameter" in ln:
-            return re.sub(r"^\[[^\]]*\]\s*", "", ln)
-    return re.sub(r"^\[[^\]]*\]\s*", "", lines[-1]) if lines else type(e).__name__
+    """One line from a Mitsuba loading error (which may span several lines).
+
+    A :class:`BadInputError` raised in a localillum plugin constructor comes
+    back wrapped with a Python traceback: its own message is kept, prefixed
+    with Mitsuba's location. Otherwise the lines are joined, Mitsuba's source
+    tags (``[parser.cpp:444]``) dropped and ``string (line L, col C)``
+    (``mi.load_string``) shortened to ``line L, col C``.
+    """
+    from .plugins import unwrap_plugin_error
+
+    wrapped = unwrap_plugin_error(e)
+    if wrapped is not None:
+        msg = str(wrapped)
+    else:
+        lines = [ln.strip() for ln in str(e).strip().splitlines() if ln.strip()]
+        if any(ln.startswith("Traceback") for ln in lines):
+            lines = lines[:1] + lines[-1:]  # a Python error inside a plugin: first + last
+        msg = " ".join(lines) or type(e).__name__
+    msg = re.sub(r"\[[A-Za-z_]+\.(?:cpp|h|py):\d+\]\s*", "", msg)
+    msg = re.sub(
+        r"(?:\b(?:At|While loading|Error while loading) )?string \((line \d+, col \d+)\)",
+        r"\1",
+        msg,
+    )
+    return msg.strip()
 
 
 def instantiate(source: SceneSource, variant_data=None):
@@ -615,8 +697,6 @@ def load_scene(
     seed: int = 0,
 ) -> LoadedScene:
     """Load a scene and extract its lights and materials (see module docs)."""
-    import mitsuba as mi
-
     if resolution is not None and (resolution[0] <= 0 or resolution[1] <= 0):
         raise BadInputError(f"resolution {resolution[0]}x{resolution[1]} must be positive")
     source = _load_source(spec, resolution)
@@ -628,6 +708,11 @@ def load_scene(
     if resolution is None:
         size = sensor.film().crop_size()
         resolution = (int(size[0]), int(size[1]))
+        if resolution[0] <= 0 or resolution[1] <= 0:
+            raise BadInputError(
+                f"{label}: sensor '{sensor.id() or 'sensor'}': film size "
+                f"{resolution[0]}x{resolution[1]} must be positive (width and height > 0)"
+            )
     keys = source.emitter_keys()
     lights: list = []
     emitters = list(scene.emitters())
@@ -645,10 +730,38 @@ def load_scene(
         if b is None:
             raise BadInputError(f"{label}: shape '{sh.id()}' has no BSDF")
         materials.append(_material(label, sh, b))
-    _ = mi  # variant must be set by the caller
+    _check_finite_parameters(label, scene)
     return LoadedScene(
         source, scene, lights, keys, materials, shapes, sensor, resolution, area_samples
     )
+
+
+def _check_finite_parameters(label: str, scene) -> None:
+    """Every numeric parameter Mitsuba exposes (``mi.traverse``) must be finite.
+
+    Catches what the light and material readers do not look at (a sensor's
+    field of view, a ``diffuse`` reflectance, a shape's transform or vertex
+    buffer, a texture's pixels) for XML, dict and builtin scenes alike.
+    """
+    import mitsuba as mi
+
+    params = mi.traverse(scene)
+    for key in params.keys():
+        value = params[key]
+        if isinstance(value, (bool, int, str)) or value is None:
+            continue
+        if hasattr(value, "matrix"):
+            value = value.matrix
+        try:
+            a = np.asarray(value, dtype=np.float64)
+        except (TypeError, ValueError, RuntimeError):
+            continue  # not numeric (objects, strings)
+        if a.size and not np.all(np.isfinite(a)):
+            obj, _, name = key.partition(".")
+            shown = a.tolist() if a.size <= 16 else f"an array of {a.size} values with NaN/Inf"
+            raise BadInputError(
+                f"{label}: object '{obj}': parameter '{name}' = {shown} is not finite"
+            )
 
 
 def scene_copy_with_emitter(loaded: LoadedScene, key: str | None):

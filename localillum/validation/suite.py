@@ -40,31 +40,47 @@ def load_suite(path: str | Path) -> Suite:
         raise BadInputError(f"{path}: suite file not found")
     try:
         data = tomllib.loads(p.read_text())
+    except (OSError, UnicodeDecodeError) as e:
+        raise BadInputError(f"{path}: cannot read suite file ({e})") from None
     except tomllib.TOMLDecodeError as e:
         raise BadInputError(f"{path}: malformed TOML ({e})") from None
     unknown = set(data) - {"settings", "scene"}
     if unknown:
         raise BadInputError(f"{path}: unknown top-level key(s) {sorted(unknown)}")
     settings = data.get("settings", {})
+    if not isinstance(settings, dict):
+        raise BadInputError(f"{path}: 'settings' must be a table ([settings])")
     bad = set(settings) - _SETTINGS
     if bad:
         raise BadInputError(f"{path}: [settings] has unknown key(s) {sorted(bad)}")
+    entries = data.get("scene", [])
+    if not isinstance(entries, list) or not all(isinstance(s, dict) for s in entries):
+        raise BadInputError(f"{path}: 'scene' must be an array of tables ([[scene]])")
     scenes = []
-    for i, s in enumerate(data.get("scene", [])):
+    for i, s in enumerate(entries):
         bad = set(s) - _SCENE_KEYS
         if bad or "name" not in s:
             raise BadInputError(
                 f"{path}: scene #{i + 1} has unknown key(s) {sorted(bad)} or no 'name'"
             )
-        for e in s.get("expect", []):
-            if set(e) - _EXPECT_KEYS or not {"worse", "better"} <= set(e):
+        if not isinstance(s["name"], str) or not isinstance(s.get("covers", ""), str):
+            raise BadInputError(f"{path}: scene #{i + 1}: 'name' and 'covers' must be strings")
+        expect = s.get("expect", [])
+        if not isinstance(expect, list) or not all(isinstance(e, dict) for e in expect):
+            raise BadInputError(f"{path}: scene {s['name']!r}: 'expect' must be an array of tables")
+        for e in expect:
+            if (
+                set(e) - _EXPECT_KEYS
+                or not {"worse", "better"} <= set(e)
+                or not all(isinstance(v, str) for v in e.values())
+            ):
                 raise BadInputError(
                     f"{path}: scene {s['name']!r}: an expect entry needs "
-                    "'worse' and 'better' (and optional 'metric')"
+                    "'worse' and 'better' (and optional 'metric'), all strings"
                 )
-        scenes.append(SuiteScene(s["name"], s.get("covers", ""), list(s.get("expect", []))))
+        scenes.append(SuiteScene(s["name"], s.get("covers", ""), list(expect)))
     for k in _SETTINGS & set(settings):
-        if not isinstance(settings[k], int) or settings[k] < 1:
+        if not isinstance(settings[k], int) or isinstance(settings[k], bool) or settings[k] < 1:
             raise BadInputError(f"{path}: [settings] {k} = {settings[k]!r} must be an integer >= 1")
     return Suite(
         p, scenes, settings.get("max_side"), settings.get("runs"), settings.get("reference_spp")
