@@ -192,16 +192,24 @@ def _ambient_reflectance(loaded, table, si, shape_index, k_d, active):
 
 
 def _visibility(scene, si, lights: PackedLights, active):
-    """Shadow test per light: Mitsuba's ``spawn_ray_to`` the light position."""
+    """Shadow test per light: Mitsuba's ``spawn_ray_to`` the light position.
 
-    def vis(kind: str, i: int, l, d):
+    ``vis(kind, i, l, d, need=True)``: ``i`` is a Python ``int`` or a ``UInt32``
+    (inside :func:`shade`'s symbolic light loop). Rays are traced only for the
+    lanes in ``need`` (``shade`` passes those where the light contributes) and
+    flagged coherent (neighbouring pixels aim at the same light), which
+    changes Embree's traversal order, not the result.
+    """
+    coherent = mi.Bool(True)
+
+    def vis(kind: str, i, l, d, need=True):
         if kind == "directional":
             ray = si.spawn_ray(mi.Vector3f(l))
         else:
             group = getattr(lights, kind)
             p_light = dr.gather(mi.Point3f, group["position"], mi.UInt32(i))
             ray = si.spawn_ray_to(p_light)
-        return ~scene.ray_test(ray, active)
+        return ~scene.ray_test(ray, coherent, active & need)
 
     return vis
 

@@ -5,13 +5,16 @@ normal, view direction, material); :class:`PackedLights` holds the lights as
 Dr.Jit arrays grouped by type; :func:`shade` sums every light's diffuse and
 specular terms and the ambient term, each as a separate :class:`Shade` part.
 
-The light loop is unrolled (one fused kernel); parameters are gathered from
-the packed arrays rather than baked in as literals, so the compiled kernel is
-reused for any scene with the same light counts and configuration.
+Small light groups are unrolled into one fused kernel; large ones run in a
+Dr.Jit symbolic loop whose compile time does not grow with the count (see
+:func:`shade`). Parameters are gathered from the packed arrays rather than
+baked in as literals, so the compiled kernel is reused for any scene with the
+same structure.
 """
 
 from __future__ import annotations
 
+import inspect
 import math
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
@@ -23,7 +26,15 @@ import numpy as np
 from ..scene.lights import AmbientLight, AreaSampleLight, DirectionalLight, PointLight, SpotLight
 from . import kernels as K
 
-__all__ = ["ShadingPoints", "PackedLights", "pack_lights", "light_sample", "shade"]
+__all__ = [
+    "ShadingPoints",
+    "PackedLights",
+    "pack_lights",
+    "light_sample",
+    "shade",
+    "LIGHT_LOOPS",
+    "UNROLL_MAX",
+]
 
 
 @dataclass
@@ -81,9 +92,28 @@ class PackedLights:
         return tuple((k, c) for k, c in counts if c)
 
 
+def _opaque(x):
+    dr.make_opaque(x)
+    return x
+
+
+def _arr(cls, values):
+    """An evaluated Dr.Jit array that owns its memory, from float32-rounded values.
+
+    Light parameters must reach the kernel the same way in every call, or the
+    kernel is compiled again for each new scene: Dr.Jit maps a NumPy buffer
+    without copying (and the code it generates depends on whether that buffer
+    happens to be 64-byte aligned), and a width-1 array built from Python
+    values is a literal (baked into the kernel). So the arrays are built from
+    lists and made opaque.
+    """
+    a = np.asarray(values)
+    return _opaque(cls((a.astype(np.float32) if a.dtype != bool else a).tolist()))
+
+
 def _col(mi, rows: Sequence[np.ndarray], cls):
     a = np.asarray(rows, dtype=np.float32).reshape(-1, 3)
-    return cls(a[:, 0], a[:, 1], a[:, 2])
+    return _opaque(cls(a[:, 0].tolist(), a[:, 1].tolist(), a[:, 2].tolist()))
 
 
 def pack_lights(lights: Sequence[Any]) -> PackedLights:
@@ -99,9 +129,9 @@ def pack_lights(lights: Sequence[Any]) -> PackedLights:
 
     def att(group):
         return {
-            "a": F(np.array([x.attenuation.constant for x in group], np.float32)),
-            "b": F(np.array([x.attenuation.linear for x in group], np.float32)),
-            "c": F(np.array([x.attenuation.quadratic for x in group], np.float32)),
+            "a": _arr(F, [x.attenuation.constant for x in group]),
+            "b": _arr(F, [x.attenuation.linear for x in group]),
+            "c": _arr(F, [x.attenuation.quadratic for x in group]),
         }
 
     point = {}
@@ -122,14 +152,12 @@ def pack_lights(lights: Sequence[Any]) -> PackedLights:
             "r2": _col(mi, [x.to_local[2] for x in spots], V),
             "intensity": _col(mi, [x.intensity for x in spots], C),
             "ambient": _col(mi, [x.ambient for x in spots], C),
-            "cutoff": F(np.radians([x.cutoff_angle for x in spots]).astype(np.float32)),
-            "beam": F(np.radians([x.beam_width for x in spots]).astype(np.float32)),
-            "cos_cutoff": F(
-                np.array([math.cos(math.radians(x.cutoff_angle)) for x in spots], np.float32)
-            ),
-            "exponent": F(np.array([x.exponent for x in spots], np.float32)),
-            "linear": B(np.array([x.falloff == "linear" for x in spots])),
-            "has_cone": B(np.array([x.has_cone for x in spots])),
+            "cutoff": _arr(F, np.radians([x.cutoff_angle for x in spots])),
+            "beam": _arr(F, np.radians([x.beam_width for x in spots])),
+            "cos_cutoff": _arr(F, [math.cos(math.radians(x.cutoff_angle)) for x in spots]),
+            "exponent": _arr(F, [x.exponent for x in spots]),
+            "linear": _arr(B, [x.falloff == "linear" for x in spots]),
+            "has_cone": _arr(B, [x.has_cone for x in spots]),
             **att(spots),
         }
     directional = {}
@@ -155,7 +183,8 @@ def pack_lights(lights: Sequence[Any]) -> PackedLights:
         spot=spot,
         directional=directional,
         area=area,
-        ambient_radiance=C(*[float(c) for c in L_a]),
+        # opaque, not a literal: another L_a must not compile another kernel
+        ambient_radiance=_col(mi, [L_a], C),
         has_ambient=bool(np.any(L_a > 0)),
         has_light_ambient=any(np.any(x.ambient > 0) for x in pts + spots),
         spot_kinds=tuple(sorted({x.falloff for x in spots})),
@@ -218,7 +247,44 @@ def light_sample(lights: PackedLights, kind: str, i, p):
     return l, d, E, att
 
 
-Visibility = Callable[[str, int, Any, Any], Any]
+Visibility = Callable[..., Any]
+
+#: light-loop strategies of :func:`shade`
+LIGHT_LOOPS = ("auto", "unroll", "loop")
+
+#: ``light_loop="auto"``: a light group of at most this many lights is unrolled
+#: (one straight-line kernel, fastest per pixel·light); a larger one runs in a
+#: Dr.Jit symbolic loop (compile time independent of the count). Measured with
+#: ``localillum bench`` (2-core machine, 1 MP, mixed lights): unrolled is 1.1–1.7×
+#: faster per pixel·light at every count, but its compile time grows by ≈ 20–35
+#: ms a light (170 ms at 8, 350 ms at 16, 2.3 s at 64) while the loop compiles in
+#: ≈ 140 ms at any count; 8 is where the two compile times meet.
+UNROLL_MAX = 8
+
+#: lights evaluated per iteration of the symbolic loop (unrolled inside the
+#: body): amortizes the loop's per-iteration cost (1.3–1.5× faster than one
+#: light per iteration); 4 is no faster than 2 and compiles twice as long.
+LOOP_CHUNK = 2
+
+
+def _takes_mask(visibility) -> bool:
+    """Whether ``visibility`` accepts a fifth argument: the lanes that need a ray."""
+    try:
+        params = list(inspect.signature(visibility).parameters.values())
+    except (TypeError, ValueError):
+        return False
+    if any(p.kind is inspect.Parameter.VAR_POSITIONAL for p in params):
+        return True
+    positional = (inspect.Parameter.POSITIONAL_ONLY, inspect.Parameter.POSITIONAL_OR_KEYWORD)
+    return sum(p.kind in positional for p in params) >= 5
+
+
+def _unrolled(count: int, light_loop: str) -> bool:
+    if light_loop == "unroll":
+        return True
+    if light_loop == "loop":
+        return False
+    return count <= UNROLL_MAX
 
 
 def shade(
@@ -229,53 +295,144 @@ def shade(
     specular: bool = True,
     visibility: Visibility | None = None,
     occlusion: Any = None,
+    light_loop: str = "auto",
 ) -> K.Shade:
     """Evaluate the local model at every point; the three parts of L_o.
+
+    The kernel contains only what the configuration needs: no specular code
+    with ``specular=False``, no shadow rays with ``visibility=None``, only the
+    light types present in ``lights`` (and only the spot falloffs present), no
+    ambient or occlusion code without a ``constant`` emitter, no per-light
+    ambient unless ``classic`` with a light that has one, one lobe when
+    ``pts.is_phong`` is a Python bool. Light parameters are gathered from the
+    packed arrays (never Python literals) and a loop's light count is opaque,
+    so a new scene with the same structure reuses the compiled kernel.
 
     Parameters
     ----------
     normalization : ``"energy"`` or ``"classic"`` (design.md §5).
     specular : build the specular code (``False`` when every k_s is 0).
-    visibility : ``visibility(kind, i, l, d) -> Bool`` shadow test of light
-        ``i`` of a type (``None``: no shadows, V = 1).
+    visibility : ``visibility(kind, i, l, d[, active]) -> Bool``: shadow test
+        of light ``i`` of a type (``None``: no shadows, V = 1). ``i`` is a
+        Python ``int`` in an unrolled group and a ``UInt32`` array inside a
+        symbolic loop (``mi.UInt32(i)`` accepts both). A callable with a fifth
+        parameter gets the lanes where the light contributes (front face, n·l
+        > 0, E > 0, light index in range): only those need a shadow ray.
     occlusion : ambient occlusion A per point (``None``: 1).
+    light_loop : ``"auto"`` (unroll groups of at most :data:`UNROLL_MAX`
+        lights, loop over larger ones), ``"unroll"`` (a Python loop: one
+        straight-line kernel whose compile time grows with the count) or
+        ``"loop"`` (a Dr.Jit symbolic ``while_loop`` over the light index,
+        :data:`LOOP_CHUNK` lights per iteration: compile time flat). All give
+        the same values: the lights are summed in the same order.
     """
     import mitsuba as mi
 
     if normalization not in ("energy", "classic"):
         raise ValueError(f"normalization {normalization!r} must be 'energy' or 'classic'")
+    if light_loop not in LIGHT_LOOPS:
+        raise ValueError(f"light_loop {light_loop!r} must be one of {', '.join(LIGHT_LOOPS)}")
     n, front = K.orient_normal(pts.n, pts.v, pts.two_sided)
     active = front & pts.valid
     zero = dr.zeros(mi.Color3f, dr.width(pts.p))
     L_d, L_s, L_amb = zero, zero, zero
     per_light_ambient = normalization == "classic" and lights.has_light_ambient
-    for kind, count in lights.groups():
-        for i in range(count):
-            idx = mi.UInt32(i)
-            l, d, E, att = light_sample(lights, kind, idx, pts.p)
-            lit = active
-            if visibility is not None:
+    vis_mask = visibility is not None and _takes_mask(visibility)
+
+    def add_light(kind: str, i, idx, acc, in_range=None):
+        """``acc`` (L_d, L_s, L_amb) plus light ``idx`` of a group.
+
+        ``i`` is what ``visibility`` gets; ``in_range`` masks the padding
+        slots of the loop's last chunk (their terms are exactly 0).
+        """
+        L_d, L_s, L_amb = acc
+        l, d, E, att = light_sample(lights, kind, idx, pts.p)
+        lit = active if in_range is None else active & in_range
+        if visibility is not None:
+            if vis_mask:  # a shadow ray only where the light adds something
+                lit = lit & (dr.dot(n, l) > 0) & dr.any(E > 0)
+                lit = lit & visibility(kind, i, l, d, lit)
+            else:
                 lit = lit & visibility(kind, i, l, d)
-            d_i, s_i = K.shade_light(
-                n,
-                pts.v,
-                l,
-                E,
-                pts.k_d,
-                pts.k_s,
-                pts.alpha,
-                is_phong=pts.is_phong,
-                normalization=normalization,
-                specular=specular,
-                active=lit,
-            )
-            L_d = L_d + d_i
-            if specular:
-                L_s = L_s + s_i
-            if per_light_ambient and kind in ("point", "spot"):
-                g = lights.point if kind == "point" else lights.spot
-                L_amb = L_amb + K.light_ambient(pts.k_a, _get(g, "ambient", idx), att, active)
+        d_i, s_i = K.shade_light(
+            n,
+            pts.v,
+            l,
+            E,
+            pts.k_d,
+            pts.k_s,
+            pts.alpha,
+            is_phong=pts.is_phong,
+            normalization=normalization,
+            specular=specular,
+            active=lit,
+        )
+        L_d = L_d + d_i
+        if specular:
+            L_s = L_s + s_i
+        if per_light_ambient and kind in ("point", "spot"):
+            g = lights.point if kind == "point" else lights.spot
+            amb_on = active if in_range is None else active & in_range
+            L_amb = L_amb + K.light_ambient(pts.k_a, _get(g, "ambient", idx), att, amb_on)
+        return L_d, L_s, L_amb
+
+    acc = (L_d, L_s, L_amb)
+    for kind, count in lights.groups():
+        if _unrolled(count, light_loop):
+            for i in range(count):
+                acc = add_light(kind, i, mi.UInt32(i), acc)
+        else:
+            acc = _light_loop(kind, count, add_light, acc, specular, per_light_ambient)
+    L_d, L_s, L_amb = acc
     if lights.has_ambient:
         A = 1.0 if occlusion is None else occlusion
         L_amb = L_amb + K.ambient_term(pts.k_a, lights.ambient_radiance, A, active)
     return K.Shade(L_amb, L_d, L_s)
+
+
+def _light_loop(kind: str, count: int, add_light, acc, specular: bool, per_light_ambient: bool):
+    """Sum the ``count`` lights of a group in a Dr.Jit symbolic loop.
+
+    Each iteration adds :data:`LOOP_CHUNK` consecutive lights (in index
+    order, as the unrolled sum); slots past the last light are masked to an
+    exact 0. The count is an opaque variable, so one compiled kernel serves
+    every light count; only the accumulators that change are loop state.
+    """
+    import mitsuba as mi
+
+    chunk = max(int(LOOP_CHUNK), 1)
+    n_lights = dr.opaque(mi.UInt32, count)
+    last = dr.opaque(mi.UInt32, count - 1)
+    n_iter = dr.opaque(mi.UInt32, -(-count // chunk))
+    L_d, L_s, L_amb = acc
+
+    def cond(it, *state):
+        return it < n_iter
+
+    def body(it, *state):
+        L_d, L_s, L_amb = unpack(state)
+        for j in range(chunk):
+            idx = it * chunk + j
+            ok = idx < n_lights
+            idx = dr.select(ok, idx, last)  # in bounds; masked below
+            L_d, L_s, L_amb = add_light(kind, idx, idx, (L_d, L_s, L_amb), ok)
+        return (it + 1, *pack(L_d, L_s, L_amb))
+
+    def pack(L_d, L_s, L_amb):
+        return (L_d,) + ((L_s,) if specular else ()) + ((L_amb,) if per_light_ambient else ())
+
+    def unpack(state):
+        state = list(state)
+        L_d_ = state.pop(0)
+        L_s_ = state.pop(0) if specular else L_s
+        L_amb_ = state.pop(0) if per_light_ambient else L_amb
+        return L_d_, L_s_, L_amb_
+
+    labels = (
+        ("it", "L_d") + (("L_s",) if specular else ()) + (("L_amb",) if per_light_ambient else ())
+    )
+    it0 = dr.zeros(mi.UInt32, dr.width(L_d))
+    out = dr.while_loop(
+        (it0, *pack(L_d, L_s, L_amb)), cond, body, labels=labels, label=f"lights_{kind}"
+    )
+    return unpack(out[1:])

@@ -1,0 +1,136 @@
+"""Tests of localillum.bench: it runs and writes a complete report.
+
+A benchmark is not a test: nothing here asserts on a timing. The smoke mode
+(64×64, one run, every section and both subprocess probes) checks that the
+benchmark completes and that its JSON has every field the issue asks for.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+
+import pytest
+
+from localillum import bench
+from localillum.errors import BadInputError
+
+
+def _args(**kw):
+    base = dict(quick=False, smoke=False, output=None, variant=None, _probe=None, _spec=None)
+    return argparse.Namespace(**{**base, **kw})
+
+
+@pytest.fixture(scope="module")
+def smoke(tmp_path_factory):
+    out = tmp_path_factory.mktemp("bench") / "bench.json"
+    assert bench.run(_args(smoke=True, output=str(out))) == 0
+    return json.loads(out.read_text())
+
+
+def _finite(x) -> bool:
+    return isinstance(x, (int, float)) and math.isfinite(x)
+
+
+def test_report_has_machine_and_versions(smoke):
+    for key in ("localillum_version", "mitsuba_version", "drjit_version", "numpy_version"):
+        assert isinstance(smoke[key], str)
+    m = smoke["machine"]
+    assert m["cpu_count"] >= 1 and isinstance(m["platform"], str)
+    assert smoke["variant"] == "llvm_ad_rgb" and smoke["mode"] == "smoke"
+    assert smoke["settings"]["runs"] >= 1
+
+
+def test_kernel_rows_compare_with_the_oracle(smoke):
+    rows = smoke["kernel"]
+    assert [r["lights"] for r in rows] == list(bench.BENCH_CONFIGS["smoke"].kernel_lights)
+    for r in rows:
+        for key in ("jit_warm_s", "jit_cold_s", "numpy_warm_s", "speedup_vs_numpy"):
+            assert _finite(r[key]) and r[key] > 0, key
+        assert r["light_loop"] in ("unroll", "loop", "mixed")
+        assert r["max_rel_diff"] < 1e-3  # the same numbers as the oracle
+
+
+def test_light_loop_and_specialization_rows(smoke):
+    strategies = {(r["lights"], r["light_loop"]) for r in smoke["light_loops"]}
+    for c in bench.BENCH_CONFIGS["smoke"].loop_lights:
+        assert {(c, "unroll"), (c, "loop")} <= strategies
+    assert len(smoke["specialization"]) >= 4
+    for s in smoke["specialization"]:
+        assert _finite(s["gain"]) and s["max_rel_diff"] == 0.0  # same values
+        assert s["ops_specialized"] <= s["ops_generic"]
+
+
+def test_frame_section(smoke):
+    fr = smoke["frame"]
+    assert fr["lights"] == 4 and fr["resolution"] == [64, 64]
+    names = [r["name"] for r in fr["rows"]]
+    assert any("Mitsuba direct, one emitter" in n for n in names)
+    assert any("1 spp" in n for n in names)
+    assert all(_finite(r["time_s"]) for r in fr["rows"])
+    for key in ("noshadow_vs_equal", "shadow_vs_equal", "shadow_over_single"):
+        assert _finite(fr["ratios"][key])
+    # noise-free: the local frame equals Mitsuba one emitter at a time
+    assert fr["accuracy"]["local_vs_equal_max_rel"] <= 1e-4
+    assert fr["accuracy"]["generic_kernel_max_abs_diff"] == 0.0
+
+
+def test_scaling_compile_and_memory(smoke):
+    cells = {(r["width"], r["lights"]) for r in smoke["scaling"]["pixel_light"]}
+    cfg = bench.BENCH_CONFIGS["smoke"]
+    assert {(s, c) for s in cfg.scaling_sizes for c in cfg.scaling_lights} <= cells
+    comp = smoke["compile"]["rows"]
+    assert {r["light_loop"] for r in comp} == {"auto", "unroll", "loop"}
+    assert all(r["disk_cache_hits"] == 0 and r["compile_s"] > 0 for r in comp)
+    assert len(smoke["compile"]["frame"]) == 2
+    mem = smoke["memory"]
+    assert mem["size"] == [96, 54] and mem["peak_rss_bytes"] > 10**7
+    assert "skipped" in smoke["cuda"]
+
+
+def test_targets_are_listed_with_pass_or_not_measured(smoke):
+    keys = [t["key"] for t in smoke["targets"]]
+    assert set(keys) <= {k for k, *_ in bench.TARGETS} and len(keys) == len(set(keys))
+    # the smoke mode has no 64..512-light rows: those two targets are left out
+    expected = {k for k, *_ in bench.TARGETS} - {"pixel_light_64_512", "compile_512_vs_8"}
+    assert set(keys) == expected
+    for t in smoke["targets"]:
+        assert t["pass"] in (True, False, None) and isinstance(t["target"], str)
+        assert t["measured"] is None or _finite(t["measured"])
+
+
+def test_table_is_printed(smoke):
+    text = bench.format_report(smoke)
+    for words in ("shading kernel alone", "full frame", "scaling", "targets", "memory"):
+        assert words in text
+
+
+def test_add_parser_adds_the_bench_command():
+    p = argparse.ArgumentParser()
+    sub = p.add_subparsers(dest="command")
+    bench.add_parser(sub)
+    args = p.parse_args(["bench", "--quick", "-o", "b.json", "--variant", "llvm_ad_rgb"])
+    assert args.command == "bench" and args.quick and args.output == "b.json"
+    assert args.variant == "llvm_ad_rgb" and not args.smoke
+
+
+def test_bad_output_is_bad_input(tmp_path):
+    with pytest.raises(BadInputError, match="json"):
+        bench.run(_args(smoke=True, output=str(tmp_path / "bench.txt")))
+    with pytest.raises(BadInputError, match="does not exist"):
+        bench.run(_args(smoke=True, output=str(tmp_path / "missing" / "bench.json")))
+
+
+def test_bench_scene_has_the_four_delta_light_types():
+    from localillum.scene.loader import load_scene
+
+    loaded = load_scene(bench.bench_scene((32, 24)))
+    assert loaded.resolution == (32, 24)
+    assert sorted(type(x).__name__ for x in loaded.lights) == [
+        "DirectionalLight",
+        "PointLight",
+        "PointLight",
+        "SpotLight",
+    ]
+    assert len(loaded.emitter_keys) == 4
