@@ -118,8 +118,16 @@ def shape_indices(scene, shape_ptr):
     return dr.gather(mi.UInt32, lut, dr.minimum(lane_ids, table_size - 1))
 
 
-def trace_gbuffer(scene, sensor, resolution: tuple[int, int], spp: int = 1, seed: int = 0):
-    """Trace the primary rays of a ``resolution`` image (see module docs)."""
+def trace_gbuffer(
+    scene, sensor, resolution: tuple[int, int], spp: int = 1, seed: int = 0, evaluate: bool = True
+):
+    """Trace the primary rays of a ``resolution`` image (see module docs).
+
+    ``evaluate=False`` leaves the G-buffer symbolic, so the caller's shading
+    fuses with the primary-ray trace into one kernel (no 50 floats a pixel
+    written to memory and read back); callers that read it several times
+    (ambient occlusion, per-sample loops) must evaluate it.
+    """
     w, h = resolution
     if w <= 0 or h <= 0:
         raise BadInputError(f"resolution {w}x{h} must be positive")
@@ -152,7 +160,8 @@ def trace_gbuffer(scene, sensor, resolution: tuple[int, int], spp: int = 1, seed
     sidx = shape_indices(scene, si.shape)
     eye = sensor.world_transform() @ mi.ScalarPoint3f(0, 0, 0)
     ortho = sensor.class_name() == "OrthographicCamera"
-    dr.eval(ray, si, pi, valid, sidx)
+    if evaluate:
+        dr.eval(ray, si, pi, valid, sidx)
     return GBuffer(w, h, spp, ray, pi, si, valid, sidx, eye, ortho)
 
 

@@ -394,9 +394,13 @@ def render(
     if cfg.shading != "phong":
         _mesh_check(loaded, cfg.shading)
     sensor = make_sensor(loaded.sensor, loaded.resolution, cfg.spp, cfg.seed, loaded.label)
-    gb = gbuffer or trace_gbuffer(scene, sensor, loaded.resolution, cfg.spp, cfg.seed)
-    t_trace = time.perf_counter()
     lights = pack_lights(loaded.lights)
+    # the G-buffer stays symbolic (fused with shading) unless AO reads it per sample
+    fused = not (lights.has_ambient and cfg.ao_samples > 0)
+    gb = gbuffer or trace_gbuffer(
+        scene, sensor, loaded.resolution, cfg.spp, cfg.seed, evaluate=not fused
+    )
+    t_trace = time.perf_counter()
     table = _material_table(loaded, cfg.model)
     si, valid = gb.si, gb.valid
     specular = table.specular
