@@ -154,6 +154,7 @@ def bench_scene(resolution: tuple[int, int] = (1024, 1024)) -> dict:
     """
     import mitsuba as mi
 
+    from .gbuffer import box_film, pixel_centre_sampler
     from .scene.builtin import quad, to_mitsuba_mesh, transform_mesh, translate, uv_sphere
 
     def rgb(v):
@@ -191,15 +192,8 @@ def bench_scene(resolution: tuple[int, int] = (1024, 1024)) -> dict:
             "fov": 45.0,
             "fov_axis": "x",
             "to_world": look_at((0.0, 3.5, 7.0), (0.0, 0.8, 0.0)),
-            "film": {
-                "type": "hdrfilm",
-                "width": int(w),
-                "height": int(h),
-                "rfilter": {"type": "box"},
-                "pixel_format": "rgb",
-                "component_format": "float32",
-            },
-            "sampler": {"type": "stratified", "sample_count": 1, "jitter": False},
+            "film": box_film(w, h),
+            "sampler": pixel_centre_sampler(),
         },
         **shapes,
         "point": {"type": "point", "position": [-3.5, 5.0, 3.0], "intensity": rgb(14.0)},
@@ -345,14 +339,13 @@ def _oracle(g, lights, idx=None):
     import numpy as np
 
     from . import oracle
-    from .demo import _oracle_lights
 
     sel = (lambda a: a) if idx is None else (lambda a: a[idx])
     p, n, v, k_d, k_s, alpha = (
         sel(x).astype(np.float64) for x in (g.p, g.n, g.v, g.k_d, g.k_s, g.alpha)
     )
     return oracle.shade_points(
-        p, n, v, k_d, k_d, k_s, alpha, sel(g.is_phong), _oracle_lights(lights)
+        p, n, v, k_d, k_d, k_s, alpha, sel(g.is_phong), oracle.from_lights(lights)
     )
 
 

@@ -23,30 +23,27 @@ class _Parser(argparse.ArgumentParser):
         self.exit(2, f"{self.prog}: error: {message}\n")
 
 
-def _positive_int(name):
+def _int_at_least(name: str, minimum: int):
+    """argparse type: an integer >= ``minimum`` (bad input names the flag)."""
+
     def parse(text):
         try:
             v = int(text)
         except ValueError:
             raise argparse.ArgumentTypeError(f"{name} {text!r} is not an integer") from None
-        if v < 1:
-            raise argparse.ArgumentTypeError(f"{name} {v} must be >= 1")
+        if v < minimum:
+            raise argparse.ArgumentTypeError(f"{name} {v} must be >= {minimum}")
         return v
 
     return parse
+
+
+def _positive_int(name):
+    return _int_at_least(name, 1)
 
 
 def _nonneg_int(name):
-    def parse(text):
-        try:
-            v = int(text)
-        except ValueError:
-            raise argparse.ArgumentTypeError(f"{name} {text!r} is not an integer") from None
-        if v < 0:
-            raise argparse.ArgumentTypeError(f"{name} {v} must be >= 0")
-        return v
-
-    return parse
+    return _int_at_least(name, 0)
 
 
 def _add_scene_args(p, *, resolution=True):

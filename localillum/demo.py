@@ -7,43 +7,11 @@ and agreement table, and writes the image as a layered EXR and a PNG.
 
 from __future__ import annotations
 
-import math
 from pathlib import Path
 
 import numpy as np
 
 __all__ = ["run_demo", "kernel_table"]
-
-
-def _oracle_lights(lights):
-    from .scene.lights import DirectionalLight, PointLight, SpotLight
-
-    out = []
-    for x in lights:
-        if isinstance(x, DirectionalLight):
-            out.append(
-                {"kind": "directional", "direction": x.direction, "irradiance": x.irradiance}
-            )
-            continue
-        a = x.attenuation
-        d = {
-            "kind": x.kind,
-            "position": x.position,
-            "intensity": x.intensity,
-            "abc": (a.constant, a.linear, a.quadratic),
-        }
-        if isinstance(x, SpotLight):
-            d.update(
-                axis=x.direction,
-                falloff=x.falloff,
-                cutoff=math.radians(x.cutoff_angle),
-                beam=math.radians(x.beam_width),
-                exponent=x.exponent,
-                has_cone=x.has_cone,
-            )
-        out.append(d)
-    assert all(isinstance(x, (PointLight, SpotLight, DirectionalLight)) for x in lights)
-    return out
 
 
 def kernel_table(width: int = 1024, height: int = 1024, n_lights: int = 8, runs: int = 5):
@@ -83,7 +51,7 @@ def kernel_table(width: int = 1024, height: int = 1024, n_lights: int = 8, runs:
         return result["out"]
 
     t_jit = time_jit(run_jit, runs)
-    olights = _oracle_lights(lights)
+    olights = oracle.from_lights(lights)
     p64 = [x.astype(np.float64) for x in (g.p, g.n, g.v, g.k_d, g.k_s, g.alpha)]
 
     def run_np():

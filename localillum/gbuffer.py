@@ -19,9 +19,34 @@ import mitsuba as mi
 
 from .errors import BadInputError
 
-__all__ = ["GBuffer", "make_sensor", "trace_gbuffer", "shape_indices", "pixel_average"]
+__all__ = [
+    "GBuffer",
+    "box_film",
+    "pixel_centre_sampler",
+    "make_sensor",
+    "trace_gbuffer",
+    "shape_indices",
+    "pixel_average",
+]
 
 SUPPORTED_SENSORS = ("PerspectiveCamera", "OrthographicCamera")
+
+
+def box_film(width: int, height: int) -> dict:
+    """An ``hdrfilm`` with a box filter (design.md §3: no Gaussian blur)."""
+    return {
+        "type": "hdrfilm",
+        "width": int(width),
+        "height": int(height),
+        "rfilter": {"type": "box"},
+        "pixel_format": "rgb",
+        "component_format": "float32",
+    }
+
+
+def pixel_centre_sampler() -> dict:
+    """One ray through each pixel centre (stratified, no jitter)."""
+    return {"type": "stratified", "sample_count": 1, "jitter": False}
 
 
 def make_sensor(sensor, resolution: tuple[int, int], spp: int = 1, seed: int = 0, label="scene"):
@@ -49,16 +74,9 @@ def make_sensor(sensor, resolution: tuple[int, int], spp: int = 1, seed: int = 0
         "far_clip": f("far_clip"),
         "shutter_open": f("shutter_open"),
         "shutter_close": f("shutter_open") + f("shutter_open_time"),
-        "film": {
-            "type": "hdrfilm",
-            "width": int(w),
-            "height": int(h),
-            "rfilter": {"type": "box"},
-            "pixel_format": "rgb",
-            "component_format": "float32",
-        },
+        "film": box_film(w, h),
         "sampler": (
-            {"type": "stratified", "sample_count": 1, "jitter": False}
+            pixel_centre_sampler()
             if spp == 1
             else {"type": "independent", "sample_count": int(spp), "seed": int(seed)}
         ),

@@ -29,6 +29,7 @@ __all__ = [
     "vertex_normals",
     "normal_matrix",
     "shade_points",
+    "from_lights",
 ]
 
 
@@ -216,3 +217,33 @@ def shade_points(
     m = front[..., None]
     amb = np.zeros_like(L_d) if L_a is None else np.broadcast_to(np.asarray(k_a) * L_a, L_d.shape)
     return np.where(m, amb, 0.0), np.where(m, L_d, 0.0), np.where(m, L_s, 0.0)
+
+
+def from_lights(lights) -> list[dict]:
+    """The oracle's plain light dicts from localillum's light data model
+    (point, spot, directional; ambient and area lights are left out)."""
+    out = []
+    for x in lights:
+        if x.kind == "directional":
+            out.append(
+                {"kind": "directional", "direction": x.direction, "irradiance": x.irradiance}
+            )
+        elif x.kind in ("point", "spot"):
+            a = x.attenuation
+            d = {
+                "kind": x.kind,
+                "position": x.position,
+                "intensity": x.intensity,
+                "abc": (a.constant, a.linear, a.quadratic),
+            }
+            if x.kind == "spot":
+                d.update(
+                    axis=x.direction,
+                    falloff=x.falloff,
+                    cutoff=np.radians(x.cutoff_angle),
+                    beam=np.radians(x.beam_width),
+                    exponent=x.exponent,
+                    has_cone=x.has_cone,
+                )
+            out.append(d)
+    return out

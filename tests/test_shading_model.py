@@ -40,37 +40,7 @@ LIGHTS = [
 
 
 def _oracle_lights(lights=LIGHTS):
-    out = []
-    for x in lights:
-        if isinstance(x, PointLight):
-            out.append(
-                {
-                    "kind": "point",
-                    "position": x.position,
-                    "intensity": x.intensity,
-                    "abc": (x.attenuation.constant, x.attenuation.linear, x.attenuation.quadratic),
-                }
-            )
-        elif isinstance(x, SpotLight):
-            out.append(
-                {
-                    "kind": "spot",
-                    "position": x.position,
-                    "intensity": x.intensity,
-                    "axis": x.direction,
-                    "falloff": x.falloff,
-                    "cutoff": math.radians(x.cutoff_angle),
-                    "beam": math.radians(x.beam_width),
-                    "exponent": x.exponent,
-                    "has_cone": x.has_cone,
-                    "abc": (x.attenuation.constant, x.attenuation.linear, x.attenuation.quadratic),
-                }
-            )
-        elif isinstance(x, DirectionalLight):
-            out.append(
-                {"kind": "directional", "direction": x.direction, "irradiance": x.irradiance}
-            )
-    return out
+    return O.from_lights(lights)
 
 
 @pytest.mark.parametrize("normalization", ["energy", "classic"])

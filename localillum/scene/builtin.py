@@ -59,6 +59,7 @@ import numpy as np
 
 from .. import oracle
 from ..errors import BadInputError
+from ..gbuffer import box_film, pixel_centre_sampler
 
 __all__ = [
     "BuiltinScene",
@@ -405,15 +406,8 @@ def _sensor(resolution: Resolution, to_world, fov: float, fov_axis: str = "x") -
         "near_clip": 1e-3,
         "far_clip": 1e3,
         "to_world": to_world,
-        "film": {
-            "type": "hdrfilm",
-            "width": int(w),
-            "height": int(h),
-            "rfilter": {"type": "box"},
-            "pixel_format": "rgb",
-            "component_format": "float32",
-        },
-        "sampler": {"type": "stratified", "sample_count": 1, "jitter": False},
+        "film": box_film(w, h),
+        "sampler": pixel_centre_sampler(),
     }
 
 
