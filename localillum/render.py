@@ -20,7 +20,7 @@ are evaluated where the model is: per fragment, per vertex or per face.
 from __future__ import annotations
 
 import time
-from dataclasses import asdict, dataclass, field, replace
+from dataclasses import dataclass, field
 from typing import Any
 
 import drjit as dr
@@ -28,7 +28,7 @@ import mitsuba as mi
 import numpy as np
 
 from .errors import BadInputError
-from .gbuffer import GBuffer, make_sensor, pixel_average, trace_gbuffer
+from .gbuffer import make_sensor, pixel_average, trace_gbuffer
 from .scene.loader import LoadedScene
 from .shading import kernels as K
 from .shading.model import PackedLights, ShadingPoints, pack_lights, shade
@@ -527,5 +527,3 @@ def render(
         var_np,
     )
 
-
-_ = (asdict, replace, GBuffer)

@@ -8,7 +8,6 @@ import base64
 import html
 import io
 import json
-import math
 import os
 import tempfile
 from pathlib import Path
@@ -339,5 +338,3 @@ def _json(x):
         return str(x)
     raise TypeError(type(x))
 
-
-_ = math

@@ -112,7 +112,6 @@ def validate_scene(
     else:
         res = _quick_resolution(probe.resolution) if quick else probe.resolution
     traits = scene_traits(probe)
-    grid_area = [None]
     cache: dict[int | None, Any] = {}
 
     def loaded_for(k):
@@ -210,7 +209,6 @@ def validate_scene(
         r["pareto"] = f
     for r, f in zip(ladder, front[len(results) :]):
         r["pareto"] = f
-    info = getattr(base, "builtin", None)
     entry = {
         "scene": spec,
         "resolution": [int(res[0]), int(res[1])],
@@ -233,7 +231,6 @@ def validate_scene(
         "area_samples_grid": [k for k in grid_area if k],
         "traits": traits.__dict__,
     }
-    _ = info
     if spec.startswith("builtin:"):
         from ..scene.builtin import get_builtin
 
