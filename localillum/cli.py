@@ -112,6 +112,13 @@ def build_parser() -> argparse.ArgumentParser:
     f.add_argument("-o", "--output", required=True, help="output .exr")
     f.add_argument("--spp", type=_positive_int("--spp"), default=1)
     f.add_argument("--seed", type=_nonneg_int("--seed"), default=0)
+    f.add_argument(
+        "--pixel-centres",
+        action="store_true",
+        help="every sample through the pixel centre (what validate compares with); "
+        "default: box filter over the pixel",
+    )
+    f.add_argument("--no-cache", action="store_true", help="re-render even if cached")
     _add_scene_args(f)
 
     v = sub.add_parser("validate", help="compare local configurations with Mitsuba; write reports")
@@ -263,14 +270,19 @@ def _cmd_reference(args) -> int:
     from . import __version__
     from .outputs.exr import write_exr
     from .progress import progress
-    from .reference import render_direct
+    from .validation.references import get_reference
 
     out = check_output_path(args.output)
     loaded = _load(args)
     bar = progress(total=len(loaded.emitter_keys), desc="reference")
     try:
-        ref = render_direct(
-            loaded, args.spp, args.seed, moment=True, progress=lambda key: bar.update(1)
+        ref = get_reference(
+            loaded,
+            args.spp,
+            args.seed,
+            use_cache=not args.no_cache,
+            progress=lambda key: bar.update(1),
+            pixel_centres=args.pixel_centres,
         )
     finally:
         bar.close()
@@ -281,8 +293,15 @@ def _cmd_reference(args) -> int:
         "localillum.spp": str(args.spp),
         "localillum.seed": str(args.seed),
         "mitsuba.version": mi.__version__,
+        "localillum.reference": "pixel-centres" if args.pixel_centres else "box-filter",
+        "localillum.cached": "true" if ref.cached else "false",
     }
     write_exr(out, {"beauty": ref.image, "variance": ref.variance}, attrs)
+    print(
+        f"{out}: Mitsuba direct, one emitter at a time, {args.spp} spp"
+        f"{' (cached)' if ref.cached else f', {ref.time_s:.2f} s'}",
+        file=sys.stderr,
+    )
     return 0
 
 

@@ -34,53 +34,38 @@ class DirectRender:
     seed: int
 
 
-def _integrator(moment: bool):
-    direct = {"type": "direct", "hide_emitters": True, "emitter_samples": 1, "bsdf_samples": 1}
-    return mi.load_dict({"type": "moment", "nested": direct} if moment else direct)
-
-
 def render_direct(
     loaded: LoadedScene,
     spp: int = 1,
     seed: int = 0,
     *,
-    moment: bool = False,
     emitters: list[str] | None = None,
     progress: Callable[[str], None] | None = None,
 ) -> DirectRender:
-    """Render ``loaded`` with Mitsuba ``direct``, one emitter at a time, summed.
+    """Render ``loaded`` with ``mi.render`` and ``direct``, one emitter at a time, summed.
 
     ``spp = 1`` uses pixel-centre rays (stratified, no jitter); more samples
     use an independent sampler seeded with ``seed`` (each emitter gets its
-    own seed offset so their noise is independent). With ``moment`` the
-    variance of the per-pixel mean is returned too.
+    own seed offset so their noise is independent). This is Mitsuba's own
+    film path (box filter); for per-pixel variances use
+    :func:`render_direct_centres`, which keeps the sample statistics per RGB
+    channel (Mitsuba's ``moment`` integrator reports XYZ moments in RGB
+    variants, so it cannot give per-channel variances).
     """
     keys = emitters if emitters is not None else loaded.emitter_keys
     w, h = loaded.resolution
     total = np.zeros((h, w, 3), np.float64)
-    var = np.zeros((h, w, 3), np.float64) if moment else None
     per = {}
     for j, key in enumerate(keys):
         scene = instantiate(loaded.source, loaded.source.with_only_emitter(key))
         sensor = make_sensor(loaded.sensor, loaded.resolution, spp, seed + 7919 * j, loaded.label)
-        img = np.asarray(
-            mi.render(
-                scene, sensor=sensor, integrator=_integrator(moment), spp=spp, seed=seed + 7919 * j
-            ),
-            np.float64,
-        )
-        mean = img[..., :3]
-        if moment:
-            # moment AOVs: [mean (3), second moment (3)]; variance of the mean
-            m2 = img[..., 3:6]
-            var += np.maximum(m2 - mean * mean, 0.0) / spp
+        img = mi.render(scene, sensor=sensor, integrator=_direct(), spp=spp, seed=seed + 7919 * j)
+        mean = np.asarray(img, np.float64)[..., :3]
         per[key] = mean.astype(np.float32)
         total += mean
         if progress is not None:
             progress(key)
-    return DirectRender(
-        total.astype(np.float32), None if var is None else var.astype(np.float32), per, spp, seed
-    )
+    return DirectRender(total.astype(np.float32), None, per, spp, seed)
 
 
 #: Largest wavefront (pixels × samples) traced in one pass.
@@ -114,12 +99,15 @@ def pixel_centre_rays(loaded: LoadedScene):
     return ray
 
 
-def sample_direct(scene, rays, spp: int, seed: int, integrator=None):
-    """Mitsuba ``direct`` estimates along fixed rays: per-ray mean and the
-    variance of that mean [(P, 3) float64 each].
+def sample_direct(scene, rays, spp: int, seed: int, integrator=None, jitter=None):
+    """Mitsuba ``direct`` estimates per pixel: the mean and the variance of
+    that mean [(P, 3) float64 each].
 
-    Each ray gets ``spp`` independent samples (seeded ``independent``
-    sampler), in passes of at most :data:`MAX_LANES` lanes.
+    Each pixel gets ``spp`` independent samples (seeded ``independent``
+    sampler), in passes of at most :data:`MAX_LANES` lanes. ``rays`` are the
+    pixel-centre rays; with ``jitter(pix, sampler)`` every sample draws its
+    own primary ray inside the pixel instead (a box-filtered film: each
+    sample lands in exactly one pixel with weight 1).
     """
     import drjit as dr
 
@@ -133,9 +121,9 @@ def sample_direct(scene, rays, spp: int, seed: int, integrator=None):
         s = min(per_pass, spp - done)
         n = P * s
         pix = dr.arange(mi.UInt32, n) // s
-        ray = dr.gather(type(rays), rays, pix)
         sampler = mi.load_dict({"type": "independent", "sample_count": s})
         sampler.seed(mi.UInt32((seed * 1_000_003 + k) % (1 << 32)), n)
+        ray = dr.gather(type(rays), rays, pix) if jitter is None else jitter(pix, sampler)
         L, _, _ = integrator.sample(scene, sampler, ray)
         a = dr.block_sum(L, s)
         b = dr.block_sum(L * L, s)
@@ -149,6 +137,24 @@ def sample_direct(scene, rays, spp: int, seed: int, integrator=None):
     return mean, var_sample / spp
 
 
+def _jittered_rays(loaded: LoadedScene):
+    """``jitter(pix, sampler)``: a primary ray through a uniform point of each pixel."""
+    w, h = loaded.resolution
+    sensor = make_sensor(loaded.sensor, loaded.resolution, 1, 0, loaded.label)
+
+    def jitter(pix, sampler):
+        y = pix // w
+        x = pix - y * w
+        u = sampler.next_2d()
+        pos = (mi.Point2f(mi.Float(x), mi.Float(y)) + u) * mi.ScalarVector2f(1 / w, 1 / h)
+        ray, _ = sensor.sample_ray_differential(
+            mi.Float(sensor.shutter_open()), 0.0, pos, mi.Point2f(0.5)
+        )
+        return ray
+
+    return jitter
+
+
 def render_direct_centres(
     loaded: LoadedScene,
     spp: int = 1,
@@ -157,6 +163,7 @@ def render_direct_centres(
     per_emitter: bool = True,
     emitters: list[str] | None = None,
     progress: Callable[[str], None] | None = None,
+    pixel_centres: bool = True,
 ) -> DirectRender:
     """Mitsuba ``direct`` with pixel-centre primary rays and ``spp`` light /
     BSDF samples per pixel.
@@ -165,10 +172,12 @@ def render_direct_centres(
     for delta lights at ``spp = 1``); ``False`` is Mitsuba's usual one-pass
     render with all emitters (one emitter picked at random per sample), used
     for the spp ladder. Pixel-centre rays keep geometric aliasing out of the
-    comparison, so local and Mitsuba differ only in the lighting model.
+    comparison, so local and Mitsuba differ only in the lighting model;
+    ``pixel_centres=False`` integrates over the pixel area instead (box filter).
     """
     w, h = loaded.resolution
     rays = pixel_centre_rays(loaded)
+    jitter = None if pixel_centres else _jittered_rays(loaded)
     keys = (emitters if emitters is not None else loaded.emitter_keys) if per_emitter else [None]
     total = np.zeros((w * h, 3))
     var = np.zeros((w * h, 3))
@@ -178,7 +187,7 @@ def render_direct_centres(
             scene = loaded.mi_scene
         else:
             scene = instantiate(loaded.source, loaded.source.with_only_emitter(key))
-        mean, v = sample_direct(scene, rays, spp, seed + 7919 * j)
+        mean, v = sample_direct(scene, rays, spp, seed + 7919 * j, jitter=jitter)
         total += mean
         var += v
         if key is not None:

@@ -526,4 +526,3 @@ def render(
         },
         var_np,
     )
-

@@ -40,7 +40,7 @@ def is_delta_only(loaded: LoadedScene) -> bool:
     )
 
 
-def reference_key(loaded: LoadedScene, spp: int, seed: int) -> str:
+def reference_key(loaded: LoadedScene, spp: int, seed: int, pixel_centres: bool = True) -> str:
     h = hashlib.sha256()
     h.update(loaded.source.content_hash().encode())
     h.update(
@@ -51,7 +51,7 @@ def reference_key(loaded: LoadedScene, spp: int, seed: int) -> str:
                 int(seed),
                 mi.__version__,
                 mi.variant(),
-                "direct-centres-v1",
+                "direct-centres-v1" if pixel_centres else "direct-film-box-v2",
             ]
         ).encode()
     )
@@ -71,17 +71,32 @@ class Reference:
 
 
 def get_reference(
-    loaded: LoadedScene, spp: int, seed: int = 0, *, use_cache: bool = True, progress=None
+    loaded: LoadedScene,
+    spp: int,
+    seed: int = 0,
+    *,
+    use_cache: bool = True,
+    progress=None,
+    pixel_centres: bool = True,
 ) -> Reference:
-    """The reference of ``loaded`` at ``spp`` and ``seed``, from the cache if present."""
-    key = reference_key(loaded, spp, seed)
+    """The reference of ``loaded`` at ``spp`` and ``seed``, from the cache if present.
+
+    ``pixel_centres=True`` (what ``validate`` compares with): every sample's
+    primary ray goes through the pixel centre, so only the lighting is
+    integrated. ``False``: Mitsuba's film with a box filter and random
+    positions in the pixel (``moment``-wrapped), the pixel-area integral.
+    """
+    key = reference_key(loaded, spp, seed, pixel_centres)
     path = cache_dir() / f"{key}.exr"
     if use_cache and is_complete_exr(path, ("beauty", "variance")):
         layers, attrs = read_exr(path)
         t = float(attrs.get("localillum.render_time_s", "0"))
         return Reference(layers["beauty"], layers["variance"], spp, seed, 0.0, t, True, path)
     t0 = time.perf_counter()
-    ref = render_direct_centres(loaded, spp, seed, progress=progress)
+    if pixel_centres:
+        ref = render_direct_centres(loaded, spp, seed, progress=progress)
+    else:
+        ref = render_direct_centres(loaded, spp, seed, progress=progress, pixel_centres=False)
     t = time.perf_counter() - t0
     if use_cache:
         path.parent.mkdir(parents=True, exist_ok=True)

@@ -337,4 +337,3 @@ def _json(x):
     if isinstance(x, Path):
         return str(x)
     raise TypeError(type(x))
-
