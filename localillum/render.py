@@ -126,7 +126,8 @@ class _MaterialTable:
     static_two_sided: bool | None
     specular: bool
     any_kd_zero: bool
-    ka_textures: list  # (shape index, texture)
+    ka_textures: list  # (shape index, texture): plugin ambient_reflectance
+    ks_textures: list  # (shape index, texture): spatially varying specular_reflectance
 
 
 def _material_table(loaded: LoadedScene, model: str) -> _MaterialTable:
@@ -153,18 +154,23 @@ def _material_table(loaded: LoadedScene, model: str) -> _MaterialTable:
         specular=any(m.has_specular for m in mats),
         any_kd_zero=any(kd0),
         ka_textures=[(i, m.k_a_texture) for i, m in enumerate(mats) if m.k_a_texture is not None],
+        ks_textures=[(i, m.k_s_texture) for i, m in enumerate(mats) if m.k_s_texture is not None],
     )
 
 
-def _points_materials(table: _MaterialTable, shape_index, k_d, k_a=None):
-    """Per-point material fields gathered from the per-shape table."""
+def _points_materials(table: _MaterialTable, shape_index, k_d, si, active):
+    """Per-point material fields: k_d as given (per point), k_a and k_s from
+    their textures where a plugin BSDF has them, the rest gathered from the
+    per-shape table."""
     g = lambda t, v: dr.gather(t, v, shape_index)  # noqa: E731
     if table.any_kd_zero:
         k_d = dr.select(g(mi.Bool, table.kd_zero), 0, k_d)
+    k_a = _textured(k_d, table.ka_textures, si, shape_index, active)
+    k_s = _textured(g(mi.Color3f, table.k_s), table.ks_textures, si, shape_index, active)
     return dict(
         k_d=k_d,
-        k_a=k_d if k_a is None else k_a,
-        k_s=g(mi.Color3f, table.k_s),
+        k_a=k_a,
+        k_s=k_s,
         alpha=g(mi.Float, table.alpha),
         is_phong=table.static_phong
         if table.static_phong is not None
@@ -177,15 +183,13 @@ def _points_materials(table: _MaterialTable, shape_index, k_d, k_a=None):
     )
 
 
-def _ambient_reflectance(loaded, table, si, shape_index, k_d, active):
-    """k_a: k_d unless a plugin BSDF gives its own ``ambient_reflectance``."""
-    if not table.ka_textures:
-        return None
-    k_a = mi.Color3f(k_d)
-    for i, tex in table.ka_textures:
+def _textured(base, textures, si, shape_index, active):
+    """``base`` with each (shape, texture) evaluated at ``si`` on that shape."""
+    out = base
+    for i, tex in textures:
         m = active & (shape_index == i)
-        k_a = dr.select(m, tex.eval(si, m), k_a)
-    return k_a
+        out = dr.select(m, tex.eval(si, m), out)
+    return out
 
 
 # ----------------------------------------------------------------- shadows, AO
@@ -409,8 +413,7 @@ def render(
     if cfg.shading == "phong":
         k_d = si.bsdf().eval_diffuse_reflectance(si, valid)
         k_d = dr.select(valid, k_d, 0)
-        k_a = _ambient_reflectance(loaded, table, si, gb.shape_index, k_d, valid)
-        mat = _points_materials(table, gb.shape_index, k_d, k_a)
+        mat = _points_materials(table, gb.shape_index, k_d, si, valid)
         pts = ShadingPoints(p=si.p, n=si.sh_frame.n, v=gb.v, valid=valid, **mat)
         n_used, _ = K.orient_normal(pts.n, pts.v, pts.two_sided)
         vis = _visibility(scene, si, lights, valid) if cfg.shadows else None
@@ -442,8 +445,7 @@ def render(
             v = K.safe_normalize(mi.Point3f(gb.eye) - el.p)
         esi = _surface_interaction(el.p, el.n, el.uv, mi.Vector3f(v), sensor.shutter_open())
         k_d = _element_kd(loaded, el, esi)
-        k_a = _ambient_reflectance(loaded, table, esi, el.shape_index, k_d, True)
-        mat = _points_materials(table, el.shape_index, k_d, k_a)
+        mat = _points_materials(table, el.shape_index, k_d, esi, True)
         pts = ShadingPoints(p=el.p, n=el.n, v=mi.Vector3f(v), **mat)
         n_el, _ = K.orient_normal(pts.n, pts.v, pts.two_sided)
         vis = _visibility(scene, esi, lights, True) if cfg.shadows else None

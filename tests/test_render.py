@@ -284,3 +284,65 @@ def test_spot_linear_falloff_region_is_exercised(tmp_path):
     loaded = load_scene(str(xml))
     spot = [x for x in loaded.lights if x.kind == "spot" and x.falloff == "linear"][0]
     assert spot.beam_width == pytest.approx(0.75 * 30) and math.isclose(spot.cutoff_angle, 30)
+
+
+TEXTURED = """<scene version="3.0.0">
+  <sensor type="perspective">
+    <float name="fov" value="50"/>
+    <transform name="to_world"><lookat origin="0,-2.5,2" target="0,0,0" up="0,0,1"/></transform>
+    <film type="hdrfilm">
+      <integer name="width" value="48"/><integer name="height" value="36"/>
+    </film>
+  </sensor>
+  <emitter type="point" id="key"><point name="position" value="0.5,-0.5,1.5"/>
+    <rgb name="intensity" value="6,6,6"/></emitter>
+  <shape type="rectangle" id="left">
+    <transform name="to_world"><translate value="-1.05,0,0"/></transform>
+    <bsdf type="diffuse" id="checker">
+      <texture type="checkerboard" name="reflectance">
+        <rgb name="color0" value="0.8,0.2,0.1"/><rgb name="color1" value="0.1,0.3,0.9"/>
+        <transform name="to_uv"><scale value="4"/></transform>
+      </texture>
+    </bsdf>
+  </shape>
+  <shape type="rectangle" id="right">
+    <transform name="to_world"><translate value="1.05,0,0"/></transform>
+    <bsdf type="blinnphong" id="spec_map"><float name="exponent" value="25"/>
+      <texture type="checkerboard" name="specular_reflectance">
+        <rgb name="color0" value="0.9,0.9,0.9"/><rgb name="color1" value="0,0,0"/>
+        <transform name="to_uv"><scale value="3"/></transform>
+      </texture>
+    </bsdf>
+  </shape>
+</scene>
+"""
+
+
+def test_textured_diffuse_and_specular_equal_mitsuba(tmp_path):
+    """Textured k_d (diffuse, via eval_diffuse_reflectance) and a textured
+    plugin k_s are evaluated per pixel, exactly as Mitsuba does."""
+    xml = tmp_path / "textured.xml"
+    xml.write_text(TEXTURED)
+    out = tmp_path / "t.exr"
+    assert main(["render", str(xml), "-o", str(out)]) == 0
+    got = read_exr(out)[0]["beauty"].astype(np.float64)
+    ref = _mitsuba_direct_one_emitter_at_a_time(xml, 48, 36)
+    rel = np.abs(got - ref) / np.maximum(np.abs(ref), EXACT_FLOOR)
+    assert rel.max() <= EXACT_RTOL
+    left, right = got[:, :20], got[:, 28:]
+    assert len(np.unique(np.round(left[left[..., 0] > 0], 4), axis=0)) > 20  # the checker shows
+    assert right.max() > 2 * np.median(right[right > 0])  # highlights only on specular squares
+
+
+def test_more_samples_per_pixel_converge_to_the_box_filtered_pixel_integral(tmp_path):
+    """--spp N averages N primary rays per pixel (box filter): the error at
+    silhouettes against Mitsuba's pixel-area integral shrinks with N."""
+    from localillum.reference import render_direct_centres
+
+    loaded = load_scene(str(every_delta_light_scene(tmp_path, 40, 30)))
+    ref = render_direct_centres(loaded, 256, seed=5, pixel_centres=False).image
+    err = [
+        np.sqrt(np.mean((render(loaded, RenderConfig(spp=n, seed=1)).beauty - ref) ** 2))
+        for n in (1, 16, 128)
+    ]
+    assert err[0] > 2 * err[1] > 0 and err[1] > err[2]

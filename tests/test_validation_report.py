@@ -5,11 +5,16 @@ from __future__ import annotations
 
 import json
 import math
+import shutil
+import subprocess
+from pathlib import Path
 
+import numpy as np
 import pytest
 
 from localillum.cli import main
 
+ROOT = Path(__file__).resolve().parents[1]
 METRICS = {
     "rmse",
     "relmse",
@@ -98,3 +103,22 @@ def test_diffuse_only_physically_based_scene_matches_within_noise_floor(tmp_path
     # diffuse + point lights: the local model is exact, only the reference's noise remains
     assert best["metrics"]["rmse"] <= 2.0 * nf["rmse"] + 1e-6
     assert best["metrics"]["delta_e2000_mean"] <= 2.0 * nf["delta_e2000_mean"] + 1e-3
+
+
+@pytest.mark.skipif(shutil.which("chromium") is None, reason="Debian package chromium absent")
+def test_report_renders_in_headless_chromium(quick_report):
+    """The page as a person sees it: a screenshot that is not blank."""
+    from PIL import Image
+
+    png = quick_report / "report.png"
+    subprocess.run(
+        [str(ROOT / "tools" / "screenshot_report.sh"), str(quick_report / "report.html"), str(png)],
+        check=True,
+        timeout=120,
+    )
+    img = np.asarray(Image.open(png).convert("RGB"), np.float64)
+    assert img.shape[0] >= 2000 and img.shape[1] >= 1000
+    assert img.std() > 20  # charts and images, not an empty white page
+    # some pixels are the chart's orange ladder curve (matplotlib tab:orange)
+    orange = (np.abs(img - [255, 127, 14]).sum(-1) < 60).sum()
+    assert orange > 200
