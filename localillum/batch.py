@@ -1169,33 +1169,10 @@ def run(args) -> int:
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-    """``localillum batch ...`` (through :func:`localillum.cli.main` once it is wired)."""
+    """``python -m localillum.batch ...``: the same as ``localillum batch ...``."""
     from . import cli
 
-    argv = list(sys.argv[1:] if argv is None else argv)
-    if "batch" in getattr(cli, "COMMANDS", {}):
-        return cli.main(["batch", *argv])
-    parser = cli._Parser(prog="localillum")
-    sub = parser.add_subparsers(dest="command", required=True, parser_class=cli._Parser)
-    add_parser(sub)
-    args = parser.parse_args(["batch", *argv])
-    try:
-        return run(args)
-    except (BadInputError, LLVMNotFoundError) as e:
-        print(f"localillum batch: error: {' '.join(str(e).split())}", file=sys.stderr)
-        return 2
-    except KeyboardInterrupt:
-        print("localillum: interrupted", file=sys.stderr)
-        return 130
-    except Exception as e:  # noqa: BLE001 - internal error: one line
-        if os.environ.get("LOCALILLUM_DEBUG"):
-            traceback.print_exc()
-        print(
-            f"localillum batch: internal error: {type(e).__name__}: "
-            f"{' '.join(str(e).split())[:500]} (set LOCALILLUM_DEBUG=1 for a traceback)",
-            file=sys.stderr,
-        )
-        return 1
+    return cli.main(["batch", *(sys.argv[1:] if argv is None else argv)])
 
 
 if __name__ == "__main__":  # pragma: no cover - ``python -m localillum.batch``

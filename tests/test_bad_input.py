@@ -23,8 +23,6 @@ from localillum.errors import BadInputError
 from localillum.scene.loader import load_scene
 from localillum.validation.suite import load_suite
 
-WIRED = "batch" in cli.COMMANDS
-
 GOOD_XML = """<scene version="3.0.0">
   <sensor type="perspective" id="cam">
     <float name="fov" value="45"/>
@@ -116,7 +114,7 @@ COMMANDS = ("render", "reference", "validate", "batch")
 def _run(argv: list[str], capfd) -> tuple[int, str, str]:
     try:
         if argv[0] == "batch":
-            rc = cli.main(argv) if WIRED else batch.main(argv[1:])
+            rc = cli.main(argv)
         else:
             rc = cli.main(argv)
     except SystemExit as e:  # argparse usage errors exit from the parser
@@ -299,10 +297,7 @@ def test_a_real_process_prints_one_line_and_no_traceback(command, case, tmp_path
     scene = tmp_path / f"{case}.xml"
     scene.write_text(text)
     argv = _argv(command, tmp_path, str(scene))
-    if command == "batch" and not WIRED:
-        cmd = [sys.executable, "-m", "localillum.batch", *argv[1:]]
-    else:
-        cmd = [sys.executable, "-m", "localillum.cli", *argv]
+    cmd = [sys.executable, "-m", "localillum.cli", *argv]
     p = subprocess.run(cmd, capture_output=True, text=True, timeout=120)
     assert p.returncode == 2, p.stderr
     assert len(p.stderr.strip().splitlines()) == 1, p.stderr

@@ -18,9 +18,6 @@ from localillum.batch import REQUIRED_LAYERS, job_complete, load_manifest, parse
 from localillum.errors import BadInputError
 from localillum.outputs.exr import is_complete_exr, read_exr
 
-#: ``localillum batch`` runs through the CLI once the lead wires it in
-WIRED = "batch" in cli.COMMANDS
-
 #: a small scene with a blinnphong BSDF (an XML file for the exponent sweep)
 SCENE_XML = """<scene version="3.0.0">
   <sensor type="perspective" id="cam">
@@ -57,12 +54,11 @@ exponent = [8, 128]
 
 def batch_main(argv: list[str]) -> int:
     """``localillum batch ARGV`` through the CLI when wired, else the module's main."""
-    return cli.main(["batch", *argv]) if WIRED else batch.main(argv)
+    return cli.main(["batch", *argv])
 
 
 def batch_command() -> list[str]:
-    module = "localillum.cli" if WIRED else "localillum.batch"
-    return [sys.executable, "-m", module] + (["batch"] if WIRED else [])
+    return [sys.executable, "-m", "localillum.cli", "batch"]
 
 
 def write_manifest(folder: Path, text: str = MANIFEST, name: str = "batch.toml") -> Path:
