@@ -8,7 +8,8 @@
    sizes). The analysis prunes the candidates and explains the choice.
 2. **Calibration**: every candidate is rendered at the calibration
    resolution and compared with a cached Mitsuba reference (the error), and
-   timed at the *full* resolution (warm median; the cost a user pays).
+   timed at the *full* resolution (the fastest of several warm runs: timing
+   noise on a shared machine only ever adds; the cost a user pays).
    Results are cached per scene content.
 3. **Choice**: the fastest candidate whose predicted error is within
    ``SAFETY`` × tolerance (margin for the low-resolution estimate); among
@@ -26,7 +27,6 @@ import hashlib
 import itertools
 import json
 import math
-import statistics
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -56,12 +56,12 @@ CALIBRATION_MAX_SIDE = 96
 #: predicted error must be <= SAFETY x tolerance
 SAFETY = 0.85
 #: candidates this close in time count as equally fast
-TIME_TIE = 1.15
+TIME_TIE = 1.2
 #: reference spp for scenes with area or constant emitters
 CALIBRATION_REFERENCE_SPP = 1024
 AO_OPTIONS = (0, 4, 16, 64)
 AREA_OPTIONS = (1, 4, 16, 64)
-TIMING_RUNS = 3
+TIMING_RUNS = 5
 SHADING_COST = {"flat": 0, "gouraud": 1, "phong": 2}
 
 
@@ -224,7 +224,7 @@ class Plan:
     analysis: SceneAnalysis
     candidates: list[Candidate]  # sorted by time
     chosen: Candidate | None
-    runner_up: Candidate | None  # the fastest cheaper candidate that failed
+    runner_up: Candidate | None  # the most accurate failing candidate no slower than the choice
     closest: Candidate
     calibration_resolution: tuple[int, int]
     cached: bool
@@ -250,7 +250,7 @@ class Plan:
             r = self.runner_up
             s += f"; runner-up {r.label} failed ({m} {r.error:.3g}, {r.time_s * 1e3:.1f} ms)"
         else:
-            s += "; no faster configuration exists"
+            s += "; no configuration as fast failed"
         return s
 
     def attributes(self) -> dict[str, str]:
@@ -296,7 +296,7 @@ def _time(loaded, cfg) -> float:
         t0 = time.perf_counter()
         render(loaded, cfg)
         ts.append(time.perf_counter() - t0)
-    return statistics.median(ts)
+    return min(ts)
 
 
 def plan(
@@ -350,7 +350,7 @@ def plan(
                 mi.__version__,
                 __version__,
                 mi.variant(),
-                "planner-v1",
+                "planner-v2",
             ]
         ).encode()
     ).hexdigest()[:32]
@@ -394,8 +394,9 @@ def plan(
         chosen = min(tied, key=lambda c: (c.complexity, c.time_s))
     runner = None
     if chosen is not None:
-        # the most accurate of the faster candidates: what one would have liked to pick
-        cheaper_failed = [c for c in cands if not c.passed and c.time_s <= chosen.time_s]
+        # the most accurate failing candidate that is no slower (within timing noise):
+        # what one would have liked to pick
+        cheaper_failed = [c for c in cands if not c.passed and c.time_s <= TIME_TIE * chosen.time_s]
         runner = min(cheaper_failed, key=lambda c: c.error) if cheaper_failed else None
     closest = min(cands, key=lambda c: (c.error, c.time_s))
     return Plan(spec, metric, tol, an, cands, chosen, runner, closest, low_res, cached)
