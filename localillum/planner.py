@@ -15,7 +15,8 @@
    ``SAFETY`` × tolerance (margin for the low-resolution estimate); among
    candidates within ``TIME_TIE`` of it (timing noise) the simplest model
    wins (flat < Gouraud < Phong shading, no shadows < shadows, fewer AO /
-   area samples) — model no more than the scene needs.
+   area samples) — model no more than the scene needs. "Within" allows
+   twice the measured timing noise of both (median minus fastest run).
 
 When nothing meets the tolerance the planner says so and names the closest
 configuration; ``render`` then exits 1 unless ``--best-effort``.
@@ -184,6 +185,7 @@ class Candidate:
     error: float = math.nan
     metrics: dict = field(default_factory=dict)
     time_s: float = math.nan
+    time_noise_s: float = 0.0
     passed: bool = False
 
     @property
@@ -289,14 +291,28 @@ def _cache_path(key: str) -> Path:
     return cache_dir().parent / "planner" / f"{key}.json"
 
 
-def _time(loaded, cfg) -> float:
-    render(loaded, cfg)
-    ts = []
+def _time_all(cands: list, loaded_for_k) -> None:
+    """Warm every candidate, then time them round-robin (so a change in the
+    machine's load hits all alike): ``time_s`` is the fastest run (noise only
+    adds time), ``time_noise_s`` the median minus the fastest."""
+    runs: dict[int, list[float]] = {id(c): [] for c in cands}
+    for c in cands:
+        render(loaded_for_k(c.area_samples), c.config)
     for _ in range(TIMING_RUNS):
-        t0 = time.perf_counter()
-        render(loaded, cfg)
-        ts.append(time.perf_counter() - t0)
-    return min(ts)
+        for c in cands:
+            loaded = loaded_for_k(c.area_samples)
+            t0 = time.perf_counter()
+            render(loaded, c.config)
+            runs[id(c)].append(time.perf_counter() - t0)
+    for c in cands:
+        ts = sorted(runs[id(c)])
+        c.time_s = ts[0]
+        c.time_noise_s = ts[len(ts) // 2] - ts[0]
+
+
+def _no_slower(c, ref) -> bool:
+    """``c`` costs no more than ``ref`` within timing noise."""
+    return c.time_s <= TIME_TIE * ref.time_s + 2.0 * (c.time_noise_s + ref.time_noise_s)
 
 
 def plan(
@@ -350,7 +366,7 @@ def plan(
                 mi.__version__,
                 __version__,
                 mi.variant(),
-                "planner-v2",
+                "planner-v3",
             ]
         ).encode()
     ).hexdigest()[:32]
@@ -359,10 +375,12 @@ def plan(
     if use_cache and path.is_file():
         data = json.loads(path.read_text())
         for c in cands:
-            c.error, c.time_s, c.metrics = (
-                data[c.label]["error"],
-                data[c.label]["time_s"],
-                data[c.label]["metrics"],
+            d = data[c.label]
+            c.error, c.time_s, c.time_noise_s, c.metrics = (
+                d["error"],
+                d["time_s"],
+                d["time_noise_s"],
+                d["metrics"],
             )
         cached = True
     else:
@@ -372,13 +390,18 @@ def plan(
             img = render(low(c.area_samples), c.config).beauty
             c.metrics = compute_metrics(img, ref.image)
             c.error = c.metrics[metric]
-            c.time_s = _time(fullk(c.area_samples), c.config)
+        _time_all(cands, fullk)
         if use_cache:
             path.parent.mkdir(parents=True, exist_ok=True)
             path.write_text(
                 json.dumps(
                     {
-                        c.label: {"error": c.error, "time_s": c.time_s, "metrics": c.metrics}
+                        c.label: {
+                            "error": c.error,
+                            "time_s": c.time_s,
+                            "time_noise_s": c.time_noise_s,
+                            "metrics": c.metrics,
+                        }
                         for c in cands
                     }
                 )
@@ -389,14 +412,13 @@ def plan(
     passing = [c for c in cands if c.passed]
     chosen = None
     if passing:
-        fastest = passing[0].time_s
-        tied = [c for c in passing if c.time_s <= TIME_TIE * fastest]
+        tied = [c for c in passing if _no_slower(c, passing[0])]
         chosen = min(tied, key=lambda c: (c.complexity, c.time_s))
     runner = None
     if chosen is not None:
         # the most accurate failing candidate that is no slower (within timing noise):
         # what one would have liked to pick
-        cheaper_failed = [c for c in cands if not c.passed and c.time_s <= TIME_TIE * chosen.time_s]
+        cheaper_failed = [c for c in cands if not c.passed and _no_slower(c, chosen)]
         runner = min(cheaper_failed, key=lambda c: c.error) if cheaper_failed else None
     closest = min(cands, key=lambda c: (c.error, c.time_s))
     return Plan(spec, metric, tol, an, cands, chosen, runner, closest, low_res, cached)
