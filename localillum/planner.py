@@ -48,6 +48,7 @@ __all__ = [
     "Plan",
     "plan",
     "format_table",
+    "no_slower",
 ]
 
 TOLERANCE_METRICS = ("delta_e2000_mean", "flip_mean")
@@ -310,7 +311,7 @@ def _time_all(cands: list, loaded_for_k) -> None:
         c.time_noise_s = ts[len(ts) // 2] - ts[0]
 
 
-def _no_slower(c, ref) -> bool:
+def no_slower(c, ref) -> bool:
     """``c`` costs no more than ``ref`` within timing noise."""
     return c.time_s <= TIME_TIE * ref.time_s + 2.0 * (c.time_noise_s + ref.time_noise_s)
 
@@ -412,13 +413,13 @@ def plan(
     passing = [c for c in cands if c.passed]
     chosen = None
     if passing:
-        tied = [c for c in passing if _no_slower(c, passing[0])]
+        tied = [c for c in passing if no_slower(c, passing[0])]
         chosen = min(tied, key=lambda c: (c.complexity, c.time_s))
     runner = None
     if chosen is not None:
         # the most accurate failing candidate that is no slower (within timing noise):
         # what one would have liked to pick
-        cheaper_failed = [c for c in cands if not c.passed and _no_slower(c, chosen)]
+        cheaper_failed = [c for c in cands if not c.passed and no_slower(c, chosen)]
         runner = min(cheaper_failed, key=lambda c: c.error) if cheaper_failed else None
     closest = min(cands, key=lambda c: (c.error, c.time_s))
     return Plan(spec, metric, tol, an, cands, chosen, runner, closest, low_res, cached)

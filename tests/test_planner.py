@@ -8,7 +8,7 @@ import pytest
 from localillum.cli import main
 from localillum.errors import BadInputError
 from localillum.outputs.exr import read_exr
-from localillum.planner import TIME_TIE, parse_tolerance, plan
+from localillum.planner import format_table, no_slower, parse_tolerance, plan
 from localillum.reference import render_direct_centres
 from localillum.render import render
 from localillum.scene.loader import load_scene
@@ -26,17 +26,24 @@ def _full_resolution_error(spec, p, spp):
 
 
 def _near_pareto(p):
-    """No candidate at least as accurate is meaningfully faster than the choice."""
+    """No candidate at least as accurate is faster than the choice beyond the
+    timing noise of both (the planner's own notion of "as fast")."""
     c = p.chosen
-    return all(o.time_s * TIME_TIE >= c.time_s for o in p.candidates if o.error <= c.error)
+    return all(no_slower(c, o) for o in p.candidates if o.error <= c.error)
 
 
 def test_diffuse_sun_needs_no_shadows_no_specular_and_no_per_pixel_shading():
-    p = plan("builtin:diffuse-sun", resolution=RES, tolerance=TOL)
-    assert p.met and not p.analysis.has_specular and not p.analysis.has_occluders
-    assert p.chosen.config.shadows is False
-    assert p.chosen.config.shading in ("flat", "gouraud")
-    assert _full_resolution_error("builtin:diffuse-sun", p, 1) <= TOL[1]
+    # at the scene's own 256x256 the per-pixel work exceeds the per-vertex work
+    # (96x96 grid); at tiny resolutions all three modes cost the same trace
+    p = plan("builtin:diffuse-sun", resolution=(256, 256), tolerance=TOL)
+    table = format_table(p)  # shown when an assertion fails
+    assert p.met and not p.analysis.has_specular and not p.analysis.has_occluders, table
+    assert p.chosen.config.shadows is False, table
+    assert p.chosen.config.shading in ("flat", "gouraud"), table
+    c = p.chosen
+    loaded = load_scene("builtin:diffuse-sun", resolution=(256, 256))
+    ref = render_direct_centres(loaded, 1, seed=11)
+    assert delta_e2000_mean(render(loaded, c.config).beauty, ref.image) <= TOL[1]
     assert _near_pareto(p)
 
 
