@@ -584,6 +584,17 @@ def _generic_visibility(render_module):
     return original, factory
 
 
+def _proc_kib(path: str, key: str) -> int:
+    """A ``key: N kB`` field of a /proc file [KiB], 0 where unavailable."""
+    try:
+        for line in Path(path).read_text().splitlines():
+            if line.startswith(key):
+                return int(line.split()[1])
+    except OSError:
+        pass
+    return 0
+
+
 def _frame_section(cfg: BenchConfig, step) -> dict:
     """Full frame: local model vs Mitsuba ``direct`` on :func:`bench_scene`."""
     import mitsuba as mi
@@ -818,13 +829,7 @@ def _probe_memory(spec: dict) -> dict:
     t0 = time.perf_counter()
     out = render(loaded, RenderConfig(shadows=True))
     elapsed = time.perf_counter() - t0
-    hwm = 0
-    try:
-        for line in Path("/proc/self/status").read_text().splitlines():
-            if line.startswith("VmHWM:"):
-                hwm = int(line.split()[1]) * 1024
-    except OSError:
-        pass
+    hwm = _proc_kib("/proc/self/status", "VmHWM:") * 1024
     return {
         "size": [w, h],
         "time_s": elapsed,
@@ -888,13 +893,7 @@ def _machine() -> dict:
                 break
     except OSError:
         pass
-    mem = None
-    try:
-        for line in Path("/proc/meminfo").read_text().splitlines():
-            if line.startswith("MemTotal:"):
-                mem = int(line.split()[1]) * 1024
-    except OSError:
-        pass
+    mem = _proc_kib("/proc/meminfo", "MemTotal:") * 1024 or None
     return {
         "localillum_version": __version__,
         "mitsuba_version": mi.__version__,

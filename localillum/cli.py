@@ -147,11 +147,10 @@ def build_parser() -> argparse.ArgumentParser:
 
     sub.add_parser("scenes", help="list the builtin scenes")
 
-    import importlib.util
+    from . import batch, bench
 
-    for name in _PLUGGED:  # commands whose parser lives beside their implementation
-        if importlib.util.find_spec(f"localillum.{name}") is not None:
-            _plugged(name).add_parser(sub)
+    batch.add_parser(sub)  # their parsers live beside their implementations
+    bench.add_parser(sub)
 
     d = sub.add_parser("demo", help="the embedded default job (make demo)")
     d.add_argument("-o", "--output", default="out", help="output folder [out]")
@@ -160,13 +159,16 @@ def build_parser() -> argparse.ArgumentParser:
     return p
 
 
-_PLUGGED = ("batch", "bench")
+def _cmd_batch(args) -> int:
+    from . import batch
+
+    return batch.run(args)
 
 
-def _plugged(name: str):
-    import importlib
+def _cmd_bench(args) -> int:
+    from . import bench
 
-    return importlib.import_module(f"localillum.{name}")
+    return bench.run(args)
 
 
 def check_output_path(path: str, suffix: str = ".exr") -> Path:
@@ -415,8 +417,8 @@ COMMANDS = {
     "validate": _cmd_validate,
     "scenes": _cmd_scenes,
     "demo": _cmd_demo,
-    "batch": lambda args: _plugged("batch").run(args),
-    "bench": lambda args: _plugged("bench").run(args),
+    "batch": _cmd_batch,
+    "bench": _cmd_bench,
 }
 
 
@@ -425,8 +427,6 @@ def main(argv: Sequence[str] | None = None) -> int:
 
     args = build_parser().parse_args(argv)
     try:
-        if args.command in _PLUGGED:
-            return _plugged(args.command).run(args)
         return COMMANDS[args.command](args)
     except (BadInputError, LLVMNotFoundError) as e:
         msg = " ".join(str(e).split())
