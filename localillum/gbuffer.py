@@ -1,12 +1,30 @@
-"""G-buffer stage: primary rays traced with Mitsuba's API.
+r"""G-buffer stage: primary rays traced with Mitsuba's API.
 
-Rays come from ``sensor.sample_ray`` at pixel centres (``spp = 1``) or at
-positions drawn from a seeded sampler (``spp > 1``, box filter: the samples
-of a pixel are averaged with equal weights), and are intersected with
-``scene.ray_intersect_preliminary`` + ``compute_surface_interaction`` — the
-same calls Mitsuba's ``direct`` integrator makes, without the cost of the
-``aov`` integrator. Lanes are ordered pixel-major (``spp`` consecutive lanes
-per pixel), rows top to bottom as Mitsuba's film.
+Primary rays come from ``sensor.sample_ray`` and are intersected with
+``scene.ray_intersect`` — the calls Mitsuba's ``direct`` integrator makes,
+without the cost of the ``aov`` integrator. Lanes are pixels, row-major,
+row 0 at the top as Mitsuba's film.
+
+Sample positions (:class:`FilmSampler`):
+
+- ``spp = 1``: the pixel centre (design.md §3: the local model and the
+  validation reference see the same rays).
+- ``spp > 1``: the film's reconstruction filter by **filter importance
+  sampling** (Ernst, Stamminger & Greiner 2006, "Filter importance sampling";
+  pbrt-v4's ``FilterSampler``): each sample of pixel (x, y) lands at the pixel
+  centre plus an offset drawn from the separable filter :math:`f(x)f(y)`
+  (tabulated on ``FILTER_TABLE`` nodes, piecewise linear), with weight
+  :math:`w = f(x)f(y)/p(x)p(y)`, and the pixel value is
+  :math:`\sum_s w_s L_s / \sum_s w_s`. This estimates the same filtered image
+  as Mitsuba's splatting into an ``ImageBlock`` (:math:`\int f L / \int f`),
+  for every filter Mitsuba has (``box``, ``tent``, ``gaussian``,
+  ``mitchell``, ``catmullrom``, ``lanczos``), at the cost of a box filter: a
+  pixel's value depends only on its own samples, so tiles are exact and the
+  sum has a fixed order.
+
+Random numbers are a :class:`mitsuba.PCG32` per pixel, seeded with
+``(seed, pixel index)``, so a pixel's samples do not depend on how the image
+is split into kernel launches.
 """
 
 from __future__ import annotations
@@ -16,20 +34,28 @@ from typing import Any
 
 import drjit as dr
 import mitsuba as mi
+import numpy as np
 
 from .errors import BadInputError
 
 __all__ = [
-    "GBuffer",
+    "SUPPORTED_SENSORS",
+    "FILTER_TABLE",
+    "Frame",
+    "FilmSampler",
+    "Hit",
     "box_film",
     "pixel_centre_sampler",
     "make_sensor",
-    "trace_gbuffer",
-    "shape_indices",
-    "pixel_average",
+    "make_frame",
+    "shape_index_table",
+    "trace",
+    "trace_frame",
 ]
 
 SUPPORTED_SENSORS = ("PerspectiveCamera", "OrthographicCamera")
+#: nodes of the tabulated 1-D filter (importance sampling of the film's rfilter)
+FILTER_TABLE = 1025
 
 
 def box_film(width: int, height: int) -> dict:
@@ -53,8 +79,9 @@ def make_sensor(sensor, resolution: tuple[int, int], spp: int = 1, seed: int = 0
     """A copy of ``sensor`` with a ``resolution`` film, a box filter and a sampler.
 
     The sampler is ``stratified`` without jitter for ``spp = 1`` (pixel-centre
-    rays, design.md §3) and ``independent`` seeded with ``seed`` otherwise.
-    Only ``perspective`` and ``orthographic`` sensors are supported.
+    rays, design.md §3) and ``independent`` seeded with ``seed`` otherwise
+    (what :mod:`localillum.validation.direct` renders Mitsuba with). Only
+    ``perspective`` and ``orthographic`` sensors are supported.
     """
     cls = sensor.class_name()
     if cls not in SUPPORTED_SENSORS:
@@ -89,30 +116,117 @@ def make_sensor(sensor, resolution: tuple[int, int], spp: int = 1, seed: int = 0
     return mi.load_dict(d)
 
 
-@dataclass
-class GBuffer:
-    """Per-lane (pixel × spp) surface data of the primary hits.
+class FilmSampler:
+    """Importance sampling of a film's reconstruction filter (see module docs).
 
-    ``si`` is Mitsuba's SurfaceInteraction3f, ``pi`` the preliminary one
-    (``prim_uv`` = barycentrics (b1, b2) of the hit with p = b0·p0 + b1·p1 +
-    b2·p2), ``valid`` the hit mask, ``shape_index`` the index of the hit
-    shape in ``scene.shapes()``.
+    ``offset(u)`` maps a uniform ``Point2f`` to an offset from the pixel
+    centre [pixels] and the sample's weight ``f/p``. A box filter of radius
+    0.5 is exact (offset ``u − 0.5``, weight 1).
     """
 
-    width: int
-    height: int
+    def __init__(self, rfilter):
+        self.name = rfilter.class_name() if rfilter is not None else "BoxFilter"
+        self.radius = float(rfilter.radius()) if rfilter is not None else 0.5
+        self.is_box = rfilter is None or (rfilter.is_box_filter() and self.radius == 0.5)
+        self._dist = None
+        self.has_negative_lobes = False
+        if not self.is_box:
+            r = self.radius
+            x = np.linspace(-r, r, FILTER_TABLE)
+            f = np.asarray(rfilter.eval(mi.Float(x.astype(np.float32))).numpy(), np.float64)
+            f = np.where(np.isfinite(f), f, 0.0)
+            self.has_negative_lobes = bool(np.any(f < 0))
+            pdf = np.abs(f)
+            if not np.any(pdf > 0):
+                raise BadInputError(f"film filter {self.name} is zero everywhere")
+            self._dist = mi.ContinuousDistribution(
+                mi.ScalarVector2f(-r, r), mi.Float(pdf.astype(np.float32))
+            )
+            self._filter = rfilter
+
+    def offset(self, u):
+        """``(offset, weight)`` for uniform ``u`` (``Point2f``)."""
+        if self.is_box:
+            return mi.Vector2f(u.x - 0.5, u.y - 0.5), mi.Float(1.0)
+        dx, pdf_x = self._dist.sample_pdf(u.x)
+        dy, pdf_y = self._dist.sample_pdf(u.y)
+        fx, fy = self._filter.eval(dx), self._filter.eval(dy)
+        w = (fx * fy) / (pdf_x * pdf_y)
+        return mi.Vector2f(dx, dy), dr.select(dr.isfinite(w), w, 0.0)
+
+
+@dataclass
+class Frame:
+    """What a render's primary rays depend on: the sensor copy, resolution,
+    samples per pixel, seed and the film sampler (render-time settings)."""
+
+    sensor: Any
+    resolution: tuple[int, int]
     spp: int
-    ray: Any
-    pi: Any
-    si: Any
-    valid: Any
-    shape_index: Any
-    eye: Any  # camera position (for per-vertex / per-face view directions)
+    seed: int
+    film: FilmSampler
+    eye: Any  # camera position (per-vertex / per-face view directions)
     orthographic: bool
+    forward: Any  # camera +z in world space
 
     @property
-    def lanes(self) -> int:
-        return self.width * self.height * self.spp
+    def pixels(self) -> int:
+        return self.resolution[0] * self.resolution[1]
+
+    def key(self) -> tuple:
+        return (self.resolution, self.spp, self.seed)
+
+
+def make_frame(loaded, resolution=None, spp: int = 1, seed: int = 0) -> Frame:
+    """The :class:`Frame` of ``loaded``'s first sensor at ``resolution`` (or its film's)."""
+    res = loaded.resolution(resolution)
+    if spp < 1:
+        raise BadInputError(f"--spp {spp} must be >= 1")
+    sensor = make_sensor(loaded.sensor, res, 1, seed, loaded.label)
+    rfilter = loaded.sensor.film().rfilter() if spp > 1 else None
+    to_world = sensor.world_transform()
+    return Frame(
+        sensor=sensor,
+        resolution=res,
+        spp=int(spp),
+        seed=int(seed),
+        film=FilmSampler(rfilter),
+        eye=to_world @ mi.ScalarPoint3f(0, 0, 0),
+        orthographic=sensor.class_name() == "OrthographicCamera",
+        forward=to_world @ mi.ScalarVector3f(0, 0, 1),
+    )
+
+
+def shape_index_table(scene):
+    """``lookup(shape_ptr) -> UInt32``: index in ``scene.shapes()`` of each lane's
+    ``ShapePtr`` (0 where null). The table is evaluated once, so the lookup
+    can run inside symbolic loops."""
+    ptrs = scene.shapes_dr()
+    ids = dr.reinterpret_array(mi.UInt32, ptrs)
+    size = int(dr.max(ids)[0]) + 1 if dr.width(ids) else 1
+    lut = dr.zeros(mi.UInt32, size)
+    dr.scatter(lut, dr.arange(mi.UInt32, dr.width(ids)), ids)
+    dr.eval(lut)
+
+    def lookup(shape_ptr):
+        lane = dr.reinterpret_array(mi.UInt32, shape_ptr)
+        return dr.gather(mi.UInt32, lut, dr.minimum(lane, size - 1))
+
+    return lookup
+
+
+@dataclass
+class Hit:
+    """One primary sample per lane: its ray, Mitsuba's surface interaction,
+    the preliminary interaction (``prim_uv`` = barycentrics (b1, b2)), the hit
+    mask, the hit shape's index and the sample's filter weight."""
+
+    ray: Any
+    si: Any
+    pi: Any
+    valid: Any
+    shape_index: Any
+    weight: Any
 
     @property
     def v(self):
@@ -125,66 +239,36 @@ class GBuffer:
         return dr.select(self.valid, self.si.t, 0)
 
 
-def shape_indices(scene, shape_ptr):
-    """Index in ``scene.shapes()`` of each lane's ``ShapePtr`` (0 where null)."""
-    ptrs = scene.shapes_dr()
-    ids = dr.reinterpret_array(mi.UInt32, ptrs)
-    lane_ids = dr.reinterpret_array(mi.UInt32, shape_ptr)
-    table_size = int(dr.max(ids)[0]) + 1 if dr.width(ids) else 1
-    lut = dr.zeros(mi.UInt32, table_size)
-    dr.scatter(lut, dr.arange(mi.UInt32, dr.width(ids)), ids)
-    return dr.gather(mi.UInt32, lut, dr.minimum(lane_ids, table_size - 1))
+def trace(scene, frame: Frame, pixel, lookup, rng=None) -> Hit:
+    """Trace one primary sample of each lane's ``pixel`` (``UInt32`` index).
 
-
-def trace_gbuffer(
-    scene, sensor, resolution: tuple[int, int], spp: int = 1, seed: int = 0, evaluate: bool = True
-):
-    """Trace the primary rays of a ``resolution`` image (see module docs).
-
-    ``evaluate=False`` leaves the G-buffer symbolic, so the caller's shading
-    fuses with the primary-ray trace into one kernel (no 50 floats a pixel
-    written to memory and read back); callers that read it several times
-    (ambient occlusion, per-sample loops) must evaluate it.
+    ``rng`` (a ``PCG32``) draws the film-filter sample; ``None`` means the
+    pixel centre.
     """
-    w, h = resolution
-    if w <= 0 or h <= 0:
-        raise BadInputError(f"resolution {w}x{h} must be positive")
-    if spp < 1:
-        raise BadInputError(f"--spp {spp} must be >= 1")
-    n = w * h * spp
-    idx = dr.arange(mi.UInt32, n)
-    pix = idx // spp if spp > 1 else idx
-    y = pix // w
-    x = pix - y * w
-    if spp == 1:
-        offset = mi.Point2f(0.5, 0.5)
-        aperture = mi.Point2f(0.5, 0.5)
-        time = mi.Float(sensor.shutter_open())
+    w, h = frame.resolution
+    y = pixel // w
+    x = pixel - y * w
+    centre = mi.Point2f(mi.Float(x) + 0.5, mi.Float(y) + 0.5)
+    if rng is None:
+        pos, weight = centre, mi.Float(1.0)
     else:
-        sampler = sensor.sampler().clone()
-        sampler.set_sample_count(spp)
-        sampler.set_samples_per_wavefront(spp)
-        sampler.seed(seed, n)
-        offset = sampler.next_2d()
-        aperture = sampler.next_2d() if sensor.needs_aperture_sample() else mi.Point2f(0.5)
-        time = mi.Float(sensor.shutter_open())
-        if sensor.shutter_open_time() > 0:
-            time += sampler.next_1d() * sensor.shutter_open_time()
-    pos = (mi.Point2f(mi.Float(x), mi.Float(y)) + offset) * mi.ScalarVector2f(1 / w, 1 / h)
-    ray, _ = sensor.sample_ray(time, 0.0, pos, aperture)
+        off, weight = frame.film.offset(mi.Point2f(rng.next_float32(), rng.next_float32()))
+        pos = centre + off
+    uv = pos * mi.ScalarVector2f(1 / w, 1 / h)
+    ray, _ = frame.sensor.sample_ray(
+        mi.Float(frame.sensor.shutter_open()), 0.0, uv, mi.Point2f(0.5)
+    )
     pi = scene.ray_intersect_preliminary(ray, coherent=True)
     si = pi.compute_surface_interaction(ray, mi.RayFlags.All)
     valid = si.is_valid()
-    sidx = shape_indices(scene, si.shape)
-    eye = sensor.world_transform() @ mi.ScalarPoint3f(0, 0, 0)
-    ortho = sensor.class_name() == "OrthographicCamera"
-    if evaluate:
-        dr.eval(ray, si, pi, valid, sidx)
-    return GBuffer(w, h, spp, ray, pi, si, valid, sidx, eye, ortho)
+    return Hit(ray, si, pi, valid, lookup(si.shape), weight)
 
 
-def pixel_average(x, spp: int):
-    """Box-filter reconstruction: the mean of each pixel's ``spp`` lanes."""
-    if spp == 1:
-        return x
-    return dr.block_sum(x, spp) * (1.0 / spp)
+def trace_frame(loaded, resolution=None) -> tuple[Frame, Hit]:
+    """The evaluated pixel-centre G-buffer of ``loaded`` (for inspection and
+    tests; renders fuse tracing with shading)."""
+    frame = make_frame(loaded, resolution)
+    pixel = dr.arange(mi.UInt32, frame.pixels)
+    hit = trace(loaded.mi_scene, frame, pixel, shape_index_table(loaded.mi_scene))
+    dr.eval(hit.ray, hit.si, hit.pi, hit.valid, hit.shape_index)
+    return frame, hit

@@ -17,7 +17,8 @@ import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from localillum import batch, cli
+from localillum import batch
+from localillum import commands as cli
 from localillum.batch import parse_manifest
 from localillum.errors import BadInputError
 from localillum.scene.loader import load_scene
@@ -297,7 +298,7 @@ def test_a_real_process_prints_one_line_and_no_traceback(command, case, tmp_path
     scene = tmp_path / f"{case}.xml"
     scene.write_text(text)
     argv = _argv(command, tmp_path, str(scene))
-    cmd = [sys.executable, "-m", "localillum.cli", *argv]
+    cmd = [sys.executable, "-m", "localillum", *argv]
     p = subprocess.run(cmd, capture_output=True, text=True, timeout=120)
     assert p.returncode == 2, p.stderr
     assert len(p.stderr.strip().splitlines()) == 1, p.stderr

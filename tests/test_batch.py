@@ -13,7 +13,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from localillum import batch, cli
+from localillum import commands as cli
 from localillum.batch import REQUIRED_LAYERS, job_complete, load_manifest, parse_manifest
 from localillum.errors import BadInputError
 from localillum.outputs.exr import is_complete_exr, read_exr
@@ -58,7 +58,7 @@ def batch_main(argv: list[str]) -> int:
 
 
 def batch_command() -> list[str]:
-    return [sys.executable, "-m", "localillum.cli", "batch"]
+    return [sys.executable, "-m", "localillum", "batch"]
 
 
 def write_manifest(folder: Path, text: str = MANIFEST, name: str = "batch.toml") -> Path:
@@ -418,6 +418,10 @@ def test_workers_set_the_variant_once(cluster):
     from distributed import Client
 
     with Client(cluster.scheduler_address, set_as_default=False) as client:
-        client.register_plugin(batch.VariantPlugin("llvm_ad_rgb"), name="localillum-variant")
+        from localillum.batch import cluster as batch_cluster
+
+        client.register_plugin(
+            batch_cluster.VariantPlugin("llvm_ad_rgb"), name="localillum-variant"
+        )
         variants = client.run(lambda: __import__("mitsuba").variant())
     assert set(variants.values()) == {"llvm_ad_rgb"} and len(variants) == 2

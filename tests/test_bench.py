@@ -14,18 +14,19 @@ import math
 import pytest
 
 from localillum import bench
+from localillum.commands import bench as bench_command
 from localillum.errors import BadInputError
 
 
 def _args(**kw):
-    base = dict(quick=False, smoke=False, output=None, variant=None, _probe=None, _spec=None)
+    base = dict(quick=False, smoke=False, output=None, variant=None)
     return argparse.Namespace(**{**base, **kw})
 
 
 @pytest.fixture(scope="module")
 def smoke(tmp_path_factory):
     out = tmp_path_factory.mktemp("bench") / "bench.json"
-    assert bench.run(_args(smoke=True, output=str(out))) == 0
+    assert bench_command.run(_args(smoke=True, output=str(out))) == 0
     return json.loads(out.read_text())
 
 
@@ -109,7 +110,7 @@ def test_table_is_printed(smoke):
 def test_add_parser_adds_the_bench_command():
     p = argparse.ArgumentParser()
     sub = p.add_subparsers(dest="command")
-    bench.add_parser(sub)
+    bench_command.add_parser(sub)
     args = p.parse_args(["bench", "--quick", "-o", "b.json", "--variant", "llvm_ad_rgb"])
     assert args.command == "bench" and args.quick and args.output == "b.json"
     assert args.variant == "llvm_ad_rgb" and not args.smoke
@@ -117,17 +118,16 @@ def test_add_parser_adds_the_bench_command():
 
 def test_bad_output_is_bad_input(tmp_path):
     with pytest.raises(BadInputError, match="json"):
-        bench.run(_args(smoke=True, output=str(tmp_path / "bench.txt")))
+        bench_command.run(_args(smoke=True, output=str(tmp_path / "bench.txt")))
     with pytest.raises(BadInputError, match="does not exist"):
-        bench.run(_args(smoke=True, output=str(tmp_path / "missing" / "bench.json")))
+        bench_command.run(_args(smoke=True, output=str(tmp_path / "missing" / "bench.json")))
 
 
 def test_bench_scene_has_the_four_delta_light_types():
     from localillum.scene.loader import load_scene
 
-    loaded = load_scene(bench.bench_scene((32, 24)))
-    assert loaded.resolution == (32, 24)
-    assert sorted(type(x).__name__ for x in loaded.lights) == [
+    loaded = load_scene("builtin:three-spheres")
+    assert sorted(type(x).__name__ for x in loaded.lights()) == [
         "DirectionalLight",
         "PointLight",
         "PointLight",

@@ -5,14 +5,14 @@ from __future__ import annotations
 
 import pytest
 
-from localillum.cli import main
+from localillum.commands import main
 from localillum.errors import BadInputError
 from localillum.outputs.exr import read_exr
-from localillum.planner import format_table, no_slower, parse_tolerance, plan
-from localillum.reference import render_direct_centres
 from localillum.render import render
 from localillum.scene.loader import load_scene
+from localillum.validation.direct import render_direct_centres
 from localillum.validation.metrics import delta_e2000_mean
+from localillum.validation.planner import format_table, no_slower, parse_tolerance, plan
 
 TOL = ("delta_e2000_mean", 1.0)
 RES = (128, 128)
@@ -20,9 +20,9 @@ RES = (128, 128)
 
 def _full_resolution_error(spec, p, spp):
     c = p.chosen
-    loaded = load_scene(spec, resolution=RES, area_samples=c.area_samples or 16)
-    ref = render_direct_centres(loaded, spp, seed=11)
-    return delta_e2000_mean(render(loaded, c.config).beauty, ref.image)
+    loaded = load_scene(spec)
+    ref = render_direct_centres(loaded, spp, seed=11, resolution=RES)
+    return delta_e2000_mean(render(loaded, c.at(RES)).beauty, ref.image)
 
 
 def _near_pareto(p):
@@ -41,9 +41,9 @@ def test_diffuse_sun_needs_no_shadows_no_specular_and_no_per_pixel_shading():
     assert p.chosen.config.shadows is False, table
     assert p.chosen.config.shading in ("flat", "gouraud"), table
     c = p.chosen
-    loaded = load_scene("builtin:diffuse-sun", resolution=(256, 256))
-    ref = render_direct_centres(loaded, 1, seed=11)
-    assert delta_e2000_mean(render(loaded, c.config).beauty, ref.image) <= TOL[1]
+    loaded = load_scene("builtin:diffuse-sun")
+    ref = render_direct_centres(loaded, 1, seed=11, resolution=(256, 256))
+    assert delta_e2000_mean(render(loaded, c.at((256, 256))).beauty, ref.image) <= TOL[1]
     assert _near_pareto(p)
 
 

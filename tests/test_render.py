@@ -13,8 +13,8 @@ from helpers import np3
 from scenes import every_delta_light_scene, mesh_scene, uv_sphere
 
 from localillum import oracle as O
-from localillum.cli import main
-from localillum.gbuffer import make_sensor, trace_gbuffer
+from localillum.commands import main
+from localillum.gbuffer import make_sensor, trace_frame
 from localillum.outputs.exr import read_exr
 from localillum.render import RenderConfig, render
 from localillum.scene.loader import load_scene
@@ -69,8 +69,7 @@ def test_cli_render_equals_mitsuba_direct_per_emitter(tmp_path):
 def coarse(tmp_path_factory):
     tmp = tmp_path_factory.mktemp("coarse")
     loaded = load_scene(str(mesh_scene(tmp)))
-    sensor = make_sensor(loaded.sensor, loaded.resolution)
-    gb = trace_gbuffer(loaded.mi_scene, sensor, loaded.resolution)
+    _, gb = trace_frame(loaded)
     return loaded, gb
 
 
@@ -83,7 +82,7 @@ def _gb_numpy(gb, h, w):
 
 def test_flat_colour_is_constant_per_triangle(coarse):
     loaded, gb = coarse
-    w, h = loaded.resolution
+    w, h = loaded.film_resolution
     img = render(loaded, RenderConfig(shading="flat")).beauty
     valid, prim, _ = _gb_numpy(gb, h, w)
     ids = np.unique(prim[valid])
@@ -108,7 +107,7 @@ def _vertex_lights():
 
 def test_gouraud_equals_per_vertex_oracle_interpolated(coarse):
     loaded, gb = coarse
-    w, h = loaded.resolution
+    w, h = loaded.film_resolution
     img = render(loaded, RenderConfig(shading="gouraud", shadows=False)).beauty
     V, F, N = uv_sphere(6, 10)
     V, N = V.astype(np.float64), N.astype(np.float64)
@@ -126,7 +125,7 @@ def test_gouraud_equals_per_vertex_oracle_interpolated(coarse):
 
 def test_phong_mode_equals_per_pixel_oracle_with_mitsuba_shading_normal(coarse):
     loaded, gb = coarse
-    w, h = loaded.resolution
+    w, h = loaded.film_resolution
     img = render(loaded, RenderConfig(shading="phong", shadows=False)).beauty
     valid = np.asarray(gb.valid.numpy()).reshape(-1)
     p = np3(gb.si.p)[valid]
@@ -149,8 +148,8 @@ def test_gouraud_without_mesh_normals_uses_averaged_face_normals(tmp_path):
 
 def test_gbuffer_matches_mitsuba_aov_integrator(coarse):
     loaded, gb = coarse
-    w, h = loaded.resolution
-    sensor = make_sensor(loaded.sensor, loaded.resolution)
+    w, h = loaded.film_resolution
+    sensor = make_sensor(loaded.sensor, loaded.film_resolution)
     aov = mi.load_dict({"type": "aov", "aovs": "pp:position,nn:sh_normal,dd:depth"})
     img = np.asarray(mi.render(loaded.mi_scene, sensor=sensor, integrator=aov, spp=1))
     valid = np.asarray(gb.valid.numpy()).reshape(h, w)
@@ -282,7 +281,7 @@ def test_spot_linear_falloff_region_is_exercised(tmp_path):
     exactness test covers Mitsuba's linear-in-angle ramp)."""
     xml = every_delta_light_scene(tmp_path, 48, 36)
     loaded = load_scene(str(xml))
-    spot = [x for x in loaded.lights if x.kind == "spot" and x.falloff == "linear"][0]
+    spot = [x for x in loaded.lights() if x.kind == "spot" and x.falloff == "linear"][0]
     assert spot.beam_width == pytest.approx(0.75 * 30) and math.isclose(spot.cutoff_angle, 30)
 
 
@@ -337,12 +336,14 @@ def test_textured_diffuse_and_specular_equal_mitsuba(tmp_path):
 def test_more_samples_per_pixel_converge_to_the_box_filtered_pixel_integral(tmp_path):
     """--spp N averages N primary rays per pixel (box filter): the error at
     silhouettes against Mitsuba's pixel-area integral shrinks with N."""
-    from localillum.reference import render_direct_centres
+    from localillum.validation.direct import render_direct_centres
 
-    loaded = load_scene(str(every_delta_light_scene(tmp_path, 40, 30)))
+    xml = every_delta_light_scene(tmp_path, 40, 30)
+    xml.write_text(xml.read_text().replace("</film>", '<rfilter type="box"/></film>'))
+    loaded = load_scene(str(xml))
     ref = render_direct_centres(loaded, 256, seed=5, pixel_centres=False).image
     err = [
         np.sqrt(np.mean((render(loaded, RenderConfig(spp=n, seed=1)).beauty - ref) ** 2))
-        for n in (1, 16, 128)
+        for n in (1, 32, 256)
     ]
     assert err[0] > 2 * err[1] > 0 and err[1] > err[2]

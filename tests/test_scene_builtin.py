@@ -36,6 +36,7 @@ WRONG_NORMAL_MIN_COS = 0.3
 
 #: The names the brief and design.md §8 ask for.
 EXPECTED_NAMES = {
+    "three-spheres",
     "spheres",
     "spheres-ambient",
     "shadowed-sphere",

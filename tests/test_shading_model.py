@@ -12,8 +12,8 @@ import pytest
 from helpers import col, flt, np3, unit, vec
 
 from localillum import oracle as O
-from localillum.scene.lights import AmbientLight, DirectionalLight, PointLight, SpotLight
 from localillum.shading import model as M
+from localillum.shading.lights import AmbientLight, DirectionalLight, PointLight, SpotLight
 
 N_POINTS = 100_000
 #: mixed geometry: relative tolerance plus an absolute floor for grazing terms
@@ -166,7 +166,7 @@ def _many_lights(count: int, seed: int = 7, ambient: bool = False) -> list:
 
 
 def _aligned(a):
-    from localillum.bench import _aligned as aligned
+    from localillum.bench._common import _aligned as aligned
 
     return aligned(np.asarray(a, np.float32) if np.asarray(a).dtype != bool else a)
 
@@ -436,12 +436,12 @@ def _many_light_scene(w=48, h=36):
 def test_shadowed_symbolic_loop_equals_unrolled_and_mitsuba(monkeypatch):
     """Shadow rays (``scene.ray_test``) inside the symbolic loop: the same image
     as the unrolled loop, and Mitsuba ``direct`` (one emitter at a time)."""
-    from localillum.reference import render_direct
     from localillum.render import RenderConfig, render
     from localillum.scene.loader import load_scene
+    from localillum.validation.direct import render_direct
 
     loaded = load_scene(_many_light_scene())
-    packed = M.pack_lights(loaded.lights)
+    packed = M.pack_lights(loaded.lights())
     assert packed.n_point == 10 and packed.n_spot == 9 and packed.n_directional == 2
     cfg = RenderConfig(shadows=True)
     monkeypatch.setattr(M, "UNROLL_MAX", 0)  # every group in the symbolic loop

@@ -12,7 +12,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from localillum.cli import main
+from localillum.commands import main
 
 ROOT = Path(__file__).resolve().parents[1]
 METRICS = {

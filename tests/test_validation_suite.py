@@ -9,7 +9,7 @@ from pathlib import Path
 
 import pytest
 
-from localillum.cli import main
+from localillum.commands import main
 from localillum.validation.baselines import check_baselines, load_baselines
 from localillum.validation.suite import check_expectations, load_suite
 
@@ -67,16 +67,17 @@ def test_failure_cases_fail_in_the_expected_direction(suite_report):
 def test_M_transformed_normals_are_worse_than_G_against_the_true_geometry():
     """Both scenes hold the same sheared ellipsoid; only the normals differ.
     Mitsuba rendering the G-normal mesh is the truth for that geometry."""
-    from localillum.reference import render_direct
     from localillum.render import RenderConfig, render
     from localillum.scene.loader import load_scene
+    from localillum.validation.direct import render_direct
     from localillum.validation.metrics import delta_e2000_mean
 
-    good = load_scene("builtin:normal-matrix", resolution=(64, 64))
-    wrong = load_scene("builtin:normal-matrix-wrong", resolution=(64, 64))
-    truth = render_direct(good).image
-    e_g = delta_e2000_mean(render(good, RenderConfig()).beauty, truth)
-    e_m = delta_e2000_mean(render(wrong, RenderConfig()).beauty, truth)
+    good = load_scene("builtin:normal-matrix")
+    wrong = load_scene("builtin:normal-matrix-wrong")
+    res = (64, 64)
+    truth = render_direct(good, resolution=res).image
+    e_g = delta_e2000_mean(render(good, RenderConfig(resolution=res)).beauty, truth)
+    e_m = delta_e2000_mean(render(wrong, RenderConfig(resolution=res)).beauty, truth)
     assert e_g < 1e-3  # exact by construction
     assert e_m > 0.5  # visibly wrong shading
 

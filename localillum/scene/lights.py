@@ -1,240 +1,228 @@
-"""Light data model: point, spot, directional and ambient lights.
+"""Lights: Mitsuba emitters → the local model's lights (design.md §4).
 
-Units follow Mitsuba: intensity ``I`` [W/sr], irradiance ``E`` [W/m²],
-radiance ``L`` [W/(m²·sr)], angles in degrees. Every parameter is checked on
-construction; a bad value raises :class:`~localillum.errors.BadInputError`
-naming the light, the parameter and the value.
-
-Distance attenuation (the lecture, with ``d`` the *distance*, design.md §5):
-
-.. math:: \\mathrm{att}(d) = \\frac{1}{a + b\\,d + c\\,d^2}
-
-so ``(a, b, c) = (0, 0, 1)`` is the inverse-square law of Mitsuba's ``point``.
-
-Spot falloffs:
-
-- ``"linear"`` (Mitsuba ``spot``): 1 for θ <= beam width, (θ_cut − θ)/(θ_cut −
-  θ_beam) between, 0 beyond the cutoff; linear in the angle [rad].
-- ``"cosine"`` (the lecture / OpenGL ``GL_SPOT_EXPONENT``): max(cos θ, 0)^e for
-  θ <= cutoff, 0 outside; a cutoff of exactly 180° means no cone and a factor
-  of 1 (OpenGL's rule, which ignores the exponent then).
+``point``, ``spot``, ``directional``, ``constant``, ``attenuated_point`` and
+``attenuated_spot`` map to one light each; an ``area`` emitter becomes K
+point lights stratified on its surface, each with intensity L·A/K and a
+cosine lobe. K (``area_samples``) and the stratification seed are render-time
+settings: :meth:`SceneEmitter.lights` draws them on demand. Other emitters
+(``envmap``, …) are an error naming the emitter.
 """
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, field
-from typing import Literal
+from typing import Any
 
 import numpy as np
 
 from ..errors import BadInputError
-from ._check import check_direction, check_rgb, check_scalar, check_vec3
+from ..shading.lights import (
+    AmbientLight,
+    AreaSampleLight,
+    Attenuation,
+    DirectionalLight,
+    PointLight,
+    SpotLight,
+)
 
 __all__ = [
-    "Attenuation",
-    "PointLight",
-    "SpotLight",
-    "DirectionalLight",
-    "AreaSampleLight",
-    "AmbientLight",
-    "Light",
+    "DEFAULT_AREA_SAMPLES",
+    "SUPPORTED_EMITTERS",
+    "SceneEmitter",
+    "scene_emitter",
 ]
 
+DEFAULT_AREA_SAMPLES = 16
 
-@dataclass(frozen=True)
-class Attenuation:
-    """Constant, linear and quadratic distance attenuation ``a, b, c`` (>= 0)."""
+SUPPORTED_EMITTERS = (
+    "point",
+    "spot",
+    "directional",
+    "constant",
+    "area",
+    "attenuated_point",
+    "attenuated_spot",
+)
+_EMITTER_CLASS = {
+    "PointLight": "point",
+    "SpotLight": "spot",
+    "DirectionalEmitter": "directional",
+    "ConstantBackgroundEmitter": "constant",
+    "AreaLight": "area",
+}
 
-    constant: float = 0.0
-    linear: float = 0.0
-    quadratic: float = 1.0
-    owner: str = field(default="light", compare=False, repr=False)
 
-    def __post_init__(self) -> None:
-        for name in ("constant", "linear", "quadratic"):
-            attr = f"{name}_attenuation"
-            object.__setattr__(self, name, check_scalar(self.owner, attr, getattr(self, name)))
-        if self.constant == self.linear == self.quadratic == 0:
-            raise BadInputError(
-                f"{self.owner}: attenuation (constant, linear, quadratic) = (0, 0, 0) "
-                "divides by zero; at least one must be > 0"
-            )
+@dataclass
+class SceneEmitter:
+    """One emitter of a loaded scene and its local-model lights.
+
+    ``key`` names it in per-emitter references (its id, else its position in
+    the source); ``kind`` is the local light kind (``point``, ``spot``,
+    ``directional``, ``ambient`` or ``area``); ``emitter`` is the
+    ``mi.Emitter``. Area emitters keep their radiance and are sampled into K
+    point lights by :meth:`lights`.
+    """
+
+    key: str
+    kind: str
+    emitter: Any = field(repr=False)
+    fixed: list = field(default_factory=list)
+    area_where: str = ""
+    area_radiance: np.ndarray | None = None
+    _cache: dict = field(default_factory=dict, repr=False)
 
     @property
-    def is_inverse_square(self) -> bool:
-        return (self.constant, self.linear, self.quadratic) == (0.0, 0.0, 1.0)
+    def is_delta(self) -> bool:
+        return self.kind in ("point", "spot", "directional")
 
-    def __call__(self, d: np.ndarray | float) -> np.ndarray:
-        """1 / (a + b·d + c·d²) [dimensionless, or 1/m² for the inverse square]."""
-        d = np.asarray(d, dtype=np.float64)
-        return 1.0 / (self.constant + self.linear * d + self.quadratic * d * d)
-
-
-def _rgb(owner: str, name: str, v) -> np.ndarray:
-    return check_rgb(owner, name, v)
-
-
-@dataclass(frozen=True)
-class PointLight:
-    """An isotropic point light.
-
-    Parameters
-    ----------
-    position : world position [m].
-    intensity : RGB radiant intensity ``I`` [W/sr].
-    attenuation : distance attenuation (default inverse square).
-    ambient : per-light ambient RGB (classic normalization only).
-    """
-
-    position: np.ndarray
-    intensity: np.ndarray
-    attenuation: Attenuation = Attenuation()
-    ambient: np.ndarray = field(default_factory=lambda: np.zeros(3))
-    name: str = "point"
-    kind: Literal["point"] = field(default="point", init=False)
-
-    def __post_init__(self) -> None:
-        object.__setattr__(self, "position", check_vec3(self.name, "position", self.position))
-        object.__setattr__(self, "intensity", _rgb(self.name, "intensity", self.intensity))
-        object.__setattr__(self, "ambient", _rgb(self.name, "ambient", self.ambient))
-        if not isinstance(self.attenuation, Attenuation):
-            a = tuple(self.attenuation)
-            object.__setattr__(self, "attenuation", Attenuation(*a, owner=self.name))
-
-
-@dataclass(frozen=True)
-class SpotLight:
-    """A spot light at ``position`` pointing along ``direction``.
-
-    Parameters
-    ----------
-    position : world position [m].
-    direction : unit axis of the cone (normalized on construction).
-    intensity : RGB intensity on the axis ``I`` [W/sr].
-    falloff : ``"linear"`` (Mitsuba ``spot``) or ``"cosine"`` (lecture/OpenGL).
-    cutoff_angle : half-angle of the cone [deg]. ``linear``: (0, 180];
-        ``cosine``: [0, 90] or exactly 180 (no cone).
-    beam_width : full-intensity half-angle [deg] (``linear``; default 0.75·cutoff).
-    exponent : cos^e exponent (``cosine``), >= 0.
-    to_local : 3×3 world-to-light matrix (rows), default a frame whose +z is
-        ``direction``; cos θ = normalize(to_local · ω).z exactly as Mitsuba's
-        ``spot`` (which matters in float32 near the cone edge).
-    """
-
-    position: np.ndarray
-    direction: np.ndarray
-    intensity: np.ndarray
-    falloff: Literal["linear", "cosine"] = "linear"
-    cutoff_angle: float = 20.0
-    beam_width: float | None = None
-    exponent: float = 0.0
-    attenuation: Attenuation = Attenuation()
-    ambient: np.ndarray = field(default_factory=lambda: np.zeros(3))
-    to_local: np.ndarray | None = None
-    name: str = "spot"
-    kind: Literal["spot"] = field(default="spot", init=False)
-
-    def __post_init__(self) -> None:
-        n = self.name
-        object.__setattr__(self, "position", check_vec3(n, "position", self.position))
-        object.__setattr__(self, "direction", check_direction(n, "direction", self.direction))
-        object.__setattr__(self, "intensity", _rgb(n, "intensity", self.intensity))
-        object.__setattr__(self, "ambient", _rgb(n, "ambient", self.ambient))
-        if not isinstance(self.attenuation, Attenuation):
-            object.__setattr__(self, "attenuation", Attenuation(*tuple(self.attenuation), owner=n))
-        if self.falloff not in ("linear", "cosine"):
-            raise BadInputError(
-                f"{n}: parameter 'falloff' = {self.falloff!r} must be 'linear' or 'cosine'"
+    def lights(self, area_samples: int = DEFAULT_AREA_SAMPLES, seed: int = 0) -> list:
+        """The local lights; for an area emitter K = ``area_samples`` stratified
+        samples drawn with ``seed`` (cached per (K, seed))."""
+        if self.kind != "area":
+            return self.fixed
+        k = (int(area_samples), int(seed))
+        if k not in self._cache:
+            self._cache[k] = _area_lights(
+                self.area_where, self.emitter, self.area_radiance, k[0], k[1]
             )
-        cut = check_scalar(n, "cutoff_angle", self.cutoff_angle)
-        if cut > 180.0:
-            raise BadInputError(f"{n}: parameter 'cutoff_angle' = {cut} is outside [0°, 180°]")
-        if self.falloff == "cosine" and 90.0 < cut < 180.0:
-            raise BadInputError(
-                f"{n}: parameter 'cutoff_angle' = {cut} must be in [0°, 90°] "
-                "or exactly 180° (no cone), as OpenGL"
-            )
-        if self.falloff == "linear" and cut == 0.0:
-            raise BadInputError(f"{n}: parameter 'cutoff_angle' = 0 leaves no cone (must be > 0°)")
-        object.__setattr__(self, "cutoff_angle", cut)
-        object.__setattr__(self, "exponent", check_scalar(n, "exponent", self.exponent))
-        beam = 0.75 * cut if self.beam_width is None else self.beam_width
-        beam = check_scalar(n, "beam_width", beam)
-        if beam > cut:
-            raise BadInputError(
-                f"{n}: parameter 'beam_width' = {beam} exceeds cutoff_angle = {cut}"
-            )
-        object.__setattr__(self, "beam_width", beam)
-        if self.to_local is None:
-            z = self.direction
-            a = np.array([1.0, 0, 0]) if abs(z[0]) < 0.9 else np.array([0, 1.0, 0])
-            x = np.cross(a, z)
-            x /= np.linalg.norm(x)
-            object.__setattr__(self, "to_local", np.stack([x, np.cross(z, x), z]))
-        else:
-            m = np.asarray(self.to_local, np.float64).reshape(3, 3)
-            if not np.all(np.isfinite(m)) or abs(np.linalg.det(m)) < 1e-12:
-                raise BadInputError(f"{n}: parameter 'to_world' is singular or not finite")
-            object.__setattr__(self, "to_local", m)
-
-    @property
-    def has_cone(self) -> bool:
-        """False for a ``cosine`` spot with cutoff 180° (OpenGL: no cone)."""
-        return not (self.falloff == "cosine" and self.cutoff_angle == 180.0)
+        return self._cache[k]
 
 
-@dataclass(frozen=True)
-class DirectionalLight:
-    """A distant light; ``direction`` is the direction light *travels*.
+def scene_emitter(label: str, emitter, key: str) -> SceneEmitter:
+    """Read one ``mi.Emitter`` (bad input names the scene and the emitter)."""
+    out = _emitter_lights(label, emitter, key)
+    if isinstance(out, tuple):
+        _, where, L = out
+        return SceneEmitter(key, "area", emitter, area_where=where, area_radiance=L)
+    kinds = {x.kind for x in out}
+    return SceneEmitter(key, kinds.pop(), emitter, fixed=out)
 
-    ``irradiance`` E [W/m²] arrives on a surface facing the light, with no
-    distance falloff (Mitsuba ``directional``).
-    """
 
-    direction: np.ndarray
-    irradiance: np.ndarray
-    name: str = "directional"
-    kind: Literal["directional"] = field(default="directional", init=False)
+def _rgb(value) -> np.ndarray:
+    a = np.asarray(value, dtype=np.float64).reshape(-1)
+    return np.full(3, a[0]) if a.size == 1 else a[:3]
 
-    def __post_init__(self) -> None:
-        object.__setattr__(
-            self, "direction", check_direction(self.name, "direction", self.direction)
+
+def _params(obj) -> dict:
+    import mitsuba as mi
+
+    return {k: v for k, v in mi.traverse(obj).items()}
+
+
+def _scalar(v) -> float:
+    return float(np.asarray(v).reshape(-1)[0])
+
+
+def _emitter_lights(label: str, emitter, key: str) -> list | tuple:
+    """The lights of one emitter: a list, or ``("area", where, L)`` for an
+    area emitter (sampled at render time, :meth:`SceneEmitter.lights`)."""
+    eid = emitter.id() or key
+    where = f"{label}: emitter '{eid}'"
+    if hasattr(emitter, "intensity_rgb"):  # localillum plugins
+        att = Attenuation(
+            emitter.constant_attenuation,
+            emitter.linear_attenuation,
+            emitter.quadratic_attenuation,
+            owner=where,
         )
-        object.__setattr__(self, "irradiance", _rgb(self.name, "irradiance", self.irradiance))
+        if hasattr(emitter, "cutoff_angle"):
+            return [
+                SpotLight(
+                    np.array(emitter.position),
+                    np.array(emitter.direction),
+                    np.array(emitter.intensity_rgb),
+                    falloff="cosine",
+                    cutoff_angle=emitter.cutoff_angle,
+                    exponent=emitter.exponent,
+                    attenuation=att,
+                    ambient=np.array(emitter.ambient_rgb),
+                    name=where,
+                    to_local=np.array(emitter.to_local.matrix, np.float64).reshape(4, 4)[:3, :3],
+                )
+            ]
+        return [
+            PointLight(
+                np.array(emitter.position),
+                np.array(emitter.intensity_rgb),
+                att,
+                ambient=np.array(emitter.ambient_rgb),
+                name=where,
+            )
+        ]
+    cls = emitter.class_name()
+    kind = _EMITTER_CLASS.get(cls)
+    p = _params(emitter)
+    if kind == "point":
+        _require_constant(where, emitter, p, "intensity")
+        return [PointLight(_rgb(p["position"]), _rgb(p["intensity.value"]), name=where)]
+    if kind == "spot":
+        _require_constant(where, emitter, p, "intensity")
+        if (
+            "texture.value" not in p
+            and "texture" in str(emitter)
+            and "UniformSpectrum" not in str(emitter)
+        ):
+            raise BadInputError(f"{where}: textured spot lights are not supported")
+        M = np.array(p["to_world"].matrix, dtype=np.float64).reshape(4, 4)
+        axis = M[:3, :3] @ np.array([0, 0, 1.0])
+        tex = _rgb(p["texture.value"]) if "texture.value" in p else np.ones(3)
+        return [
+            SpotLight(
+                M[:3, 3].copy(),
+                axis,
+                _rgb(p["intensity.value"]) * tex,
+                falloff="linear",
+                cutoff_angle=_scalar(p["cutoff_angle"]),
+                beam_width=_scalar(p["beam_width"]),
+                name=where,
+                to_local=np.array(p["to_world"].inverse().matrix, np.float64).reshape(4, 4)[:3, :3],
+            )
+        ]
+    if kind == "directional":
+        _require_constant(where, emitter, p, "irradiance")
+        M = np.array(p["to_world"].matrix, dtype=np.float64).reshape(4, 4)
+        return [
+            DirectionalLight(
+                M[:3, :3] @ np.array([0, 0, 1.0]), _rgb(p["irradiance.value"]), name=where
+            )
+        ]
+    if kind == "constant":
+        _require_constant(where, emitter, p, "radiance")
+        return [AmbientLight(_rgb(p["radiance.value"]), name=where)]
+    if kind == "area":
+        _require_constant(where, emitter, p, "radiance")
+        if emitter.get_shape() is None:
+            raise BadInputError(f"{where}: area emitter without a shape")
+        return ("area", where, _rgb(p["radiance.value"]))
+    raise BadInputError(
+        f"{where}: emitter type {cls} has no local-model meaning "
+        f"(supported: {', '.join(SUPPORTED_EMITTERS)})"
+    )
 
 
-@dataclass(frozen=True)
-class AreaSampleLight:
-    """One of K point lights standing in for an ``area`` emitter (design §4).
-
-    A point on the emitter's surface with unit ``normal`` and a cosine lobe:
-    :math:`I(\\omega) = I\\,\\max(\\mathbf n_e\\cdot\\omega, 0)` with ``I = L·A/K``
-    [W/sr] (radiance × area / sample count), inverse-square falloff. It emits
-    only on its front side, as Mitsuba's ``area``.
-    """
-
-    position: np.ndarray
-    normal: np.ndarray
-    intensity: np.ndarray
-    name: str = "area"
-    kind: Literal["area"] = field(default="area", init=False)
-
-    def __post_init__(self) -> None:
-        object.__setattr__(self, "position", check_vec3(self.name, "position", self.position))
-        object.__setattr__(self, "normal", check_direction(self.name, "normal", self.normal))
-        object.__setattr__(self, "intensity", _rgb(self.name, "intensity", self.intensity))
+def _require_constant(where, emitter, p, name):
+    if f"{name}.value" not in p:
+        raise BadInputError(f"{where}: a textured or spectral '{name}' is not supported")
 
 
-@dataclass(frozen=True)
-class AmbientLight:
-    """Global ambient radiance ``L_a`` [W/(m²·sr)] (Mitsuba ``constant``)."""
+def _area_lights(where: str, emitter, L: np.ndarray, k: int, seed: int) -> list:
+    """K stratified samples on the emitter's shape, each I = L·A/K with a cosine lobe."""
+    import drjit as dr
+    import mitsuba as mi
 
-    radiance: np.ndarray
-    name: str = "ambient"
-    kind: Literal["ambient"] = field(default="ambient", init=False)
-
-    def __post_init__(self) -> None:
-        object.__setattr__(self, "radiance", _rgb(self.name, "radiance", self.radiance))
-
-
-Light = PointLight | SpotLight | DirectionalLight | AreaSampleLight | AmbientLight
+    shape = emitter.get_shape()
+    if k < 1:
+        raise BadInputError(f"{where}: --area-samples = {k} must be >= 1")
+    g = int(math.ceil(math.sqrt(k)))
+    rng = np.random.default_rng(seed)
+    idx = np.arange(k)
+    u = ((idx % g) + rng.uniform(0, 1, k)) / g
+    v = ((idx // g) + rng.uniform(0, 1, k)) / int(math.ceil(k / g))
+    ps = shape.sample_position(0.0, mi.Point2f(u.astype(np.float32), v.astype(np.float32)))
+    sa = shape.surface_area()
+    area = float(sa[0]) if dr.is_array_v(sa) else float(sa)
+    P = np.broadcast_to(np.asarray(ps.p.numpy(), np.float64).reshape(3, -1).T, (k, 3))
+    N = np.broadcast_to(np.asarray(ps.n.numpy(), np.float64).reshape(3, -1).T, (k, 3))
+    I = L * area / k
+    return [AreaSampleLight(P[j], N[j], I, name=f"{where}[{j}]") for j in range(k)]

@@ -76,6 +76,7 @@ import re
 import drjit as dr
 import numpy as np
 
+from ..checks import check_rgb, check_scalar, check_vec3
 from ..errors import BadInputError
 from ..shading.kernels import (
     attenuation,
@@ -88,7 +89,6 @@ from ..shading.kernels import (
     safe_normalize,
     spot_falloff_cosine,
 )
-from ._check import check_rgb, check_scalar, check_vec3
 
 __all__ = [
     "BSDF_PLUGINS",

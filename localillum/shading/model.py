@@ -23,8 +23,8 @@ from typing import Any
 import drjit as dr
 import numpy as np
 
-from ..scene.lights import AmbientLight, AreaSampleLight, DirectionalLight, PointLight, SpotLight
 from . import kernels as K
+from .lights import AmbientLight, AreaSampleLight, DirectionalLight, PointLight, SpotLight
 
 __all__ = [
     "ShadingPoints",

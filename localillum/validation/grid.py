@@ -10,7 +10,7 @@ so the grid stays small enough to time every point.
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 from ..render import RenderConfig
 from ..scene.loader import LoadedScene
@@ -46,7 +46,7 @@ def scene_traits(loaded: LoadedScene) -> SceneTraits:
         has_area="area" in kinds,
         has_light_ambient=any(
             getattr(x, "ambient", None) is not None and float(sum(x.ambient)) > 0
-            for x in loaded.lights
+            for x in loaded.lights(1)
             if x.kind in ("point", "spot")
         ),
         exact_materials=all(m.bsdf_type in ("phong", "blinnphong") for m in loaded.materials),
@@ -98,6 +98,8 @@ def config_grid(loaded: LoadedScene, quick: bool = False) -> list[Candidate]:
     out: list[tuple[RenderConfig, int | None]] = []
 
     def add(cfg: RenderConfig, k):
+        if k is not None:
+            cfg = replace(cfg, area_samples=k)
         if (cfg, k) not in out:
             out.append((cfg, k))
 

@@ -21,8 +21,8 @@ import mitsuba as mi
 import numpy as np
 
 from ..outputs.exr import is_complete_exr, read_exr, write_exr
-from ..reference import render_direct_centres
 from ..scene.loader import LoadedScene
+from .direct import render_direct_centres
 
 __all__ = ["Reference", "cache_dir", "reference_key", "get_reference", "is_delta_only"]
 
@@ -35,18 +35,22 @@ def cache_dir() -> Path:
 
 def is_delta_only(loaded: LoadedScene) -> bool:
     """True when every emitter is a delta light (point, spot, directional)."""
-    return all(x.kind in ("point", "spot", "directional") for x in loaded.lights) and not any(
-        k for k in loaded.emitter_keys if k.endswith(".emitter")
-    )
+    return loaded.delta_only
 
 
-def reference_key(loaded: LoadedScene, spp: int, seed: int, pixel_centres: bool = True) -> str:
+def reference_key(
+    loaded: LoadedScene,
+    spp: int,
+    seed: int,
+    pixel_centres: bool = True,
+    resolution: tuple[int, int] | None = None,
+) -> str:
     h = hashlib.sha256()
     h.update(loaded.source.content_hash().encode())
     h.update(
         json.dumps(
             [
-                list(loaded.resolution),
+                list(loaded.resolution(resolution)),
                 int(spp),
                 int(seed),
                 mi.__version__,
@@ -75,6 +79,7 @@ def get_reference(
     spp: int,
     seed: int = 0,
     *,
+    resolution: tuple[int, int] | None = None,
     use_cache: bool = True,
     progress=None,
     pixel_centres: bool = True,
@@ -86,17 +91,16 @@ def get_reference(
     integrated. ``False``: Mitsuba's film with a box filter and random
     positions in the pixel (``moment``-wrapped), the pixel-area integral.
     """
-    key = reference_key(loaded, spp, seed, pixel_centres)
+    key = reference_key(loaded, spp, seed, pixel_centres, resolution)
     path = cache_dir() / f"{key}.exr"
     if use_cache and is_complete_exr(path, ("beauty", "variance")):
         layers, attrs = read_exr(path)
         t = float(attrs.get("localillum.render_time_s", "0"))
         return Reference(layers["beauty"], layers["variance"], spp, seed, 0.0, t, True, path)
     t0 = time.perf_counter()
-    if pixel_centres:
-        ref = render_direct_centres(loaded, spp, seed, progress=progress)
-    else:
-        ref = render_direct_centres(loaded, spp, seed, progress=progress, pixel_centres=False)
+    ref = render_direct_centres(
+        loaded, spp, seed, resolution=resolution, progress=progress, pixel_centres=pixel_centres
+    )
     t = time.perf_counter() - t0
     if use_cache:
         path.parent.mkdir(parents=True, exist_ok=True)

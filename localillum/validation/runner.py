@@ -15,6 +15,7 @@ from __future__ import annotations
 import math
 import statistics
 import time
+from dataclasses import replace
 from pathlib import Path
 from typing import Any
 
@@ -22,9 +23,9 @@ import mitsuba as mi
 import numpy as np
 
 from ..outputs.exr import write_exr
-from ..reference import render_direct_centres
 from ..render import render
-from ..scene.loader import DEFAULT_AREA_SAMPLES, load_scene
+from ..scene.loader import LoadedScene, load_scene
+from .direct import render_direct_centres
 from .grid import Candidate, config_grid, scene_traits
 from .metrics import EXACT_RTOL, compute_metrics, metrics_and_maps, noise_floor
 from .references import get_reference
@@ -92,7 +93,7 @@ def _safe_name(label: str) -> str:
 
 
 def validate_scene(
-    spec: str,
+    spec: str | LoadedScene,
     out_dir: Path,
     *,
     quick: bool = False,
@@ -106,23 +107,18 @@ def validate_scene(
     """Validate one scene; writes EXRs under ``out_dir`` and returns its
     report.json entry (design.md §7 schema plus extra keys)."""
     log = log or (lambda msg: None)
-    probe = load_scene(spec)
+    base = spec if isinstance(spec, LoadedScene) else load_scene(spec)
+    spec = base.label
+    film = base.film_resolution
     if max_side is not None:
-        res = _quick_resolution(probe.resolution, max_side)
+        res = _quick_resolution(film, max_side)
     else:
-        res = _quick_resolution(probe.resolution) if quick else probe.resolution
-    traits = scene_traits(probe)
-    cache: dict[int | None, Any] = {}
-
-    def loaded_for(k):
-        if k not in cache:
-            cache[k] = load_scene(
-                spec, resolution=res, area_samples=k or DEFAULT_AREA_SAMPLES, seed=seed
-            )
-        return cache[k]
-
-    base = loaded_for(None)
-    candidates: list[Candidate] = config_grid(base, quick=quick)
+        res = _quick_resolution(film) if quick else film
+    traits = scene_traits(base)
+    candidates: list[Candidate] = [
+        replace(c, config=replace(c.config, resolution=res, seed=seed))
+        for c in config_grid(base, quick=quick)
+    ]
     grid_area = sorted({c.area_samples for c in candidates}, key=lambda x: x or 0)
     runs = runs or (3 if quick else 5)
     deterministic = traits.delta_only
@@ -132,8 +128,8 @@ def validate_scene(
         reference_spp = REFERENCE_SPP_QUICK if quick else REFERENCE_SPP
     log(f"{spec}: {res[0]}x{res[1]}, reference {reference_spp} spp, {len(candidates)} configs")
     exact_rtol = exact_tolerance(base)
-    ref = get_reference(base, reference_spp, seed, use_cache=use_cache)
-    ref2 = get_reference(base, reference_spp, seed + 1, use_cache=use_cache)
+    ref = get_reference(base, reference_spp, seed, resolution=res, use_cache=use_cache)
+    ref2 = get_reference(base, reference_spp, seed + 1, resolution=res, use_cache=use_cache)
     floor = noise_floor(ref2.image, ref.image)
     floor_all = compute_metrics(ref2.image, ref.image)
     scene_dir = out_dir / _safe_name(spec)
@@ -149,8 +145,7 @@ def validate_scene(
     )
     results = []
     for cand in candidates:
-        loaded = loaded_for(cand.area_samples)
-        out, cold, warm = _time_render(loaded, cand.config, runs)
+        out, cold, warm = _time_render(base, cand.config, runs)
         img = out.beauty
         finite = bool(np.all(np.isfinite(img)))
         var = None
@@ -194,9 +189,9 @@ def validate_scene(
     spp = 1
     while spp <= ladder_max:
         # warm timing: the first call per spp traces and compiles Mitsuba's kernel
-        render_direct_centres(base, spp, seed + 99, per_emitter=False)
+        render_direct_centres(base, spp, seed + 99, resolution=res, per_emitter=False)
         t0 = time.perf_counter()
-        lad = render_direct_centres(base, spp, seed + 1000 + spp, per_emitter=False)
+        lad = render_direct_centres(base, spp, seed + 1000 + spp, resolution=res, per_emitter=False)
         t = time.perf_counter() - t0
         m = compute_metrics(lad.image, ref.image)
         ladder.append({"spp": spp, "time_s": t, "metrics": m})

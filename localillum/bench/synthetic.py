@@ -8,7 +8,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .scene.lights import DirectionalLight, PointLight, SpotLight
+from ..shading.lights import DirectionalLight, PointLight, SpotLight
 
 __all__ = ["SyntheticGBuffer", "synthetic_gbuffer", "synthetic_lights"]
 

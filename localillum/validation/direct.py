@@ -16,8 +16,9 @@ from dataclasses import dataclass
 import mitsuba as mi
 import numpy as np
 
-from .gbuffer import make_sensor
-from .scene.loader import LoadedScene, instantiate
+from ..gbuffer import make_sensor
+from ..scene.loader import LoadedScene
+from ..scene.source import instantiate
 
 __all__ = ["DirectRender", "render_direct"]
 
@@ -39,6 +40,7 @@ def render_direct(
     spp: int = 1,
     seed: int = 0,
     *,
+    resolution: tuple[int, int] | None = None,
     emitters: list[str] | None = None,
     progress: Callable[[str], None] | None = None,
 ) -> DirectRender:
@@ -53,12 +55,13 @@ def render_direct(
     variants, so it cannot give per-channel variances).
     """
     keys = emitters if emitters is not None else loaded.emitter_keys
-    w, h = loaded.resolution
+    res = loaded.resolution(resolution)
+    w, h = res
     total = np.zeros((h, w, 3), np.float64)
     per = {}
     for j, key in enumerate(keys):
         scene = instantiate(loaded.source, loaded.source.with_only_emitter(key))
-        sensor = make_sensor(loaded.sensor, loaded.resolution, spp, seed + 7919 * j, loaded.label)
+        sensor = make_sensor(loaded.sensor, res, spp, seed + 7919 * j, loaded.label)
         img = mi.render(scene, sensor=sensor, integrator=_direct(), spp=spp, seed=seed + 7919 * j)
         mean = np.asarray(img, np.float64)[..., :3]
         per[key] = mean.astype(np.float32)
@@ -83,12 +86,12 @@ def _direct(emitter_samples: int = 1):
     )
 
 
-def pixel_centre_rays(loaded: LoadedScene):
+def pixel_centre_rays(loaded: LoadedScene, resolution: tuple[int, int]):
     """Primary rays through the pixel centres (as the local model's G-buffer)."""
     import drjit as dr
 
-    w, h = loaded.resolution
-    sensor = make_sensor(loaded.sensor, loaded.resolution, 1, 0, loaded.label)
+    w, h = resolution
+    sensor = make_sensor(loaded.sensor, resolution, 1, 0, loaded.label)
     idx = dr.arange(mi.UInt32, w * h)
     y = idx // w
     x = idx - y * w
@@ -137,10 +140,10 @@ def sample_direct(scene, rays, spp: int, seed: int, integrator=None, jitter=None
     return mean, var_sample / spp
 
 
-def _jittered_rays(loaded: LoadedScene):
+def _jittered_rays(loaded: LoadedScene, resolution: tuple[int, int]):
     """``jitter(pix, sampler)``: a primary ray through a uniform point of each pixel."""
-    w, h = loaded.resolution
-    sensor = make_sensor(loaded.sensor, loaded.resolution, 1, 0, loaded.label)
+    w, h = resolution
+    sensor = make_sensor(loaded.sensor, resolution, 1, 0, loaded.label)
 
     def jitter(pix, sampler):
         y = pix // w
@@ -160,6 +163,7 @@ def render_direct_centres(
     spp: int = 1,
     seed: int = 0,
     *,
+    resolution: tuple[int, int] | None = None,
     per_emitter: bool = True,
     emitters: list[str] | None = None,
     progress: Callable[[str], None] | None = None,
@@ -175,9 +179,10 @@ def render_direct_centres(
     comparison, so local and Mitsuba differ only in the lighting model;
     ``pixel_centres=False`` integrates over the pixel area instead (box filter).
     """
-    w, h = loaded.resolution
-    rays = pixel_centre_rays(loaded)
-    jitter = None if pixel_centres else _jittered_rays(loaded)
+    res = loaded.resolution(resolution)
+    w, h = res
+    rays = pixel_centre_rays(loaded, res)
+    jitter = None if pixel_centres else _jittered_rays(loaded, res)
     keys = (emitters if emitters is not None else loaded.emitter_keys) if per_emitter else [None]
     total = np.zeros((w * h, 3))
     var = np.zeros((w * h, 3))

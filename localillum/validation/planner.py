@@ -29,14 +29,14 @@ import itertools
 import json
 import math
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 
 import numpy as np
 
-from .errors import BadInputError
-from .render import RenderConfig, render
-from .scene.loader import DEFAULT_AREA_SAMPLES, LoadedScene, load_scene
+from ..errors import BadInputError
+from ..render import RenderConfig, render, render_many
+from ..scene.loader import DEFAULT_AREA_SAMPLES, LoadedScene, load_scene
 
 __all__ = [
     "TOLERANCE_METRICS",
@@ -126,8 +126,8 @@ def _normal_step_deg(shape) -> float:
     return float(np.degrees(np.arccos(np.clip(np.min(c), -1, 1)))) if F else 0.0
 
 
-def analyze(low: LoadedScene) -> SceneAnalysis:
-    """Scene analysis at the calibration resolution (see module docs)."""
+def analyze(low: LoadedScene, resolution: tuple[int, int] | None = None) -> SceneAnalysis:
+    """Scene analysis at the calibration ``resolution`` (see module docs)."""
     kinds = sorted(low.light_kinds)
     all_meshes = all(s.is_mesh() for s in low.shapes)
     spec = [m for m in low.materials if m.has_specular]
@@ -140,16 +140,22 @@ def analyze(low: LoadedScene) -> SceneAnalysis:
         ),
         default=0.0,
     )
-    a = render(low, RenderConfig(shadows=True)).beauty
-    b = render(low, RenderConfig(shadows=False)).beauty
+    a, nb = render_many(
+        low,
+        [
+            RenderConfig(shadows=True, resolution=resolution),
+            RenderConfig(shadows=False, resolution=resolution),
+        ],
+    )
+    a, b = a.beauty, nb.beauty
     occluders = not np.array_equal(a, b)
     area_d = None
     if "area" in kinds:
-        from .scene.lights import AreaSampleLight
+        from ..shading.lights import AreaSampleLight
 
-        pts = [x.position for x in low.lights if isinstance(x, AreaSampleLight)]
+        pts = [x.position for x in low.lights() if isinstance(x, AreaSampleLight)]
         size = float(np.max(np.ptp(np.array(pts), axis=0))) if len(pts) > 1 else 1.0
-        out = render(low, RenderConfig(shadows=False))
+        out = nb
         p = out.layers["position"][out.layers["depth"] > 0].reshape(-1, 3)
         if len(p):
             d = np.min(np.linalg.norm(p[:, None, :] - np.array(pts)[None, :, :], axis=-1))
@@ -188,6 +194,22 @@ class Candidate:
     time_s: float = math.nan
     time_noise_s: float = 0.0
     passed: bool = False
+    #: render-time settings of the plan (full resolution, seed)
+    resolution: tuple[int, int] | None = None
+    seed: int = 0
+
+    @property
+    def full_config(self) -> RenderConfig:
+        """The configuration as the plan renders it (full resolution)."""
+        return self.at(self.resolution)
+
+    def at(self, resolution) -> RenderConfig:
+        return replace(
+            self.config,
+            resolution=resolution,
+            seed=self.seed,
+            area_samples=self.area_samples or DEFAULT_AREA_SAMPLES,
+        )
 
     @property
     def label(self) -> str:
@@ -287,23 +309,22 @@ def format_table(p: Plan) -> str:
 
 
 def _cache_path(key: str) -> Path:
-    from .validation.references import cache_dir
+    from .references import cache_dir
 
     return cache_dir().parent / "planner" / f"{key}.json"
 
 
-def _time_all(cands: list, loaded_for_k) -> None:
+def _time_all(cands: list, loaded: LoadedScene) -> None:
     """Warm every candidate, then time them round-robin (so a change in the
     machine's load hits all alike): ``time_s`` is the fastest run (noise only
     adds time), ``time_noise_s`` the median minus the fastest."""
     runs: dict[int, list[float]] = {id(c): [] for c in cands}
     for c in cands:
-        render(loaded_for_k(c.area_samples), c.config)
+        render(loaded, c.full_config)
     for _ in range(TIMING_RUNS):
         for c in cands:
-            loaded = loaded_for_k(c.area_samples)
             t0 = time.perf_counter()
-            render(loaded, c.config)
+            render(loaded, c.full_config)
             runs[id(c)].append(time.perf_counter() - t0)
     for c in cands:
         ts = sorted(runs[id(c)])
@@ -317,7 +338,7 @@ def no_slower(c, ref) -> bool:
 
 
 def plan(
-    spec: str,
+    spec: str | LoadedScene,
     *,
     resolution: tuple[int, int] | None = None,
     tolerance=DEFAULT_TOLERANCE,
@@ -327,34 +348,20 @@ def plan(
     """Analyse, calibrate and choose (see module docs)."""
     import mitsuba as mi
 
-    from . import __version__
-    from .validation.metrics import compute_metrics
-    from .validation.references import get_reference, is_delta_only
+    from .. import __version__
+    from .metrics import compute_metrics
+    from .references import get_reference, is_delta_only
 
     metric, tol = tolerance
-    full = load_scene(spec, resolution=resolution, seed=seed)
-    w, h = full.resolution
+    full = spec if isinstance(spec, LoadedScene) else load_scene(spec)
+    spec = full.label
+    w, h = full.resolution(resolution)
     s = min(1.0, CALIBRATION_MAX_SIDE / max(w, h))
     low_res = (max(8, round(w * s)), max(8, round(h * s)))
-    loaded_low: dict = {}
-    loaded_full: dict = {None: full}
-
-    def low(k):
-        if k not in loaded_low:
-            loaded_low[k] = load_scene(
-                spec, resolution=low_res, area_samples=k or DEFAULT_AREA_SAMPLES, seed=seed
-            )
-        return loaded_low[k]
-
-    def fullk(k):
-        if k not in loaded_full:
-            loaded_full[k] = load_scene(
-                spec, resolution=(w, h), area_samples=k or DEFAULT_AREA_SAMPLES, seed=seed
-            )
-        return loaded_full[k]
-
-    an = analyze(low(None))
+    an = analyze(full, low_res)
     cands = _candidates(an)
+    for c in cands:
+        c.resolution, c.seed = (w, h), seed
     key = hashlib.sha256(
         json.dumps(
             [
@@ -385,13 +392,13 @@ def plan(
             )
         cached = True
     else:
-        spp = 1 if is_delta_only(low(None)) else CALIBRATION_REFERENCE_SPP
-        ref = get_reference(low(None), spp, seed)
-        for c in cands:
-            img = render(low(c.area_samples), c.config).beauty
-            c.metrics = compute_metrics(img, ref.image)
+        spp = 1 if is_delta_only(full) else CALIBRATION_REFERENCE_SPP
+        ref = get_reference(full, spp, seed, resolution=low_res)
+        outs = render_many(full, [c.at(low_res) for c in cands])
+        for c, o in zip(cands, outs):
+            c.metrics = compute_metrics(o.beauty, ref.image)
             c.error = c.metrics[metric]
-        _time_all(cands, fullk)
+        _time_all(cands, full)
         if use_cache:
             path.parent.mkdir(parents=True, exist_ok=True)
             path.write_text(
@@ -423,11 +430,3 @@ def plan(
         runner = min(cheaper_failed, key=lambda c: c.error) if cheaper_failed else None
     closest = min(cands, key=lambda c: (c.error, c.time_s))
     return Plan(spec, metric, tol, an, cands, chosen, runner, closest, low_res, cached)
-
-
-def loaded_for(p: Plan, spec: str, resolution, seed: int = 0) -> LoadedScene:
-    """The full-resolution scene with the chosen (or closest) area sample count."""
-    c = p.chosen or p.closest
-    return load_scene(
-        spec, resolution=resolution, area_samples=c.area_samples or DEFAULT_AREA_SAMPLES, seed=seed
-    )

@@ -23,10 +23,10 @@ def kernel_table(width: int = 1024, height: int = 1024, n_lights: int = 8, runs:
     import drjit as dr
     import mitsuba as mi
 
-    from . import oracle
-    from .shading.model import ShadingPoints, pack_lights, shade
-    from .synthetic import synthetic_gbuffer, synthetic_lights
-    from .timing import time_jit, time_numpy
+    from .. import oracle
+    from ..bench.synthetic import synthetic_gbuffer, synthetic_lights
+    from ..shading.model import ShadingPoints, pack_lights, shade
+    from ..timing import time_jit, time_numpy
 
     g = synthetic_gbuffer(width, height)
     lights = synthetic_lights(n_lights)
@@ -85,13 +85,13 @@ def _render_and_validate(scene: str, out: Path) -> bool:
     """Render ``scene`` (default configuration) and validate it (--quick)."""
     import mitsuba as mi
 
-    from . import __version__
-    from .outputs.exr import write_exr
-    from .outputs.png import write_png_preview
-    from .render import RenderConfig, render
-    from .scene.loader import load_scene
-    from .validation.report import write_reports
-    from .validation.runner import validate_scene
+    from .. import __version__
+    from ..outputs.exr import write_exr
+    from ..outputs.png import write_png_preview
+    from ..render import RenderConfig, render
+    from ..scene.loader import load_scene
+    from ..validation.report import write_reports
+    from ..validation.runner import validate_scene
 
     loaded = load_scene(scene)
     stem = scene.split(":", 1)[-1].replace("/", "_")
@@ -99,13 +99,13 @@ def _render_and_validate(scene: str, out: Path) -> bool:
     res = render(loaded, RenderConfig())
     write_exr(out / f"{stem}.exr", res.layers, res.attributes)
     write_png_preview(out / f"{stem}.png", res.beauty)
-    w, h = loaded.resolution
+    w, h = loaded.film_resolution
     print(
-        f"{scene}: {w}x{h}, {len(loaded.lights)} lights, {len(loaded.shapes)} shapes; "
+        f"{scene}: {w}x{h}, {len(loaded.lights())} lights, {len(loaded.shapes)} shapes; "
         f"rendered {RenderConfig().label()} in {res.timings['total_s'] * 1e3:.1f} ms "
         f"-> {out / (stem + '.exr')}, {stem}.png"
     )
-    entry = validate_scene(scene, out / "report", quick=True)
+    entry = validate_scene(loaded, out / "report", quick=True)
     report = {
         "localillum_version": __version__,
         "mitsuba_version": mi.__version__,
@@ -151,9 +151,9 @@ def run_demo(
     height: int = 1024,
 ) -> int:
     """Run the demo into ``out_dir``; returns the exit status."""
-    from . import __version__
-    from .outputs.exr import write_exr
-    from .outputs.png import write_png_preview
+    from .. import __version__
+    from ..outputs.exr import write_exr
+    from ..outputs.png import write_png_preview
 
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
@@ -178,3 +178,18 @@ def run_demo(
     )
     write_png_preview(out / "synthetic.png", beauty)
     return 0 if exact else 1
+
+
+def add_parser(sub):
+    d = sub.add_parser("demo", help="the embedded default job (make demo)")
+    d.add_argument("-o", "--output", default="out", help="output folder [out]")
+    d.add_argument("--scene", default="builtin:spheres")
+    d.add_argument("--variant", default=None)
+    return d
+
+
+def run(args) -> int:
+    from ..variant import set_variant
+
+    set_variant(args.variant)
+    return run_demo(args.output, scene=args.scene)

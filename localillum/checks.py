@@ -7,7 +7,7 @@ from collections.abc import Sequence
 
 import numpy as np
 
-from ..errors import BadInputError
+from .errors import BadInputError
 
 __all__ = ["check_scalar", "check_rgb", "check_vec3", "check_direction"]
 

@@ -1,4 +1,4 @@
-"""Tests of the light and material data model: values and rejected input."""
+"""Tests of the light data model: values and rejected input."""
 
 from __future__ import annotations
 
@@ -8,14 +8,13 @@ import numpy as np
 import pytest
 
 from localillum.errors import BadInputError
-from localillum.scene.lights import (
+from localillum.shading.lights import (
     AmbientLight,
     Attenuation,
     DirectionalLight,
     PointLight,
     SpotLight,
 )
-from localillum.scene.materials import Material
 
 
 def test_defaults_follow_mitsuba_and_design():
@@ -23,8 +22,6 @@ def test_defaults_follow_mitsuba_and_design():
     assert s.cutoff_angle == 20 and s.beam_width == 15  # Mitsuba: beam = 0.75 cutoff
     assert s.direction.tolist() == [0, 0, 1]  # normalized
     assert PointLight([0, 0, 0], 1.0).attenuation.is_inverse_square
-    m = Material()
-    assert m.k_a.tolist() == m.k_d.tolist() == [0.5] * 3 and m.alpha == 30
     assert SpotLight([0, 0, 0], [0, 0, 1], 1, falloff="cosine", cutoff_angle=180).has_cone is False
 
 
@@ -85,12 +82,6 @@ BAD = [
         ["sun", "irradiance"],
     ),
     (AmbientLight, dict(radiance=-1), ["radiance", "-1"]),
-    (Material, dict(alpha=-1, name="red"), ["red", "exponent", "-1"]),
-    (Material, dict(alpha=math.nan), ["exponent", "nan"]),
-    (Material, dict(alpha=math.inf), ["exponent", "inf"]),
-    (Material, dict(k_d=[0.5, math.nan, 0.5]), ["diffuse_reflectance", "nan"]),
-    (Material, dict(k_s=-0.1), ["specular_reflectance", "-0.1"]),
-    (Material, dict(lobe="cook-torrance"), ["lobe", "cook-torrance"]),
 ]
 
 
@@ -105,7 +96,6 @@ def test_bad_parameters_are_rejected_with_a_clear_message(cls, kwargs, words):
 
 
 def test_extreme_but_valid_values_are_accepted():
-    assert Material(alpha=0).alpha == 0 and Material(alpha=1e4).alpha == 1e4
     assert SpotLight([0, 0, 0], [0, 0, 1], 1, falloff="cosine", cutoff_angle=0).cutoff_angle == 0
     assert SpotLight([0, 0, 0], [0, 0, 1], 1, cutoff_angle=180).cutoff_angle == 180
     assert np.all(PointLight([0, 0, 0], 0).intensity == 0)

@@ -1,0 +1,7 @@
+"""``python -m localillum``: the command line."""
+
+import sys
+
+from localillum.commands import main
+
+sys.exit(main())

@@ -1,0 +1,326 @@
+"""Batch jobs: run one job (in this process or on a Dask worker) and check
+whether a job's outputs are complete and valid (resume)."""
+
+from __future__ import annotations
+
+import json
+import os
+import platform
+import shutil
+import time
+import traceback
+from pathlib import Path
+from typing import Any
+
+from .. import __version__
+from ..errors import BadInputError, LLVMNotFoundError
+from .manifest import Job
+
+__all__ = [
+    "REQUIRED_LAYERS",
+    "run_job",
+    "run_jobs",
+    "job_complete",
+    "ensure_variant",
+    "load_for_job",
+    "config_for_job",
+    "check_shading",
+    "atomic_text",
+]
+
+#: layers every render output must have (design.md §6)
+REQUIRED_LAYERS = (
+    "beauty",
+    "ambient",
+    "diffuse",
+    "specular",
+    "albedo",
+    "position",
+    "normal",
+    "depth",
+)
+_REPORTS = ("report.json", "report.md", "report.html")
+_MARKER = ".complete"
+
+
+def atomic_text(path: Path, text: str) -> None:
+    from ..outputs.exr import atomic_output
+
+    with atomic_output(path) as f:
+        f.write(text.encode("utf-8"))
+
+
+_VARIANT_SET: dict[str, str] = {}
+
+
+def ensure_variant(variant: str) -> None:
+    """Set the Mitsuba variant once per process (workers and the client)."""
+    if _VARIANT_SET.get("name") == variant:
+        return
+    from ..variant import set_variant
+
+    set_variant(variant)
+    _VARIANT_SET["name"] = variant
+
+
+#: loaded scenes of this process, most recent last (a batch loads each scene once)
+_SCENES: dict[str, Any] = {}
+#: how many loaded scenes a process keeps
+SCENE_CACHE_SIZE = 4
+
+
+def load_for_job(job: dict):
+    """The job's loaded scene: loaded once per process and scene."""
+    from ..scene.loader import load_scene
+
+    key = job["scene"]
+    if key in _SCENES:
+        _SCENES[key] = _SCENES.pop(key)  # most recently used
+        return _SCENES[key]
+    loaded = load_scene(key)
+    _SCENES[key] = loaded
+    while len(_SCENES) > SCENE_CACHE_SIZE:
+        _SCENES.pop(next(iter(_SCENES)))
+    return loaded
+
+
+def config_for_job(job: dict):
+    """The :class:`~localillum.render.RenderConfig` of a render job."""
+    from ..render import RenderConfig
+
+    o = job["options"]
+    res = None
+    if o.get("resolution"):
+        w, h = (int(x) for x in o["resolution"].split("x"))
+        res = (w, h)
+    return RenderConfig(
+        model=o["model"],
+        normalization=o["normalization"],
+        shading=o["shading"],
+        shadows=o["shadows"],
+        ao_samples=o["ao_samples"],
+        spp=o["spp"],
+        seed=o["seed"],
+        vertex_normals=o["vertex_normals"],
+        resolution=res,
+        area_samples=o["area_samples"],
+        exponent=o.get("exponent"),
+    )
+
+
+def check_shading(loaded, shading: str) -> None:
+    if shading == "phong":
+        return
+    for sh in loaded.shapes:
+        if not sh.is_mesh():
+            raise BadInputError(
+                f"{loaded.label}: shape '{sh.id()}' is an analytic {sh.class_name()}; "
+                f'shading = {shading!r} needs triangle meshes (use shading = "phong")'
+            )
+
+
+def _render_metrics(layers: dict) -> dict:
+    import numpy as np
+
+    rgb = np.asarray(layers["beauty"], np.float32).astype(np.float64)
+    lum = 0.2126 * rgb[..., 0] + 0.7152 * rgb[..., 1] + 0.0722 * rgb[..., 2]
+    h, w = lum.shape
+    return {
+        "width": int(w),
+        "height": int(h),
+        "mean_luminance": float(lum.mean()),
+        "max_luminance": float(lum.max()),
+        "coverage": float(np.mean(np.asarray(layers["depth"]) > 0)),
+    }
+
+
+def _validate_metrics(report: dict) -> dict:
+    s = report["scenes"][0]
+    results = s.get("results", [])
+    impl = [r for r in results if r.get("kind") == "implementation"]
+    best = min(results, key=lambda r: r["metrics"]["delta_e2000_mean"], default=None)
+    return {
+        "configs": len(results),
+        "implementation_checks": len(impl),
+        "implementation_failed": sum(1 for r in impl if not r.get("passed")),
+        "best_delta_e2000_mean": None if best is None else best["metrics"]["delta_e2000_mean"],
+        "best_config": None if best is None else best.get("label"),
+        "reference_spp_used": s.get("reference", {}).get("spp"),
+    }
+
+
+def _write_render(job: dict, result, out_dir: Path) -> dict:
+    from ..outputs.exr import write_exr
+
+    attrs = {
+        **result.attributes,
+        "localillum.job": job["hash"],
+        "localillum.job_id": job["id"],
+    }
+    write_exr(out_dir / f"{job['id']}.exr", result.layers, attrs)
+    return {**_render_metrics(result.layers), "render_s": result.timings.get("total_s")}
+
+
+def _run_validate(job: dict, out_dir: Path) -> dict:
+    import mitsuba as mi
+
+    from ..validation.report import write_reports
+    from ..validation.runner import validate_scene
+
+    o = job["options"]
+    job_dir = out_dir / job["id"]
+    if job_dir.is_dir():  # an interrupted or outdated run: start clean
+        shutil.rmtree(job_dir)
+    job_dir.mkdir()
+    entry = validate_scene(
+        load_for_job(job),
+        job_dir,
+        quick=o["quick"],
+        reference_spp=o["reference_spp"],
+        runs=o["runs"],
+        seed=o["seed"],
+        use_cache=o["cache"],
+        max_side=o["max_side"],
+    )
+    report = {
+        "localillum_version": __version__,
+        "mitsuba_version": mi.__version__,
+        "variant": mi.variant(),
+        "quick": bool(o["quick"]),
+        "job": {"id": job["id"], "hash": job["hash"]},
+        "scenes": [entry],
+    }
+    write_reports(report, job_dir)
+    atomic_text(job_dir / _MARKER, job["hash"] + "\n")
+    return _validate_metrics(report)
+
+
+def _new_result(job: dict) -> dict:
+    return {
+        "id": job["id"],
+        "status": "done",
+        "error": None,
+        "bad_input": False,
+        "metrics": {},
+        "worker": f"{platform.node()}:{os.getpid()}",
+    }
+
+
+def _failed(result: dict, e: BaseException) -> None:
+    if isinstance(e, (BadInputError, LLVMNotFoundError)):
+        result.update(status="failed", error=" ".join(str(e).split()), bad_input=True)
+        return
+    if os.environ.get("LOCALILLUM_DEBUG"):
+        traceback.print_exception(e)
+    msg = " ".join(str(e).split())[:500]
+    result.update(status="failed", error=f"internal error: {type(e).__name__}: {msg}")
+
+
+def run_job(job: dict, out_dir: str) -> dict:
+    """Run one job (``asdict(Job)``) and write its outputs into ``out_dir``.
+
+    The Dask task: plain data in, plain data out; it never raises for a
+    failing job (the result's ``status`` is ``"failed"`` with ``error``).
+    """
+    return run_jobs([job], out_dir)[0]
+
+
+def run_jobs(jobs: list[dict], out_dir: str, on_result=None) -> list[dict]:
+    """Run jobs, sharing work: render jobs of one scene load it once, and
+    those with the same camera trace its primary rays once
+    (:func:`localillum.render.render_iter`). Results in job order;
+    ``on_result(result)`` is called as each job finishes."""
+    from ..render import render_iter
+
+    out = Path(out_dir)
+    results: dict[int, dict] = {}
+
+    def done(i, r):
+        results[i] = r
+        if on_result is not None:
+            on_result(r)
+
+    by_scene: dict[tuple, list[int]] = {}
+    for i, job in enumerate(jobs):
+        key = (job["kind"], job["scene"], job["variant"]) if job["kind"] == "render" else (i,)
+        by_scene.setdefault(key, []).append(i)
+    for idx in by_scene.values():
+        first = jobs[idx[0]]
+        if first["kind"] != "render":
+            r = _new_result(first)
+            t0 = time.perf_counter()
+            try:
+                ensure_variant(first["variant"])
+                r["metrics"] = _run_validate(first, out)
+            except Exception as e:  # noqa: BLE001 - reported per job; the batch goes on
+                _failed(r, e)
+            r["time_s"] = time.perf_counter() - t0
+            done(idx[0], r)
+            continue
+        t0 = time.perf_counter()
+        pending = {i: _new_result(jobs[i]) for i in idx}
+        try:
+            ensure_variant(first["variant"])
+            loaded = load_for_job(first)
+            cfgs = []
+            for i in idx:
+                cfgs.append(config_for_job(jobs[i]))
+            for k, result in render_iter(loaded, cfgs):
+                i = idx[k]
+                r = pending.pop(i)
+                try:
+                    r["metrics"] = _write_render(jobs[i], result, out)
+                except Exception as e:  # noqa: BLE001
+                    _failed(r, e)
+                r["time_s"] = time.perf_counter() - t0
+                t0 = time.perf_counter()
+                done(i, r)
+        except Exception as e:  # noqa: BLE001 - the scene (or a config) failed: its jobs
+            for i, r in list(pending.items()):
+                if i in results:
+                    continue
+                _failed(r, e)
+                r["time_s"] = time.perf_counter() - t0
+                done(i, r)
+    return [results[i] for i in range(len(jobs))]
+
+
+def job_complete(job: Job, out_dir: str | os.PathLike) -> dict | None:
+    """The metrics of a job whose outputs are complete and valid, else None.
+
+    Render: the EXR decodes, has :data:`REQUIRED_LAYERS`, every value is
+    finite and ``localillum.job`` is the job's hash. Validate: the marker
+    holds the hash, the three reports exist and report.json names the scene.
+    """
+    out = Path(out_dir)
+    if job.kind == "render":
+        import numpy as np
+
+        from ..outputs.exr import read_exr
+
+        path = out / f"{job.id}.exr"
+        if not path.is_file():
+            return None
+        try:
+            layers, attrs = read_exr(path)
+        except BadInputError:
+            return None
+        if attrs.get("localillum.job") != job.hash:
+            return None
+        if any(k not in layers for k in REQUIRED_LAYERS):
+            return None
+        if not all(bool(np.isfinite(a).all()) for a in layers.values()):
+            return None
+        return _render_metrics(layers)
+    job_dir = out / job.id
+    try:
+        if (job_dir / _MARKER).read_text().strip() != job.hash:
+            return None
+        if not all((job_dir / name).is_file() for name in _REPORTS):
+            return None
+        report = json.loads((job_dir / "report.json").read_text())
+        if [s.get("scene") for s in report["scenes"]] != [job.scene]:
+            return None
+        return _validate_metrics(report)
+    except (OSError, ValueError, KeyError, TypeError, IndexError, AttributeError):
+        return None

@@ -1,0 +1,491 @@
+"""Batch manifests: TOML tables of scenes × configurations, checked strictly.
+
+A manifest lists render and validate jobs; a list value sweeps (the jobs of
+a table are the cartesian product of its lists)::
+
+    [defaults]                    # optional; applies to every job that knows the key
+    resolution = "128x96"
+    [[render]]
+    scene = "builtin:spheres"     # or an XML path relative to the manifest
+    shading = ["flat", "gouraud", "phong"]
+    [[render]]
+    scene = "scenes/room.xml"
+    exponent = [8, 32, 128]       # sets α of every phong / blinnphong BSDF
+    [[validate]]
+    scene = "builtin:coarse-sphere"
+    quick = true
+
+Keys (:data:`RENDER_KEYS`, :data:`VALIDATE_KEYS`; ``[defaults]`` takes any
+of both, minus ``scene``/``name``, plus ``variant``) are checked strictly:
+an unknown key, a wrong type or a bad value is a
+:class:`~localillum.errors.BadInputError` naming the manifest, the table and
+the key. Every scene is loaded once on the client before any output is
+written, so bad scenes fail the batch up front (exit 2, nothing written).
+
+Outputs in ``DIR``:
+
+- a render job writes ``DIR/<job>.exr`` (the ``render`` layers and header,
+  plus ``localillum.job`` = the job's hash and ``localillum.job_id``);
+- a validate job writes ``DIR/<job>/report.{json,md,html}`` and its EXRs,
+  then ``DIR/<job>/.complete`` (the job's hash) last;
+- ``DIR/summary.json`` and ``DIR/summary.csv`` list every job with its
+  status (``done``, ``skipped``, ``failed``, ``pending``), time and metrics;
+  they are rewritten (atomically) each time a job finishes.
+
+Resume: a job is skipped when its outputs are complete *and valid* — the EXR
+decodes, has every layer, is finite and carries the job's hash; the report
+parses, names the scene and the marker holds the hash. The hash covers the
+job's settings, the scene file's bytes, the variant and the localillum
+version, so editing the manifest or the scene redoes the affected jobs.
+Hidden temporary files (``.*.tmp``) left by a killed run are removed first.
+
+Job ids are readable and filesystem-safe: the scene's name (``builtin:NAME``
+→ ``NAME``, a file → its stem, or the table's ``name``) and the swept values,
+e.g. ``spheres__shading=flat``. Ids that would clash get the table's other
+explicit settings, then the job kind, then a short hash.
+
+Material override ``exponent``: after loading, the ``exponent`` of every
+``phong`` / ``blinnphong`` plugin BSDF is set through ``mi.traverse`` (XML,
+dict and builtin scenes alike) and the local model's α with it. Mapped
+standard BSDFs (``roughplastic`` …) keep their α; a scene without a plugin
+BSDF is bad input. Render jobs only (the validation runner re-loads scenes
+from their source).
+
+Distributed: with ``--scheduler ADDRESS`` every pending job is one task on a
+Dask distributed cluster (:func:`run_job`, plain data in and out); each
+worker sets the Mitsuba variant once (:class:`VariantPlugin`, and a
+per-process cache in :func:`run_job`). Workers write into ``DIR`` directly,
+so ``DIR`` must be on storage that the workers share with the client; the
+client checks, resumes and writes the summary.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import itertools
+import json
+import math
+import os
+import re
+from collections.abc import Callable
+from dataclasses import asdict, dataclass
+from pathlib import Path
+from typing import Any
+
+import tomllib
+
+from .. import __version__
+from ..errors import BadInputError
+
+__all__ = [
+    "RENDER_KEYS",
+    "VALIDATE_KEYS",
+    "DEFAULTS_KEYS",
+    "MAX_JOBS",
+    "Job",
+    "Manifest",
+    "load_manifest",
+    "parse_manifest",
+]
+
+#: the most jobs one manifest may expand to
+MAX_JOBS = 10_000
+#: upper bounds of the integer settings (a typo must not allocate the machine)
+_MAX_SAMPLES = 1 << 16
+_MAX_SIDE = 1 << 14
+#: seconds to wait for a Dask scheduler
+SCHEDULER_TIMEOUT_S = 10.0
+
+
+# --------------------------------------------------------------------------- schema
+
+
+def _choices(name: str) -> tuple[str, ...]:
+    from ..render import MODELS, NORMALIZATIONS, SHADING_MODES
+    from ..shading.normals import VERTEX_NORMAL_WEIGHTS
+
+    return {
+        "model": MODELS,
+        "normalization": NORMALIZATIONS,
+        "shading": SHADING_MODES,
+        "vertex_normals": tuple(VERTEX_NORMAL_WEIGHTS),
+    }[name]
+
+
+@dataclass(frozen=True)
+class _Key:
+    kind: str  # "choice" | "bool" | "int" | "float" | "resolution" | "scene" | "name"
+    default: Any = None
+    minimum: int | float = 0
+    maximum: int | float | None = None
+
+
+#: keys of a ``[[render]]`` table (the ``render`` command's flags) and their defaults
+RENDER_KEYS: dict[str, _Key] = {
+    "scene": _Key("scene"),
+    "name": _Key("name"),
+    "model": _Key("choice", "scene"),
+    "normalization": _Key("choice", "energy"),
+    "shading": _Key("choice", "phong"),
+    "shadows": _Key("bool", True),
+    "ao_samples": _Key("int", 0, 0, _MAX_SAMPLES),
+    "spp": _Key("int", 1, 1, _MAX_SAMPLES),
+    "seed": _Key("int", 0, 0, (1 << 32) - 1),
+    "resolution": _Key("resolution"),
+    "area_samples": _Key("int", 16, 1, _MAX_SAMPLES),
+    "vertex_normals": _Key("choice", "uniform"),
+    "exponent": _Key("float", None, 0.0),
+}
+#: keys of a ``[[validate]]`` table (the ``validate`` command's flags)
+VALIDATE_KEYS: dict[str, _Key] = {
+    "scene": _Key("scene"),
+    "name": _Key("name"),
+    "quick": _Key("bool", False),
+    "reference_spp": _Key("int", None, 1, _MAX_SAMPLES),
+    "runs": _Key("int", None, 1, 100),
+    "seed": _Key("int", 0, 0, (1 << 32) - 1),
+    "max_side": _Key("int", None, 1, _MAX_SIDE),
+    "cache": _Key("bool", True),
+}
+#: keys of ``[defaults]``
+DEFAULTS_KEYS = (
+    {k for k in RENDER_KEYS if k not in ("scene", "name")}
+    | {k for k in VALIDATE_KEYS if k not in ("scene", "name")}
+    | {"variant"}
+)
+_KINDS = {"render": RENDER_KEYS, "validate": VALIDATE_KEYS}
+
+
+@dataclass(frozen=True)
+class Job:
+    """One job: plain data (it travels to Dask workers as ``asdict(job)``).
+
+    ``scene`` is ``builtin:NAME`` or an absolute XML path; ``scene_as_written``
+    is the manifest's value; ``options`` holds every setting of the job's
+    kind (defaults filled in); ``swept`` the values of the table's lists.
+    """
+
+    id: str
+    kind: str
+    scene: str
+    scene_as_written: str
+    options: dict
+    swept: dict
+    variant: str
+    hash: str
+    table: str
+    explicit: tuple = ()
+
+    @property
+    def output(self) -> str:
+        """The job's output, relative to DIR."""
+        return f"{self.id}.exr" if self.kind == "render" else f"{self.id}/report.json"
+
+
+@dataclass
+class Manifest:
+    path: str
+    jobs: list[Job]
+    variant: str
+
+
+def _bad(where: str, key: str, value: Any, problem: str) -> BadInputError:
+    return BadInputError(f"{where}: {key} = {_show(value)} {problem}")
+
+
+def _show(value: Any) -> str:
+    text = repr(value)
+    return text if len(text) <= 80 else text[:77] + "..."
+
+
+def _check_value(where: str, key: str, spec: _Key, value: Any, base_dir: Path) -> Any:
+    """One (non-list) value of ``key``, checked and normalized."""
+    if spec.kind == "choice":
+        allowed = _choices(key)
+        if not isinstance(value, str) or value not in allowed:
+            raise _bad(where, key, value, f"is not one of {', '.join(allowed)}")
+        return value
+    if spec.kind == "bool":
+        if not isinstance(value, bool):
+            raise _bad(where, key, value, "must be true or false")
+        return value
+    if spec.kind == "int":
+        if isinstance(value, bool) or not isinstance(value, int):
+            raise _bad(where, key, value, "must be an integer")
+        if value < spec.minimum or (spec.maximum is not None and value > spec.maximum):
+            hi = "" if spec.maximum is None else f" and <= {spec.maximum}"
+            raise _bad(where, key, value, f"must be >= {spec.minimum}{hi}")
+        return value
+    if spec.kind == "float":
+        if isinstance(value, bool) or not isinstance(value, (int, float)):
+            raise _bad(where, key, value, "must be a number")
+        x = float(value)
+        if not math.isfinite(x):
+            raise _bad(where, key, value, "is not finite")
+        if x < spec.minimum:
+            raise _bad(where, key, value, f"is negative (must be >= {spec.minimum})")
+        return x
+    if spec.kind == "resolution":
+        m = isinstance(value, str) and re.fullmatch(r"\s*(\d+)\s*[xX×]\s*(\d+)\s*", value)
+        if not m:
+            raise _bad(where, key, value, 'must be a string "WIDTHxHEIGHT", e.g. "128x96"')
+        w, h = int(m.group(1)), int(m.group(2))
+        if not (0 < w <= _MAX_SIDE and 0 < h <= _MAX_SIDE):
+            raise _bad(where, key, value, f"needs a width and height in 1..{_MAX_SIDE}")
+        return f"{w}x{h}"
+    if spec.kind == "name":
+        if not isinstance(value, str) or not value.strip():
+            raise _bad(where, key, value, "must be a non-empty string")
+        return value
+    if spec.kind == "scene":
+        return _check_scene(where, value, base_dir)
+    raise AssertionError(spec.kind)  # pragma: no cover
+
+
+def _check_scene(where: str, value: Any, base_dir: Path) -> tuple[str, str]:
+    """``(scene spec, as written)``: ``builtin:NAME`` checked, a path resolved."""
+    if not isinstance(value, str) or not value.strip():
+        raise _bad(where, "scene", value, 'must be "builtin:NAME" or an XML file path')
+    if value.startswith("builtin:"):
+        from ..scene.builtin import get_builtin
+
+        try:
+            get_builtin(value)
+        except BadInputError as e:
+            raise BadInputError(f"{where}: scene = {_show(value)}: {e}") from None
+        return value, value
+    if "\x00" in value:
+        raise _bad(where, "scene", value, "is not a valid path")
+    path = Path(value).expanduser()
+    if not path.is_absolute():
+        path = base_dir / path
+    try:
+        path = path.resolve()
+        ok = path.is_file()
+    except (OSError, RuntimeError, ValueError):
+        ok = False
+    if not ok:
+        raise _bad(where, "scene", value, f"is not a scene file ({path} not found)")
+    if path.suffix.lower() != ".xml":
+        raise _bad(where, "scene", value, "must be a Mitsuba XML file (.xml) or builtin:NAME")
+    return str(path), value
+
+
+def _check_table(where: str, table: Any, allowed: set[str]) -> dict:
+    if not isinstance(table, dict):
+        raise BadInputError(f"{where}: must be a table of settings, got {_show(table)}")
+    for key in table:
+        if key not in allowed:
+            raise BadInputError(
+                f"{where}: unknown key {key!r} (known: {', '.join(sorted(allowed))})"
+            )
+    return table
+
+
+def _values(where: str, key: str, spec: _Key, raw: Any, base_dir: Path) -> list:
+    """The checked values of one key: a list sweeps, anything else is one value."""
+    if isinstance(raw, list):
+        if not raw:
+            raise _bad(where, key, raw, "is an empty list (a sweep needs at least one value)")
+        if key == "name":
+            raise _bad(where, key, raw, "cannot be swept (give one name)")
+        values = [_check_value(where, key, spec, v, base_dir) for v in raw]
+        if len(set(map(repr, values))) != len(values):
+            raise _bad(where, key, raw, "repeats a value (each job would run twice)")
+        return values
+    return [_check_value(where, key, spec, raw, base_dir)]
+
+
+def parse_manifest(
+    text: str,
+    *,
+    path: str = "<manifest>",
+    base_dir: str | os.PathLike = ".",
+    variant: str | None = None,
+) -> Manifest:
+    """Parse and expand a manifest (see the module docs); every error is bad input.
+
+    Parameters
+    ----------
+    text
+        The TOML text.
+    path
+        The manifest's name in messages.
+    base_dir
+        Folder that relative scene paths are relative to.
+    variant
+        Overrides ``[defaults] variant`` (``None``: the manifest's, else
+        ``$LOCALILLUM_VARIANT``, else ``llvm_ad_rgb``).
+    """
+    from ..variant import DEFAULT_VARIANT, SUPPORTED_VARIANTS
+
+    base = Path(base_dir)
+    try:
+        data = tomllib.loads(text)
+    except tomllib.TOMLDecodeError as e:
+        raise BadInputError(f"{path}: malformed TOML ({' '.join(str(e).split())})") from None
+    except RecursionError:
+        raise BadInputError(f"{path}: malformed TOML (nested too deeply)") from None
+    for key in data:
+        if key not in ("defaults", "render", "validate"):
+            raise BadInputError(
+                f"{path}: unknown top-level key {key!r} (known: defaults, render, validate)"
+            )
+    defaults = dict(_check_table(f"{path}: [defaults]", data.get("defaults", {}), DEFAULTS_KEYS))
+    manifest_variant = defaults.pop("variant", None)
+    if manifest_variant is not None and (
+        not isinstance(manifest_variant, str) or manifest_variant not in SUPPORTED_VARIANTS
+    ):
+        raise _bad(
+            f"{path}: [defaults]",
+            "variant",
+            manifest_variant,
+            f"is not one of {', '.join(SUPPORTED_VARIANTS)}",
+        )
+    chosen = variant or manifest_variant or os.environ.get("LOCALILLUM_VARIANT") or DEFAULT_VARIANT
+    for key, raw in defaults.items():  # check once, with the [defaults] name in messages
+        spec = RENDER_KEYS.get(key) or VALIDATE_KEYS[key]
+        _values(f"{path}: [defaults]", key, spec, raw, base)
+        if key in RENDER_KEYS and key in VALIDATE_KEYS and RENDER_KEYS[key] != VALIDATE_KEYS[key]:
+            _values(f"{path}: [defaults]", key, VALIDATE_KEYS[key], raw, base)
+
+    jobs: list[Job] = []
+    total = 0
+    for kind, keys in _KINDS.items():
+        tables = data.get(kind, [])
+        if not isinstance(tables, list) or not all(isinstance(t, dict) for t in tables):
+            raise BadInputError(
+                f"{path}: {kind!r} must be an array of tables ([[{kind}]] sections), "
+                f"got {_show(tables)}"
+            )
+        for i, table in enumerate(tables):
+            where = f"{path}: [[{kind}]] #{i + 1}"
+            _check_table(where, table, set(keys))
+            if "scene" not in table:
+                raise BadInputError(f"{where}: missing key 'scene'")
+            merged = {k: v for k, v in defaults.items() if k in keys}
+            merged.update(table)
+            swept = [k for k, v in merged.items() if isinstance(v, list)]
+            axes = {k: _values(where, k, keys[k], v, base) for k, v in merged.items()}
+            count = math.prod(len(v) for v in axes.values())
+            total += count
+            if total > MAX_JOBS:
+                raise BadInputError(
+                    f"{path}: the sweeps expand to more than {MAX_JOBS} jobs (at {where})"
+                )
+            names = list(axes)
+            for combo in itertools.product(*(axes[k] for k in names)):
+                values = dict(zip(names, combo))
+                jobs.append(_make_job(kind, keys, values, swept, tuple(table), where, chosen, path))
+    if not jobs:
+        raise BadInputError(f"{path}: no jobs (add a [[render]] or [[validate]] table)")
+    return Manifest(path, _unique_ids(jobs, path), chosen)
+
+
+def load_manifest(path: str | os.PathLike, *, variant: str | None = None) -> Manifest:
+    """Read and expand the manifest file ``path`` (:func:`parse_manifest`)."""
+    p = Path(path)
+    if not p.exists():
+        raise BadInputError(f"{path}: manifest file not found")
+    if p.is_dir():
+        raise BadInputError(f"{path}: is a directory, not a manifest file")
+    try:
+        text = p.read_text(encoding="utf-8")
+    except (OSError, UnicodeDecodeError) as e:
+        raise BadInputError(f"{path}: cannot read manifest ({' '.join(str(e).split())})") from None
+    return parse_manifest(text, path=str(path), base_dir=p.resolve().parent, variant=variant)
+
+
+def _scene_digest(scene: str) -> str:
+    if scene.startswith("builtin:"):
+        return scene
+    try:
+        return hashlib.sha256(Path(scene).read_bytes()).hexdigest()
+    except OSError as e:
+        raise BadInputError(f"{scene}: cannot read scene file ({e.strerror})") from None
+
+
+def _make_job(kind, keys, values, swept, explicit, where, variant, path) -> Job:
+    scene, as_written = values.pop("scene")
+    name = values.pop("name", None)
+    options = {k: spec.default for k, spec in keys.items() if k not in ("scene", "name")}
+    options.update(values)
+    digest = {
+        "kind": kind,
+        "scene": scene,
+        "scene_content": _scene_digest(scene),
+        "options": options,
+        "variant": variant,
+        "localillum": __version__,
+    }
+    h = hashlib.sha256(json.dumps(digest, sort_keys=True).encode()).hexdigest()
+    stem = name or (scene.split(":", 1)[1] if scene.startswith("builtin:") else Path(scene).stem)
+    parts = [_safe(stem)] + [
+        f"{k}={_safe(_fmt(options[k]))}" for k in swept if k not in ("scene", "name")
+    ]
+    return Job(
+        "__".join(parts),
+        kind,
+        scene,
+        as_written,
+        options,
+        {k: (as_written if k == "scene" else options[k]) for k in swept},
+        variant,
+        h,
+        where.split(": ", 1)[1],
+        tuple(k for k in explicit if k not in ("scene", "name") and k not in swept),
+    )
+
+
+def _fmt(value: Any) -> str:
+    if isinstance(value, bool):
+        return "true" if value else "false"
+    if isinstance(value, float):
+        return f"{value:g}"
+    return str(value)
+
+
+def _safe(text: str) -> str:
+    s = re.sub(r"[^A-Za-z0-9._=+-]+", "-", text).strip("-") or "scene"
+    return "_" + s if s.startswith(".") else s
+
+
+def _unique_ids(jobs: list[Job], path: str) -> list[Job]:
+    """Resolve clashing ids: + explicit settings, + kind, else + a short hash."""
+
+    def clashes(js):
+        seen: dict[str, int] = {}
+        for j in js:
+            seen[j.id] = seen.get(j.id, 0) + 1
+        return {k for k, n in seen.items() if n > 1}
+
+    def with_explicit(j: Job) -> Job:
+        extra = [f"{k}={_safe(_fmt(j.options[k]))}" for k in j.explicit]
+        return _replace_id(j, "__".join([j.id, *extra]))
+
+    steps: list[Callable[[Job], Job]] = [
+        with_explicit,
+        lambda j: _replace_id(j, f"{j.id}__{j.kind}") if j.kind != "render" else j,
+    ]
+    for step in steps:
+        dup = clashes(jobs)
+        if not dup:
+            break
+        jobs = [step(j) if j.id in dup else j for j in jobs]
+    dup = clashes(jobs)
+    by_hash: dict[str, Job] = {}
+    for j in jobs:
+        if j.id in dup and j.hash in by_hash:
+            raise BadInputError(
+                f"{path}: {by_hash[j.hash].table} and {j.table} define the same job {j.id!r}"
+            )
+        by_hash.setdefault(j.hash, j)
+    jobs = [_replace_id(j, f"{j.id}__{j.hash[:8]}") if j.id in dup else j for j in jobs]
+    out = []
+    for j in jobs:  # keep names short enough for every filesystem (255 bytes)
+        out.append(_replace_id(j, f"{j.id[:160]}__{j.hash[:8]}") if len(j.id) > 200 else j)
+    return out
+
+
+def _replace_id(job: Job, new_id: str) -> Job:
+    return Job(**{**asdict(job), "id": new_id})

@@ -1,0 +1,124 @@
+"""``summary.json`` / ``summary.csv`` of a batch, rewritten after every job."""
+
+from __future__ import annotations
+
+import csv
+import io
+import json
+import time
+from pathlib import Path
+from typing import Any
+
+from .. import __version__
+from .jobs import atomic_text
+from .manifest import RENDER_KEYS, VALIDATE_KEYS, Job, Manifest
+
+__all__ = ["Summary"]
+
+
+class Summary:
+    """``summary.json`` / ``summary.csv``, rewritten atomically after every job."""
+
+    def __init__(self, manifest: Manifest, out_dir: Path, scheduler: str | None):
+        import mitsuba as mi
+
+        self.out_dir = out_dir
+        self.t0 = time.perf_counter()
+        self.head = {
+            "localillum_version": __version__,
+            "mitsuba_version": mi.__version__,
+            "manifest": str(manifest.path),
+            "output": str(out_dir),
+            "variant": manifest.variant,
+            "scheduler": scheduler or "in-process",
+            "started": time.strftime("%Y-%m-%dT%H:%M:%S%z"),
+        }
+        self.rows = {
+            j.id: {
+                "id": j.id,
+                "kind": j.kind,
+                "scene": j.scene_as_written,
+                "status": "pending",
+                "time_s": None,
+                "output": j.output,
+                "error": None,
+                "worker": None,
+                "hash": j.hash,
+                "table": j.table,
+                "swept": j.swept,
+                "config": j.options,
+                "metrics": {},
+            }
+            for j in manifest.jobs
+        }
+        self.previous = self._previous_rows()
+
+    def _previous_rows(self) -> dict[tuple[str, str], dict]:
+        """Rows of an earlier summary.json (their times and metrics), by (id, hash)."""
+        try:
+            old = json.loads((self.out_dir / "summary.json").read_text())
+            return {
+                (r["id"], r["hash"]): r
+                for r in old["jobs"]
+                if r.get("status") in ("done", "skipped") and isinstance(r.get("metrics"), dict)
+            }
+        except (OSError, ValueError, KeyError, TypeError, AttributeError):
+            return {}
+
+    def skipped(self, job: Job, metrics: dict) -> None:
+        old = self.previous.get((job.id, job.hash), {})
+        self.rows[job.id].update(
+            status="skipped",
+            metrics={**old.get("metrics", {}), **metrics},
+            time_s=old.get("time_s"),
+            worker=old.get("worker"),
+        )
+
+    def finished(self, result: dict) -> None:
+        row = self.rows[result["id"]]
+        for k in ("status", "time_s", "error", "worker", "metrics"):
+            row[k] = result.get(k)
+
+    def counts(self) -> dict[str, int]:
+        c = {"total": len(self.rows), "done": 0, "skipped": 0, "failed": 0, "pending": 0}
+        for r in self.rows.values():
+            c[r["status"]] += 1
+        return c
+
+    def write(self) -> None:
+        doc = {
+            **self.head,
+            "wall_s": time.perf_counter() - self.t0,
+            "counts": self.counts(),
+            "jobs": list(self.rows.values()),
+        }
+        atomic_text(self.out_dir / "summary.json", json.dumps(doc, indent=1, allow_nan=False))
+        atomic_text(self.out_dir / "summary.csv", self._csv())
+
+    def _csv(self) -> str:
+        fixed = ["id", "kind", "status", "scene", "time_s", "output", "error", "worker"]
+        config_keys = [k for k in RENDER_KEYS if k not in ("scene", "name")]
+        config_keys += [k for k in VALIDATE_KEYS if k not in ("scene", "name", *config_keys)]
+        metric_keys: list[str] = []
+        for r in self.rows.values():
+            metric_keys += [k for k in r["metrics"] if k not in metric_keys]
+        buf = io.StringIO()
+        w = csv.writer(buf, lineterminator="\n")
+        w.writerow(fixed + config_keys + metric_keys)
+        for r in self.rows.values():
+            w.writerow(
+                [_cell(r[k]) for k in fixed]
+                + [_cell(r["config"].get(k)) for k in config_keys]
+                + [_cell(r["metrics"].get(k)) for k in metric_keys]
+            )
+        return buf.getvalue()
+
+
+def _cell(v: Any) -> str:
+    if v is None:
+        return ""
+    if isinstance(v, bool):
+        return "true" if v else "false"
+    if isinstance(v, float):
+        return repr(v)
+    return str(v)

@@ -1,0 +1,88 @@
+"""Sizes and repetitions of the benchmark modes, and the issue's targets."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+__all__ = ["BenchConfig", "BENCH_CONFIGS", "TARGETS"]
+
+#: ``(key, description, comparison, threshold)`` of the issue's targets.
+TARGETS = (
+    ("kernel_vs_numpy_8", "shading kernel vs NumPy oracle, 1 MP x 8 lights", ">=", 50.0),
+    ("frame_noshadow_vs_equal", "frame, no shadows, vs Mitsuba equal quality", ">=", 10.0),
+    ("frame_shadow_vs_equal", "frame, shadows, vs Mitsuba equal quality", ">=", 4.0),
+    ("frame_shadow_vs_single", "frame, shadows, time / Mitsuba 1-spp all lights", "<=", 1.2),
+    ("frame_noise_free", "frame, shadows, max rel. diff. to Mitsuba equal quality", "<=", 1e-4),
+    ("pixel_light_64_512", "time per pixel·light, max/min over 64..512 lights", "<=", 1.5),
+    ("compile_512_vs_8", "compile time, 512 lights / 8 lights", "<=", 2.0),
+    ("rss_4k_gb", "peak RSS of a 3840x2160 render [GB = 1e9 B]", "<=", 3.0),
+)
+
+
+@dataclass(frozen=True)
+class BenchConfig:
+    """Sizes and repetitions of one benchmark mode."""
+
+    mode: str
+    runs: int
+    kernel_size: tuple[int, int]
+    kernel_lights: tuple[int, ...]
+    #: the oracle is timed on at most this many pixel·lights (a strided pixel
+    #: subset beyond, its time scaled by the pixel ratio: NumPy is linear in N)
+    oracle_budget: int
+    loop_lights: tuple[int, ...]
+    frame_size: tuple[int, int]
+    scaling_sizes: tuple[int, ...]
+    scaling_lights: tuple[int, ...]
+    compile_lights: tuple[int, ...]
+    memory_size: tuple[int, int] | None
+    cuda: bool = True
+    #: warm runs of the full-frame section (cheap, and the noisiest numbers)
+    frame_runs: int = 5
+
+
+BENCH_CONFIGS = {
+    "full": BenchConfig(
+        mode="full",
+        runs=5,
+        kernel_size=(1024, 1024),
+        kernel_lights=(1, 8, 64, 512),
+        oracle_budget=8 << 20,
+        loop_lights=(1, 2, 4, 8, 16, 32, 64),
+        frame_size=(1024, 1024),
+        scaling_sizes=(256, 512, 1024, 2048),
+        scaling_lights=(1, 8, 64, 512),
+        compile_lights=(1, 2, 4, 8, 16, 32, 64, 128, 512),
+        memory_size=(3840, 2160),
+        frame_runs=9,
+    ),
+    "quick": BenchConfig(
+        mode="quick",
+        runs=5,
+        kernel_size=(256, 256),
+        kernel_lights=(1, 8, 64, 512),
+        oracle_budget=1 << 20,
+        loop_lights=(1, 4, 8, 16),
+        frame_size=(256, 256),
+        scaling_sizes=(128, 256, 512),
+        scaling_lights=(1, 8, 64),
+        compile_lights=(1, 8, 64, 512),
+        memory_size=(3840, 2160),
+    ),
+    # a few seconds: the schema test (tests/test_bench.py); numbers mean nothing
+    "smoke": BenchConfig(
+        mode="smoke",
+        runs=1,
+        kernel_size=(64, 64),
+        kernel_lights=(1, 36),  # 36 mixed lights: groups of 9, 18, 9 (loops)
+        oracle_budget=1 << 16,
+        loop_lights=(1, 12),
+        frame_size=(64, 64),
+        scaling_sizes=(32, 64),
+        scaling_lights=(1, 36),
+        compile_lights=(1, 36),
+        memory_size=(96, 54),
+        cuda=False,
+        frame_runs=1,
+    ),
+}

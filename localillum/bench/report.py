@@ -1,0 +1,151 @@
+"""The benchmark report as readable text tables."""
+
+from __future__ import annotations
+
+__all__ = ["format_report"]
+
+
+def _fmt_t(t: float | None) -> str:
+    if t is None:
+        return "-"
+    return f"{t * 1e3:.1f} ms" if t < 10 else f"{t:.2f} s"
+
+
+def format_report(r: dict) -> str:
+    """The report as readable text tables."""
+    m = r["machine"]
+    out = [
+        f"localillum {r['localillum_version']} bench ({r['mode']}), variant {r['variant']}, "
+        f"mitsuba {r['mitsuba_version']}, drjit {r['drjit_version']}",
+        f"machine: {m['cpu_count']} CPUs ({m['cpu']}), {m['platform']}, "
+        f"load average {m['load_average_start'][0]:.2f} -> {m.get('load_average_end', [0])[0]:.2f}",
+        f"timings: median of {r['settings']['runs']} warm runs (full frame: "
+        f"{r['settings']['frame_runs']}), candidates round-robin, dr.sync_thread()",
+    ]
+    out += ["", "shading kernel alone (synthetic G-buffer, mixed lights), warm"]
+    out.append(
+        f"{'pixels':>9} {'lights':>6} {'loop':>6} {'Dr.Jit':>10} {'ns/px·l':>8} "
+        f"{'cold':>9} {'NumPy':>10} {'speed-up':>9} {'max rel':>9}"
+    )
+    for k in r["kernel"]:
+        np_t = k.get("numpy_warm_s")
+        ext = "*" if k.get("numpy_extrapolated") else " "
+        out.append(
+            f"{k['pixels']:>9} {k['lights']:>6} {k['light_loop']:>6} {_fmt_t(k['jit_warm_s']):>10} "
+            f"{k['ns_per_pixel_light']:>8.2f} {_fmt_t(k['jit_cold_s']):>9} "
+            f"{_fmt_t(np_t):>9}{ext} {k.get('speedup_vs_numpy', float('nan')):>8.1f}x "
+            f"{k.get('max_rel_diff', float('nan')):>9.1e}"
+        )
+    out.append("  * NumPy timed on a strided pixel subset, scaled by the pixel ratio")
+    if r.get("compile"):
+        out.append("  compile from scratch (64x64, disk cache off), light_loop=auto:")
+        out.append(
+            "   "
+            + ", ".join(
+                f"{c['lights']}: {c['compile_s'] * 1e3:.0f} ms"
+                for c in r["compile"]["rows"]
+                if c["light_loop"] == "auto"
+            )
+        )
+    out += ["", "light loops: unrolled vs symbolic loop (kernel G-buffer), warm and compile"]
+    comp = {}
+    for c in (r.get("compile") or {}).get("rows", []):
+        comp[(c["light_loop"], c["lights"])] = c["compile_s"]
+    out.append(
+        f"{'lights':>6} {'unroll ns/px·l':>15} {'loop ns/px·l':>13} "
+        f"{'unroll compile':>15} {'loop compile':>13}"
+    )
+    by = {(x["light_loop"], x["lights"]): x for x in r["light_loops"]}
+    for c in sorted({x["lights"] for x in r["light_loops"]}):
+        u, lp = by[("unroll", c)], by[("loop", c)]
+        cu, cl = comp.get(("unroll", c)), comp.get(("loop", c))
+        out.append(
+            f"{c:>6} {u['ns_per_pixel_light']:>15.2f} {lp['ns_per_pixel_light']:>13.2f} "
+            f"{_fmt_t(cu):>15} {_fmt_t(cl):>13}"
+        )
+    pol = r.get("light_loop_policy", {})
+    out.append(
+        f"  policy: unroll groups of <= {pol.get('unroll_max')} lights, else loop "
+        f"({pol.get('loop_chunk')} lights per iteration)"
+    )
+    out += ["", "specialization: kernel for what the scene needs vs generic (same values)"]
+    out.append(f"{'':44} {'special':>9} {'generic':>9} {'gain':>6} {'ops':>12} {'max diff':>9}")
+    for s in r["specialization"]:
+        out.append(
+            f"{s['name']:44} {_fmt_t(s['specialized_s']):>9} {_fmt_t(s['generic_s']):>9} "
+            f"{s['gain']:>5.2f}x {s['ops_specialized']:>5}/{s['ops_generic']:<6} "
+            f"{s['max_rel_diff']:>9.1e}"
+        )
+    fr = r.get("frame")
+    if fr:
+        w, h = fr["resolution"]
+        out += [
+            "",
+            f"full frame {w}x{h}, {fr['lights']} delta lights "
+            f"({', '.join(fr['light_kinds'])}), 1 spp",
+        ]
+        out.append(f"{'':48} {'time':>10} {'rays/px':>8}")
+        for row in fr["rows"]:
+            out.append(f"{row['name']:48} {_fmt_t(row['time_s']):>10} {row['rays_per_pixel']:>8}")
+        q = fr["ratios"]
+        a = fr["accuracy"]
+        out.append(
+            f"  trace+shade vs Mitsuba equal quality: {q['noshadow_vs_equal']:.1f}x (no shadows), "
+            f"{q['shadow_vs_equal']:.1f}x (shadows); shadows / Mitsuba 1-spp: "
+            f"{q['shadow_over_single']:.2f}x"
+        )
+        out.append(
+            f"  as called (render() with 8-layer read-back vs render_direct()): "
+            f"{q['user_noshadow_vs_render_direct']:.1f}x, "
+            f"{q['user_shadow_vs_render_direct']:.1f}x; "
+            f"shadows / 1-spp {q['user_shadow_over_single']:.2f}x"
+        )
+        out.append(
+            f"  local (shadows) vs equal-quality Mitsuba: max rel diff "
+            f"{a['local_vs_equal_max_rel']:.1e}; "
+            f"Mitsuba 1-spp all lights: rel. RMSE {a['single_pass_rel_rmse']:.2f} (noise)"
+        )
+    sc = r.get("scaling")
+    if sc:
+        out += ["", "scaling: ns per pixel·light (Dr.Jit, warm)"]
+        sizes = sorted({x["width"] for x in sc["pixel_light"]})
+        lights = sorted({x["lights"] for x in sc["pixel_light"]})
+        cell = {(x["width"], x["lights"]): x["ns_per_pixel_light"] for x in sc["pixel_light"]}
+        out.append(f"{'lights':>6} " + " ".join(f"{f'{s}²':>8}" for s in sizes))
+        for c in lights:
+            vals = [f"{cell[(s, c)]:>8.2f}" if (s, c) in cell else f"{'-':>8}" for s in sizes]
+            out.append(f"{c:>6} " + " ".join(vals))
+        if sc.get("compile"):
+            out.append(
+                "  compile vs lights (auto): "
+                + ", ".join(
+                    f"{c['lights']}: {c['compile_s'] * 1e3:.0f} ms ({c['kernels']} kernels)"
+                    for c in sc["compile"]
+                )
+            )
+        if r.get("compile", {}).get("frame"):
+            out.append(
+                "  frame compile from scratch: "
+                + ", ".join(
+                    f"shadows {'on' if f['shadows'] else 'off'} {f['compile_s'] * 1e3:.0f} ms"
+                    for f in r["compile"]["frame"]
+                )
+            )
+    mem = r.get("memory")
+    if mem:
+        w, h = mem["size"]
+        out += [
+            "",
+            f"memory: {w}x{h} render (shadows) peak RSS {mem['peak_rss_gb']:.2f} GB "
+            f"({mem['peak_rss_bytes'] / 2**30:.2f} GiB), {_fmt_t(mem['time_s'])} incl. compile",
+        ]
+    cu = r.get("cuda")
+    if cu is not None:
+        out += ["", "cuda_ad_rgb: " + (cu["skipped"] if "skipped" in cu else "see JSON 'cuda'")]
+    out += ["", "targets"]
+    for t in r["targets"]:
+        mark = {True: "PASS", False: "MISS", None: "n/a "}[t["pass"]]
+        val = "-" if t["measured"] is None else f"{t['measured']:.3g}"
+        out.append(f"  [{mark}] {t['target']:66} measured {val:>8}  {t['note']}")
+    out.append(f"\nelapsed {r['elapsed_s']:.0f} s")
+    return "\n".join(out)

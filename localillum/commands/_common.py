@@ -1,0 +1,102 @@
+"""What the commands share: the parser class, typed arguments, scene loading
+and output checks. Bad input is one line and exit status 2."""
+
+from __future__ import annotations
+
+import argparse
+import os
+from pathlib import Path
+
+from ..errors import BadInputError
+
+__all__ = [
+    "Parser",
+    "int_at_least",
+    "positive_int",
+    "nonneg_int",
+    "add_scene_args",
+    "check_output_path",
+    "load",
+]
+
+
+class Parser(argparse.ArgumentParser):
+    def error(self, message: str):  # usage errors are bad input: exit 2, one line
+        self.exit(2, f"{self.prog}: error: {message}\n")
+
+
+def int_at_least(name: str, minimum: int):
+    """argparse type: an integer >= ``minimum`` (bad input names the flag)."""
+
+    def parse(text):
+        try:
+            v = int(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"{name} {text!r} is not an integer") from None
+        if v < minimum:
+            raise argparse.ArgumentTypeError(f"{name} {v} must be >= {minimum}")
+        return v
+
+    return parse
+
+
+def positive_int(name):
+    return int_at_least(name, 1)
+
+
+def nonneg_int(name):
+    return int_at_least(name, 0)
+
+
+def add_scene_args(p, *, resolution=True, area_samples=True):
+    """``--resolution``, ``--variant`` and ``--area-samples``."""
+    if resolution:
+        p.add_argument("--resolution", metavar="WxH", help="override the film size")
+    p.add_argument(
+        "--variant", default=None, help="Mitsuba variant [llvm_ad_rgb]; cuda_ad_rgb on a GPU"
+    )
+    if area_samples:
+        p.add_argument(
+            "--area-samples",
+            type=positive_int("--area-samples"),
+            default=None,
+            metavar="K",
+            help="point lights per area emitter [16]",
+        )
+
+
+def check_output_path(path: str, suffix: str = ".exr") -> Path:
+    """Reject an output path before any work is done (bad input, exit 2)."""
+    out = Path(path)
+    if out.suffix.lower() != suffix:
+        raise BadInputError(f"{path}: output must end in {suffix}")
+    parent = out.parent if str(out.parent) else Path(".")
+    if not parent.is_dir():
+        raise BadInputError(f"{path}: output folder {str(parent)!r} does not exist")
+    if not os.access(parent, os.W_OK):
+        raise BadInputError(f"{path}: output folder {str(parent)!r} is not writable")
+    if out.is_dir():
+        raise BadInputError(f"{path}: is a directory")
+    return out
+
+
+def load(args):
+    """Set the variant and load ``args.scene`` once."""
+    from ..scene.loader import load_scene
+    from ..variant import set_variant
+
+    set_variant(args.variant)
+    return load_scene(args.scene)
+
+
+def resolution_of(args):
+    """``--resolution`` parsed (None: the scene's film)."""
+    from ..scene.source import parse_resolution
+
+    return parse_resolution(getattr(args, "resolution", None))
+
+
+def area_samples_of(args) -> int:
+    from ..scene.lights import DEFAULT_AREA_SAMPLES
+
+    return getattr(args, "area_samples", None) or DEFAULT_AREA_SAMPLES

@@ -1,0 +1,50 @@
+"""``localillum batch``: the command line of :mod:`localillum.batch`."""
+
+from __future__ import annotations
+
+import argparse
+import sys
+
+__all__ = ["add_parser", "run"]
+
+
+def add_parser(subparsers) -> argparse.ArgumentParser:
+    """Add the ``batch`` command to the CLI's subparsers."""
+    p = subparsers.add_parser(
+        "batch", help="render / validate scenes × configurations from a TOML manifest"
+    )
+    p.add_argument("manifest", metavar="MANIFEST.toml", help="the batch manifest")
+    p.add_argument("-o", "--output", required=True, metavar="DIR", help="output folder")
+    p.add_argument(
+        "--scheduler",
+        metavar="ADDRESS",
+        default=None,
+        help="Dask scheduler (tcp://HOST:PORT); default: run in this process",
+    )
+    p.add_argument("--variant", default=None, help="Mitsuba variant [llvm_ad_rgb]")
+    return p
+
+
+def run(args) -> int:
+    """The ``batch`` command: 0 all jobs done, 2 bad input, 1 a job failed."""
+    from ..batch import check_output_dir, load_manifest, run_batch
+
+    manifest = load_manifest(args.manifest, variant=args.variant)
+    check_output_dir(args.output)
+    result = run_batch(manifest, args.output, scheduler=args.scheduler)
+    c = result.counts
+    for f in result.failures:
+        print(f"job {f['id']} failed: {f['error']}", file=sys.stderr)
+    impl_failed = [
+        r["id"] for r in result.jobs if (r["metrics"] or {}).get("implementation_failed")
+    ]
+    for job_id in impl_failed:
+        print(f"job {job_id}: implementation check FAILED (see its report)", file=sys.stderr)
+    print(
+        f"{result.out_dir}: {c['total']} jobs, {c['done']} done, {c['skipped']} skipped, "
+        f"{c['failed']} failed in {result.wall_s:.1f} s; summary.json, summary.csv",
+        file=sys.stderr,
+    )
+    if any(not f.get("bad_input") for f in result.failures) or impl_failed:
+        return 1
+    return 2 if result.failures else 0

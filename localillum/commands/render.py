@@ -1,0 +1,130 @@
+"""``localillum render``: a scene with the local model to a layered EXR."""
+
+from __future__ import annotations
+
+import sys
+from pathlib import Path
+
+from ._common import (
+    add_scene_args,
+    area_samples_of,
+    check_output_path,
+    load,
+    nonneg_int,
+    positive_int,
+    resolution_of,
+)
+
+__all__ = ["add_parser", "run", "config_of"]
+
+
+def add_parser(sub):
+    from ..render import MODELS, NORMALIZATIONS, SHADING_MODES
+    from ..shading.normals import VERTEX_NORMAL_WEIGHTS
+
+    r = sub.add_parser("render", help="render a scene with the local model to a layered EXR")
+    r.add_argument("scene", help="Mitsuba XML file or builtin:NAME")
+    r.add_argument("-o", "--output", required=True, help="output .exr")
+    r.add_argument(
+        "--model",
+        choices=MODELS + ("auto",),
+        default="scene",
+        help="auto: the cheapest configuration meeting --tolerance on this scene",
+    )
+    r.add_argument(
+        "--tolerance",
+        metavar="METRIC=VALUE",
+        default=None,
+        help="for --model auto: delta_e2000_mean=1.0 (default) or flip_mean=VALUE",
+    )
+    r.add_argument("--explain", action="store_true", help="--model auto: print the candidates")
+    r.add_argument(
+        "--best-effort",
+        action="store_true",
+        help="--model auto: render the closest configuration when none meets the "
+        "tolerance (exit 0)",
+    )
+    r.add_argument("--normalization", choices=NORMALIZATIONS, default="energy")
+    r.add_argument("--shading", choices=SHADING_MODES, default="phong")
+    r.add_argument("--shadows", dest="shadows", action="store_true", default=True)
+    r.add_argument("--no-shadows", dest="shadows", action="store_false")
+    r.add_argument("--ao", type=nonneg_int("--ao"), default=0, metavar="SAMPLES")
+    r.add_argument("--spp", type=positive_int("--spp"), default=1)
+    r.add_argument("--seed", type=nonneg_int("--seed"), default=0)
+    r.add_argument("--vertex-normals", choices=VERTEX_NORMAL_WEIGHTS, default="uniform")
+    r.add_argument("--preview", metavar="PNG", help="also write an sRGB PNG preview")
+    add_scene_args(r)
+    return r
+
+
+def config_of(args):
+    """The :class:`~localillum.render.RenderConfig` of the render flags."""
+    from ..render import RenderConfig
+
+    return RenderConfig(
+        model=args.model,
+        normalization=args.normalization,
+        shading=args.shading,
+        shadows=args.shadows,
+        ao_samples=args.ao,
+        spp=args.spp,
+        seed=args.seed,
+        vertex_normals=args.vertex_normals,
+        resolution=resolution_of(args),
+        area_samples=area_samples_of(args),
+    )
+
+
+def run(args) -> int:
+    from ..outputs.exr import write_exr
+    from ..outputs.png import write_png_preview
+    from ..progress import stages
+    from ..render import render
+
+    out = check_output_path(args.output)
+    if args.preview:
+        check_output_path(args.preview, ".png")
+    if args.model == "auto":
+        return _render_auto(args, out)
+    with stages(["load", "render", "write"], desc="render") as step:
+        loaded = load(args)
+        cfg = config_of(args)
+        step("load")
+        result = render(loaded, cfg)
+        step("render")
+        write_exr(out, result.layers, result.attributes)
+        if args.preview:
+            write_png_preview(args.preview, result.beauty)
+        step("write")
+    h, w = result.beauty.shape[:2]
+    print(
+        f"{out}: {w}x{h}, {cfg.label()}, {result.timings['total_s'] * 1e3:.1f} ms", file=sys.stderr
+    )
+    return 0
+
+
+def _render_auto(args, out: Path) -> int:
+    from ..outputs.exr import write_exr
+    from ..outputs.png import write_png_preview
+    from ..render import render
+    from ..validation.planner import format_table, parse_tolerance, plan
+
+    tol = parse_tolerance(args.tolerance)
+    loaded = load(args)
+    p = plan(loaded, resolution=resolution_of(args), tolerance=tol, seed=args.seed)
+    if args.explain:
+        print(format_table(p), file=sys.stderr)
+    print(p.summary(), file=sys.stderr)
+    if not p.met and not args.best_effort:
+        print(
+            "localillum render: no output written (use --best-effort to render the closest "
+            "configuration)",
+            file=sys.stderr,
+        )
+        return 1
+    choice = p.chosen or p.closest
+    result = render(loaded, choice.full_config)
+    write_exr(out, result.layers, {**result.attributes, **p.attributes()})
+    if args.preview:
+        write_png_preview(args.preview, result.beauty)
+    return 0

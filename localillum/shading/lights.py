@@ -1,0 +1,240 @@
+"""Light data model: point, spot, directional and ambient lights.
+
+Units follow Mitsuba: intensity ``I`` [W/sr], irradiance ``E`` [W/m²],
+radiance ``L`` [W/(m²·sr)], angles in degrees. Every parameter is checked on
+construction; a bad value raises :class:`~localillum.errors.BadInputError`
+naming the light, the parameter and the value.
+
+Distance attenuation (the lecture, with ``d`` the *distance*, design.md §5):
+
+.. math:: \\mathrm{att}(d) = \\frac{1}{a + b\\,d + c\\,d^2}
+
+so ``(a, b, c) = (0, 0, 1)`` is the inverse-square law of Mitsuba's ``point``.
+
+Spot falloffs:
+
+- ``"linear"`` (Mitsuba ``spot``): 1 for θ <= beam width, (θ_cut − θ)/(θ_cut −
+  θ_beam) between, 0 beyond the cutoff; linear in the angle [rad].
+- ``"cosine"`` (the lecture / OpenGL ``GL_SPOT_EXPONENT``): max(cos θ, 0)^e for
+  θ <= cutoff, 0 outside; a cutoff of exactly 180° means no cone and a factor
+  of 1 (OpenGL's rule, which ignores the exponent then).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Literal
+
+import numpy as np
+
+from ..checks import check_direction, check_rgb, check_scalar, check_vec3
+from ..errors import BadInputError
+
+__all__ = [
+    "Attenuation",
+    "PointLight",
+    "SpotLight",
+    "DirectionalLight",
+    "AreaSampleLight",
+    "AmbientLight",
+    "Light",
+]
+
+
+@dataclass(frozen=True)
+class Attenuation:
+    """Constant, linear and quadratic distance attenuation ``a, b, c`` (>= 0)."""
+
+    constant: float = 0.0
+    linear: float = 0.0
+    quadratic: float = 1.0
+    owner: str = field(default="light", compare=False, repr=False)
+
+    def __post_init__(self) -> None:
+        for name in ("constant", "linear", "quadratic"):
+            attr = f"{name}_attenuation"
+            object.__setattr__(self, name, check_scalar(self.owner, attr, getattr(self, name)))
+        if self.constant == self.linear == self.quadratic == 0:
+            raise BadInputError(
+                f"{self.owner}: attenuation (constant, linear, quadratic) = (0, 0, 0) "
+                "divides by zero; at least one must be > 0"
+            )
+
+    @property
+    def is_inverse_square(self) -> bool:
+        return (self.constant, self.linear, self.quadratic) == (0.0, 0.0, 1.0)
+
+    def __call__(self, d: np.ndarray | float) -> np.ndarray:
+        """1 / (a + b·d + c·d²) [dimensionless, or 1/m² for the inverse square]."""
+        d = np.asarray(d, dtype=np.float64)
+        return 1.0 / (self.constant + self.linear * d + self.quadratic * d * d)
+
+
+def _rgb(owner: str, name: str, v) -> np.ndarray:
+    return check_rgb(owner, name, v)
+
+
+@dataclass(frozen=True)
+class PointLight:
+    """An isotropic point light.
+
+    Parameters
+    ----------
+    position : world position [m].
+    intensity : RGB radiant intensity ``I`` [W/sr].
+    attenuation : distance attenuation (default inverse square).
+    ambient : per-light ambient RGB (classic normalization only).
+    """
+
+    position: np.ndarray
+    intensity: np.ndarray
+    attenuation: Attenuation = Attenuation()
+    ambient: np.ndarray = field(default_factory=lambda: np.zeros(3))
+    name: str = "point"
+    kind: Literal["point"] = field(default="point", init=False)
+
+    def __post_init__(self) -> None:
+        object.__setattr__(self, "position", check_vec3(self.name, "position", self.position))
+        object.__setattr__(self, "intensity", _rgb(self.name, "intensity", self.intensity))
+        object.__setattr__(self, "ambient", _rgb(self.name, "ambient", self.ambient))
+        if not isinstance(self.attenuation, Attenuation):
+            a = tuple(self.attenuation)
+            object.__setattr__(self, "attenuation", Attenuation(*a, owner=self.name))
+
+
+@dataclass(frozen=True)
+class SpotLight:
+    """A spot light at ``position`` pointing along ``direction``.
+
+    Parameters
+    ----------
+    position : world position [m].
+    direction : unit axis of the cone (normalized on construction).
+    intensity : RGB intensity on the axis ``I`` [W/sr].
+    falloff : ``"linear"`` (Mitsuba ``spot``) or ``"cosine"`` (lecture/OpenGL).
+    cutoff_angle : half-angle of the cone [deg]. ``linear``: (0, 180];
+        ``cosine``: [0, 90] or exactly 180 (no cone).
+    beam_width : full-intensity half-angle [deg] (``linear``; default 0.75·cutoff).
+    exponent : cos^e exponent (``cosine``), >= 0.
+    to_local : 3×3 world-to-light matrix (rows), default a frame whose +z is
+        ``direction``; cos θ = normalize(to_local · ω).z exactly as Mitsuba's
+        ``spot`` (which matters in float32 near the cone edge).
+    """
+
+    position: np.ndarray
+    direction: np.ndarray
+    intensity: np.ndarray
+    falloff: Literal["linear", "cosine"] = "linear"
+    cutoff_angle: float = 20.0
+    beam_width: float | None = None
+    exponent: float = 0.0
+    attenuation: Attenuation = Attenuation()
+    ambient: np.ndarray = field(default_factory=lambda: np.zeros(3))
+    to_local: np.ndarray | None = None
+    name: str = "spot"
+    kind: Literal["spot"] = field(default="spot", init=False)
+
+    def __post_init__(self) -> None:
+        n = self.name
+        object.__setattr__(self, "position", check_vec3(n, "position", self.position))
+        object.__setattr__(self, "direction", check_direction(n, "direction", self.direction))
+        object.__setattr__(self, "intensity", _rgb(n, "intensity", self.intensity))
+        object.__setattr__(self, "ambient", _rgb(n, "ambient", self.ambient))
+        if not isinstance(self.attenuation, Attenuation):
+            object.__setattr__(self, "attenuation", Attenuation(*tuple(self.attenuation), owner=n))
+        if self.falloff not in ("linear", "cosine"):
+            raise BadInputError(
+                f"{n}: parameter 'falloff' = {self.falloff!r} must be 'linear' or 'cosine'"
+            )
+        cut = check_scalar(n, "cutoff_angle", self.cutoff_angle)
+        if cut > 180.0:
+            raise BadInputError(f"{n}: parameter 'cutoff_angle' = {cut} is outside [0°, 180°]")
+        if self.falloff == "cosine" and 90.0 < cut < 180.0:
+            raise BadInputError(
+                f"{n}: parameter 'cutoff_angle' = {cut} must be in [0°, 90°] "
+                "or exactly 180° (no cone), as OpenGL"
+            )
+        if self.falloff == "linear" and cut == 0.0:
+            raise BadInputError(f"{n}: parameter 'cutoff_angle' = 0 leaves no cone (must be > 0°)")
+        object.__setattr__(self, "cutoff_angle", cut)
+        object.__setattr__(self, "exponent", check_scalar(n, "exponent", self.exponent))
+        beam = 0.75 * cut if self.beam_width is None else self.beam_width
+        beam = check_scalar(n, "beam_width", beam)
+        if beam > cut:
+            raise BadInputError(
+                f"{n}: parameter 'beam_width' = {beam} exceeds cutoff_angle = {cut}"
+            )
+        object.__setattr__(self, "beam_width", beam)
+        if self.to_local is None:
+            z = self.direction
+            a = np.array([1.0, 0, 0]) if abs(z[0]) < 0.9 else np.array([0, 1.0, 0])
+            x = np.cross(a, z)
+            x /= np.linalg.norm(x)
+            object.__setattr__(self, "to_local", np.stack([x, np.cross(z, x), z]))
+        else:
+            m = np.asarray(self.to_local, np.float64).reshape(3, 3)
+            if not np.all(np.isfinite(m)) or abs(np.linalg.det(m)) < 1e-12:
+                raise BadInputError(f"{n}: parameter 'to_world' is singular or not finite")
+            object.__setattr__(self, "to_local", m)
+
+    @property
+    def has_cone(self) -> bool:
+        """False for a ``cosine`` spot with cutoff 180° (OpenGL: no cone)."""
+        return not (self.falloff == "cosine" and self.cutoff_angle == 180.0)
+
+
+@dataclass(frozen=True)
+class DirectionalLight:
+    """A distant light; ``direction`` is the direction light *travels*.
+
+    ``irradiance`` E [W/m²] arrives on a surface facing the light, with no
+    distance falloff (Mitsuba ``directional``).
+    """
+
+    direction: np.ndarray
+    irradiance: np.ndarray
+    name: str = "directional"
+    kind: Literal["directional"] = field(default="directional", init=False)
+
+    def __post_init__(self) -> None:
+        object.__setattr__(
+            self, "direction", check_direction(self.name, "direction", self.direction)
+        )
+        object.__setattr__(self, "irradiance", _rgb(self.name, "irradiance", self.irradiance))
+
+
+@dataclass(frozen=True)
+class AreaSampleLight:
+    """One of K point lights standing in for an ``area`` emitter (design §4).
+
+    A point on the emitter's surface with unit ``normal`` and a cosine lobe:
+    :math:`I(\\omega) = I\\,\\max(\\mathbf n_e\\cdot\\omega, 0)` with ``I = L·A/K``
+    [W/sr] (radiance × area / sample count), inverse-square falloff. It emits
+    only on its front side, as Mitsuba's ``area``.
+    """
+
+    position: np.ndarray
+    normal: np.ndarray
+    intensity: np.ndarray
+    name: str = "area"
+    kind: Literal["area"] = field(default="area", init=False)
+
+    def __post_init__(self) -> None:
+        object.__setattr__(self, "position", check_vec3(self.name, "position", self.position))
+        object.__setattr__(self, "normal", check_direction(self.name, "normal", self.normal))
+        object.__setattr__(self, "intensity", _rgb(self.name, "intensity", self.intensity))
+
+
+@dataclass(frozen=True)
+class AmbientLight:
+    """Global ambient radiance ``L_a`` [W/(m²·sr)] (Mitsuba ``constant``)."""
+
+    radiance: np.ndarray
+    name: str = "ambient"
+    kind: Literal["ambient"] = field(default="ambient", init=False)
+
+    def __post_init__(self) -> None:
+        object.__setattr__(self, "radiance", _rgb(self.name, "radiance", self.radiance))
+
+
+Light = PointLight | SpotLight | DirectionalLight | AreaSampleLight | AmbientLight
