@@ -49,12 +49,11 @@ def nonneg_int(name):
 
 
 def add_scene_args(p, *, resolution=True, area_samples=True):
-    """``--resolution``, ``--variant`` and ``--area-samples``."""
+    """``-D``, ``--resolution``, ``-m/--variant`` and ``--area-samples``."""
+    add_define_arg(p)
     if resolution:
         p.add_argument("--resolution", metavar="WxH", help="override the film size")
-    p.add_argument(
-        "--variant", default=None, help="Mitsuba variant [llvm_ad_rgb]; cuda_ad_rgb on a GPU"
-    )
+    add_variant_arg(p)
     if area_samples:
         p.add_argument(
             "--area-samples",
@@ -63,6 +62,32 @@ def add_scene_args(p, *, resolution=True, area_samples=True):
             metavar="K",
             help="point lights per area emitter [16]",
         )
+
+
+def add_define_arg(p):
+    p.add_argument(
+        "-D",
+        dest="defines",
+        action="append",
+        default=[],
+        metavar="KEY=VALUE",
+        help="fill $KEY in an XML scene, as Mitsuba's -D (repeatable)",
+    )
+
+
+def add_variant_arg(p):
+    p.add_argument(
+        "-m",
+        "--variant",
+        default=None,
+        help="Mitsuba variant [llvm_ad_rgb]; cuda_ad_rgb on an NVIDIA GPU",
+    )
+
+
+def defines_of(args) -> dict[str, str]:
+    from ..scene.source import parse_defines
+
+    return parse_defines(getattr(args, "defines", None))
 
 
 def check_output_path(path: str, suffix: str = ".exr") -> Path:
@@ -86,7 +111,7 @@ def load(args):
     from ..variant import set_variant
 
     set_variant(args.variant)
-    return load_scene(args.scene)
+    return load_scene(args.scene, defines_of(args))
 
 
 def resolution_of(args):

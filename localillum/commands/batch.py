@@ -21,7 +21,9 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
         default=None,
         help="Dask scheduler (tcp://HOST:PORT); default: run in this process",
     )
-    p.add_argument("--variant", default=None, help="Mitsuba variant [llvm_ad_rgb]")
+    from ._common import add_variant_arg
+
+    add_variant_arg(p)
     return p
 
 

@@ -184,7 +184,9 @@ def add_parser(sub):
     d = sub.add_parser("demo", help="the embedded default job (make demo)")
     d.add_argument("-o", "--output", default="out", help="output folder [out]")
     d.add_argument("--scene", default="builtin:spheres")
-    d.add_argument("--variant", default=None)
+    from ._common import add_variant_arg
+
+    add_variant_arg(d)
     return d
 
 

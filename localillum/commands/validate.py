@@ -6,7 +6,14 @@ import sys
 from pathlib import Path
 
 from ..errors import BadInputError
-from ._common import check_output_path, nonneg_int, positive_int
+from ._common import (
+    add_define_arg,
+    add_variant_arg,
+    check_output_path,
+    defines_of,
+    nonneg_int,
+    positive_int,
+)
 
 __all__ = ["add_parser", "run"]
 
@@ -34,7 +41,8 @@ def add_parser(sub):
     v.add_argument("--baselines", metavar="FILE", help="fail (exit 1) on a metric regression")
     v.add_argument("--write-baselines", metavar="FILE", help="record this run as baselines")
     v.add_argument("--no-cache", action="store_true", help="re-render references")
-    v.add_argument("--variant", default=None)
+    add_define_arg(v)
+    add_variant_arg(v)
     return v
 
 
@@ -67,8 +75,9 @@ def run(args) -> int:
         check_output_path(args.write_baselines, ".json")
     from ..scene.loader import load_scene
 
-    for spec in specs:  # bad scenes are reported before anything is written
-        load_scene(spec)
+    defines = defines_of(args)
+    # every scene is loaded once, up front: bad scenes fail before anything is written
+    loaded = {spec: load_scene(spec, defines if _is_xml(spec) else None) for spec in specs}
     try:
         out.mkdir(parents=True, exist_ok=True)
     except OSError as e:
@@ -78,7 +87,7 @@ def run(args) -> int:
     for spec in bar:
         scenes.append(
             validate_scene(
-                spec,
+                loaded[spec],
                 out,
                 quick=args.quick,
                 reference_spp=ref_spp,
@@ -123,3 +132,7 @@ def run(args) -> int:
         if failures:
             status = 1
     return status
+
+
+def _is_xml(spec: str) -> bool:
+    return not str(spec).startswith("builtin:")

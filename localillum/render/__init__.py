@@ -44,6 +44,8 @@ from .occlusion import ambient_occlusion, ao_variance, lane_rng, visibility
 
 __all__ = [
     "MODELS",
+    "MATERIAL_MODES",
+    "ENVIRONMENT_MODES",
     "NORMALIZATIONS",
     "SHADING_MODES",
     "LAYERS",
@@ -56,6 +58,14 @@ __all__ = [
 ]
 
 MODELS = ("scene", "blinn-phong", "phong")
+#: how standard BSDFs become local materials: ``mapped`` (hand rules),
+#: ``fitted`` (least squares to Mitsuba's ``bsdf.eval``), ``auto`` (per
+#: material, the smaller fit residual)
+MATERIAL_MODES = ("auto", "mapped", "fitted")
+#: local representations of an ``envmap`` emitter: ``ambient`` (mean
+#: radiance × k_a), ``sh9`` (9 spherical-harmonic irradiance coefficients),
+#: ``directional`` (``env_samples`` directional lights drawn from the map)
+ENVIRONMENT_MODES = ("ambient", "sh9", "directional")
 NORMALIZATIONS = ("energy", "classic")
 SHADING_MODES = ("phong", "gouraud", "flat")
 #: colour layers reconstructed per pixel, in EXR order (beauty is their sum)
@@ -86,10 +96,15 @@ class RenderConfig:
     resolution: tuple[int, int] | None = None
     area_samples: int = DEFAULT_AREA_SAMPLES
     exponent: float | None = None
+    materials: str = "auto"
+    environment: str = "sh9"
+    env_samples: int = 16
 
     def __post_init__(self):
         for name, value, allowed in (
             ("--model", self.model, MODELS),
+            ("--materials", self.materials, MATERIAL_MODES),
+            ("--environment", self.environment, ENVIRONMENT_MODES),
             ("--normalization", self.normalization, NORMALIZATIONS),
             ("--shading", self.shading, SHADING_MODES),
             ("--vertex-normals", self.vertex_normals, VERTEX_NORMAL_WEIGHTS),
@@ -100,6 +115,8 @@ class RenderConfig:
             raise BadInputError(f"--spp {self.spp}: must be >= 1")
         if int(self.ao_samples) < 0:
             raise BadInputError(f"--ao {self.ao_samples}: must be >= 0")
+        if int(self.env_samples) < 1:
+            raise BadInputError(f"--env-samples {self.env_samples}: must be >= 1")
         if int(self.area_samples) < 1:
             raise BadInputError(f"--area-samples {self.area_samples}: must be >= 1")
         if self.exponent is not None and not (

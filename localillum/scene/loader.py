@@ -94,9 +94,12 @@ class LoadedScene:
         return self.source.content_hash()
 
 
-def load_scene(spec: str | os.PathLike | dict) -> LoadedScene:
-    """Load a scene and extract its emitters and materials (see module docs)."""
-    source = read_source(spec)
+def load_scene(spec: str | os.PathLike | dict, defines: dict | None = None) -> LoadedScene:
+    """Load a scene and extract its emitters and materials (see module docs).
+
+    ``defines`` fill ``$key`` parameters of an XML scene (``-D key=value``).
+    """
+    source = read_source(spec, defines)
     scene = instantiate(source)
     label = source.label
     if not scene.sensors():

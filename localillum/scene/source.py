@@ -14,7 +14,7 @@ import hashlib
 import math
 import re
 import xml.etree.ElementTree as ET
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
@@ -23,7 +23,15 @@ import numpy as np
 from ..errors import BadInputError
 from .lights import SUPPORTED_EMITTERS
 
-__all__ = ["SceneSource", "read_source", "instantiate", "parse_resolution", "mitsuba_message"]
+__all__ = [
+    "SceneSource",
+    "read_source",
+    "instantiate",
+    "parse_resolution",
+    "parse_defines",
+    "mitsuba_message",
+    "object_name",
+]
 
 
 @dataclass
@@ -40,12 +48,15 @@ class SceneSource:
     text: str | None = None
     base_dir: str | None = None
     name: str | None = None
+    #: ``$key`` substitutions of an XML scene (Mitsuba's ``-D key=value``)
+    defines: dict[str, str] = field(default_factory=dict)
 
     def content_hash(self) -> str:
         """SHA-256 of the scene content (for caches keyed by scene)."""
         h = hashlib.sha256()
         if self.kind == "xml":
             h.update(self.text.encode())
+            h.update(repr(sorted(self.defines.items())).encode())
         else:
             h.update(_stable_repr(self.data).encode())
         return h.hexdigest()
@@ -136,8 +147,17 @@ def _xml_emitters(root):
     return out
 
 
-def read_source(spec) -> SceneSource:
-    """The source of a scene spec (dict, ``builtin:NAME`` or XML path), checked."""
+def read_source(spec, defines: dict[str, str] | None = None) -> SceneSource:
+    """The source of a scene spec (dict, ``builtin:NAME`` or XML path), checked.
+
+    ``defines`` fill ``$key`` in an XML scene (Mitsuba's ``-D key=value``);
+    they are bad input for dict and builtin scenes."""
+    defines = {str(k): str(v) for k, v in (defines or {}).items()}
+    if defines and (isinstance(spec, dict) or str(spec).startswith("builtin:")):
+        raise BadInputError(
+            f"{'<dict>' if isinstance(spec, dict) else spec}: -D "
+            f"{', '.join(defines)}: only XML scenes have $parameters"
+        )
     if isinstance(spec, dict):
         return SceneSource("<dict>", "dict", data=spec)
     spec = str(spec)
@@ -162,7 +182,9 @@ def read_source(spec) -> SceneSource:
     except ET.ParseError as e:
         raise BadInputError(f"{spec}: malformed XML ({e})") from None
     _check_xml_numbers(spec, root)
-    return SceneSource(str(path), "xml", text=text, base_dir=str(path.resolve().parent))
+    return SceneSource(
+        str(path), "xml", text=text, base_dir=str(path.resolve().parent), defines=defines
+    )
 
 
 #: XML elements whose attributes hold numbers (Mitsuba's scene language)
@@ -267,7 +289,7 @@ def instantiate(source: SceneSource, variant_data=None):
             resolver = mi.file_resolver()
             if source.base_dir and source.base_dir not in [str(p) for p in resolver]:
                 resolver.prepend(source.base_dir)
-            return mi.load_string(text, optimize=False)
+            return mi.load_string(text, optimize=False, **source.defines)
         return mi.load_dict(data, optimize=False)
     except BadInputError:
         raise
@@ -286,3 +308,25 @@ def parse_resolution(text: str | None) -> tuple[int, int] | None:
     if w <= 0 or h <= 0:
         raise BadInputError(f"--resolution {text!r}: width and height must be > 0")
     return w, h
+
+
+def parse_defines(items) -> dict[str, str]:
+    """``["key=value", ...]`` (``-D`` arguments) → ``{key: value}``; a malformed
+    item is bad input."""
+    out: dict[str, str] = {}
+    for item in items or ():
+        key, sep, value = str(item).partition("=")
+        key = key.strip()
+        if not sep or not re.fullmatch(r"[A-Za-z_][A-Za-z0-9_]*", key):
+            raise BadInputError(f"-D {item!r}: expected KEY=VALUE (KEY a $parameter name)")
+        out[key] = value
+    return out
+
+
+def object_name(kind: str, obj) -> str:
+    """How messages name a scene object: ``shape 'id'`` (an unnamed object:
+    its class, e.g. ``shape (PLYMesh)``)."""
+    oid = obj.id() if obj is not None else ""
+    if oid:
+        return f"{kind} '{oid}'"
+    return f"{kind} ({obj.class_name() if obj is not None else '?'})"
