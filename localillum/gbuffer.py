@@ -53,7 +53,13 @@ __all__ = [
     "trace_frame",
 ]
 
-SUPPORTED_SENSORS = ("PerspectiveCamera", "OrthographicCamera")
+#: Mitsuba sensor classes a render can re-create at another resolution, and
+#: their XML plugin names
+SUPPORTED_SENSORS = {
+    "PerspectiveCamera": "perspective",
+    "OrthographicCamera": "orthographic",
+    "ThinLensCamera": "thinlens",
+}
 #: nodes of the tabulated 1-D filter (importance sampling of the film's rfilter)
 FILTER_TABLE = 1025
 
@@ -80,13 +86,21 @@ def make_sensor(sensor, resolution: tuple[int, int], spp: int = 1, seed: int = 0
 
     The sampler is ``stratified`` without jitter for ``spp = 1`` (pixel-centre
     rays, design.md §3) and ``independent`` seeded with ``seed`` otherwise
-    (what :mod:`localillum.validation.direct` renders Mitsuba with). Only
-    ``perspective`` and ``orthographic`` sensors are supported.
+    (what :mod:`localillum.validation.direct` renders Mitsuba with).
+    ``perspective``, ``orthographic`` and ``thinlens`` sensors are re-created
+    from their parameters (``mi.traverse``); any other sensor is used as it is
+    at its own film size (its ``sample_ray`` is all a render needs), and is bad
+    input at another resolution.
     """
     cls = sensor.class_name()
     if cls not in SUPPORTED_SENSORS:
+        size = tuple(int(x) for x in sensor.film().crop_size())
+        if tuple(resolution) == size:
+            return sensor
         raise BadInputError(
-            f"{label}: sensor type {cls} is not supported (use perspective or orthographic)"
+            f"{label}: {_sensor_name(sensor)}: a render at {resolution[0]}x{resolution[1]} "
+            f"needs a perspective, orthographic or thinlens sensor (this one renders only "
+            f"at its film size {size[0]}x{size[1]})"
         )
     p = mi.traverse(sensor)
     w, h = resolution
@@ -95,7 +109,7 @@ def make_sensor(sensor, resolution: tuple[int, int], spp: int = 1, seed: int = 0
         return float(dr.ravel(p[key])[0]) if dr.is_array_v(p[key]) else float(p[key])
 
     d: dict[str, Any] = {
-        "type": "perspective" if cls == "PerspectiveCamera" else "orthographic",
+        "type": SUPPORTED_SENSORS[cls],
         "to_world": mi.ScalarTransform4f(p["to_world"].matrix.numpy().reshape(4, 4)),
         "near_clip": f("near_clip"),
         "far_clip": f("far_clip"),
@@ -108,12 +122,32 @@ def make_sensor(sensor, resolution: tuple[int, int], spp: int = 1, seed: int = 0
             else {"type": "independent", "sample_count": int(spp), "seed": int(seed)}
         ),
     }
-    if cls == "PerspectiveCamera":
+    if cls in ("PerspectiveCamera", "ThinLensCamera"):
         d["fov"] = f("x_fov")
         d["fov_axis"] = "x"
+    if cls == "PerspectiveCamera":
         d["principal_point_offset_x"] = f("principal_point_offset_x")
         d["principal_point_offset_y"] = f("principal_point_offset_y")
+    if cls == "ThinLensCamera":
+        d["aperture_radius"] = f("aperture_radius")
+        d["focus_distance"] = f("focus_distance")
     return mi.load_dict(d)
+
+
+#: XML plugin names of Mitsuba's other sensor classes
+_OTHER_SENSORS = {
+    "RadianceMeter": "radiancemeter",
+    "IrradianceMeter": "irradiancemeter",
+    "DistantSensor": "distant",
+    "BatchSensor": "batch",
+}
+
+
+def _sensor_name(sensor) -> str:
+    """``sensor 'id' (plugin)`` for messages (the XML plugin name)."""
+    cls = sensor.class_name()
+    name = SUPPORTED_SENSORS.get(cls) or _OTHER_SENSORS.get(cls) or cls.lower()
+    return f"sensor '{sensor.id()}' ({name})" if sensor.id() else f"sensor ({name})"
 
 
 class FilmSampler:
@@ -168,6 +202,8 @@ class Frame:
     eye: Any  # camera position (per-vertex / per-face view directions)
     orthographic: bool
     forward: Any  # camera +z in world space
+    #: the sensor samples an aperture (thinlens): drawn per sample at spp > 1
+    aperture: bool = False
 
     @property
     def pixels(self) -> int:
@@ -194,6 +230,7 @@ def make_frame(loaded, resolution=None, spp: int = 1, seed: int = 0) -> Frame:
         eye=to_world @ mi.ScalarPoint3f(0, 0, 0),
         orthographic=sensor.class_name() == "OrthographicCamera",
         forward=to_world @ mi.ScalarVector3f(0, 0, 1),
+        aperture=bool(sensor.needs_aperture_sample()),
     )
 
 
@@ -242,8 +279,9 @@ class Hit:
 def trace(scene, frame: Frame, pixel, lookup, rng=None) -> Hit:
     """Trace one primary sample of each lane's ``pixel`` (``UInt32`` index).
 
-    ``rng`` (a ``PCG32``) draws the film-filter sample; ``None`` means the
-    pixel centre.
+    ``rng`` (a ``PCG32``) draws the film-filter sample and, for a sensor with
+    an aperture (``thinlens``), the aperture sample (depth of field); ``None``
+    means the pixel centre through the aperture's centre (a pinhole).
     """
     w, h = frame.resolution
     y = pixel // w
@@ -254,10 +292,11 @@ def trace(scene, frame: Frame, pixel, lookup, rng=None) -> Hit:
     else:
         off, weight = frame.film.offset(mi.Point2f(rng.next_float32(), rng.next_float32()))
         pos = centre + off
+    aperture = mi.Point2f(0.5)
+    if rng is not None and frame.aperture:
+        aperture = mi.Point2f(rng.next_float32(), rng.next_float32())
     uv = pos * mi.ScalarVector2f(1 / w, 1 / h)
-    ray, _ = frame.sensor.sample_ray(
-        mi.Float(frame.sensor.shutter_open()), 0.0, uv, mi.Point2f(0.5)
-    )
+    ray, _ = frame.sensor.sample_ray(mi.Float(frame.sensor.shutter_open()), 0.0, uv, aperture)
     pi = scene.ray_intersect_preliminary(ray, coherent=True)
     si = pi.compute_surface_interaction(ray, mi.RayFlags.All)
     valid = si.is_valid()

@@ -41,6 +41,7 @@ from ..shading.normals import VERTEX_NORMAL_WEIGHTS
 from .elements import ElementShade, element_lookup, mesh_check, shade_elements
 from .materials import MaterialTable, material_table, point_materials
 from .occlusion import ambient_occlusion, ao_variance, lane_rng, visibility
+from .surfaces import surface_points
 
 __all__ = [
     "MODELS",
@@ -252,7 +253,18 @@ def _sample_values(loaded: LoadedScene, prep: _Prepared, hit: Hit, rng):
         k_d = si.bsdf().eval_diffuse_reflectance(si, valid)
         k_d = dr.select(valid, k_d, 0)
         mat = point_materials(table, hit.shape_index, k_d, si, valid)
-        pts = ShadingPoints(p=si.p, n=si.sh_frame.n, v=hit.v, valid=valid, **mat)
+        sp = surface_points(loaded, si, hit.v, hit.shape_index, valid, mat["two_sided"])
+        mat["two_sided"] = sp.two_sided
+        pts = ShadingPoints(
+            p=si.p,
+            n=sp.n,
+            v=hit.v,
+            valid=valid,
+            n_base=sp.n_base,
+            perturbed=sp.perturbed,
+            terminator_a2=sp.terminator_a2,
+            **mat,
+        )
         n_used, _ = K.orient_normal(pts.n, pts.v, pts.two_sided)
         vis = visibility(loaded.mi_scene, si, lights, valid) if cfg.shadows else None
         A = None
@@ -271,8 +283,17 @@ def _sample_values(loaded: LoadedScene, prep: _Prepared, hit: Hit, rng):
         albedo = mat["k_d"]
         if A is not None:
             variance = ao_variance(mat["k_a"], lights.ambient_radiance, A, cfg.ao_samples)
+        if sp.opacity is not None:  # mask / null: the surface's share of the radiance
+            parts = [x * sp.opacity for x in parts]
+            if variance is not None:
+                variance = variance * (sp.opacity * sp.opacity)
     else:
         parts, albedo, n_used, variance = element_lookup(prep.elements, hit)
+        opacity = surface_points(loaded, si, hit.v, hit.shape_index, valid, False).opacity
+        if opacity is not None:
+            parts = [x * opacity for x in parts]
+            if variance is not None:
+                variance = variance * (opacity * opacity)
 
     def z(x):
         return dr.select(valid, x, 0)

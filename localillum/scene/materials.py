@@ -26,6 +26,7 @@ import numpy as np
 
 from ..checks import check_rgb, check_scalar
 from ..errors import BadInputError
+from .surfaces import Surface, surface_of
 
 __all__ = ["ShapeMaterial", "shape_material", "LOBES", "SUPPORTED_BSDFS", "MIN_ROUGHNESS"]
 
@@ -67,6 +68,8 @@ class ShapeMaterial:
     bsdf: Any = field(repr=False, default=None)  # the mi.BSDF (the twosided inner one if wrapped)
     k_a_texture: Any = field(repr=False, default=None)  # None: k_a = k_d
     k_s_texture: Any = field(repr=False, default=None)  # spatially varying k_s (plugins)
+    #: the adapters around the leaf BSDF (mask, normal/bump map, null)
+    surface: Surface = field(repr=False, default_factory=Surface)
 
     def __post_init__(self) -> None:
         owner = f"shape '{self.shape_id}', BSDF '{self.bsdf_id}'"
@@ -119,7 +122,36 @@ def _scalar(v) -> float:
 
 
 def shape_material(label: str, shape, bsdf, two_sided: bool = False) -> ShapeMaterial:
-    """The local-model material of ``shape`` whose BSDF is ``bsdf`` (see module docs)."""
+    """The local-model material of ``shape`` whose BSDF is ``bsdf`` (see module docs).
+
+    Adapters (``twosided``, ``mask``, ``normalmap``, ``bumpmap``, ``null``) are
+    unwrapped first (:mod:`localillum.scene.surfaces`); the leaf BSDF is
+    mapped, and the adapter chain is kept on :attr:`ShapeMaterial.surface`.
+    """
+    sid = shape.id() or "shape"
+    bid = bsdf.id() or "bsdf"
+    surface = surface_of(bsdf, f"{label}: shape '{sid}', BSDF '{bid}'")
+    if surface.null:
+        m = ShapeMaterial(
+            sid,
+            bid,
+            "null",
+            "blinn-phong",
+            np.zeros(3),
+            1.0,
+            False,
+            "null → no reflection, as Mitsuba's direct integrator (not a smooth BSDF)",
+            surface.leaf,
+        )
+    else:
+        m = _leaf_material(label, shape, surface.leaf, two_sided or surface.two_sided)
+    m.surface = surface
+    if surface.adapters and not surface.null:
+        m.mapped_from = f"{surface.describe().replace('…', m.bsdf_type)}: {m.mapped_from}"
+    return m
+
+
+def _leaf_material(label: str, shape, bsdf, two_sided: bool = False) -> ShapeMaterial:
     sid = shape.id() or "shape"
     bid = bsdf.id() or "bsdf"
     where = f"{label}: shape '{sid}', BSDF '{bid}'"
@@ -147,7 +179,7 @@ def shape_material(label: str, shape, bsdf, two_sided: bool = False) -> ShapeMat
         inner = [v for v in _nested_bsdfs(bsdf)]
         if not inner:
             raise BadInputError(f"{where}: twosided without a nested BSDF")
-        return shape_material(label, shape, inner[0], two_sided=True)
+        return _leaf_material(label, shape, inner[0], two_sided=True)
     if kind == "diffuse":
         return ShapeMaterial(
             sid,

@@ -25,6 +25,7 @@ import numpy as np
 
 from . import kernels as K
 from .lights import AmbientLight, AreaSampleLight, DirectionalLight, PointLight, SpotLight
+from .perturb import terminator_from_alpha2
 
 __all__ = [
     "ShadingPoints",
@@ -58,6 +59,12 @@ class ShadingPoints:
     is_phong: Any = False
     two_sided: Any = False
     valid: Any = True
+    #: perturbed normals (normal / bump maps): the unperturbed normal of the lit
+    #: side, where ``perturbed``; light from below it is cut off and the rest
+    #: weighted by the terminator term with ``terminator_a2`` (None: no lane)
+    n_base: Any = None
+    perturbed: Any = None
+    terminator_a2: Any = None
 
 
 @dataclass
@@ -334,6 +341,7 @@ def shade(
         raise ValueError(f"light_loop {light_loop!r} must be one of {', '.join(LIGHT_LOOPS)}")
     n, front = K.orient_normal(pts.n, pts.v, pts.two_sided)
     active = front & pts.valid
+    n_base = None if pts.n_base is None else dr.select(pts.perturbed, pts.n_base, n)
     zero = dr.zeros(mi.Color3f, dr.width(pts.p))
     L_d, L_s, L_amb = zero, zero, zero
     per_light_ambient = normalization == "classic" and lights.has_light_ambient
@@ -348,6 +356,10 @@ def shade(
         L_d, L_s, L_amb = acc
         l, d, E, att = light_sample(lights, kind, idx, pts.p)
         lit = active if in_range is None else active & in_range
+        if n_base is not None:  # a perturbed normal: Mitsuba's normal/bump map rules
+            cos_b = dr.dot(n_base, l)
+            lit = lit & (cos_b > 0)
+            E = E * terminator_from_alpha2(pts.terminator_a2, cos_b)
         if visibility is not None:
             if vis_mask:  # a shadow ray only where the light adds something
                 lit = lit & (dr.dot(n, l) > 0) & dr.any(E > 0)
