@@ -50,6 +50,7 @@ __all__ = [
     "make_frame",
     "shape_index_table",
     "trace",
+    "trace_ray",
     "trace_frame",
 ]
 
@@ -297,10 +298,15 @@ def trace(scene, frame: Frame, pixel, lookup, rng=None) -> Hit:
         aperture = mi.Point2f(rng.next_float32(), rng.next_float32())
     uv = pos * mi.ScalarVector2f(1 / w, 1 / h)
     ray, _ = frame.sensor.sample_ray(mi.Float(frame.sensor.shutter_open()), 0.0, uv, aperture)
-    pi = scene.ray_intersect_preliminary(ray, coherent=True)
-    si = pi.compute_surface_interaction(ray, mi.RayFlags.All)
-    valid = si.is_valid()
-    return Hit(ray, si, pi, valid, lookup(si.shape), weight)
+    return trace_ray(scene, ray, lookup, True, weight)
+
+
+def trace_ray(scene, ray, lookup, active=True, weight=1.0) -> Hit:
+    """Intersect ``ray`` (one per lane) where ``active``; a :class:`Hit`."""
+    pi = scene.ray_intersect_preliminary(ray, coherent=True, active=active)
+    si = pi.compute_surface_interaction(ray, mi.RayFlags.All, active)
+    valid = si.is_valid() & active
+    return Hit(ray, si, pi, valid, lookup(si.shape), mi.Float(weight))
 
 
 def trace_frame(loaded, resolution=None) -> tuple[Frame, Hit]:

@@ -366,3 +366,48 @@ def test_perturb_kernels_spot_values_and_edges():
     # flip: a normal tilted away from ω_i is mirrored in (x, y)
     f = np3(P.flip_invalid(mi.Vector3f(0.9, 0, 0.1), mi.Vector3f(-0.9, 0, 0.2)))
     assert np.allclose(f, [[-0.9, 0, 0.1]])
+
+
+def _cutout_scene(opacity):
+    """A mask quad in front of a lit floor: one light above the quad (its front
+    is lit, the floor under it in its shadow), one between quad and floor."""
+    d = {"type": "diffuse", "reflectance": {"type": "rgb", "value": [0.8, 0.3, 0.2]}}
+    return {
+        "type": "scene",
+        "sensor": {
+            "type": "perspective",
+            "fov": 50,
+            "to_world": mi.ScalarTransform4f().look_at(origin=[0, -1.0, 5], target=[0, 0, 0], up=[0, 1, 0]),
+            "film": {"type": "hdrfilm", "width": 32, "height": 32},
+        },
+        "quad": {"type": "rectangle", "to_world": mi.ScalarTransform4f().translate([0, 0, 1.0]),
+                 "bsdf": _mask(d, opacity)},
+        "floor": {"type": "rectangle", "to_world": mi.ScalarTransform4f().scale(3.0), "bsdf": {"type": "diffuse"}},
+        "between": {"type": "point", "position": [0.3, 0.2, 0.5], "intensity": {"type": "rgb", "value": [2, 2, 2]}},
+        "above": {"type": "point", "position": [-0.5, 0.5, 3.0], "intensity": {"type": "rgb", "value": [6, 6, 6]}},
+    }  # fmt: skip
+
+
+def test_cutouts_continue_blends_the_surface_behind_as_mitsuba_path():
+    from localillum.validation.direct import pixel_centre_rays, sample_direct
+
+    loaded = load_scene(_cutout_scene(0.4))
+    got = render(loaded, RenderConfig(cutouts="continue")).beauty.reshape(-1, 3)
+    path = mi.load_dict({"type": "path", "max_depth": 3, "hide_emitters": True})
+    rays = pixel_centre_rays(loaded, loaded.film_resolution)
+    mean, var = sample_direct(loaded.mi_scene, rays, 1024, 5, integrator=path)
+    z = np.abs(got - mean) / np.sqrt(np.maximum(var, 1e-10))
+    assert np.mean(z < 5) > 0.999, np.sort(z.ravel())[-5:]
+    behind = got[:, 0] > 0
+    # the quad's own colour is red; the floor seen through it is grey: both present
+    direct = render(loaded, RenderConfig()).beauty.reshape(-1, 3)
+    assert np.abs(got - direct).max() > 0.01 and behind.mean() > 0.3
+
+
+def test_cutouts_direct_is_mitsuba_direct_and_continue_changes_only_cutouts():
+    loaded = load_scene(_cutout_scene(1.0))  # opaque: continuing changes nothing
+    a = render(loaded, RenderConfig(cutouts="continue")).beauty
+    b = render(loaded, RenderConfig()).beauty
+    assert np.array_equal(a, b)
+    with pytest.raises(BadInputError, match="cutouts"):
+        RenderConfig(cutouts="through")

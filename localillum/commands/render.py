@@ -19,7 +19,7 @@ __all__ = ["add_parser", "run", "config_of"]
 
 
 def add_parser(sub):
-    from ..render import MODELS, NORMALIZATIONS, SHADING_MODES
+    from ..render import CUTOUT_MODES, MODELS, NORMALIZATIONS, SHADING_MODES
     from ..shading.normals import VERTEX_NORMAL_WEIGHTS
 
     r = sub.add_parser("render", help="render a scene with the local model to a layered EXR")
@@ -52,6 +52,13 @@ def add_parser(sub):
     r.add_argument("--spp", type=positive_int("--spp"), default=1)
     r.add_argument("--seed", type=nonneg_int("--seed"), default=0)
     r.add_argument("--vertex-normals", choices=VERTEX_NORMAL_WEIGHTS, default="uniform")
+    r.add_argument(
+        "--cutouts",
+        choices=CUTOUT_MODES,
+        default="direct",
+        help="at mask/null cut-outs: stop as Mitsuba's direct integrator (default) or "
+        "continue once through them and blend by opacity",
+    )
     r.add_argument("--preview", metavar="PNG", help="also write an sRGB PNG preview")
     add_scene_args(r)
     return r
@@ -72,6 +79,7 @@ def config_of(args):
         vertex_normals=args.vertex_normals,
         resolution=resolution_of(args),
         area_samples=area_samples_of(args),
+        cutouts=args.cutouts,
     )
 
 

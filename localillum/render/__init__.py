@@ -32,7 +32,7 @@ import mitsuba as mi
 import numpy as np
 
 from ..errors import BadInputError
-from ..gbuffer import Frame, Hit, make_frame, shape_index_table, trace
+from ..gbuffer import Frame, Hit, make_frame, shape_index_table, trace, trace_ray
 from ..scene.lights import DEFAULT_AREA_SAMPLES
 from ..scene.loader import LoadedScene
 from ..shading import kernels as K
@@ -47,6 +47,7 @@ __all__ = [
     "MODELS",
     "MATERIAL_MODES",
     "ENVIRONMENT_MODES",
+    "CUTOUT_MODES",
     "NORMALIZATIONS",
     "SHADING_MODES",
     "LAYERS",
@@ -67,6 +68,10 @@ MATERIAL_MODES = ("auto", "mapped", "fitted")
 #: radiance × k_a), ``sh9`` (9 spherical-harmonic irradiance coefficients),
 #: ``directional`` (``env_samples`` directional lights drawn from the map)
 ENVIRONMENT_MODES = ("ambient", "sh9", "directional")
+#: what a primary ray does at a partly transparent surface (``mask``,
+#: ``null``): ``direct`` stops there (Mitsuba's ``direct`` integrator),
+#: ``continue`` goes through once and blends by opacity (alpha blending)
+CUTOUT_MODES = ("direct", "continue")
 NORMALIZATIONS = ("energy", "classic")
 SHADING_MODES = ("phong", "gouraud", "flat")
 #: colour layers reconstructed per pixel, in EXR order (beauty is their sum)
@@ -100,12 +105,14 @@ class RenderConfig:
     materials: str = "auto"
     environment: str = "sh9"
     env_samples: int = 16
+    cutouts: str = "direct"
 
     def __post_init__(self):
         for name, value, allowed in (
             ("--model", self.model, MODELS),
             ("--materials", self.materials, MATERIAL_MODES),
             ("--environment", self.environment, ENVIRONMENT_MODES),
+            ("--cutouts", self.cutouts, CUTOUT_MODES),
             ("--normalization", self.normalization, NORMALIZATIONS),
             ("--shading", self.shading, SHADING_MODES),
             ("--vertex-normals", self.vertex_normals, VERTEX_NORMAL_WEIGHTS),
@@ -245,7 +252,31 @@ def _lookup(loaded: LoadedScene):
 
 def _sample_values(loaded: LoadedScene, prep: _Prepared, hit: Hit, rng):
     """Every layer's value of one primary sample per lane (a dict), and ``rng``
-    advanced by the ambient-occlusion samples."""
+    advanced by the ambient-occlusion samples.
+
+    ``cutouts="continue"``: where the surface is partly transparent (``mask``,
+    ``null``), the primary ray continues once through it and the surface
+    behind adds its radiance × (1 − opacity), as alpha blending (and Mitsuba's
+    ``path`` integrator) do; ``"direct"`` (default) stops at the first surface
+    as Mitsuba's ``direct`` integrator does.
+    """
+    values, rng, opacity = _surface_values(loaded, prep, hit, rng)
+    if prep.cfg.cutouts != "continue" or opacity is None:
+        return values, rng
+    through = hit.valid & (opacity < 1)
+    behind = trace_ray(loaded.mi_scene, hit.si.spawn_ray(hit.ray.d), _lookup(loaded), through)
+    more, rng, _ = _surface_values(loaded, prep, behind, rng)
+    t = dr.select(through, 1.0 - opacity, 0.0)
+    for k in ("ambient", "diffuse", "specular"):
+        values[k] = values[k] + t * more[k]
+    if "variance" in values:
+        values["variance"] = values["variance"] + (t * t) * more["variance"]
+    return values, rng
+
+
+def _surface_values(loaded: LoadedScene, prep: _Prepared, hit: Hit, rng):
+    """``(values, rng, opacity)`` of the surface each lane's ``hit`` found
+    (``opacity``: ``None`` when no shape has a cut-out)."""
     cfg, lights, table = prep.cfg, prep.lights, prep.table
     si, valid = hit.si, hit.valid
     variance = None
@@ -283,10 +314,11 @@ def _sample_values(loaded: LoadedScene, prep: _Prepared, hit: Hit, rng):
         albedo = mat["k_d"]
         if A is not None:
             variance = ao_variance(mat["k_a"], lights.ambient_radiance, A, cfg.ao_samples)
-        if sp.opacity is not None:  # mask / null: the surface's share of the radiance
-            parts = [x * sp.opacity for x in parts]
+        opacity = sp.opacity
+        if opacity is not None:  # mask / null: the surface's share of the radiance
+            parts = [x * opacity for x in parts]
             if variance is not None:
-                variance = variance * (sp.opacity * sp.opacity)
+                variance = variance * (opacity * opacity)
     else:
         parts, albedo, n_used, variance = element_lookup(prep.elements, hit)
         opacity = surface_points(loaded, si, hit.v, hit.shape_index, valid, False).opacity
@@ -310,7 +342,7 @@ def _sample_values(loaded: LoadedScene, prep: _Prepared, hit: Hit, rng):
     }
     if variance is not None:
         values["variance"] = z(variance)
-    return values, rng
+    return values, rng, opacity
 
 
 # ----------------------------------------------------------------- the frame kernel
