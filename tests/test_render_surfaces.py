@@ -371,21 +371,29 @@ def test_perturb_kernels_spot_values_and_edges():
 def _cutout_scene(opacity):
     """A mask quad in front of a lit floor: one light above the quad (its front
     is lit, the floor under it in its shadow), one between quad and floor."""
+    T = mi.ScalarTransform4f
     d = {"type": "diffuse", "reflectance": {"type": "rgb", "value": [0.8, 0.3, 0.2]}}
+
+    def point(p, i):
+        return {"type": "point", "position": p, "intensity": {"type": "rgb", "value": [i] * 3}}
+
     return {
         "type": "scene",
         "sensor": {
             "type": "perspective",
             "fov": 50,
-            "to_world": mi.ScalarTransform4f().look_at(origin=[0, -1.0, 5], target=[0, 0, 0], up=[0, 1, 0]),
+            "to_world": T().look_at(origin=[0, -1.0, 5], target=[0, 0, 0], up=[0, 1, 0]),
             "film": {"type": "hdrfilm", "width": 32, "height": 32},
         },
-        "quad": {"type": "rectangle", "to_world": mi.ScalarTransform4f().translate([0, 0, 1.0]),
-                 "bsdf": _mask(d, opacity)},
-        "floor": {"type": "rectangle", "to_world": mi.ScalarTransform4f().scale(3.0), "bsdf": {"type": "diffuse"}},
-        "between": {"type": "point", "position": [0.3, 0.2, 0.5], "intensity": {"type": "rgb", "value": [2, 2, 2]}},
-        "above": {"type": "point", "position": [-0.5, 0.5, 3.0], "intensity": {"type": "rgb", "value": [6, 6, 6]}},
-    }  # fmt: skip
+        "quad": {
+            "type": "rectangle",
+            "to_world": T().translate([0, 0, 1.0]),
+            "bsdf": _mask(d, opacity),
+        },
+        "floor": {"type": "rectangle", "to_world": T().scale(3.0), "bsdf": {"type": "diffuse"}},
+        "between": point([0.3, 0.2, 0.5], 2.0),
+        "above": point([-0.5, 0.5, 3.0], 6.0),
+    }
 
 
 def test_cutouts_continue_blends_the_surface_behind_as_mitsuba_path():
