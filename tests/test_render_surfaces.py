@@ -419,3 +419,19 @@ def test_cutouts_direct_is_mitsuba_direct_and_continue_changes_only_cutouts():
     assert np.array_equal(a, b)
     with pytest.raises(BadInputError, match="cutouts"):
         RenderConfig(cutouts="through")
+
+
+def test_instanced_geometry_is_refused_not_rendered_wrong():
+    """Hits on an instance report the group's shapes, which the scene does not
+    list: their materials would be read from the wrong shape (it rendered with
+    exit 0 and errors of 0.3 before)."""
+    T = mi.ScalarTransform4f
+    d = _scene(_inner())
+    d["group"] = {"type": "shapegroup", "ball": {"type": "sphere", "radius": 0.3, "bsdf": _inner()}}
+    d["copy"] = {
+        "type": "instance",
+        "shapegroup": {"type": "ref", "id": "group"},
+        "to_world": T().translate([0.5, 0, 0.5]),
+    }
+    with pytest.raises(BadInputError, match=r"'copy' \(instance\).*shapegroup"):
+        load_scene(d)

@@ -125,6 +125,12 @@ def load_scene(spec: str | os.PathLike | dict, defines: dict | None = None) -> L
         raise BadInputError(f"{label}: the scene has no shapes")
     materials = []
     for sh in shapes:
+        if sh.class_name() == "Instance":  # its hits report the group's shapes, unlisted
+            raise BadInputError(
+                f"{label}: shape '{sh.id()}' (instance): instanced geometry (shapegroup / "
+                "instance) has no local-model support (its shapes' materials are not "
+                "visible to the local model); expand the instances into shapes"
+            )
         b = sh.bsdf()
         if b is None:
             raise BadInputError(f"{label}: shape '{sh.id()}' has no BSDF")
