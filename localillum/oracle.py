@@ -173,6 +173,7 @@ def shade_points(
     normalization="energy",
     two_sided=False,
     L_a=None,
+    orient=True,
 ):
     """Sum of all lights at each point; returns (ambient, diffuse, specular).
 
@@ -180,10 +181,14 @@ def shade_points(
     "abc"}``, ``{"kind": "spot", ..., "axis", "falloff": "linear"|"cosine",
     "cutoff" [rad], "beam" [rad], "exponent", "has_cone"}`` or
     ``{"kind": "directional", "direction" (travel), "irradiance"}``.
+    ``orient=False``: no facing test (OpenGL's per-vertex lighting): every
+    point with a non-zero normal is lit with ``n`` as given.
     """
     n = normalize(n)
     cos_v = dot(n, v)
-    if two_sided:
+    if not orient:
+        front = np.sum(n * n, axis=-1) > 0
+    elif two_sided:
         n = np.where((cos_v < 0)[..., None], -n, n)
         front = np.abs(cos_v) > 0
     else:

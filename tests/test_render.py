@@ -6,11 +6,12 @@ from __future__ import annotations
 import math
 import xml.etree.ElementTree as ET
 
+import drjit as dr
 import mitsuba as mi
 import numpy as np
 import pytest
 from helpers import np3
-from scenes import every_delta_light_scene, mesh_scene, uv_sphere
+from scenes import every_delta_light_scene, mesh_scene, uv_sphere, write_ply
 
 from localillum import oracle as O
 from localillum.commands import main
@@ -106,6 +107,8 @@ def _vertex_lights():
 
 
 def test_gouraud_equals_per_vertex_oracle_interpolated(coarse):
+    """Every vertex lit with its normal, no n·v test at the vertex (OpenGL
+    2.1 §2.14.1), colours interpolated with the hit's barycentrics."""
     loaded, gb = coarse
     w, h = loaded.film_resolution
     img = render(loaded, RenderConfig(shading="gouraud", shadows=False)).beauty
@@ -114,13 +117,26 @@ def test_gouraud_equals_per_vertex_oracle_interpolated(coarse):
     eye = np.array([0.5, -4, 2.5])
     v = O.normalize(eye - V)
     kd, ks = np.array([0.3, 0.5, 0.7]), np.full(3, 0.4)
-    parts = O.shade_points(V, N, v, kd, kd, ks, 60.0, False, _vertex_lights())
+    parts = O.shade_points(V, N, v, kd, kd, ks, 60.0, False, _vertex_lights(), orient=False)
     c = parts[1] + parts[2]
     valid, prim, uv = _gb_numpy(gb, h, w)
     f = F[prim[valid]]
     b1, b2 = uv[0][valid], uv[1][valid]
     want = (1 - b1 - b2)[:, None] * c[f[:, 0]] + b1[:, None] * c[f[:, 1]] + b2[:, None] * c[f[:, 2]]
     assert np.allclose(img[valid], want, rtol=1e-4, atol=1e-5)
+    # the silhouette: visible (front-facing) triangles with a vertex whose normal
+    # faces away from the viewer, lit there (the one-sided n·v test at the
+    # vertex gave it 0 and darkened these pixels)
+    away = (np.sum(N * v, axis=1) <= 0) & (c.sum(1) > 0.05)
+    at_silhouette = away[f].any(1)
+    assert at_silhouette.sum() > 20
+    zeroed = np.where(away[:, None], 0.0, c)
+    darker = (
+        (1 - b1 - b2)[:, None] * zeroed[f[:, 0]]
+        + b1[:, None] * zeroed[f[:, 1]]
+        + b2[:, None] * zeroed[f[:, 2]]
+    )
+    assert np.abs(img[valid] - darker)[at_silhouette].max() > 0.01
 
 
 def test_phong_mode_equals_per_pixel_oracle_with_mitsuba_shading_normal(coarse):
@@ -168,6 +184,198 @@ def test_analytic_shapes_are_rejected_for_flat_and_gouraud(tmp_path):
     for mode in ("flat", "gouraud"):
         with pytest.raises(Exception, match="ball2.*analytic.*--shading phong"):
             render(loaded, RenderConfig(shading=mode))
+
+
+# ------------------------------------------ gouraud / flat: facing and visibility per fragment
+
+#: floor: two triangles, far larger than the shadow the sphere casts on it
+SHADOW_SCENE = """<scene version="3.0.0">
+  <sensor type="perspective">
+    <float name="fov" value="45"/>
+    <transform name="to_world"><lookat origin="0,-5,4" target="0,0,0.3" up="0,0,1"/></transform>
+    <film type="hdrfilm">
+      <integer name="width" value="{w}"/><integer name="height" value="{h}"/>
+    </film>
+  </sensor>
+  {emitters}
+  <shape type="ply" id="floor"><string name="filename" value="{floor}"/>
+    <bsdf type="blinnphong"><rgb name="diffuse_reflectance" value="0.5,0.5,0.5"/>
+      <rgb name="specular_reflectance" value="0.2,0.2,0.2"/>
+      <float name="exponent" value="10"/></bsdf>
+  </shape>
+  <shape type="ply" id="ball"><string name="filename" value="{ball}"/>
+    <bsdf type="blinnphong"><rgb name="diffuse_reflectance" value="0.6,0.3,0.2"/>
+      <float name="exponent" value="30"/></bsdf>
+  </shape>
+</scene>
+"""
+SHADOW_EMITTERS = {
+    "key": '<emitter type="point" id="key"><point name="position" value="1.5,-1,4"/>'
+    '<rgb name="intensity" value="20,18,16"/></emitter>',
+    "fill": '<emitter type="point" id="fill"><point name="position" value="-2,1,3"/>'
+    '<rgb name="intensity" value="8,9,10"/></emitter>',
+    "sun": '<emitter type="directional" id="sun"><vector name="direction" value="0.3,0.2,-1"/>'
+    '<rgb name="irradiance" value="0.8,0.8,0.8"/></emitter>',
+}
+SKY = '<emitter type="constant" id="sky"><rgb name="radiance" value="0.5,0.5,0.5"/></emitter>'
+
+
+def _shadow_scene(tmp, emitters, w=64, h=48):
+    floor = np.array([[-2, -2, 0], [2, -2, 0], [2, 2, 0], [-2, 2, 0]], np.float32)
+    F = np.array([[0, 1, 2], [0, 2, 3]], np.uint32)
+    write_ply(tmp / "floor.ply", floor, F, np.tile(np.float32([0, 0, 1]), (4, 1)))
+    V, FB, N = uv_sphere(8, 16, 0.5)
+    write_ply(tmp / "ball.ply", V + np.float32([0, 0, 1.0]), FB, N)
+    path = tmp / f"shadow_{'_'.join(emitters)}.xml"
+    text = "\n  ".join(SKY if e == "sky" else SHADOW_EMITTERS[e] for e in emitters)
+    path.write_text(
+        SHADOW_SCENE.format(w=w, h=h, emitters=text, floor=tmp / "floor.ply", ball=tmp / "ball.ply")
+    )
+    return path
+
+
+def _visible(loaded, si, light: str, active=True) -> np.ndarray:
+    """V of one light from each of ``si``'s points, with Mitsuba's ray tests
+    (not localillum's)."""
+    if light == "sun":
+        ray = si.spawn_ray(dr.normalize(-mi.Vector3f(0.3, 0.2, -1)))
+    else:
+        p = {"key": [1.5, -1, 4], "fill": [-2, 1, 3]}[light]
+        ray = si.spawn_ray_to(mi.Point3f(*p))
+    return np.asarray((~loaded.mi_scene.ray_test(ray, active)).numpy(), bool)
+
+
+def _floor_points(points) -> mi.SurfaceInteraction3f:
+    """Surface interactions on the floor (normal +z) at ``points``."""
+    si = dr.zeros(mi.SurfaceInteraction3f, len(points))
+    si.p = mi.Point3f(*np.asarray(points, np.float32).T)
+    si.n = mi.Normal3f(0, 0, 1)
+    return si
+
+
+@pytest.fixture(scope="module")
+def shadow_case(tmp_path_factory):
+    tmp = tmp_path_factory.mktemp("shadows")
+    loaded = load_scene(str(_shadow_scene(tmp, list(SHADOW_EMITTERS))))
+    _, gb = trace_frame(loaded)
+    single = {e: load_scene(str(_shadow_scene(tmp, [e]))) for e in SHADOW_EMITTERS}
+    return tmp, loaded, gb, single
+
+
+@pytest.mark.parametrize("shading", ["gouraud", "flat"])
+@pytest.mark.parametrize("unroll_max", [8, 0], ids=["unrolled", "loop"])
+def test_shadows_belong_to_the_fragment(shadow_case, shading, unroll_max, monkeypatch):
+    """Each light's interpolated element colour times the fragment's own
+    visibility of that light, Σ_i V_i(p)·interp(c_i) (multipass shadow
+    mapping). Vertex-sampled shadows lose a shadow that falls inside a
+    large triangle: the floor's four corners all see the lights."""
+    import localillum.render.elements as E
+
+    monkeypatch.setattr(E, "UNROLL_MAX", unroll_max, raising=False)  # the symbolic loop too
+    tmp, loaded, gb, single = shadow_case
+    got = render(loaded, RenderConfig(shading=shading, shadows=True)).beauty.reshape(-1, 3)
+    want = np.zeros_like(got, np.float64)
+    shadowed = 0
+    floor_px = (np.asarray(gb.shape_index.numpy()) == 0) & np.asarray(gb.valid.numpy())
+    prim = np.where(floor_px, np.asarray(gb.pi.prim_index.numpy()), 0)
+    corners = np.array([[-2, -2, 0], [2, -2, 0], [2, 2, 0], [-2, 2, 0]], np.float32)
+    centroids = np.array([corners[[0, 1, 2]].mean(0), corners[[0, 2, 3]].mean(0)])
+    want_vertex = np.zeros_like(want)
+    for light, one in single.items():
+        c = render(one, RenderConfig(shading=shading, shadows=False)).beauty.reshape(-1, 3)
+        V = _visible(loaded, gb.si, light, gb.valid)
+        want += np.where(V[:, None], c, 0.0)
+        shadowed += int(np.sum(~V & (c.sum(1) > 0.05)))
+        # visibility sampled with the lighting: the floor's corners (gouraud)
+        # all see every light; its centroids (flat) do not all
+        if shading == "gouraud":
+            assert _visible(loaded, _floor_points(corners), light).all()
+            V_el = np.ones(len(c), bool)
+        else:
+            V_el = _visible(loaded, _floor_points(centroids), light)[prim]
+        want_vertex += np.where(V_el[:, None], c, 0.0)
+    assert shadowed > 50  # lit pixels in a shadow, mostly on the floor's two triangles
+    assert np.allclose(got, want, rtol=1e-5, atol=1e-6)
+    # visibility at the elements: on the floor, the shadow inside the triangles is gone
+    vertex = render(loaded, RenderConfig(shading=shading, shadows=True, visibility="vertex"))
+    got_vertex = vertex.beauty.reshape(-1, 3)[floor_px]
+    assert np.allclose(got_vertex, want_vertex[floor_px], rtol=1e-5, atol=1e-6)
+    assert not np.allclose(got_vertex, got[floor_px], rtol=1e-3, atol=1e-3)
+
+
+def test_ambient_occlusion_belongs_to_the_fragment(tmp_path):
+    """Gouraud AO is traced from the fragment about the interpolated normal:
+    on the flat floor it is Phong mode's AO (same rays, same k_a L_a), so the
+    contact shadow under the ball shows although the floor's vertices are
+    unoccluded."""
+    loaded = load_scene(str(_shadow_scene(tmp_path, ["sky"])))
+    _, gb = trace_frame(loaded)
+    w, h = loaded.film_resolution
+    floor = (np.asarray(gb.shape_index.numpy()).reshape(h, w) == 0) & np.asarray(
+        gb.valid.numpy()
+    ).reshape(h, w)
+    cfg = dict(shadows=False, ao_samples=32, seed=4)
+    phong = render(loaded, RenderConfig(shading="phong", **cfg))
+    gouraud = render(loaded, RenderConfig(shading="gouraud", **cfg))
+    amb_p, amb_g = phong.layers["ambient"][floor], gouraud.layers["ambient"][floor]
+    assert np.allclose(amb_g, amb_p, rtol=1e-5, atol=1e-7)
+    assert np.allclose(gouraud.variance[floor], phong.variance[floor], rtol=1e-4, atol=1e-9)
+    k_a_L_a = 0.5 * 0.5
+    assert amb_g.min() < 0.8 * k_a_L_a and np.isclose(amb_g.max(), k_a_L_a)
+    vertex = render(loaded, RenderConfig(shading="gouraud", visibility="vertex", **cfg))
+    assert np.allclose(vertex.layers["ambient"][floor], k_a_L_a, rtol=1e-6)  # corners see the sky
+
+
+TWO_SIDED_SCENE = """<scene version="3.0.0">
+  <sensor type="perspective">
+    <float name="fov" value="50"/>
+    <transform name="to_world"><lookat origin="0.4,-4,1.2" target="0,0,0" up="0,0,1"/></transform>
+    <film type="hdrfilm">
+      <integer name="width" value="40"/><integer name="height" value="30"/>
+    </film>
+  </sensor>
+  <emitter type="point">
+    <point name="position" value="1,-3,2"/><rgb name="intensity" value="9,9,9"/>
+  </emitter>
+  <emitter type="point">
+    <point name="position" value="-1,3,1"/><rgb name="intensity" value="9,5,5"/>
+  </emitter>
+  <emitter type="constant"><rgb name="radiance" value="0.1,0.1,0.1"/></emitter>
+  <shape type="ply"><string name="filename" value="{ply}"/>{bsdf}</shape>
+</scene>
+"""
+
+
+@pytest.mark.parametrize("shading", ["gouraud", "flat"])
+def test_back_faces_are_decided_per_fragment(tmp_path, shading):
+    """A bent sheet whose front faces away from the camera: one-sided, every
+    pixel is black (Mitsuba); ``twosided``, it shows the back colour, lit with
+    −n — the front of the same sheet with the winding and normals reversed."""
+    V, F, N = uv_sphere(6, 12)
+    keep = np.all(V[F][..., 1] >= -1e-6, axis=1)  # the half toward +y, open toward the camera
+    F = F[keep]
+    V = V * np.float32([1.5, 0.6, 1.0])
+    N = O.normalize(N / np.float32([1.5, 0.6, 1.0])).astype(np.float32)
+    bsdf = (
+        '<bsdf type="blinnphong"><rgb name="diffuse_reflectance" value="0.6,0.5,0.3"/>'
+        '<float name="exponent" value="20"/></bsdf>'
+    )
+    cfg = RenderConfig(shading=shading, shadows=False)
+
+    def scene(name, F, N, bsdf):
+        ply = write_ply(tmp_path / f"{name}.ply", V, F, N)
+        xml = tmp_path / f"{name}.xml"
+        xml.write_text(TWO_SIDED_SCENE.format(ply=ply, bsdf=bsdf))
+        return load_scene(str(xml))
+
+    one_sided = render(scene("one", F, N, bsdf), cfg)
+    two_sided = render(scene("two", F, N, f'<bsdf type="twosided">{bsdf}</bsdf>'), cfg)
+    reversed_ = render(scene("rev", F[:, ::-1].copy(), -N, bsdf), cfg)
+    seen = reversed_.layers["depth"] > 0
+    assert seen.mean() > 0.3 and reversed_.beauty[seen].min() > 0
+    assert np.all(one_sided.beauty == 0)
+    assert np.allclose(two_sided.beauty, reversed_.beauty, rtol=1e-5, atol=1e-6)
+    assert np.allclose(two_sided.layers["normal"], reversed_.layers["normal"], atol=1e-5)
 
 
 def test_shadows_darken_and_ambient_occlusion_is_bounded(tmp_path):

@@ -137,6 +137,63 @@ def test_back_face_and_missed_pixels_are_black():
     assert np.all(np3(out.total) == 0)
 
 
+@pytest.mark.parametrize("light_loop", ["unroll", "loop"])
+def test_unoriented_shading_lights_every_point_with_its_normal(rng, light_loop):
+    """``orient=False`` (OpenGL's per-vertex lighting): no n·v test, n as
+    given, also where it faces away from the viewer; the oracle's ``orient=False``."""
+    count = 4000
+    p = rng.uniform(-1, 1, (count, 3)) * [1, 1, 0.3]
+    n = unit(rng, count)  # about half face away from the viewer
+    v = O.normalize(np.array([0.2, -0.3, 4.0]) - p)
+    k_d, k_s = rng.uniform(0, 1, (count, 3)), rng.uniform(0, 1, (count, 3))
+    f = lambda a: np.asarray(a, np.float32).astype(np.float64)  # noqa: E731
+    p, n, v, k_d, k_s = map(f, (p, n, v, k_d, k_s))
+    pts = M.ShadingPoints(
+        p=vec(p, mi.Point3f),
+        n=vec(n),
+        v=vec(v),
+        k_a=col(k_d),
+        k_d=col(k_d),
+        k_s=col(k_s),
+        alpha=mi.Float(20.0),
+        two_sided=True,
+    )
+    lights = M.pack_lights(LIGHTS)
+    out = M.shade(pts, lights, normalization="classic", orient=False, light_loop=light_loop)
+    ref = O.shade_points(
+        p,
+        n,
+        v,
+        k_d,
+        k_d,
+        k_s,
+        20.0,
+        False,
+        _oracle_lights(),
+        "classic",
+        L_a=np.array([0.1, 0.1, 0.2]),
+        orient=False,
+    )
+    for got, want in zip(out, ref):
+        assert np.allclose(np3(got), want, rtol=RTOL, atol=ATOL)
+    away = np.sum(n * v, axis=1) < 0
+    assert ref[1][away].sum() > 0.05 * ref[1].sum()  # lit where n faces away from v
+    # oriented: the points facing away are flipped (two-sided), so the values differ there
+    flipped = M.shade(pts, lights, normalization="classic")
+    assert not np.allclose(np3(flipped.diffuse)[away], ref[1][away], rtol=RTOL, atol=ATOL)
+    # a zero normal is lit by nothing, not even the ambient
+    zero = M.ShadingPoints(
+        p=mi.Point3f(0, 0, 0),
+        n=mi.Vector3f(0, 0, 0),
+        v=mi.Vector3f(0, 0, 1),
+        k_a=mi.Color3f(0.5),
+        k_d=mi.Color3f(0.5),
+        k_s=mi.Color3f(0.5),
+        alpha=mi.Float(10),
+    )
+    assert np.all(np3(M.shade(zero, lights, orient=False).total) == 0)
+
+
 # ----------------------------------------------------------------- light loops
 
 

@@ -38,7 +38,13 @@ from ..scene.loader import LoadedScene
 from ..shading import kernels as K
 from ..shading.model import PackedLights, ShadingPoints, pack_lights, shade
 from ..shading.normals import VERTEX_NORMAL_WEIGHTS
-from .elements import ElementShade, element_lookup, mesh_check, shade_elements
+from .elements import (
+    VISIBILITY_SAMPLING,
+    ElementShade,
+    element_lookup,
+    mesh_check,
+    shade_elements,
+)
 from .materials import MaterialTable, material_table, point_materials
 from .occlusion import ambient_occlusion, ao_variance, lane_rng, visibility
 
@@ -48,6 +54,7 @@ __all__ = [
     "ENVIRONMENT_MODES",
     "NORMALIZATIONS",
     "SHADING_MODES",
+    "VISIBILITY_SAMPLING",
     "LAYERS",
     "RenderConfig",
     "RenderOutput",
@@ -81,8 +88,10 @@ class RenderConfig:
     Everything a render may vary is here, so one
     :class:`~localillum.scene.loader.LoadedScene` serves every configuration:
     ``resolution`` (``None``: the film's), ``spp``, ``seed``,
-    ``area_samples`` (K point lights per area emitter) and ``exponent`` (α of
-    every ``phong`` / ``blinnphong`` BSDF; ``None``: the scene's).
+    ``area_samples`` (K point lights per area emitter), ``exponent`` (α of
+    every ``phong`` / ``blinnphong`` BSDF; ``None``: the scene's) and
+    ``visibility`` (gouraud / flat: shadow and AO rays per ``fragment``, or
+    per ``vertex`` with the lighting, :mod:`localillum.render.elements`).
     """
 
     model: str = "scene"
@@ -99,6 +108,7 @@ class RenderConfig:
     materials: str = "auto"
     environment: str = "sh9"
     env_samples: int = 16
+    visibility: str = "fragment"
 
     def __post_init__(self):
         for name, value, allowed in (
@@ -108,6 +118,7 @@ class RenderConfig:
             ("--normalization", self.normalization, NORMALIZATIONS),
             ("--shading", self.shading, SHADING_MODES),
             ("--vertex-normals", self.vertex_normals, VERTEX_NORMAL_WEIGHTS),
+            ("visibility", self.visibility, VISIBILITY_SAMPLING),
         ):
             if value not in allowed:
                 raise BadInputError(f"{name} {value!r}: choose one of {', '.join(allowed)}")
@@ -150,6 +161,8 @@ class RenderConfig:
         s += "/shadows" if self.shadows else "/no-shadows"
         if self.ao_samples:
             s += f"/ao{self.ao_samples}"
+        if self.shading != "phong" and self.visibility != "fragment":
+            s += f"/{self.visibility}-visibility"
         return s + f"/{self.spp}spp"
 
 
@@ -187,6 +200,7 @@ def header_attributes(loaded: LoadedScene, cfg: RenderConfig, variant: str) -> d
         "localillum.seed": str(cfg.seed),
         "localillum.area_samples": str(cfg.area_samples),
         "localillum.vertex_normals": cfg.vertex_normals,
+        "localillum.visibility": cfg.visibility,
         "localillum.resolution": f"{w}x{h}",
         "localillum.variant": variant,
         "mitsuba.version": mi.__version__,
@@ -272,7 +286,7 @@ def _sample_values(loaded: LoadedScene, prep: _Prepared, hit: Hit, rng):
         if A is not None:
             variance = ao_variance(mat["k_a"], lights.ambient_radiance, A, cfg.ao_samples)
     else:
-        parts, albedo, n_used, variance = element_lookup(prep.elements, hit)
+        parts, albedo, n_used, variance, rng = element_lookup(prep.elements, hit, rng)
 
     def z(x):
         return dr.select(valid, x, 0)
@@ -331,7 +345,7 @@ def _frame_values(loaded: LoadedScene, prep: _Prepared, frame: Frame, hit: Hit |
         "depth": mi.Float,
         "coverage": mi.Float,
     }
-    if prep.use_ao and (prep.elements is None or prep.elements.variance is not None):
+    if prep.use_ao:
         probe["variance"] = mi.Color3f
     names = list(probe)
     n = frame.pixels

@@ -1,11 +1,52 @@
-"""Gouraud and flat shading: the local model at mesh vertices or face centroids.
+r"""Gouraud and flat shading as OpenGL 2.1's fixed-function pipeline computes them.
 
-``gouraud`` evaluates the model at every mesh vertex (the mesh's normals,
-else the average of the adjacent face normals, ``--vertex-normals``) and
-interpolates the colour with the hit's barycentrics; ``flat`` evaluates it
-once per triangle at its centroid with the face normal (p1 − p0) × (p2 − p0).
-Shadows and ambient occlusion are evaluated where the model is (per vertex or
-per face). Both need triangle meshes: an analytic shape is bad input.
+The model is evaluated at *elements* — every mesh vertex (``gouraud``: the
+mesh's normals, else the average of the adjacent face normals,
+``--vertex-normals``) or every triangle's centroid with its face normal
+(p1 − p0) × (p2 − p0) (``flat``) — once, before the frame kernel; each
+fragment then looks its colour up. Which part of the computation belongs
+where follows OpenGL 2.1 (§2.14.1 lighting, §3.5.1 polygon rasterization):
+
+- **Lighting at the element, without a facing test.** An element is lit with
+  its normal whatever the viewer sees (OpenGL computes a vertex's colour
+  with no n·v test): its *front colour*. A two-sided material also gets a
+  *back colour*, lit with −n (``GL_LIGHT_MODEL_TWO_SIDE``). A one-sided
+  material has none: seen from behind it is black, as Mitsuba's one-sided
+  BSDFs (in OpenGL: two-sided lighting with a zero ``GL_BACK`` material).
+- **Facing at the fragment.** A fragment takes the front colour where its
+  triangle faces the viewer — the geometric normal (Mitsuba's ``si.n``, from
+  the winding) toward the camera, the same decision as the sign of the
+  polygon's area in window coordinates (§2.14.1) — and the back colour
+  otherwise.
+- **Visibility at the fragment** (``visibility="fragment"``, the default).
+  The element colours are kept per light, and a fragment sums
+  :math:`\sum_i V_i(\mathbf p)\,\mathrm{interp}(\mathbf c_i)` with its own
+  shadow ray per light — what multipass shadow mapping computes (one pass
+  per light: that light's vertex colours, times the fragment's shadow-map
+  test). Ambient occlusion likewise: the unoccluded ambient k_a·L_a
+  interpolated, times the fragment's A (rays about the interpolated
+  normal); OpenGL has no occlusion, so this keeps the one rule "lighting at
+  the element, visibility at the fragment". Per-light ambient is never
+  occluded. ``visibility="vertex"`` traces the shadow and AO rays from the
+  elements instead and interpolates the shadowed colours: cheaper (no
+  per-light colours, rays per element rather than per sample), but a
+  shadow smaller than a triangle vanishes.
+
+Interpolation: ``gouraud`` weights the three vertex colours with the hit's
+barycentrics, which is OpenGL's perspective-correct interpolation (§3.5.1,
+eq. 3.9) at the sample position; ``flat`` takes the face's colour. OpenGL's
+``GL_FLAT`` takes the colour of the triangle's *provoking vertex* (the last
+one, §2.14.7), lit at that vertex's position: it equals ``flat`` where the
+model does not vary over the triangle (directional lights, no specular) and
+differs by that variation otherwise (tests/test_render_opengl.py draws each
+triangle as three with the centroid as the provoking vertex to compare).
+
+Memory: with ``visibility="fragment"`` and shadows on, every light keeps a
+diffuse and a specular colour per element and side: 24 bytes × sides ×
+lights × elements (an area emitter counts as its K samples; sides = 2 when a
+material is two-sided), besides the summed colours the no-shadow path keeps.
+
+Both modes need triangle meshes: an analytic shape is bad input.
 """
 
 from __future__ import annotations
@@ -19,12 +60,23 @@ import numpy as np
 
 from ..errors import BadInputError
 from ..shading import kernels as K
-from ..shading.model import ShadingPoints, shade
+from ..shading.model import UNROLL_MAX, PackedLights, ShadingPoints, light_sample, shade
 from ..shading.normals import unit_face_normal, vertex_normals
-from .materials import point_materials
-from .occlusion import ambient_occlusion, lane_rng, visibility
+from .materials import MaterialTable, point_materials
+from .occlusion import ambient_occlusion, ao_variance, lane_rng, visibility
 
-__all__ = ["Elements", "ElementShade", "mesh_check", "elements", "shade_elements", "element_lookup"]
+__all__ = [
+    "VISIBILITY_SAMPLING",
+    "Elements",
+    "ElementShade",
+    "mesh_check",
+    "elements",
+    "shade_elements",
+    "element_lookup",
+]
+
+#: where gouraud / flat sample shadow and ambient-occlusion visibility
+VISIBILITY_SAMPLING = ("fragment", "vertex")
 
 
 def mesh_check(loaded, mode: str):
@@ -119,11 +171,11 @@ def _build_elements(loaded, mode: str, weighting: str) -> Elements:
     )
 
 
-def _element_kd(loaded, el: Elements, si):
+def _element_kd(loaded, shape_index, si):
     """k_d at each element: the element's own BSDF, ``eval_diffuse_reflectance``."""
-    k_d = dr.zeros(mi.Color3f, dr.width(el.p))
+    k_d = dr.zeros(mi.Color3f, dr.width(shape_index))
     for s, sh in enumerate(loaded.shapes):
-        m = el.shape_index == s
+        m = shape_index == s
         k_d = dr.select(m, sh.bsdf().eval_diffuse_reflectance(si, m), k_d)
     return k_d
 
@@ -142,78 +194,271 @@ def _surface_interaction(p, n, uv, v, time_):
 
 @dataclass
 class ElementShade:
-    """The model evaluated at every element (evaluated arrays, one per element)."""
+    """The model at every element and side, and what the fragments need.
+
+    Element arrays have width W = sides × elements: the front colours
+    (indices ``j``), then, when a material is two-sided, the back colours
+    (``elements + j``; 0 for one-sided materials). ``per_light[kind]`` holds
+    ``(diffuse, specular)`` of every light of a group, light-major: light
+    ``i``'s colour of side-element ``e`` is at ``i·W + e``.
+    """
 
     mode: str
     el: Elements
-    parts: tuple  # (ambient, diffuse, specular) Color3f
-    albedo: Any
-    n: Any  # oriented normal
-    variance: Any  # AO variance of the ambient part, or None
+    sides: int  # 1 (every material one-sided) or 2 (front, back)
+    n: Any  # Vector3f W: the normal each side is lit with (−n on back sides)
+    albedo: Any  # Color3f W: k_d
+    ambient: Any  # Color3f W: ambient (vertex AO included; per-light only with fragment AO)
+    unoccluded: Any  # Color3f W: k_a·L_a before occlusion (fragment AO), else None
+    diffuse: Any  # Color3f W: summed over the lights (None with fragment shadows)
+    specular: Any
+    per_light: dict | None  # kind -> (diffuse, specular), width count·W (fragment shadows)
+    variance: Any  # Color3f W: AO variance of the ambient (vertex AO), else None
+    scene: Any
+    lights: PackedLights
+    table: MaterialTable
+    ao_samples: int  # > 0: AO rays at the fragment
+    has_specular: bool
+
+    @property
+    def width(self) -> int:
+        return dr.width(self.albedo)
+
+
+def _sided(el: Elements, sides: int, two_sided):
+    """Element fields repeated per side: ``(p, n, uv, shape_index, lit)`` of
+    width sides × elements; ``n`` flipped on the back side of two-sided
+    materials, ``lit`` False on the back side of one-sided ones."""
+    n_el = dr.width(el.p)
+    if sides == 1:
+        return el.p, el.n, el.uv, el.shape_index, True
+    e = dr.arange(mi.UInt32, sides * n_el)
+    back = e >= n_el
+    j = dr.select(back, e - n_el, e)
+    shape_index = dr.gather(mi.UInt32, el.shape_index, j)
+    if isinstance(two_sided, bool):
+        two = mi.Bool(two_sided)
+    else:
+        two = dr.gather(mi.Bool, two_sided, shape_index)
+    n = dr.gather(mi.Vector3f, el.n, j)
+    return (
+        dr.gather(mi.Point3f, el.p, j),
+        dr.select(back & two, -n, n),
+        dr.gather(mi.Point2f, el.uv, j),
+        shape_index,
+        ~back | two,
+    )
 
 
 def shade_elements(loaded, prep, frame) -> ElementShade:
-    """Shade the elements of ``prep.cfg.shading`` once (before the frame kernel)."""
-    cfg = prep.cfg
+    """Light the elements of ``prep.cfg.shading`` once (before the frame kernel)."""
+    cfg, table, lights = prep.cfg, prep.table, prep.lights
+    scene = loaded.mi_scene
     el = elements(loaded, cfg.shading, cfg.vertex_normals)
-    n_el = dr.width(el.p)
+    sides = 1 if table.static_two_sided is False else 2
+    p, n, uv, shape_index, lit = _sided(el, sides, table.two_sided)
+    width = dr.width(p)
     if frame.orthographic:
-        v = dr.zeros(mi.Vector3f, n_el) - mi.Vector3f(frame.forward)
+        v = dr.zeros(mi.Vector3f, width) - mi.Vector3f(frame.forward)
     else:
-        v = K.safe_normalize(mi.Point3f(frame.eye) - el.p)
-    esi = _surface_interaction(el.p, el.n, el.uv, mi.Vector3f(v), frame.sensor.shutter_open())
-    k_d = _element_kd(loaded, el, esi)
-    mat = point_materials(prep.table, el.shape_index, k_d, esi, True)
-    pts = ShadingPoints(p=el.p, n=el.n, v=mi.Vector3f(v), **mat)
-    n_or, _ = K.orient_normal(pts.n, pts.v, pts.two_sided)
-    vis = visibility(loaded.mi_scene, esi, prep.lights, True) if cfg.shadows else None
-    A = None
-    if prep.use_ao:
-        rng = lane_rng(cfg.seed, dr.arange(mi.UInt32, n_el))
-        A, _ = ambient_occlusion(loaded.mi_scene, esi, n_or, cfg.ao_samples, rng, True)
+        v = K.safe_normalize(mi.Point3f(frame.eye) - p)
+    esi = _surface_interaction(p, n, uv, mi.Vector3f(v), frame.sensor.shutter_open())
+    k_d = _element_kd(loaded, shape_index, esi)
+    mat = point_materials(table, shape_index, k_d, esi, True)
+    pts = ShadingPoints(p=p, n=n, v=mi.Vector3f(v), valid=lit, **mat)
+    at_fragment = cfg.visibility == "fragment"
+    fragment_shadows = cfg.shadows and at_fragment
+    fragment_ao = prep.use_ao and at_fragment
+    vis = visibility(scene, esi, lights, True) if cfg.shadows and not at_fragment else None
+    A = variance = unoccluded = None
+    if prep.use_ao and not at_fragment:
+        rng = lane_rng(cfg.seed, dr.arange(mi.UInt32, width))
+        A, _ = ambient_occlusion(scene, esi, n, cfg.ao_samples, rng, lit)
+        var = ao_variance(mat["k_a"], lights.ambient_radiance, A, cfg.ao_samples)
+        variance = dr.select(lit, var, 0)
+    if fragment_ao:  # the ambient here is the per-light part; k_a·L_a waits for A
+        A = 0.0
+        unoccluded = K.ambient_term(mat["k_a"], lights.ambient_radiance, 1.0, lit)
     out = shade(
         pts,
-        prep.lights,
+        lights,
         normalization=cfg.normalization,
-        specular=prep.table.specular,
+        specular=table.specular,
         visibility=vis,
         occlusion=A,
+        orient=False,
     )
-    var = None
-    if A is not None:
-        from .occlusion import ao_variance
+    keep = [out.ambient, mat["k_d"], n]
+    keep += [x for x in (unoccluded, variance) if x is not None]
+    diffuse = specular = per_light = None
+    if fragment_shadows:
+        dr.eval(pts.p, pts.n, pts.v, mat["k_d"], mat["k_s"], mat["alpha"])
+        per_light = {
+            kind: _per_light_colours(pts, lights, kind, count, cfg.normalization, table.specular)
+            for kind, count in lights.groups()
+        }
+        keep += [x for pair in per_light.values() for x in pair if x is not None]
+    else:
+        diffuse, specular = out.diffuse, out.specular
+        keep += [diffuse, specular]
+    dr.eval(*keep)
+    return ElementShade(
+        mode=cfg.shading,
+        el=el,
+        sides=sides,
+        n=n,
+        albedo=mat["k_d"],
+        ambient=out.ambient,
+        unoccluded=unoccluded,
+        diffuse=diffuse,
+        specular=specular,
+        per_light=per_light,
+        variance=variance,
+        scene=scene,
+        lights=lights,
+        table=table,
+        ao_samples=cfg.ao_samples if fragment_ao else 0,
+        has_specular=table.specular,
+    )
 
-        var = ao_variance(mat["k_a"], prep.lights.ambient_radiance, A, cfg.ao_samples)
-    parts = tuple(out)
-    dr.eval(*parts, mat["k_d"], n_or, *([] if var is None else [var]))
-    return ElementShade(cfg.shading, el, parts, mat["k_d"], n_or, var)
+
+def _per_light_colours(pts: ShadingPoints, lights, kind, count, normalization, specular):
+    """``(L_d, L_s)`` of every light of a group at every side-element, without
+    visibility: one kernel over (light, element) lanes, light-major.
+
+    The terms are :func:`~localillum.shading.kernels.shade_light` of
+    :func:`~localillum.shading.model.light_sample`, as
+    :func:`~localillum.shading.model.shade` adds them (``orient=False``), so
+    their sum over the lights is the unshadowed colour.
+    """
+    W = dr.width(pts.p)
+    t = dr.arange(mi.UInt32, count * W)
+    i = t // dr.opaque(mi.UInt32, W)
+    e = t - i * dr.opaque(mi.UInt32, W)
+
+    def g(x, T):
+        return x if isinstance(x, bool) else dr.gather(T, x, e)
+
+    p = g(pts.p, mi.Point3f)
+    l, _, E, _ = light_sample(lights, kind, i, p)
+    L_d, L_s = K.shade_light(
+        K.safe_normalize(g(pts.n, mi.Vector3f)),
+        g(pts.v, mi.Vector3f),
+        l,
+        E,
+        g(pts.k_d, mi.Color3f),
+        g(pts.k_s, mi.Color3f),
+        g(pts.alpha, mi.Float),
+        is_phong=g(pts.is_phong, mi.Bool),
+        normalization=normalization,
+        specular=specular,
+        active=g(pts.valid, mi.Bool),
+    )
+    return L_d, (L_s if specular else None)
 
 
-def element_lookup(es: ElementShade, hit):
-    """``(parts, albedo, n, variance)`` of each lane's hit, from the elements:
-    the hit face's value (flat) or the barycentric interpolation of its
-    vertices' values (gouraud)."""
-    el, valid = es.el, hit.valid
+def element_lookup(es: ElementShade, hit, rng):
+    """``(parts, albedo, n, variance, rng)`` of each lane's hit from the elements.
+
+    The hit's triangle gives the elements (its face, or its three vertices
+    weighted with the barycentrics), its facing gives the side (front where
+    ``si.n · v > 0``; back: the back colour of a two-sided material, 0 for a
+    one-sided one), and with ``visibility="fragment"`` the fragment's own
+    shadow rays weight each light's interpolated colour and its own AO rays
+    the unoccluded ambient. ``rng`` is advanced by the AO samples.
+    """
+    el, valid, si = es.el, hit.valid, hit.si
+    front = dr.dot(si.n, hit.v) > 0
+    two = es.table.static_two_sided
+    if two is None:
+        two = dr.gather(mi.Bool, es.table.two_sided, hit.shape_index)
+    lit = valid & (front | two)
     if es.mode == "flat":
         offs = mi.UInt32(el.offsets)
-        idx = dr.gather(mi.UInt32, offs, hit.shape_index) + hit.pi.prim_index
+        corners = [(dr.gather(mi.UInt32, offs, hit.shape_index) + hit.pi.prim_index, None)]
+    else:
+        foffs = mi.UInt32(el.face_offsets)
+        fidx = dr.gather(mi.UInt32, foffs, hit.shape_index) + hit.pi.prim_index
+        f = dr.gather(mi.Vector3u, el.faces, fidx, valid)
+        b1, b2 = hit.pi.prim_uv.x, hit.pi.prim_uv.y
+        corners = list(zip((f[0], f[1], f[2]), (1.0 - b1 - b2, b1, b2)))
+    if es.sides == 2:  # the back half of the element arrays
+        back = dr.select(~front & two, mi.UInt32(dr.width(el.p)), 0)
+        corners = [(idx + back, w) for idx, w in corners]
 
-        def pick(x, T=None):
-            return dr.gather(T or mi.Color3f, x, idx, valid)
+    def interp(x, T=mi.Color3f, base=None, active=lit):
+        out = None
+        for idx, w in corners:
+            c = dr.gather(T, x, idx if base is None else base + idx, active)
+            c = c if w is None else w * c
+            out = c if out is None else out + c
+        return out
 
-        parts = [pick(x) for x in es.parts]
-        var = None if es.variance is None else pick(es.variance)
-        return parts, pick(es.albedo), pick(es.n, mi.Vector3f), var
-    foffs = mi.UInt32(el.face_offsets)
-    fidx = dr.gather(mi.UInt32, foffs, hit.shape_index) + hit.pi.prim_index
-    f = dr.gather(mi.Vector3u, el.faces, fidx, valid)
-    b1, b2 = hit.pi.prim_uv.x, hit.pi.prim_uv.y
-    b = (1.0 - b1 - b2, b1, b2)
+    def z(x):
+        return dr.select(lit, x, 0)
 
-    def interp(x, T=None):
-        T = T or mi.Color3f
-        return sum(b[k] * dr.gather(T, x, f[k], valid) for k in range(3))
+    n_used = K.safe_normalize(interp(es.n, mi.Vector3f, active=valid))
+    ambient = interp(es.ambient)
+    variance = None if es.variance is None else z(interp(es.variance))
+    if es.unoccluded is not None:
+        c = interp(es.unoccluded)
+        A, rng = ambient_occlusion(es.scene, si, n_used, es.ao_samples, rng, lit)
+        ambient = ambient + c * A
+        variance = z(ao_variance(c, 1.0, A, es.ao_samples))
+    if es.per_light is None:
+        diffuse, specular = interp(es.diffuse), interp(es.specular)
+    else:
+        diffuse, specular = _shadowed_lights(es, si, lit, interp)
+    parts = [z(ambient), z(diffuse), z(specular)]
+    return parts, interp(es.albedo, active=valid), n_used, variance, rng
 
-    parts = [interp(x) for x in es.parts]
-    var = None if es.variance is None else interp(es.variance)
-    return parts, interp(es.albedo), K.safe_normalize(interp(es.n, mi.Vector3f)), var
+
+def _shadowed_lights(es: ElementShade, si, lit, interp):
+    """Σ_i V_i(fragment) · interp(c_i): every light's interpolated element
+    colour, counted where the fragment's shadow ray to the light is free
+    (unrolled for small groups, a symbolic loop over the light index for
+    large ones, as :func:`~localillum.shading.model.shade`)."""
+    lights, specular = es.lights, es.has_specular
+    vis = visibility(es.scene, si, lights, lit)
+    W = dr.opaque(mi.UInt32, es.width)
+    zero = dr.zeros(mi.Color3f, dr.width(lit))
+    L_d, L_s = zero, zero
+
+    def add(kind, i, L_d, L_s, ok=None):
+        D, S = es.per_light[kind]
+        base = i * W
+        c_d = interp(D, base=base)
+        c_s = interp(S, base=base) if specular else None
+        need = lit if ok is None else lit & ok
+        need = need & (dr.any(c_d > 0) | (dr.any(c_s > 0) if specular else False))
+        l, d, _, _ = light_sample(lights, kind, i, si.p)
+        seen = need & vis(kind, i, l, d, need)
+        L_d = L_d + dr.select(seen, c_d, 0)
+        if specular:
+            L_s = L_s + dr.select(seen, c_s, 0)
+        return L_d, L_s
+
+    for kind, count in lights.groups():
+        if kind not in es.per_light:
+            continue
+        if count <= UNROLL_MAX:
+            for i in range(count):
+                L_d, L_s = add(kind, mi.UInt32(i), L_d, L_s)
+            continue
+        n_lights = dr.opaque(mi.UInt32, count)
+
+        def cond(i, L_d, L_s, n_lights=n_lights):
+            return i < n_lights
+
+        def body(i, L_d, L_s, kind=kind, n_lights=n_lights):
+            L_d, L_s = add(kind, i, L_d, L_s, i < n_lights)
+            return i + 1, L_d, L_s
+
+        _, L_d, L_s = dr.while_loop(
+            (dr.zeros(mi.UInt32, dr.width(lit)), L_d, L_s),
+            cond,
+            body,
+            labels=("i", "L_d", "L_s"),
+            label=f"element_lights_{kind}",
+        )
+    return L_d, L_s

@@ -296,6 +296,7 @@ def shade(
     visibility: Visibility | None = None,
     occlusion: Any = None,
     light_loop: str = "auto",
+    orient: bool = True,
 ) -> K.Shade:
     """Evaluate the local model at every point; the three parts of L_o.
 
@@ -325,6 +326,13 @@ def shade(
         ``"loop"`` (a Dr.Jit symbolic ``while_loop`` over the light index,
         :data:`LOOP_CHUNK` lights per iteration: compile time flat). All give
         the same values: the lights are summed in the same order.
+    orient : ``True`` (per fragment, as Mitsuba): face ``n`` toward the viewer
+        for two-sided materials and shade only points with ``n·v > 0`` (one-
+        sided) or ``n·v ≠ 0`` (two-sided). ``False``: use ``pts.n`` as given
+        (normalized) and light every valid point whatever the viewer sees,
+        as OpenGL 2.1 lights a vertex (§2.14.1: no facing test at the vertex;
+        the caller decides front or back per fragment and lights the back
+        side by passing −n). Points with a zero normal are 0 either way.
     """
     import mitsuba as mi
 
@@ -332,7 +340,11 @@ def shade(
         raise ValueError(f"normalization {normalization!r} must be 'energy' or 'classic'")
     if light_loop not in LIGHT_LOOPS:
         raise ValueError(f"light_loop {light_loop!r} must be one of {', '.join(LIGHT_LOOPS)}")
-    n, front = K.orient_normal(pts.n, pts.v, pts.two_sided)
+    if orient:
+        n, front = K.orient_normal(pts.n, pts.v, pts.two_sided)
+    else:
+        n = K.safe_normalize(pts.n)
+        front = dr.squared_norm(n) > 0
     active = front & pts.valid
     zero = dr.zeros(mi.Color3f, dr.width(pts.p))
     L_d, L_s, L_amb = zero, zero, zero
