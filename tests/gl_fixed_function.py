@@ -8,11 +8,12 @@ unquantized. The scene is given in OpenGL's own terms (light colours,
 attenuation, spot exponent and cutoff, materials); the test that calls this
 script owns the correspondence with localillum's model.
 
-Run as a separate process (``python gl_fixed_function.py SCENE.json OUT.npy``)
-so that Mesa's LLVM and ``PYOPENGL_PLATFORM`` never meet Dr.Jit's. Exit
-status 0: OUT.npy holds (H, W, 4) float32, row 0 at the top (as Mitsuba's
-film), alpha 1 where a triangle was drawn. Exit status 3: OSMesa or PyOpenGL
-is unavailable; stderr says why in one line.
+Run as a separate process (``python gl_fixed_function.py SCENE.json OUT.npy
+[SCENE.json OUT.npy ...]``) so that Mesa's LLVM and ``PYOPENGL_PLATFORM``
+never meet Dr.Jit's. Exit status 0: each OUT.npy holds (H, W, 4) float32,
+row 0 at the top (as Mitsuba's film), alpha 1 where a triangle was drawn.
+Exit status 3: OSMesa or PyOpenGL is unavailable; stderr says why in one
+line.
 
 SCENE.json::
 
@@ -126,9 +127,9 @@ def render(scene: dict) -> np.ndarray:
     GL.glLightModeli(GL.GL_LIGHT_MODEL_COLOR_CONTROL, GL.GL_SINGLE_COLOR)
     GL.glLightModelfv(GL.GL_LIGHT_MODEL_AMBIENT, [*scene["global_ambient"], 1.0])
 
-    lights = scene["lights"]
-    if len(lights) > GL.glGetIntegerv(GL.GL_MAX_LIGHTS):
-        raise ValueError(f"{len(lights)} lights: OpenGL has {GL.GL_MAX_LIGHTS}")
+    lights, max_lights = scene["lights"], int(GL.glGetIntegerv(GL.GL_MAX_LIGHTS))
+    if len(lights) > max_lights:
+        raise ValueError(f"{len(lights)} lights: this OpenGL has {max_lights}")
     for k, light in enumerate(lights):
         L = GL.GL_LIGHT0 + k
         GL.glEnable(L)
@@ -171,12 +172,16 @@ def render(scene: dict) -> np.ndarray:
 
 
 def main(argv: list[str]) -> int:
-    if len(argv) != 2:
-        print("usage: gl_fixed_function.py SCENE.json OUT.npy", file=sys.stderr)
+    if not argv or len(argv) % 2:
+        print(
+            "usage: gl_fixed_function.py SCENE.json OUT.npy [SCENE.json OUT.npy ...]",
+            file=sys.stderr,
+        )
         return 2
-    with open(argv[0]) as f:
-        scene = json.load(f)
-    np.save(argv[1], render(scene))
+    for spec, out in zip(argv[::2], argv[1::2]):
+        with open(spec) as f:
+            scene = json.load(f)
+        np.save(out, render(scene))
     return 0
 
 

@@ -87,7 +87,6 @@ from localillum.scene.loader import load_scene
 #: interior pixels: |localillum − OpenGL| (issue 10: ≤ 1e-4)
 GL_ATOL = 1e-4
 GL_SCRIPT = Path(__file__).with_name("gl_fixed_function.py")
-#: GL_MAX_LIGHTS of OpenGL 2.1 is at least 8; GL_SHININESS and GL_SPOT_EXPONENT ≤ 128
 WIDTH, HEIGHT = 192, 128
 
 CAMERA = {
@@ -98,7 +97,8 @@ CAMERA = {
     "near": 0.5,
     "far": 40.0,
 }
-#: light parameters in localillum's terms (design.md §4/§5)
+#: light parameters in localillum's terms (design.md §4/§5); OpenGL 2.1 has at
+#: least 8 lights, GL_SHININESS and GL_SPOT_EXPONENT in [0, 128]
 POINT = {
     "position": [2.5, -3.0, 3.5],
     "intensity": [7.0, 6.0, 5.0],
@@ -110,7 +110,7 @@ SPOT = {
     "target": [-0.5, 0.5, -1.0],
     "intensity": [14.0, 14.0, 16.0],
     "abc": [0.2, 0.1, 0.05],
-    "cutoff": 35.0,
+    "cutoff": 20.0,
     "exponent": 5.0,
     "ambient": [0.02, 0.02, 0.02],
 }
@@ -320,16 +320,20 @@ def _gl_scene(meshes, mode: str) -> dict:
     }
 
 
-def _render_gl(tmp: Path, scene: dict, label: str) -> np.ndarray:
-    spec, out = tmp / f"{label}.json", tmp / f"{label}.npy"
-    spec.write_text(json.dumps(scene))
+def _render_gl(tmp: Path, scenes: dict[str, dict]) -> dict[str, np.ndarray]:
+    """Every scene rendered by :mod:`gl_fixed_function` in one process."""
+    args = []
+    for label, scene in scenes.items():
+        spec = tmp / f"gl_{label}.json"
+        spec.write_text(json.dumps(scene))
+        args += [str(spec), str(tmp / f"gl_{label}.npy")]
     env = {k: v for k, v in os.environ.items() if not k.startswith("DRJIT")}
     r = subprocess.run(
-        [sys.executable, str(GL_SCRIPT), str(spec), str(out)],
+        [sys.executable, str(GL_SCRIPT), *args],
         capture_output=True,
         text=True,
         env=env,
-        timeout=300,
+        timeout=600,
     )
     if r.returncode == 3:  # the script's "unavailable"
         reason = r.stderr.strip().splitlines()[-1]
@@ -337,12 +341,14 @@ def _render_gl(tmp: Path, scene: dict, label: str) -> np.ndarray:
             pytest.fail(f"{reason} (CI installs libosmesa6 and PyOpenGL: tools/bootstrap.sh)")
         pytest.skip(f"{reason} (install libosmesa6 and PyOpenGL: tools/bootstrap.sh)")
     assert r.returncode == 0, r.stderr
-    return np.load(out)
+    return {label: np.load(tmp / f"gl_{label}.npy") for label in scenes}
 
 
-def _interior(loaded) -> tuple[np.ndarray, np.ndarray]:
-    """(interior mask, triangle id) over the image: see the module docstring."""
+def _interior(loaded) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(interior mask, triangle id, hit position) over the image: see the
+    module docstring."""
     _, hit = trace_frame(loaded, (WIDTH, HEIGHT))
+    p = np.asarray(hit.si.p.numpy(), np.float64).reshape(3, HEIGHT, WIDTH).transpose(1, 2, 0)
     valid = np.asarray(hit.valid.numpy()).reshape(HEIGHT, WIDTH)
     shape = np.asarray(hit.shape_index.numpy(), np.int64).reshape(HEIGHT, WIDTH)
     prim = np.asarray(hit.pi.prim_index.numpy(), np.int64).reshape(HEIGHT, WIDTH)
@@ -353,7 +359,7 @@ def _interior(loaded) -> tuple[np.ndarray, np.ndarray]:
     for dy in (-1, 0, 1):
         for dx in (-1, 0, 1):
             inner &= tri == np.roll(np.roll(tri, dy, 0), dx, 1)
-    return inner, tri
+    return inner, tri, p
 
 
 def _render_local(xml: Path, tmp: Path, shading: str) -> np.ndarray:
@@ -371,12 +377,22 @@ def gl_case(tmp_path_factory):
     tmp = tmp_path_factory.mktemp("opengl")
     meshes = _meshes()
     xml = _mitsuba_xml(tmp, meshes)
-    inner, tri = _interior(load_scene(str(xml)))
-    return tmp, meshes, xml, inner, tri
+    inner, tri, p = _interior(load_scene(str(xml)))
+    # the spot's cone edge is in view: its exponent and cutoff are compared
+    axis = np.subtract(SPOT["target"], SPOT["position"])
+    to_p = p[inner] - SPOT["position"]
+    cos = to_p @ axis / np.linalg.norm(to_p, axis=1) / np.linalg.norm(axis)
+    inside = cos >= np.cos(np.radians(SPOT["cutoff"]))
+    assert 0.1 < inside.mean() < 0.9, inside.mean()
+    gl = _render_gl(tmp, {m: _gl_scene(meshes, m) for m in ("smooth", "centroid", "provoking")})
+    return tmp, meshes, xml, inner, tri, gl
 
 
 def _figures(label, got, want, inner) -> dict:
-    d = np.abs(got - want)[inner]
+    """The comparison's figures on interior pixels (relative: to max(|GL|, 1e-3));
+    ``all_pixels_max_abs`` includes edges, silhouettes and background (not asserted)."""
+    diff = np.abs(got - want)
+    d = diff[inner]
     rel = d / np.maximum(np.abs(want[inner]), 1e-3)
     return {
         "case": label,
@@ -385,6 +401,8 @@ def _figures(label, got, want, inner) -> dict:
         "max_rel": float(rel.max()),
         "mean_abs": float(d.mean()),
         "max_value": float(want[inner].max()),
+        "all_pixels": int(inner.size),
+        "all_pixels_max_abs": float(diff.max()),
     }
 
 
@@ -397,8 +415,8 @@ def _report(fig: dict):
 
 
 def test_gouraud_equals_opengl_fixed_function(gl_case):
-    tmp, meshes, xml, inner, tri = gl_case
-    gl = _render_gl(tmp, _gl_scene(meshes, "smooth"), "gl_smooth")
+    tmp, meshes, xml, inner, tri, gl = gl_case
+    gl = gl["smooth"]
     local = _render_local(xml, tmp, "gouraud")
     # coverage agrees away from edges, and the comparison sees every kind of surface
     assert np.all(np.abs(gl[..., 3][inner] - 1) < 1e-6)  # GL alpha = d_cm's alpha, 1
@@ -414,14 +432,14 @@ def test_gouraud_equals_opengl_fixed_function(gl_case):
 
 
 def test_flat_equals_opengl_flat_lit_at_the_centroid(gl_case):
-    tmp, meshes, xml, inner, tri = gl_case
+    tmp, meshes, xml, inner, tri, gl = gl_case
     local = _render_local(xml, tmp, "flat")
-    centroid = _render_gl(tmp, _gl_scene(meshes, "centroid"), "gl_centroid")[..., :3]
+    centroid = gl["centroid"][..., :3]
     fig = _figures("flat (GL_FLAT, centroid provoking)", local, centroid, inner)
     _report(fig)
     assert fig["max_abs"] <= GL_ATOL, fig
     # plain GL_FLAT lights the last vertex instead: a different image
-    provoking = _render_gl(tmp, _gl_scene(meshes, "provoking"), "gl_provoking")[..., :3]
+    provoking = gl["provoking"][..., :3]
     fig_p = _figures("flat vs plain GL_FLAT (last vertex provoking)", local, provoking, inner)
     _report(fig_p)
     assert fig_p["max_abs"] > 100 * GL_ATOL, fig_p

@@ -199,8 +199,9 @@ class ElementShade:
     Element arrays have width W = sides × elements: the front colours
     (indices ``j``), then, when a material is two-sided, the back colours
     (``elements + j``; 0 for one-sided materials). ``per_light[kind]`` holds
-    ``(diffuse, specular)`` of every light of a group, light-major: light
-    ``i``'s colour of side-element ``e`` is at ``i·W + e``.
+    ``(diffuse, specular)`` of every light of a group, element-major: light
+    ``i``'s colour of side-element ``e`` is at ``e·count + i`` (a fragment's
+    light loop reads consecutive entries).
     """
 
     mode: str
@@ -292,7 +293,6 @@ def shade_elements(loaded, prep, frame) -> ElementShade:
     keep += [x for x in (unoccluded, variance) if x is not None]
     diffuse = specular = per_light = None
     if fragment_shadows:
-        dr.eval(pts.p, pts.n, pts.v, mat["k_d"], mat["k_s"], mat["alpha"])
         per_light = {
             kind: _per_light_colours(pts, lights, kind, count, cfg.normalization, table.specular)
             for kind, count in lights.groups()
@@ -324,37 +324,59 @@ def shade_elements(loaded, prep, frame) -> ElementShade:
 
 def _per_light_colours(pts: ShadingPoints, lights, kind, count, normalization, specular):
     """``(L_d, L_s)`` of every light of a group at every side-element, without
-    visibility: one kernel over (light, element) lanes, light-major.
+    visibility, element-major (light ``i`` of element ``e`` at ``e·count + i``).
 
     The terms are :func:`~localillum.shading.kernels.shade_light` of
     :func:`~localillum.shading.model.light_sample`, as
     :func:`~localillum.shading.model.shade` adds them (``orient=False``), so
-    their sum over the lights is the unshadowed colour.
+    their sum over the lights is the unshadowed colour. One lane per element
+    loops over the lights (unrolled up to :data:`UNROLL_MAX`, else a symbolic
+    loop) and scatters each light's colour: the element's data stay in
+    registers, as in ``shade``'s light loop.
     """
-    W = dr.width(pts.p)
-    t = dr.arange(mi.UInt32, count * W)
-    i = t // dr.opaque(mi.UInt32, W)
-    e = t - i * dr.opaque(mi.UInt32, W)
+    width = dr.width(pts.p)
+    n_lights = dr.opaque(mi.UInt32, count)  # not a literal: one kernel for every count
+    row = dr.arange(mi.UInt32, width) * n_lights
+    n = K.safe_normalize(pts.n)
+    L_d = dr.zeros(mi.Color3f, width * count)
+    L_s = dr.zeros(mi.Color3f, width * count) if specular else None
 
-    def g(x, T):
-        return x if isinstance(x, bool) else dr.gather(T, x, e)
+    def one(i):
+        l, _, E, _ = light_sample(lights, kind, i, pts.p)
+        d_i, s_i = K.shade_light(
+            n,
+            pts.v,
+            l,
+            E,
+            pts.k_d,
+            pts.k_s,
+            pts.alpha,
+            is_phong=pts.is_phong,
+            normalization=normalization,
+            specular=specular,
+            active=pts.valid,
+        )
+        dr.scatter(L_d, d_i, row + i)
+        if specular:
+            dr.scatter(L_s, s_i, row + i)
 
-    p = g(pts.p, mi.Point3f)
-    l, _, E, _ = light_sample(lights, kind, i, p)
-    L_d, L_s = K.shade_light(
-        K.safe_normalize(g(pts.n, mi.Vector3f)),
-        g(pts.v, mi.Vector3f),
-        l,
-        E,
-        g(pts.k_d, mi.Color3f),
-        g(pts.k_s, mi.Color3f),
-        g(pts.alpha, mi.Float),
-        is_phong=g(pts.is_phong, mi.Bool),
-        normalization=normalization,
-        specular=specular,
-        active=g(pts.valid, mi.Bool),
-    )
-    return L_d, (L_s if specular else None)
+    if count <= UNROLL_MAX:
+        for i in range(count):
+            one(mi.UInt32(i))
+    else:
+
+        def body(i):
+            one(i)
+            return (i + 1,)
+
+        dr.while_loop(
+            (dr.zeros(mi.UInt32, width),),
+            lambda i: i < n_lights,
+            body,
+            labels=("i",),
+            label=f"element_colours_{kind}",
+        )
+    return L_d, L_s
 
 
 def element_lookup(es: ElementShade, hit, rng):
@@ -386,10 +408,10 @@ def element_lookup(es: ElementShade, hit, rng):
         back = dr.select(~front & two, mi.UInt32(dr.width(el.p)), 0)
         corners = [(idx + back, w) for idx, w in corners]
 
-    def interp(x, T=mi.Color3f, base=None, active=lit):
+    def interp(x, T=mi.Color3f, active=lit, corners=corners):
         out = None
         for idx, w in corners:
-            c = dr.gather(T, x, idx if base is None else base + idx, active)
+            c = dr.gather(T, x, idx, active)
             c = c if w is None else w * c
             out = c if out is None else out + c
         return out
@@ -408,27 +430,27 @@ def element_lookup(es: ElementShade, hit, rng):
     if es.per_light is None:
         diffuse, specular = interp(es.diffuse), interp(es.specular)
     else:
-        diffuse, specular = _shadowed_lights(es, si, lit, interp)
+        diffuse, specular = _shadowed_lights(es, si, lit, interp, corners)
     parts = [z(ambient), z(diffuse), z(specular)]
     return parts, interp(es.albedo, active=valid), n_used, variance, rng
 
 
-def _shadowed_lights(es: ElementShade, si, lit, interp):
+def _shadowed_lights(es: ElementShade, si, lit, interp, corners):
     """Σ_i V_i(fragment) · interp(c_i): every light's interpolated element
     colour, counted where the fragment's shadow ray to the light is free
     (unrolled for small groups, a symbolic loop over the light index for
-    large ones, as :func:`~localillum.shading.model.shade`)."""
+    large ones, as :func:`~localillum.shading.model.shade`). ``corners``:
+    the fragment's ``(side-element index, weight)`` pairs."""
     lights, specular = es.lights, es.has_specular
     vis = visibility(es.scene, si, lights, lit)
-    W = dr.opaque(mi.UInt32, es.width)
     zero = dr.zeros(mi.Color3f, dr.width(lit))
     L_d, L_s = zero, zero
 
-    def add(kind, i, L_d, L_s, ok=None):
+    def add(kind, i, rows, L_d, L_s, ok=None):
         D, S = es.per_light[kind]
-        base = i * W
-        c_d = interp(D, base=base)
-        c_s = interp(S, base=base) if specular else None
+        at = [(row + i, w) for row, w in rows]
+        c_d = interp(D, corners=at)
+        c_s = interp(S, corners=at) if specular else None
         need = lit if ok is None else lit & ok
         need = need & (dr.any(c_d > 0) | (dr.any(c_s > 0) if specular else False))
         l, d, _, _ = light_sample(lights, kind, i, si.p)
@@ -439,19 +461,18 @@ def _shadowed_lights(es: ElementShade, si, lit, interp):
         return L_d, L_s
 
     for kind, count in lights.groups():
-        if kind not in es.per_light:
-            continue
+        n_lights = dr.opaque(mi.UInt32, count)
+        rows = [(e * n_lights, w) for e, w in corners]  # element-major: e·count + i
         if count <= UNROLL_MAX:
             for i in range(count):
-                L_d, L_s = add(kind, mi.UInt32(i), L_d, L_s)
+                L_d, L_s = add(kind, mi.UInt32(i), rows, L_d, L_s)
             continue
-        n_lights = dr.opaque(mi.UInt32, count)
 
         def cond(i, L_d, L_s, n_lights=n_lights):
             return i < n_lights
 
-        def body(i, L_d, L_s, kind=kind, n_lights=n_lights):
-            L_d, L_s = add(kind, i, L_d, L_s, i < n_lights)
+        def body(i, L_d, L_s, kind=kind, rows=rows, n_lights=n_lights):
+            L_d, L_s = add(kind, i, rows, L_d, L_s, i < n_lights)
             return i + 1, L_d, L_s
 
         _, L_d, L_s = dr.while_loop(
