@@ -42,9 +42,13 @@ differs by that variation otherwise (tests/test_render_opengl.py draws each
 triangle as three with the centroid as the provoking vertex to compare).
 
 Memory: with ``visibility="fragment"`` and shadows on, every light keeps a
-diffuse and a specular colour per element and side: 24 bytes × sides ×
-lights × elements (an area emitter counts as its K samples; sides = 2 when a
-material is two-sided), besides the summed colours the no-shadow path keeps.
+diffuse and a specular colour per element and side, 24 bytes × sides ×
+lights × elements (12 without specular; an area emitter counts as its K
+samples; sides = 2 when any material is two-sided), in place of the summed
+colours. Measured: a 250 000-vertex diffuse mesh under 64 area-light
+samples stores 192 MB (peak RSS 459 MB against 235 MB in Phong mode); its
+fragment loop costs about what Phong mode's does (the shadow rays dominate),
+the per-light colours about what the unshadowed vertex lighting does.
 
 Both modes need triangle meshes: an analytic shape is bad input.
 """
@@ -234,8 +238,9 @@ def _sided(el: Elements, sides: int, two_sided):
     if sides == 1:
         return el.p, el.n, el.uv, el.shape_index, True
     e = dr.arange(mi.UInt32, sides * n_el)
-    back = e >= n_el
-    j = dr.select(back, e - n_el, e)
+    n_front = dr.opaque(mi.UInt32, n_el)
+    back = e >= n_front
+    j = dr.select(back, e - n_front, e)
     shape_index = dr.gather(mi.UInt32, el.shape_index, j)
     if isinstance(two_sided, bool):
         two = mi.Bool(two_sided)
@@ -405,7 +410,8 @@ def element_lookup(es: ElementShade, hit, rng):
         b1, b2 = hit.pi.prim_uv.x, hit.pi.prim_uv.y
         corners = list(zip((f[0], f[1], f[2]), (1.0 - b1 - b2, b1, b2)))
     if es.sides == 2:  # the back half of the element arrays
-        back = dr.select(~front & two, mi.UInt32(dr.width(el.p)), 0)
+        n_el = dr.opaque(mi.UInt32, dr.width(el.p))  # opaque: one kernel for any mesh size
+        back = dr.select(~front & two, n_el, 0)
         corners = [(idx + back, w) for idx, w in corners]
 
     def interp(x, T=mi.Color3f, active=lit, corners=corners):
