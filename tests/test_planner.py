@@ -52,7 +52,10 @@ def test_shadowed_sphere_needs_shadows():
     assert p.met and p.chosen.config.shadows is True
     assert _full_resolution_error("builtin:shadowed-sphere", p, 1) <= TOL[1]
     assert _near_pareto(p)
-    assert p.runner_up is not None and not p.runner_up.config.shadows  # the cheaper failure
+    # the cheaper failures: every configuration without shadows (flat with
+    # per-fragment shadows may be the runner-up since shadows left the vertices)
+    assert p.runner_up is not None
+    assert all(not c.passed for c in p.candidates if not c.config.shadows), format_table(p)
 
 
 def test_coarse_sphere_with_tight_highlight_needs_phong_shading():
