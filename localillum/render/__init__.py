@@ -38,7 +38,13 @@ from ..scene.loader import LoadedScene
 from ..shading import kernels as K
 from ..shading.model import PackedLights, ShadingPoints, pack_lights, shade
 from ..shading.normals import VERTEX_NORMAL_WEIGHTS
-from .elements import ElementShade, element_lookup, mesh_check, shade_elements
+from .elements import (
+    VISIBILITY_SAMPLING,
+    ElementShade,
+    element_lookup,
+    mesh_check,
+    shade_elements,
+)
 from .materials import MaterialTable, material_table, point_materials
 from .occlusion import ambient_occlusion, ao_variance, lane_rng, visibility
 from .surfaces import surface_points
@@ -50,6 +56,7 @@ __all__ = [
     "CUTOUT_MODES",
     "NORMALIZATIONS",
     "SHADING_MODES",
+    "VISIBILITY_SAMPLING",
     "LAYERS",
     "RenderConfig",
     "RenderOutput",
@@ -87,8 +94,10 @@ class RenderConfig:
     Everything a render may vary is here, so one
     :class:`~localillum.scene.loader.LoadedScene` serves every configuration:
     ``resolution`` (``None``: the film's), ``spp``, ``seed``,
-    ``area_samples`` (K point lights per area emitter) and ``exponent`` (α of
-    every ``phong`` / ``blinnphong`` BSDF; ``None``: the scene's).
+    ``area_samples`` (K point lights per area emitter), ``exponent`` (α of
+    every ``phong`` / ``blinnphong`` BSDF; ``None``: the scene's) and
+    ``visibility`` (gouraud / flat: shadow and AO rays per ``fragment``, or
+    per ``vertex`` with the lighting, :mod:`localillum.render.elements`).
     """
 
     model: str = "scene"
@@ -106,6 +115,7 @@ class RenderConfig:
     environment: str = "sh9"
     env_samples: int = 16
     cutouts: str = "direct"
+    visibility: str = "fragment"
 
     def __post_init__(self):
         for name, value, allowed in (
@@ -116,6 +126,7 @@ class RenderConfig:
             ("--normalization", self.normalization, NORMALIZATIONS),
             ("--shading", self.shading, SHADING_MODES),
             ("--vertex-normals", self.vertex_normals, VERTEX_NORMAL_WEIGHTS),
+            ("visibility", self.visibility, VISIBILITY_SAMPLING),
         ):
             if value not in allowed:
                 raise BadInputError(f"{name} {value!r}: choose one of {', '.join(allowed)}")
@@ -158,6 +169,8 @@ class RenderConfig:
         s += "/shadows" if self.shadows else "/no-shadows"
         if self.ao_samples:
             s += f"/ao{self.ao_samples}"
+        if self.shading != "phong" and self.visibility != "fragment":
+            s += f"/{self.visibility}-visibility"
         return s + f"/{self.spp}spp"
 
 
@@ -195,6 +208,7 @@ def header_attributes(loaded: LoadedScene, cfg: RenderConfig, variant: str) -> d
         "localillum.seed": str(cfg.seed),
         "localillum.area_samples": str(cfg.area_samples),
         "localillum.vertex_normals": cfg.vertex_normals,
+        "localillum.visibility": cfg.visibility,
         "localillum.resolution": f"{w}x{h}",
         "localillum.variant": variant,
         "mitsuba.version": mi.__version__,
@@ -320,7 +334,7 @@ def _surface_values(loaded: LoadedScene, prep: _Prepared, hit: Hit, rng):
             if variance is not None:
                 variance = variance * (opacity * opacity)
     else:
-        parts, albedo, n_used, variance = element_lookup(prep.elements, hit)
+        parts, albedo, n_used, variance, rng = element_lookup(prep.elements, hit, rng)
         opacity = surface_points(loaded, si, hit.v, hit.shape_index, valid, False).opacity
         if opacity is not None:
             parts = [x * opacity for x in parts]
@@ -384,7 +398,7 @@ def _frame_values(loaded: LoadedScene, prep: _Prepared, frame: Frame, hit: Hit |
         "depth": mi.Float,
         "coverage": mi.Float,
     }
-    if prep.use_ao and (prep.elements is None or prep.elements.variance is not None):
+    if prep.use_ao:
         probe["variance"] = mi.Color3f
     names = list(probe)
     n = frame.pixels
