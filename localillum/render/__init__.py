@@ -35,6 +35,7 @@ from ..errors import BadInputError
 from ..gbuffer import Frame, Hit, make_frame, shape_index_table, trace
 from ..scene.lights import DEFAULT_AREA_SAMPLES
 from ..scene.loader import LoadedScene
+from ..scene.materials import MATERIAL_MODES  # auto | mapped | fitted (module docs there)
 from ..shading import kernels as K
 from ..shading.model import PackedLights, ShadingPoints, pack_lights, shade
 from ..shading.normals import VERTEX_NORMAL_WEIGHTS
@@ -58,10 +59,6 @@ __all__ = [
 ]
 
 MODELS = ("scene", "blinn-phong", "phong")
-#: how standard BSDFs become local materials: ``mapped`` (hand rules),
-#: ``fitted`` (least squares to Mitsuba's ``bsdf.eval``), ``auto`` (per
-#: material, the smaller fit residual)
-MATERIAL_MODES = ("auto", "mapped", "fitted")
 #: local representations of an ``envmap`` emitter: ``ambient`` (mean
 #: radiance × k_a), ``sh9`` (9 spherical-harmonic irradiance coefficients),
 #: ``directional`` (``env_samples`` directional lights drawn from the map)
@@ -187,6 +184,7 @@ def header_attributes(loaded: LoadedScene, cfg: RenderConfig, variant: str) -> d
         "localillum.seed": str(cfg.seed),
         "localillum.area_samples": str(cfg.area_samples),
         "localillum.vertex_normals": cfg.vertex_normals,
+        "localillum.materials": cfg.materials,
         "localillum.resolution": f"{w}x{h}",
         "localillum.variant": variant,
         "mitsuba.version": mi.__version__,
@@ -225,7 +223,7 @@ def _prepare(loaded: LoadedScene, cfg: RenderConfig, frame: Frame) -> _Prepared:
     prep = _Prepared(
         cfg,
         lights,
-        material_table(loaded, cfg.model, cfg.exponent),
+        material_table(loaded, cfg.model, cfg.exponent, cfg.materials),
         lights.has_ambient and cfg.ao_samples > 0,
     )
     if cfg.shading != "phong":

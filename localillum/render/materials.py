@@ -1,5 +1,11 @@
-"""Per-shape material tables of a configuration: k_s, α, lobe and sidedness as
-Dr.Jit arrays gathered by shape index; k_a / k_s textures evaluated per point."""
+r"""Per-shape material tables of a configuration: k_d's scale and offset, k_s,
+α, lobe and sidedness as Dr.Jit arrays gathered by shape index; k_a / k_s
+textures evaluated per point.
+
+The materials come from :func:`localillum.scene.materials.scene_materials`
+under the configuration's ``materials`` mode (``auto`` / ``mapped`` /
+``fitted``); k_d per point is :math:`s \odot t + o` with ``t`` Mitsuba's
+``eval_diffuse_reflectance`` (:func:`point_materials`)."""
 
 from __future__ import annotations
 
@@ -11,6 +17,7 @@ import mitsuba as mi
 import numpy as np
 
 from ..errors import BadInputError
+from ..scene.materials import scene_materials
 
 __all__ = ["MaterialTable", "material_table", "point_materials", "PLUGIN_BSDFS"]
 
@@ -24,27 +31,33 @@ class MaterialTable:
     alpha: Any
     is_phong: Any  # Bool per shape
     two_sided: Any
-    kd_zero: Any  # Bool: conductors have no diffuse term
+    kd_scale: Any  # Color3f: factor of eval_diffuse_reflectance (0: conductors)
+    kd_offset: Any  # Color3f: constant part of k_d (fitted, no diffuse texture)
     static_phong: bool | None
     static_two_sided: bool | None
     specular: bool
-    any_kd_zero: bool
+    kd_identity: bool  # every shape has k_d = eval_diffuse_reflectance (no gather)
     ka_textures: list  # (shape index, texture): plugin ambient_reflectance
     ks_textures: list  # (shape index, texture): spatially varying specular_reflectance
+    materials: list = None  # the ShapeMaterials the table was built from
 
 
-def material_table(loaded, model: str, exponent: float | None = None) -> MaterialTable:
+def material_table(
+    loaded, model: str, exponent: float | None = None, materials: str = "auto"
+) -> MaterialTable:
     """The table of ``loaded``'s materials under ``model`` (``scene``: each
-    material's own lobe; ``phong`` / ``blinn-phong``: that lobe everywhere)
-    with ``exponent`` replacing α of every ``phong`` / ``blinnphong`` BSDF."""
-    mats = loaded.materials
-    if model == "scene":
-        phong = [m.lobe == "phong" for m in mats]
-    else:
-        phong = [model == "phong"] * len(mats)
+    material's own lobe; ``phong`` / ``blinn-phong``: that lobe everywhere,
+    a fitted material taking that lobe's fit) and ``materials`` (``auto`` /
+    ``mapped`` / ``fitted``), with ``exponent`` replacing α of every
+    ``phong`` / ``blinnphong`` BSDF."""
+    mats = scene_materials(loaded, materials)
+    if model != "scene":
+        mats = [m.with_lobe(model) for m in mats]
+    phong = [m.lobe == "phong" for m in mats]
     two = [m.two_sided for m in mats]
     ks = np.array([m.k_s for m in mats], np.float32).reshape(-1, 3)
-    kd0 = [m.bsdf_type == "roughconductor" for m in mats]
+    kd_s = np.array([m.kd_scale for m in mats], np.float32).reshape(-1, 3)
+    kd_o = np.array([m.kd_offset for m in mats], np.float32).reshape(-1, 3)
     alpha = [m.alpha for m in mats]
     if exponent is not None:
         if not any(m.bsdf_type in PLUGIN_BSDFS for m in mats):
@@ -62,23 +75,27 @@ def material_table(loaded, model: str, exponent: float | None = None) -> Materia
         alpha=mi.Float(np.array(alpha, np.float32)),
         is_phong=mi.Bool(np.array(phong)),
         two_sided=mi.Bool(np.array(two)),
-        kd_zero=mi.Bool(np.array(kd0)),
+        kd_scale=mi.Color3f(kd_s[:, 0], kd_s[:, 1], kd_s[:, 2]),
+        kd_offset=mi.Color3f(kd_o[:, 0], kd_o[:, 1], kd_o[:, 2]),
         static_phong=static(phong),
         static_two_sided=static(two),
         specular=any(m.has_specular for m in mats),
-        any_kd_zero=any(kd0),
+        kd_identity=bool(np.all(kd_s == 1) and np.all(kd_o == 0)),
         ka_textures=[(i, m.k_a_texture) for i, m in enumerate(mats) if m.k_a_texture is not None],
         ks_textures=[(i, m.k_s_texture) for i, m in enumerate(mats) if m.k_s_texture is not None],
+        materials=mats,
     )
 
 
 def point_materials(table: MaterialTable, shape_index, k_d, si, active) -> dict:
-    """Per-point material fields: k_d as given (per point), k_a and k_s from
-    their textures where a plugin BSDF has them, the rest gathered from the
-    per-shape table."""
+    """Per-point material fields: k_d = scale·``k_d`` + offset (``k_d`` the
+    BSDF's ``eval_diffuse_reflectance`` per point, scale and offset per
+    shape), k_a and k_s from their textures where a plugin BSDF has them, the
+    rest gathered from the per-shape table."""
     g = lambda t, v: dr.gather(t, v, shape_index)  # noqa: E731
-    if table.any_kd_zero:
-        k_d = dr.select(g(mi.Bool, table.kd_zero), 0, k_d)
+    if not table.kd_identity:
+        scale = g(mi.Color3f, table.kd_scale)  # 0 × a non-finite default reflectance is 0
+        k_d = dr.select(scale > 0, scale * k_d, 0) + g(mi.Color3f, table.kd_offset)
     k_a = _textured(k_d, table.ka_textures, si, shape_index, active)
     k_s = _textured(g(mi.Color3f, table.k_s), table.ks_textures, si, shape_index, active)
     return dict(

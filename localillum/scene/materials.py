@@ -1,22 +1,69 @@
-"""Materials: Mitsuba BSDFs → the local model's k_d, k_s, α and lobe.
+r"""Materials: Mitsuba BSDFs → the local model's k_d, k_s, α and lobe.
 
-One :class:`ShapeMaterial` per shape (design.md §4): the ``phong`` /
-``blinnphong`` plugins directly; ``diffuse`` → k_d; ``roughplastic`` /
-``plastic`` → k_d and a Blinn-Phong lobe with k_s = F0(η)·specular_reflectance
-and α = 2/α_b² − 2 (Walter et al. 2007, α_b clamped to ≥ 0.01; ``plastic`` is
-α_b = 0.01); ``roughconductor`` → a k_s lobe with the conductor's F0;
-``twosided`` → two-sided. k_d is read per pixel with
-``eval_diffuse_reflectance`` (so textures work); k_s, α and the lobe are per
-shape. The mapping of each shape is recorded in
-:attr:`ShapeMaterial.mapped_from` for reports.
+One :class:`ShapeMaterial` per shape (design.md §4). k_d is read per pixel
+as :math:`k_d = s \odot t(\mathbf x) + o` with ``t`` Mitsuba's
+``eval_diffuse_reflectance`` (so textures work), ``s`` = :attr:`kd_scale`
+and ``o`` = :attr:`kd_offset` per shape; k_s, α, the lobe and sidedness are
+per shape. Three ways to get them (``RenderConfig.materials``):
 
-Reflectances are RGB in [0, ∞) (values above 1 are allowed but not energy
-conserving); the exponent α is >= 0 and finite. ``lobe`` is ``"phong"``
-(max(r·v, 0)^α) or ``"blinn-phong"`` (max(n·h, 0)^α).
+``mapped`` — the hand rules (every parameter read under Mitsuba 3.9's names,
+``mi.traverse`` / the BSDF's printed state for ``distribution`` and
+``nonlinear``):
+
+- ``phong`` / ``blinnphong`` (localillum's plugins): exact.
+- ``diffuse``: ``reflectance`` → k_d (exact).
+- ``roughplastic``: ``diffuse_reflectance`` → k_d; a Blinn-Phong lobe with
+  k_s = F0(η)·``specular_reflectance``, F0 = ((η−1)/(η+1))², η =
+  ``int_ior``/``ext_ior``, and α = 2/α_b² − 2 from ``alpha`` (Walter et al.
+  2007, the Phong exponent whose peak equals the microfacet peak
+  1/(πα_b²); α_b clamped to ≥ :data:`MIN_ROUGHNESS`). Not honoured, and
+  recorded in :attr:`ShapeMaterial.approximations`: the ``distribution``'s
+  shape (GGX tails), Fresnel's rise toward grazing, the diffuse term's
+  Fresnel transmission and ``nonlinear`` internal scattering.
+- ``plastic``: as ``roughplastic`` with α_b = 0.01 (its delta coating drawn
+  as a sharp lobe; recorded: Mitsuba shows no highlight of it from delta
+  lights).
+- ``roughconductor``: k_d = 0 and a Blinn-Phong lobe with k_s = F0 of the
+  complex index (``eta``, ``k`` or ``material``) × ``specular_reflectance``,
+  α from ``alpha`` (isotropic) or :math:`\sqrt{\alpha_u\alpha_v}`
+  (``alpha_u`` / ``alpha_v``, recorded); a textured roughness or
+  reflectance → its mean (recorded).
+- ``conductor``, ``dielectric``, ``thindielectric``: delta lobes only, which
+  have no response to point, spot or directional lights in Mitsuba either:
+  k_d = k_s = 0 is exact there (recorded: the mirror image of area and
+  environment lights is not modelled).
+- ``twosided``: its (front) BSDF, two-sided; ``normalmap`` / ``bumpmap`` /
+  ``mask``: the nested BSDF's material (their normal and opacity belong to
+  the G-buffer).
+- anything else (``principled``, ``principledthin``, ``blendbsdf``,
+  ``roughdielectric``, ``pplastic``, …): no hand rule — fitted (recorded).
+
+``fitted`` — k_d (a per-channel scale of the texture, or a constant where
+the BSDF has no diffuse texture), k_s, α and the lobe by least squares of
+the local BRDF × cos θ to Mitsuba's ``bsdf.eval``
+(:mod:`localillum.scene.fit`, Ngan et al. 2005), for every BSDF Mitsuba
+can evaluate; exact materials stay exact. ``--model phong`` /
+``blinn-phong`` then use that lobe's own fit.
+
+``auto`` (the default) — per material, the one of the two with the smaller
+fit residual (a hand rule that is exact has residual 0).
+
+Every material records how it was obtained (:attr:`ShapeMaterial.mapped_from`,
+:attr:`mode`, :attr:`approximations`, :attr:`fit`; :meth:`report_dict` for
+reports). Reflectances are RGB in [0, ∞); α ≥ 0 and finite; ``lobe`` is
+``"phong"`` (max(r·v, 0)^α) or ``"blinn-phong"`` (max(n·h, 0)^α).
+
+References
+----------
+- Walter, B., Marschner, S., Li, H., Torrance, K. (2007). Microfacet models
+  for refraction through rough surfaces. *EGSR*, 195–206.
+- Ngan, A., Durand, F., Matusik, W. (2005). Experimental analysis of BRDF
+  models. *EGSR*, 117–126.
 """
 
 from __future__ import annotations
 
+import dataclasses
 import math
 import re
 from dataclasses import dataclass, field
@@ -26,39 +73,104 @@ import numpy as np
 
 from ..checks import check_rgb, check_scalar
 from ..errors import BadInputError
+from . import fit as _fit
+from .source import object_name
 
-__all__ = ["ShapeMaterial", "shape_material", "LOBES", "SUPPORTED_BSDFS", "MIN_ROUGHNESS"]
+__all__ = [
+    "ShapeMaterial",
+    "shape_material",
+    "scene_materials",
+    "plugin_name",
+    "LOBES",
+    "MATERIAL_MODES",
+    "SUPPORTED_BSDFS",
+    "HAND_RULES",
+    "MIN_ROUGHNESS",
+]
 
 LOBES = ("phong", "blinn-phong")
+#: how standard BSDFs become local materials (module docs)
+MATERIAL_MODES = ("auto", "mapped", "fitted")
 #: Beckmann roughness below which the Walter mapping is clamped (α_phong ≈ 2·10⁴).
 MIN_ROUGHNESS = 0.01
 
-SUPPORTED_BSDFS = (
+#: Mitsuba 3.9 class name → XML plugin name (messages and reports use the plugin name)
+_PLUGIN_OF_CLASS = {
+    "SmoothDiffuse": "diffuse",
+    "RoughPlastic": "roughplastic",
+    "SmoothPlastic": "plastic",
+    "RoughConductor": "roughconductor",
+    "SmoothConductor": "conductor",
+    "SmoothDielectric": "dielectric",
+    "RoughDielectric": "roughdielectric",
+    "ThinDielectric": "thindielectric",
+    "Principled": "principled",
+    "PrincipledThin": "principledthin",
+    "BlendBSDF": "blendbsdf",
+    "TwoSided": "twosided",
+    "TwoSidedBRDF": "twosided",
+    "NormalMap": "normalmap",
+    "BumpMap": "bumpmap",
+    "Mask": "mask",
+    "Null": "null",
+    "PolarizedPlastic": "pplastic",
+    "Hair": "hair",
+    "Measured": "measured",
+    "MeasuredPolarized": "measured_polarized",
+    "Polarizer": "polarizer",
+    "Retarder": "retarder",
+    "CircularPolarizer": "circular",
+}
+#: BSDFs with a hand rule (``mapped``); every other one is fitted
+HAND_RULES = (
     "phong",
     "blinnphong",
     "diffuse",
     "roughplastic",
     "plastic",
     "roughconductor",
+    "conductor",
+    "dielectric",
+    "thindielectric",
     "twosided",
 )
-_BSDF_CLASS = {
-    "SmoothDiffuse": "diffuse",
-    "RoughPlastic": "roughplastic",
-    "SmoothPlastic": "plastic",
-    "RoughConductor": "roughconductor",
-    "TwoSided": "twosided",
-    "TwoSidedBRDF": "twosided",
-}
+#: every BSDF the local model represents: all Mitsuba can evaluate (kept for
+#: the reports' tables; nothing is refused by plugin name)
+SUPPORTED_BSDFS = HAND_RULES + ("principled", "principledthin", "blendbsdf", "roughdielectric")
+#: wrappers whose nested BSDF carries the material
+_WRAPPERS = ("twosided", "normalmap", "bumpmap", "mask")
+#: BSDFs whose ``eval_diffuse_reflectance`` is their diffuse texture (k_d scales it)
+_TEXTURE_DIFFUSE = ("diffuse", "roughplastic", "plastic", "principled", "principledthin")
+#: BSDFs with delta lobes only: black under delta lights, exactly
+_DELTA_ONLY = ("conductor", "dielectric", "thindielectric")
+_MIRROR_NOT_MODELLED = (
+    "the mirror image of area and environment lights (delta lobe) is not modelled"
+)
+
+
+def plugin_name(bsdf) -> str:
+    """The XML plugin name of a Mitsuba BSDF (``dielectric``, not ``SmoothDielectric``)."""
+    if hasattr(bsdf, "is_phong") and hasattr(bsdf, "specular_reflectance"):
+        return "phong" if bsdf.is_phong else "blinnphong"
+    cls = bsdf.class_name()
+    return _PLUGIN_OF_CLASS.get(cls, cls)
 
 
 @dataclass
 class ShapeMaterial:
-    """The local-model material of one shape (k_d is evaluated per pixel)."""
+    """The local-model material of one shape (k_d = kd_scale·texture + kd_offset per pixel).
+
+    ``mode``: ``"exact"`` (the local model is the BSDF), ``"mapped"`` (a hand
+    rule) or ``"fitted"``; ``approximations``: one sentence per thing the
+    material does not honour, naming the Mitsuba parameter; ``fit``: the
+    :class:`~localillum.scene.fit.MaterialFit` (residuals, both lobes) when
+    a fit was made; ``mapped_residual``: the hand rule's residual on the
+    same samples (None when not computed).
+    """
 
     shape_id: str
     bsdf_id: str
-    bsdf_type: str
+    bsdf_type: str  # the XML plugin name of the BSDF (inside twosided & co.)
     lobe: str  # "phong" | "blinn-phong"
     k_s: np.ndarray
     alpha: float
@@ -67,18 +179,69 @@ class ShapeMaterial:
     bsdf: Any = field(repr=False, default=None)  # the mi.BSDF (the twosided inner one if wrapped)
     k_a_texture: Any = field(repr=False, default=None)  # None: k_a = k_d
     k_s_texture: Any = field(repr=False, default=None)  # spatially varying k_s (plugins)
+    kd_scale: Any = 1.0  # RGB factor of eval_diffuse_reflectance [1]
+    kd_offset: Any = 0.0  # RGB constant added to k_d [1]
+    mode: str = "mapped"
+    approximations: list[str] = field(default_factory=list)
+    fit: Any = field(repr=False, default=None)
+    mapped_residual: float | None = None
+    #: no hand rule: ``mapped`` falls back to the fit
+    needs_fit: bool = False
+    #: the BSDF has a glossy lobe Mitsuba evaluates (drives ``has_specular`` before a fit)
+    glossy: bool = False
 
     def __post_init__(self) -> None:
         owner = f"shape '{self.shape_id}', BSDF '{self.bsdf_id}'"
         self.k_s = check_rgb(owner, "specular_reflectance", self.k_s)
+        self.kd_scale = check_rgb(owner, "diffuse scale", self.kd_scale)
+        self.kd_offset = check_rgb(owner, "diffuse offset", self.kd_offset)
         self.alpha = check_scalar(owner, "exponent", self.alpha)
         if self.lobe not in LOBES:
             raise BadInputError(f"{owner}: lobe = {self.lobe!r} must be one of {', '.join(LOBES)}")
         self.two_sided = bool(self.two_sided)
+        self.approximations = list(self.approximations)
 
     @property
     def has_specular(self) -> bool:
+        if self.needs_fit:
+            return self.glossy
         return bool(np.any(self.k_s > 0)) or self.k_s_texture is not None
+
+    @property
+    def kd_zero(self) -> bool:
+        """k_d is 0 everywhere (conductors)."""
+        return not (np.any(self.kd_scale > 0) or np.any(self.kd_offset > 0))
+
+    def with_lobe(self, lobe: str) -> ShapeMaterial:
+        """This material with ``lobe`` forced (``--model phong`` / ``blinn-phong``):
+        a fitted material takes that lobe's own fit, any other keeps k_s and α."""
+        if lobe == self.lobe:
+            return self
+        if self.mode == "fitted" and self.fit is not None:
+            return _from_lobe_fit(self, self.fit, lobe)
+        return dataclasses.replace(self, lobe=lobe)
+
+    def report_dict(self) -> dict:
+        """What reports show of this material (JSON-ready)."""
+        return {
+            "shape": self.shape_id,
+            "bsdf": self.bsdf_type,
+            "bsdf_id": self.bsdf_id,
+            "mode": self.mode,
+            "mapping": self.mapped_from,
+            "lobe": self.lobe,
+            "k_d_scale": [float(x) for x in self.kd_scale],
+            "k_d_offset": [float(x) for x in self.kd_offset],
+            "k_s": [float(x) for x in self.k_s],
+            "alpha": float(self.alpha),
+            "two_sided": self.two_sided,
+            "approximations": list(self.approximations),
+            "fit": None if self.fit is None else self.fit.report_dict(),
+            "mapped_residual": self.mapped_residual,
+        }
+
+
+# ----------------------------------------------------------------- reading parameters
 
 
 def _rgb(value) -> np.ndarray:
@@ -86,20 +249,122 @@ def _rgb(value) -> np.ndarray:
     return np.full(3, a[0]) if a.size == 1 else a[:3]
 
 
-def _tex_const(tex) -> np.ndarray | None:
-    """RGB of a constant texture, None if it varies in space."""
+def _children(obj) -> dict[str, Any]:
+    """The child objects (textures, nested BSDFs) ``obj`` traverses, by name."""
     import mitsuba as mi
 
-    if tex is None:
-        return None
+    class _Children(mi.TraversalCallback):
+        def __init__(self):
+            super().__init__()
+            self.found: dict[str, Any] = {}
+
+        def put(self, name, obj, *rest):
+            if isinstance(obj, (mi.Texture, mi.BSDF)):
+                self.found[name] = obj
+
+        def put_value(self, *args):
+            pass
+
+        def put_object(self, name, obj, *rest):
+            self.put(name, obj)
+
+    cb = _Children()
+    obj.traverse(cb)
+    return cb.found
+
+
+def _nested_bsdfs(bsdf) -> list:
+    """The BSDF(s) a wrapper (``twosided``, ``blendbsdf``, …) holds, in order."""
+    import mitsuba as mi
+
+    return [v for v in _children(bsdf).values() if isinstance(v, mi.BSDF)]
+
+
+def _texture_rgb(tex) -> tuple[np.ndarray, bool]:
+    """``(rgb, varies)``: a constant texture's RGB, or a spatially varying one's mean."""
+    import mitsuba as mi
+
     if tex.is_spatially_varying():
-        return None
+        return np.full(3, float(np.asarray(tex.mean()).reshape(-1)[0])), True
     si = mi.SurfaceInteraction3f()
-    return _rgb(np.asarray(tex.eval(si)).reshape(-1))
+    return _rgb(np.asarray(tex.eval(si)).reshape(-1)), False
 
 
-def _fresnel_f0_dielectric(eta: float) -> float:
-    return ((eta - 1.0) / (eta + 1.0)) ** 2
+def _printed(bsdf, name: str, default: str) -> str:
+    """A value Mitsuba prints but does not traverse (``distribution``, ``nonlinear``)."""
+    m = re.search(rf"\b{name} = ([A-Za-z0-9_.+-]+)", str(bsdf))
+    return m.group(1) if m else default
+
+
+def _scalar(v) -> float:
+    return float(np.asarray(v).reshape(-1)[0])
+
+
+def _param(params, name: str, default: float) -> float:
+    return _scalar(params[name]) if name in params.keys() else default
+
+
+class _Reader:
+    """Reads a BSDF's parameters under Mitsuba 3.9's names and collects the
+    approximations of the hand rule."""
+
+    def __init__(self, bsdf):
+        import mitsuba as mi
+
+        self.bsdf = bsdf
+        self.params = mi.traverse(bsdf)
+        self.children = _children(bsdf)
+        self.notes: list[str] = []
+
+    def rgb(self, name: str, default: float, what: str) -> np.ndarray:
+        tex = self.children.get(name)
+        if tex is None:
+            return np.full(3, float(default))
+        value, varies = _texture_rgb(tex)
+        if varies:
+            self.notes.append(
+                f"textured {name}: its mean {value[0]:.4g} is used for {what} (hand rule)"
+            )
+        return value
+
+    def roughness(self) -> float:
+        """α_b of a microfacet BSDF: ``alpha`` (value or texture), else
+        :math:`\\sqrt{\\alpha_u\\alpha_v}`."""
+        if "alpha" in self.children or "alpha" in self.params.keys():
+            if "alpha" in self.children:
+                return float(self.rgb("alpha", 0.1, "the roughness α_b")[0])
+            return _scalar(self.params["alpha"])
+        if "alpha_u" in self.children:
+            au = float(self.rgb("alpha_u", 0.1, "the roughness α_u")[0])
+            av = float(self.rgb("alpha_v", 0.1, "the roughness α_v")[0])
+            ab = math.sqrt(au * av)
+            if au != av:
+                self.notes.append(
+                    f"anisotropic alpha_u = {au:.4g}, alpha_v = {av:.4g}: an isotropic "
+                    f"lobe with α_b = √(α_u·α_v) = {ab:.4g}"
+                )
+            return ab
+        return 0.1
+
+    def distribution(self) -> str:
+        d = _printed(self.bsdf, "distribution", "beckmann")
+        self.notes.append(
+            f"distribution = {d}: the microfacet lobe (with Fresnel and shadowing) is drawn as "
+            "a Blinn-Phong lobe of the same peak (Walter 2007); its shape and Fresnel's rise "
+            "toward grazing are not represented"
+        )
+        return d
+
+    def walter(self, alpha_b: float) -> float:
+        """Phong exponent α_p = 2/α_b² − 2 (Walter et al. 2007), α_b clamped to
+        ≥ :data:`MIN_ROUGHNESS`."""
+        if alpha_b < MIN_ROUGHNESS:
+            self.notes.append(
+                f"alpha = {alpha_b:.4g} below {MIN_ROUGHNESS}: clamped (α = "
+                f"{2 / MIN_ROUGHNESS**2 - 2:.0f})"
+            )
+        a = max(float(alpha_b), MIN_ROUGHNESS)
+        return max(2.0 / (a * a) - 2.0, 0.0)
 
 
 def _walter_alpha(alpha_b: float) -> float:
@@ -108,129 +373,298 @@ def _walter_alpha(alpha_b: float) -> float:
     return max(2.0 / (a * a) - 2.0, 0.0)
 
 
-def _params(obj) -> dict:
+def _fresnel_f0_dielectric(eta: float) -> float:
+    return ((eta - 1.0) / (eta + 1.0)) ** 2
+
+
+def _fresnel_f0_conductor(eta: np.ndarray, k: np.ndarray) -> np.ndarray:
+    """Normal-incidence reflectance of a conductor, ((η−1)² + k²)/((η+1)² + k²)."""
+    return ((eta - 1) ** 2 + k**2) / ((eta + 1) ** 2 + k**2)
+
+
+# ----------------------------------------------------------------- the hand rules
+
+
+def _unwrap(label: str, bsdf) -> tuple[Any, bool, list[str]]:
+    """The BSDF that carries the material, whether it is two-sided, and notes."""
+    notes: list[str] = []
+    two_sided = False
+    for _ in range(16):  # wrappers nest (twosided(normalmap(...)))
+        kind = plugin_name(bsdf)
+        if kind not in _WRAPPERS:
+            return bsdf, two_sided, notes
+        inner = _nested_bsdfs(bsdf)
+        if not inner:
+            raise BadInputError(f"{label}: {object_name('BSDF', bsdf)}: {kind} without a nested BSDF")
+        if kind == "twosided":
+            two_sided = True
+            if len(inner) > 1 and inner[1] is not inner[0] and str(inner[1]) != str(inner[0]):
+                notes.append(
+                    f"twosided with a different back BSDF ({plugin_name(inner[1])}): the front "
+                    "side's material is used on both sides"
+                )
+        elif kind in ("normalmap", "bumpmap"):
+            notes.append(f"{kind}: the nested BSDF's material (the perturbed normal is the G-buffer's)")
+        elif kind == "mask":
+            notes.append("mask: the nested BSDF's material (opacity is the G-buffer's)")
+        bsdf = inner[0]
+    raise BadInputError(f"{label}: {object_name('BSDF', bsdf)}: wrappers nested too deeply")
+
+
+def _has_texture_diffuse(bsdf) -> bool:
+    """k_d can be a scale of this BSDF's ``eval_diffuse_reflectance`` (module docs)."""
+    kind = plugin_name(bsdf)
+    if kind in _TEXTURE_DIFFUSE or kind in ("phong", "blinnphong"):
+        return True
+    if kind in _WRAPPERS:
+        inner = _nested_bsdfs(bsdf)
+        return bool(inner) and _has_texture_diffuse(inner[0])
+    if kind == "blendbsdf":
+        inner = _nested_bsdfs(bsdf)
+        return len(inner) == 2 and all(_has_texture_diffuse(b) for b in inner)
+    return False
+
+
+def _spatially_varying(obj) -> bool:
+    """Any texture below ``obj`` varies over the surface."""
     import mitsuba as mi
 
-    return {k: v for k, v in mi.traverse(obj).items()}
+    for child in _children(obj).values():
+        if isinstance(child, mi.Texture) and child.is_spatially_varying():
+            return True
+        if isinstance(child, mi.BSDF) and _spatially_varying(child):
+            return True
+    return False
 
 
-def _scalar(v) -> float:
-    return float(np.asarray(v).reshape(-1)[0])
+def _glossy(bsdf) -> bool:
+    import mitsuba as mi
+
+    return bool(int(bsdf.flags()) & int(mi.BSDFFlags.Glossy))
 
 
 def shape_material(label: str, shape, bsdf, two_sided: bool = False) -> ShapeMaterial:
-    """The local-model material of ``shape`` whose BSDF is ``bsdf`` (see module docs)."""
+    """The ``mapped`` material of ``shape`` whose BSDF is ``bsdf`` (module docs).
+
+    BSDFs without a hand rule get a placeholder (``needs_fit``) that
+    :func:`scene_materials` replaces by the fit.
+    """
     sid = shape.id() or "shape"
-    bid = bsdf.id() or "bsdf"
-    where = f"{label}: shape '{sid}', BSDF '{bid}'"
-    if hasattr(bsdf, "is_phong") and hasattr(bsdf, "specular_reflectance"):
-        k_s = _tex_const(bsdf.specular_reflectance)
-        amb = getattr(bsdf, "ambient_reflectance", None)
-        k_a_tex = None if amb is None or amb is bsdf.diffuse_reflectance else amb
+    inner, wrapped_two, notes = _unwrap(label, bsdf)
+    two_sided = two_sided or wrapped_two
+    bid = inner.id() or bsdf.id() or "bsdf"
+    kind = plugin_name(inner)
+
+    def make(lobe, k_s, alpha, mapped_from, mode="mapped", **kw):
         return ShapeMaterial(
-            sid,
-            bid,
-            "phong" if bsdf.is_phong else "blinnphong",
-            "phong" if bsdf.is_phong else "blinn-phong",
-            np.zeros(3) if k_s is None else k_s,
-            float(bsdf.exponent),
-            two_sided,
+            sid, bid, kind, lobe, k_s, alpha, two_sided, mapped_from, inner,
+            mode=mode, approximations=notes + kw.pop("extra", []), **kw,
+        )  # fmt: skip
+
+    if kind in ("phong", "blinnphong"):
+        k_s, ks_varies = _texture_rgb(inner.specular_reflectance)
+        amb = getattr(inner, "ambient_reflectance", None)
+        k_a_tex = None if amb is None or amb is inner.diffuse_reflectance else amb
+        return make(
+            "phong" if inner.is_phong else "blinn-phong",
+            np.zeros(3) if ks_varies else k_s,
+            float(inner.exponent),
             "exact (plugin)",
-            bsdf,
-            k_a_tex,
-            None if k_s is not None else bsdf.specular_reflectance,
+            mode="exact",
+            k_a_texture=k_a_tex,
+            k_s_texture=inner.specular_reflectance if ks_varies else None,
         )
-    cls = bsdf.class_name()
-    kind = _BSDF_CLASS.get(cls)
-    p = _params(bsdf)
-    if kind == "twosided":
-        inner = [v for v in _nested_bsdfs(bsdf)]
-        if not inner:
-            raise BadInputError(f"{where}: twosided without a nested BSDF")
-        return shape_material(label, shape, inner[0], two_sided=True)
     if kind == "diffuse":
-        return ShapeMaterial(
-            sid,
-            bid,
-            "diffuse",
+        return make("blinn-phong", np.zeros(3), 1.0, "diffuse → k_d (exact)", mode="exact")
+    if kind in _DELTA_ONLY:
+        r = _Reader(inner)
+        names = ", ".join(sorted(set(r.params.keys()) | set(r.children))) or "its parameters"
+        return make(
             "blinn-phong",
             np.zeros(3),
             1.0,
-            two_sided,
-            "diffuse → k_d (exact)",
-            bsdf,
+            f"{kind} → black under point/spot/directional lights (exact: delta lobes only)",
+            mode="exact",
+            kd_scale=0.0,
+            extra=[f"{kind}'s {names} shape only its delta lobes: {_MIRROR_NOT_MODELLED}"],
         )
     if kind in ("roughplastic", "plastic"):
-        eta = _scalar(p.get("eta", 1.5)) if "eta" in p else _eta_from_str(bsdf, 1.49)
-        spec = _rgb(p["specular_reflectance.value"]) if "specular_reflectance.value" in p else 1.0
-        alpha_b = _scalar(p["alpha"]) if "alpha" in p else MIN_ROUGHNESS
-        if "alpha_u" in p:
-            alpha_b = math.sqrt(_scalar(p["alpha_u"]) * _scalar(p["alpha_v"]))
-        k_s = _fresnel_f0_dielectric(eta) * np.broadcast_to(spec, 3).astype(np.float64)
-        a = _walter_alpha(alpha_b)
-        return ShapeMaterial(
-            sid,
-            bid,
-            kind,
+        r = _Reader(inner)
+        eta = _param(r.params, "eta", 1.49)
+        spec = r.rgb("specular_reflectance", 1.0, "k_s")
+        r.rgb("diffuse_reflectance", 0.5, "k_d")  # per pixel; read for the textured note only
+        r.notes = [n for n in r.notes if not n.startswith("textured diffuse_reflectance")]
+        nonlinear = _printed(inner, "nonlinear", "0") in ("1", "true")
+        r.notes.append(
+            f"nonlinear = {'true' if nonlinear else 'false'}: the diffuse term's Fresnel "
+            "transmission and internal scattering"
+            + (" k_d/(1 − k_d·F_dr)" if nonlinear else "")
+            + " are taken as 1 (k_d = diffuse_reflectance)"
+        )
+        if kind == "plastic":
+            alpha_b = MIN_ROUGHNESS
+            r.notes.append(
+                "plastic's delta coating is drawn as a Blinn-Phong lobe of α_b = 0.01: Mitsuba "
+                "shows it from no point/spot/directional light (fitted: k_s = 0, exact); "
+                + _MIRROR_NOT_MODELLED
+            )
+        else:
+            r.distribution()
+            alpha_b = r.roughness()
+        k_s = _fresnel_f0_dielectric(eta) * spec
+        a = r.walter(alpha_b)
+        return make(
             "blinn-phong",
             k_s,
             a,
-            two_sided,
-            f"{kind} → k_d + Blinn-Phong (k_s = F0(η={eta:.3g})·spec = {k_s[0]:.3g}, "
-            f"α = 2/α_b² − 2 = {a:.3g} from α_b = {alpha_b:.3g})",
-            bsdf,
+            f"{kind} → k_d + Blinn-Phong (k_s = F0(η={eta:.4g})·spec = "
+            f"{np.round(k_s, 4).tolist()}, α = 2/α_b² − 2 = {a:.4g} from α_b = {alpha_b:.4g})",
+            extra=r.notes,
+            glossy=True,
         )
     if kind == "roughconductor":
-        eta = _rgb(p["eta.value"]) if "eta.value" in p else np.full(3, 0.2)
-        k = _rgb(p["k.value"]) if "k.value" in p else np.full(3, 3.9)
-        spec = _rgb(p["specular_reflectance.value"]) if "specular_reflectance.value" in p else 1.0
-        f0 = ((eta - 1) ** 2 + k**2) / ((eta + 1) ** 2 + k**2) * spec
-        alpha_b = _scalar(p["alpha"]) if "alpha" in p else 0.1
-        if "alpha_u" in p:
-            alpha_b = math.sqrt(_scalar(p["alpha_u"]) * _scalar(p["alpha_v"]))
-        a = _walter_alpha(alpha_b)
-        return ShapeMaterial(
-            sid,
-            bid,
-            kind,
+        r = _Reader(inner)
+        eta = r.rgb("eta", 0.0, "the Fresnel F0")
+        k = r.rgb("k", 1.0, "the Fresnel F0")
+        spec = r.rgb("specular_reflectance", 1.0, "k_s")
+        f0 = _fresnel_f0_conductor(eta, k) * spec
+        r.distribution()
+        alpha_b = r.roughness()
+        a = r.walter(alpha_b)
+        return make(
             "blinn-phong",
             f0,
             a,
-            two_sided,
-            f"roughconductor → Blinn-Phong lobe (k_s = F0 = {np.round(f0, 3).tolist()}, "
-            f"α = {a:.3g} from α_b = {alpha_b:.3g}), k_d = 0",
-            bsdf,
+            f"roughconductor → Blinn-Phong lobe (k_s = F0 = {np.round(f0, 4).tolist()}, "
+            f"α = {a:.4g} from α_b = {alpha_b:.4g}), k_d = 0",
+            extra=r.notes,
+            kd_scale=0.0,
+            glossy=True,
         )
-    raise BadInputError(
-        f"{where}: BSDF type {cls} has no local-model mapping "
-        f"(supported: {', '.join(SUPPORTED_BSDFS)})"
+    # no hand rule: the fit gives the material (scene_materials)
+    return make(
+        "blinn-phong",
+        np.zeros(3),
+        1.0,
+        f"{kind}: no hand rule (fitted)",
+        kd_scale=1.0 if _has_texture_diffuse(inner) else 0.0,
+        needs_fit=True,
+        glossy=_glossy(inner),
     )
 
 
-def _eta_from_str(bsdf, default: float) -> float:
-    m = re.search(r"eta = \[?([0-9.eE+-]+)", str(bsdf))
-    return float(m.group(1)) if m else default
+# ----------------------------------------------------------------- fitted materials
 
 
-def _nested_bsdfs(bsdf) -> list:
-    """The BSDF(s) a ``twosided`` wraps (its traversal's child objects)."""
+def _fit_notes(bsdf) -> list[str]:
+    """What a fit cannot honour, from the BSDF's lobes and parameters."""
     import mitsuba as mi
 
-    class _Children(mi.TraversalCallback):
-        def __init__(self):
-            super().__init__()
-            self.found = []
+    kind = plugin_name(bsdf)
+    flags = int(bsdf.flags())
+    notes = []
+    if flags & int(mi.BSDFFlags.DeltaReflection):
+        notes.append(f"{kind} has a delta reflection lobe: {_MIRROR_NOT_MODELLED}")
+    if flags & int(mi.BSDFFlags.Transmission):
+        notes.append(f"{kind} transmits light: the far side's light is not modelled")
+    if flags & int(mi.BSDFFlags.Anisotropic):
+        notes.append(f"{kind} is anisotropic: fitted by one isotropic lobe")
+    if _spatially_varying(bsdf):
+        notes.append(
+            "textured parameters: k_d is a scale of the diffuse texture; k_s and α are "
+            "one value per material, fitted over the texture"
+        )
+    if kind in ("roughplastic", "plastic") and _printed(bsdf, "nonlinear", "0") in ("1", "true"):
+        if _spatially_varying(bsdf):
+            notes.append("nonlinear = true with a texture: k_d is a linear scale of it")
+    return notes
 
-        def put(self, name, obj, flags=0):
-            if isinstance(obj, mi.BSDF):
-                self.found.append(obj)
 
-        def put_value(self, *args):
-            pass
+def _lobe_params(fit, lobe: str, basis: str) -> dict:
+    lf = fit.lobes[lobe]
+    k_d = np.asarray(lf.k_d, np.float64)
+    return dict(
+        lobe=lobe,
+        k_s=np.asarray(lf.k_s, np.float64),
+        alpha=float(lf.alpha),
+        kd_scale=k_d if basis == "texture" else np.zeros(3),
+        kd_offset=np.zeros(3) if basis == "texture" else k_d,
+    )
 
-        def put_object(self, name, obj, flags=0):
-            self.put(name, obj, flags)
 
-    cb = _Children()
-    bsdf.traverse(cb)
-    return cb.found
+def _from_lobe_fit(base: ShapeMaterial, fit, lobe: str) -> ShapeMaterial:
+    p = _lobe_params(fit, lobe, fit.diffuse_basis)
+    lf = fit.lobes[lobe]
+    basis = "k_d = scale·texture" if fit.diffuse_basis == "texture" else "k_d constant"
+    return dataclasses.replace(
+        base,
+        mode="fitted",
+        fit=fit,
+        needs_fit=False,
+        k_a_texture=None,
+        k_s_texture=None,
+        mapped_from=(
+            f"{base.bsdf_type} fitted → {lobe} (k_d = {np.round(lf.k_d, 4).tolist()} "
+            f"[{basis}], k_s = {np.round(lf.k_s, 4).tolist()}, α = {lf.alpha:.4g}; "
+            f"residual {lf.residual:.4f})"
+        ),
+        **p,
+    )
+
+
+def fitted_material(label: str, m: ShapeMaterial, use_cache: bool = True) -> ShapeMaterial:
+    """``m``'s BSDF fitted (module docs), with the hand rule's residual when it has one."""
+    bsdf = m.bsdf
+    basis = "texture" if _has_texture_diffuse(bsdf) else "constant"
+    varying = _spatially_varying(bsdf)
+    mapped = None
+    if not m.needs_fit:
+        mapped = (m.kd_scale if basis == "texture" else m.kd_offset, m.k_s, m.alpha, m.lobe)
+    try:
+        fit = _fit.fit_bsdf(
+            bsdf, diffuse_basis=basis, spatially_varying=varying, use_cache=use_cache,
+            mapped=mapped,
+        )  # fmt: skip
+    except RuntimeError as e:  # Mitsuba could not evaluate it
+        raise BadInputError(
+            f"{label}: {object_name('BSDF', bsdf)} ({m.bsdf_type}): Mitsuba's eval failed, "
+            f"so it has no local meaning: {' '.join(str(e).split())}"
+        ) from None
+    out = _from_lobe_fit(m, fit, fit.best)
+    notes = [n for n in m.approximations if not _is_rule_note(n)] + _fit_notes(bsdf)
+    if m.needs_fit:
+        notes.insert(0, f"{m.bsdf_type}: no hand rule; fitted")
+    return dataclasses.replace(out, approximations=notes, mapped_residual=fit.mapped_residual)
+
+
+def _is_rule_note(note: str) -> bool:
+    """Notes about a hand rule's simplifications (not true of a fit)."""
+    return note.startswith(
+        ("distribution = ", "nonlinear = ", "plastic's delta coating", "alpha = ", "textured ")
+    ) or ("α_b = √" in note)
+
+
+def scene_materials(loaded, mode: str = "auto", use_cache: bool = True) -> list[ShapeMaterial]:
+    """The materials of ``loaded`` (one per shape) under ``mode`` (module docs),
+    computed once per scene and mode (``loaded.caches``; fits also on disk)."""
+    if mode not in MATERIAL_MODES:
+        raise BadInputError(f"--materials {mode!r}: choose one of {', '.join(MATERIAL_MODES)}")
+    cache = loaded.caches.setdefault("materials", {})
+    if mode in cache:
+        return cache[mode]
+    fits = loaded.caches.setdefault("material_fits", {})
+    out = []
+    for m in loaded.materials:
+        if m.mode == "exact" or (mode == "mapped" and not m.needs_fit):
+            out.append(m)
+            continue
+        key = id(m.bsdf)
+        if key not in fits:
+            fits[key] = (m.bsdf, fitted_material(loaded.label, m, use_cache))
+        f = dataclasses.replace(fits[key][1], shape_id=m.shape_id, two_sided=m.two_sided)
+        if mode == "auto" and not m.needs_fit and (f.mapped_residual or 0.0) <= f.fit.residual:
+            out.append(dataclasses.replace(m, mapped_residual=f.mapped_residual, fit=f.fit))
+            continue
+        out.append(f)
+    cache[mode] = out
+    return out
