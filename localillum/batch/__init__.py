@@ -169,7 +169,7 @@ def _precheck(manifest: Manifest) -> None:
                 cfg = config_for_job(asdict(job))
                 check_shading(loaded, cfg.shading)
                 loaded.resolution(cfg.resolution)
-                material_table(loaded, cfg.model, cfg.exponent)
+                material_table(loaded, cfg.model, cfg.exponent, cfg.materials)
         except BadInputError as e:
             raise BadInputError(
                 f"{manifest.path}: {job.table} (job {job.id}): {' '.join(str(e).split())}"

@@ -105,6 +105,7 @@ def config_for_job(job: dict):
         resolution=res,
         area_samples=o["area_samples"],
         exponent=o.get("exponent"),
+        materials=o.get("materials", "auto"),
     )
 
 

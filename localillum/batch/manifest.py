@@ -49,7 +49,8 @@ Material override ``exponent``: after loading, the ``exponent`` of every
 dict and builtin scenes alike) and the local model's α with it. Mapped
 standard BSDFs (``roughplastic`` …) keep their α; a scene without a plugin
 BSDF is bad input. Render jobs only (the validation runner re-loads scenes
-from their source).
+from their source). ``materials`` (``auto`` / ``mapped`` / ``fitted``, as
+``render --materials``) chooses how standard BSDFs become local materials.
 
 Distributed: with ``--scheduler ADDRESS`` every pending job is one task on a
 Dask distributed cluster (:func:`run_job`, plain data in and out); each
@@ -101,11 +102,12 @@ SCHEDULER_TIMEOUT_S = 10.0
 
 
 def _choices(name: str) -> tuple[str, ...]:
-    from ..render import MODELS, NORMALIZATIONS, SHADING_MODES
+    from ..render import MATERIAL_MODES, MODELS, NORMALIZATIONS, SHADING_MODES
     from ..shading.normals import VERTEX_NORMAL_WEIGHTS
 
     return {
         "model": MODELS,
+        "materials": MATERIAL_MODES,
         "normalization": NORMALIZATIONS,
         "shading": SHADING_MODES,
         "vertex_normals": tuple(VERTEX_NORMAL_WEIGHTS),
@@ -135,6 +137,7 @@ RENDER_KEYS: dict[str, _Key] = {
     "area_samples": _Key("int", 16, 1, _MAX_SAMPLES),
     "vertex_normals": _Key("choice", "uniform"),
     "exponent": _Key("float", None, 0.0),
+    "materials": _Key("choice", "auto"),
 }
 #: keys of a ``[[validate]]`` table (the ``validate`` command's flags)
 VALIDATE_KEYS: dict[str, _Key] = {

@@ -19,7 +19,7 @@ __all__ = ["add_parser", "run", "config_of"]
 
 
 def add_parser(sub):
-    from ..render import MODELS, NORMALIZATIONS, SHADING_MODES
+    from ..render import MATERIAL_MODES, MODELS, NORMALIZATIONS, SHADING_MODES
     from ..shading.normals import VERTEX_NORMAL_WEIGHTS
 
     r = sub.add_parser("render", help="render a scene with the local model to a layered EXR")
@@ -43,6 +43,13 @@ def add_parser(sub):
         action="store_true",
         help="--model auto: render the closest configuration when none meets the "
         "tolerance (exit 0)",
+    )
+    r.add_argument(
+        "--materials",
+        choices=MATERIAL_MODES,
+        default="auto",
+        help="standard BSDFs: mapped (hand rules), fitted (least squares to Mitsuba's "
+        "bsdf.eval) or auto (per material, the smaller fit residual) [auto]",
     )
     r.add_argument("--normalization", choices=NORMALIZATIONS, default="energy")
     r.add_argument("--shading", choices=SHADING_MODES, default="phong")
@@ -72,6 +79,7 @@ def config_of(args):
         vertex_normals=args.vertex_normals,
         resolution=resolution_of(args),
         area_samples=area_samples_of(args),
+        materials=args.materials,
     )
 
 

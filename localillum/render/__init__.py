@@ -140,6 +140,7 @@ class RenderConfig:
             "shadows": bool(self.shadows),
             "ao_samples": int(self.ao_samples),
             "spp": int(self.spp),
+            "materials": self.materials,
         }
 
     def label(self) -> str:
@@ -147,6 +148,8 @@ class RenderConfig:
         s += "/shadows" if self.shadows else "/no-shadows"
         if self.ao_samples:
             s += f"/ao{self.ao_samples}"
+        if self.materials != "auto":  # the default keeps the labels baselines know
+            s += f"/{self.materials}"
         return s + f"/{self.spp}spp"
 
 

@@ -39,12 +39,14 @@ g differentiable at 0 (CIELAB is linear below Y/Y_n ≈ 0.009).
 Solver: the model is linear in (k_d, k_s) for a fixed α, so α is found by a
 1-D search (48-point log grid, then golden-section refinement, hand-written:
 SciPy is not a dependency) over the *projected* residual — for each α the
-best (k_d, k_s) ≥ 0 per channel, in closed form for the linear loss
-(2×2 non-negative least squares) and by projected Levenberg–Marquardt started
-from it for the cube-root loss (variable projection, Golub & Pereyra 1973).
+best (k_d, k_s) ≥ 0 per channel in closed form (2×2 non-negative least
+squares; variable projection, Golub & Pereyra 1973). The cube-root loss
+enters that search to first order, as the weighted L2
+:math:`\sum w\,g'(y)^2 (m - y)^2` (Lab's local sensitivity), so each α
+costs a few dot products; the residual is then reported in the exact loss.
 This is deterministic and needs no learning rate; Dr.Jit's ``mi.ad.Adam``
-would optimize the same loss with three hyper-parameters to tune and no
-guarantee of the global α. Both lobes are fitted; the smaller residual wins.
+would optimize the same loss with hyper-parameters to tune and no guarantee
+of finding the global α. Both lobes are fitted; the smaller residual wins.
 
 Residual (reported, and compared with the hand mapping's in ``auto`` mode):
 :math:`\sqrt{\sum w\,(g(m)-g(y))^2 / \sum w\,g(y)^2}` — 0 for an exact
@@ -108,7 +110,7 @@ __all__ = [
 ]
 
 #: changes whenever the fit's method changes (part of the disk cache key)
-FIT_VERSION = "fit-v1"
+FIT_VERSION = "fit-v3"
 LOSSES = ("cbrt", "linear")
 DEFAULT_LOSS = "cbrt"
 LOBES = ("blinn-phong", "phong")
@@ -119,11 +121,15 @@ CBRT_EPS_REL = 1e-3
 #: points of the initial log grid of the α search, and its final width in log(1 + α)
 ALPHA_GRID = 48
 ALPHA_TOL = 1e-3
-#: Levenberg–Marquardt iterations per α of the cube-root loss
-LM_ITERATIONS = 12
 #: the default direction-pair grid (θ_h, φ_h, θ_d, φ_d) and uv grid side
-DEFAULT_GRID = (32, 4, 16, 16)
-TEXTURED_GRID = (24, 2, 12, 12)
+#: (an isotropic BSDF is invariant under a rotation about n, so one φ_h suffices)
+ISOTROPIC_GRID = (48, 1, 24, 24)
+ANISOTROPIC_GRID = (32, 8, 16, 16)
+#: the same over a uv grid (textured parameters)
+TEXTURED_ISOTROPIC_GRID = (32, 1, 12, 12)
+TEXTURED_ANISOTROPIC_GRID = (24, 4, 12, 12)
+#: reweighted searches of the cube-root loss
+IRLS_ITERATIONS = 3
 DEFAULT_UV_SIDE = 6
 
 
@@ -145,7 +151,7 @@ class PairSet:
         return len(self.weight)
 
 
-def direction_pairs(grid: tuple[int, int, int, int] = DEFAULT_GRID) -> PairSet:
+def direction_pairs(grid: tuple[int, int, int, int] = ISOTROPIC_GRID) -> PairSet:
     r"""The stratified direction pairs of the fit (module docs).
 
     Midpoints of ``grid`` = (n_θh, n_φh, n_θd, n_φd) cells in Rusinkiewicz's
@@ -237,6 +243,17 @@ def sample_bsdf(bsdf, pairs: PairSet, uv: np.ndarray) -> tuple[np.ndarray, np.nd
 # ----------------------------------------------------------------- the local model
 
 
+def lobe_cosine(lobe: str, wi: np.ndarray, wo: np.ndarray) -> np.ndarray:
+    """The lobe's cosine: n·h (``"blinn-phong"``; 0 where wi = −wo) or r·v (``"phong"``)."""
+    if lobe == "blinn-phong":
+        s = wi + wo
+        norm = np.linalg.norm(s, axis=1)
+        return np.where(norm > 0, s[:, 2] / np.where(norm > 0, norm, 1), 0.0)
+    if lobe == "phong":
+        return 2 * wo[:, 2] * wi[:, 2] - np.sum(wo * wi, 1)
+    raise ValueError(f"lobe {lobe!r}: one of {', '.join(LOBES)}")
+
+
 def lobe_basis(lobe: str, alpha: float, wi: np.ndarray, wo: np.ndarray) -> np.ndarray:
     r"""The specular basis :math:`N(\alpha)\max(x,0)^\alpha\cos\theta_o` of the fit [1/sr].
 
@@ -244,21 +261,28 @@ def lobe_basis(lobe: str, alpha: float, wi: np.ndarray, wo: np.ndarray) -> np.nd
     times n·l, checked by the tests): x = n·h (``"blinn-phong"``, N = (α+8)/8π)
     or r·v with r = 2(n·l)n − l (``"phong"``, N = (α+2)/2π); 0^0 = 1.
     """
+    x = lobe_cosine(lobe, wi, wo)
+    N = (alpha + 8) / (8 * np.pi) if lobe == "blinn-phong" else (alpha + 2) / (2 * np.pi)
     cos_o = wo[:, 2]
-    if lobe == "blinn-phong":
-        s = wi + wo
-        norm = np.linalg.norm(s, axis=1)
-        x = np.where(norm > 0, s[:, 2] / np.where(norm > 0, norm, 1), 0.0)
-        N = (alpha + 8) / (8 * np.pi)
-    elif lobe == "phong":
-        x = 2 * cos_o * wi[:, 2] - np.sum(wo * wi, 1)
-        N = (alpha + 2) / (2 * np.pi)
-    else:
-        raise ValueError(f"lobe {lobe!r}: one of {', '.join(LOBES)}")
     pos = x > 0
     with np.errstate(divide="ignore", over="ignore", under="ignore"):
         p = np.where(pos, np.exp(alpha * np.log(np.where(pos, x, 1.0))), 0.0 if alpha > 0 else 1.0)
     return N * p * cos_o
+
+
+class _LobeBasis:
+    """:func:`lobe_basis` of one lobe for many α: the cosine's log precomputed."""
+
+    def __init__(self, lobe: str, wi: np.ndarray, wo: np.ndarray):
+        self.lobe = lobe
+        self.one = lobe_basis(lobe, 0.0, wi, wo)  # N(0)·[x > 0]·cos θ_o
+        x = np.where(self.one > 0, lobe_cosine(lobe, wi, wo), 1.0)
+        self.log_x = np.log(np.maximum(x, 1e-300))
+
+    def __call__(self, alpha: float) -> np.ndarray:
+        n0, n1 = (8.0, 8.0) if self.lobe == "blinn-phong" else (2.0, 2.0)
+        with np.errstate(under="ignore"):
+            return self.one * ((alpha + n0) / n1) * np.exp(alpha * self.log_x)
 
 
 def loss_transform(loss: str, y: np.ndarray, weight: np.ndarray):
@@ -391,57 +415,6 @@ def _weighted_solve(mo: _Moments, spec: np.ndarray):
     return x[:, 0], x[:, 1], v
 
 
-def _lm_solve(S: FitSamples, spec: np.ndarray, start: tuple[np.ndarray, np.ndarray]):
-    """Projected Levenberg–Marquardt on (k_d, k_s) ≥ 0 per channel for the
-    cube-root loss, from ``start``; returns ``(k_d, k_s, loss per channel)``."""
-    g, dg = loss_transform(S.loss, S.y, S.pairs.weight)
-    w = S.pairs.weight[None, :, None]
-    cd = (S.pairs.wo[:, 2] / np.pi)[None, :, None]
-    Bd = S.t[:, None, :] * cd  # (M, N, 3)
-    Bs = np.broadcast_to(spec[None, :, None], S.y.shape)
-    gy = g(S.y)
-    a, b = (np.array(x, np.float64) for x in start)
-
-    def value(a, b):
-        m = a * Bd + b * Bs
-        return np.sum(w * (g(m) - gy) ** 2, axis=(0, 1)), m
-
-    f, m = value(a, b)
-    lam = np.full(3, 1e-3)
-    for _ in range(LM_ITERATIONS):
-        res = g(m) - gy
-        d = dg(m)
-        Jd, Js = d * Bd, d * Bs
-        Hdd = np.sum(w * Jd * Jd, (0, 1))
-        Hds = np.sum(w * Jd * Js, (0, 1))
-        Hss = np.sum(w * Js * Js, (0, 1))
-        gd = np.sum(w * Jd * res, (0, 1))
-        gs = np.sum(w * Js * res, (0, 1))
-        Add, Ass = Hdd * (1 + lam), Hss * (1 + lam)
-        det = Add * Ass - Hds * Hds
-        ok = det > 0
-        sd = np.where(ok, -(Ass * gd - Hds * gs) / np.where(ok, det, 1), 0.0)
-        ss = np.where(ok, -(Add * gs - Hds * gd) / np.where(ok, det, 1), 0.0)
-        a2, b2 = np.maximum(a + sd, 0.0), np.maximum(b + ss, 0.0)
-        f2, m2 = value(a2, b2)
-        better = f2 < f
-        a, b = np.where(better, a2, a), np.where(better, b2, b)
-        f = np.where(better, f2, f)
-        m = np.where(better[None, None, :], m2, m)
-        lam = np.where(better, lam * 0.3, lam * 10.0)
-    return a, b, f
-
-
-def _polish(S: FitSamples, lobe: str, alpha: float, start):
-    """The exact loss's (k_d, k_s) at ``alpha``: the cube-root loss by
-    Levenberg–Marquardt from the weighted solution ``start``."""
-    if S.loss == "linear":
-        return start
-    spec = lobe_basis(lobe, alpha, S.pairs.wi, S.pairs.wo)
-    a, b, _ = _lm_solve(S, spec, start)
-    return a, b
-
-
 def golden_section(f: Callable[[float], float], lo: float, hi: float, tol: float) -> float:
     """argmin of a unimodal ``f`` on [lo, hi] to ``tol`` (Kiefer 1953)."""
     g = (math.sqrt(5.0) - 1.0) / 2.0
@@ -471,15 +444,15 @@ class LobeFit:
     residual: float
 
 
-def fit_lobe(S: FitSamples, lobe: str) -> LobeFit:
-    """The best (k_d, k_s ≥ 0, 0 ≤ α ≤ :data:`ALPHA_MAX`) of ``lobe`` on ``S``."""
-    if not np.any(S.y > 0):  # Mitsuba shows nothing under delta lights: 0 is exact
-        return LobeFit(lobe, (0.0,) * 3, (0.0,) * 3, 0.0, 0.0)
-    mo = _moments(S, _sample_weights(S))
+def _search_alpha(S: FitSamples, basis: _LobeBasis, W: np.ndarray):
+    """argmin over α of the weighted L2 with weights ``W``, each α with its
+    best (k_d, k_s) ≥ 0: a log grid, then golden section around its best point.
+    Returns ``(alpha, k_d, k_s)``."""
+    mo = _moments(S, W)
     memo: dict[float, float] = {}
 
     def solve(x: float):
-        return _weighted_solve(mo, lobe_basis(lobe, math.expm1(x), S.pairs.wi, S.pairs.wo))
+        return _weighted_solve(mo, basis(math.expm1(x)))
 
     def value(x: float) -> float:
         if x not in memo:
@@ -487,18 +460,51 @@ def fit_lobe(S: FitSamples, lobe: str) -> LobeFit:
         return memo[x]
 
     grid = np.linspace(0.0, math.log1p(ALPHA_MAX), ALPHA_GRID)
-    vals = [value(float(x)) for x in grid]
-    i = int(np.argmin(vals))
+    i = int(np.argmin([value(float(x)) for x in grid]))
     lo, hi = float(grid[max(i - 1, 0)]), float(grid[min(i + 1, len(grid) - 1)])
     x = golden_section(value, lo, hi, ALPHA_TOL)
     if value(float(grid[i])) < value(x):
         x = float(grid[i])
-    alpha = math.expm1(x)
     a, b, _ = solve(x)
-    a, b = _polish(S, lobe, alpha, (a, b))
+    return math.expm1(x), a, b
+
+
+def _secant_weights(S: FitSamples, m: np.ndarray) -> np.ndarray:
+    """Weights that make the weighted L2 at ``m`` equal the loss:
+    :math:`w\,s^2` with :math:`s = (g(m) - g(y))/(m - y)` (g' where m = y)."""
+    g, dg = loss_transform(S.loss, S.y, S.pairs.weight)
+    d = m - S.y
+    close = np.abs(d) <= 1e-9 * np.maximum(np.abs(S.y), 1e-30)
+    slope = np.where(close, dg(S.y), (g(m) - g(S.y)) / np.where(close, 1.0, d))
+    return S.pairs.weight[None, :, None] * slope * slope
+
+
+def fit_lobe(S: FitSamples, lobe: str) -> LobeFit:
+    """The best (k_d, k_s ≥ 0, 0 ≤ α ≤ :data:`ALPHA_MAX`) of ``lobe`` on ``S``.
+
+    The linear loss: one α search. The cube-root loss: iteratively
+    reweighted least squares — start from the linear loss's fit, then
+    :data:`IRLS_ITERATIONS` searches with the secant weights of the current
+    model (:func:`_secant_weights`: the weighted L2 then equals the loss
+    there); the iterate with the smallest exact loss is kept.
+    """
+    if not np.any(S.y > 0):  # Mitsuba shows nothing under delta lights: 0 is exact
+        return LobeFit(lobe, (0.0,) * 3, (0.0,) * 3, 0.0, 0.0)
+    basis = _LobeBasis(lobe, S.pairs.wi, S.pairs.wo)
+    W = np.broadcast_to(S.pairs.weight[None, :, None], S.y.shape)
+    alpha, a, b = _search_alpha(S, basis, W)
+    best = (residual(S, a, b, alpha, lobe), alpha, a, b)
+    if S.loss != "linear":
+        for _ in range(IRLS_ITERATIONS):
+            W = _secant_weights(S, _model(S, a, b, basis(alpha)))
+            alpha, a, b = _search_alpha(S, basis, W)
+            r = residual(S, a, b, alpha, lobe)
+            if r < best[0]:
+                best = (r, alpha, a, b)
+    r, alpha, a, b = best
     k_d = tuple(float(v) for v in a)
     k_s = tuple(float(v) for v in b)
-    return LobeFit(lobe, k_d, k_s, float(alpha), residual(S, a, b, alpha, lobe))
+    return LobeFit(lobe, k_d, k_s, float(alpha), float(r))
 
 
 @dataclass
@@ -685,11 +691,19 @@ def _write_cached(path: Path, fit: MaterialFit) -> None:
         pass
 
 
+def default_grid(spatially_varying: bool, anisotropic: bool) -> tuple[int, int, int, int]:
+    """The direction-pair grid of a fit (fewer pairs when uv is sampled too)."""
+    if spatially_varying:
+        return TEXTURED_ANISOTROPIC_GRID if anisotropic else TEXTURED_ISOTROPIC_GRID
+    return ANISOTROPIC_GRID if anisotropic else ISOTROPIC_GRID
+
+
 def fit_bsdf(
     bsdf,
     *,
     diffuse_basis: str,
     spatially_varying: bool,
+    anisotropic: bool = False,
     loss: str = DEFAULT_LOSS,
     grid: tuple[int, int, int, int] | None = None,
     uv_side: int = DEFAULT_UV_SIDE,
@@ -706,13 +720,15 @@ def fit_bsdf(
         ``"texture"``: k_d scales ``eval_diffuse_reflectance``; ``"constant"``: k_d alone.
     spatially_varying
         Fit over ``uv_side²`` surface positions (a textured parameter), else one.
+    anisotropic
+        Sample the azimuth φ_h of the half vector too (else one φ_h).
     mapped
         ``(k_d, k_s, alpha, lobe)`` of a hand rule (k_d the factor of the
         diffuse basis): its residual on the same samples is recorded.
     """
     if diffuse_basis not in ("texture", "constant"):
         raise ValueError(f"diffuse_basis {diffuse_basis!r}")
-    grid = grid or (TEXTURED_GRID if spatially_varying else DEFAULT_GRID)
+    grid = grid or default_grid(spatially_varying, anisotropic)
     side = int(uv_side) if spatially_varying else 1
     key = cache_key(bsdf, diffuse_basis, grid, side, loss, mapped)
     path = fit_cache_dir() / f"{key}.json"

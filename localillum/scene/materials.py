@@ -437,6 +437,12 @@ def _spatially_varying(obj) -> bool:
     return False
 
 
+def _anisotropic(bsdf) -> bool:
+    import mitsuba as mi
+
+    return bool(int(bsdf.flags()) & int(mi.BSDFFlags.Anisotropic))
+
+
 def _glossy(bsdf) -> bool:
     import mitsuba as mi
 
@@ -623,7 +629,7 @@ def fitted_material(label: str, m: ShapeMaterial, use_cache: bool = True) -> Sha
     try:
         fit = _fit.fit_bsdf(
             bsdf, diffuse_basis=basis, spatially_varying=varying, use_cache=use_cache,
-            mapped=mapped,
+            mapped=mapped, anisotropic=_anisotropic(bsdf),
         )  # fmt: skip
     except RuntimeError as e:  # Mitsuba could not evaluate it
         raise BadInputError(
