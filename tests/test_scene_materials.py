@@ -1,13 +1,25 @@
-"""The local-model material of a shape: validated on construction."""
+"""The local-model material of a shape: validated on construction; every
+parameter of every BSDF read under Mitsuba 3.9's names (changing it changes
+the local model or is a recorded approximation); mapped, fitted and auto."""
 
 from __future__ import annotations
 
 import math
+import re
 
+import mitsuba as mi
+import numpy as np
 import pytest
 
 from localillum.errors import BadInputError
-from localillum.scene.materials import ShapeMaterial
+from localillum.scene import materials as M
+from localillum.scene.materials import ShapeMaterial, fitted_material, plugin_name, shape_material
+
+#: a small direction grid: fast fits (tests/test_scene_fit.py checks the solver)
+SMALL = (16, 1, 8, 8)
+SMALL_ANISO = (12, 4, 6, 6)
+#: two local models differ when a value moves by more than this (relative)
+CHANGED_RTOL = 1e-4
 
 
 def material(**kw) -> ShapeMaterial:
@@ -32,6 +44,8 @@ BAD = [
     (dict(k_s=[0.5, math.nan, 0.5]), ["specular_reflectance", "nan"]),
     (dict(k_s=-0.1), ["specular_reflectance", "-0.1"]),
     (dict(lobe="cook-torrance"), ["lobe", "cook-torrance"]),
+    (dict(kd_scale=[1, -1, 1]), ["diffuse scale", "-1"]),
+    (dict(kd_offset=math.nan), ["diffuse offset", "nan"]),
 ]
 
 
@@ -49,3 +63,381 @@ def test_extreme_but_valid_values_are_accepted():
     assert material(alpha=0).alpha == 0 and material(alpha=1e4).alpha == 1e4
     assert material(k_s=0).has_specular is False
     assert material(k_s=[0, 0, 0.1]).has_specular is True
+    assert material(kd_scale=0).kd_zero and not material().kd_zero
+
+
+# ----------------------------------------------------------------- helpers
+
+
+def _shape():
+    return mi.load_dict({"type": "rectangle", "id": "probe"})
+
+
+def mapped(spec: dict) -> ShapeMaterial:
+    return shape_material("test.xml", _shape(), mi.load_dict(spec))
+
+
+def fitted(spec: dict) -> ShapeMaterial:
+    m = mapped(spec)
+    grid = SMALL_ANISO if M._anisotropic(m.bsdf) else SMALL
+    return fitted_material("test.xml", m, use_cache=False, grid=grid)
+
+
+def signature(m: ShapeMaterial) -> np.ndarray:
+    """What the renderer uses: k_d at a point (scale·texture + offset), k_s, α,
+    lobe, sides."""
+    si = mi.SurfaceInteraction3f()
+    si.wi = mi.Vector3f(0, 0, 1)
+    si.uv = mi.Point2f(0.3, 0.6)
+    t = np.asarray(m.bsdf.eval_diffuse_reflectance(si), np.float64).reshape(-1)
+    t = np.broadcast_to(t if t.size != 1 else np.full(3, t[0]), 3)[:3]
+    k_d = np.where(m.kd_scale > 0, m.kd_scale * t, 0) + m.kd_offset
+    return np.concatenate([k_d, m.k_s, [m.alpha, m.lobe == "phong", m.two_sided]])
+
+
+def changed(a: ShapeMaterial, b: ShapeMaterial) -> bool:
+    sa, sb = signature(a), signature(b)
+    return not np.allclose(sa, sb, rtol=CHANGED_RTOL, atol=1e-7)
+
+
+def names(m: ShapeMaterial, param: str) -> bool:
+    """The approximations of ``m`` name ``param`` (as a word)."""
+    return re.search(rf"\b{re.escape(param)}\b", " ".join(m.approximations)) is not None
+
+
+RGB = lambda *v: {"type": "rgb", "value": list(v)}  # noqa: E731
+CHECKER = {"type": "checkerboard", "color0": 0.1, "color1": 0.3}
+
+# ----------------------------------------------------------------- the Found bullet
+
+
+def test_roughconductor_roughness_is_read_under_mitsubas_names():
+    # Mitsuba 3.9 traverses it as alpha.value: the base commit looked for
+    # "alpha" and silently used α_b = 0.1 (α = 198) whatever the scene said
+    walter = lambda a: 2 / a**2 - 2  # noqa: E731
+    assert mapped({"type": "roughconductor", "alpha": 0.3}).alpha == pytest.approx(walter(0.3))
+    assert mapped({"type": "roughconductor", "alpha": 0.05}).alpha == pytest.approx(walter(0.05))
+    aniso = mapped({"type": "roughconductor", "alpha_u": 0.1, "alpha_v": 0.4})
+    assert aniso.alpha == pytest.approx(walter(0.2))
+    assert names(aniso, "alpha_u") and names(aniso, "alpha_v")
+    tex = mapped({"type": "roughconductor", "alpha": CHECKER})
+    assert tex.alpha == pytest.approx(walter(0.2))  # the checkerboard's mean
+    assert names(tex, "alpha")
+
+
+def test_roughplastic_nonlinear_and_distribution_are_not_silently_ignored():
+    lin = mapped({"type": "roughplastic", "nonlinear": False})
+    nl = mapped({"type": "roughplastic", "nonlinear": True})
+    assert names(nl, "nonlinear") and "k_d/(1 − k_d·F_dr)" in " ".join(nl.approximations)
+    assert changed(
+        fitted({"type": "roughplastic", "nonlinear": False}),
+        fitted({"type": "roughplastic", "nonlinear": True}),
+    )
+    ggx = mapped({"type": "roughplastic", "distribution": "ggx"})
+    assert names(ggx, "distribution") and "ggx" in " ".join(ggx.approximations)
+    assert names(lin, "nonlinear")
+
+
+# ----------------------------------------------------------------- every parameter
+
+
+#: (base BSDF, parameter, another value): under the hand rule each change
+#: changes the local model or is named among the approximations
+MAPPED_PARAMS = [
+    ({"type": "diffuse"}, "reflectance", RGB(0.2, 0.3, 0.4)),
+    ({"type": "roughplastic"}, "diffuse_reflectance", RGB(0.1, 0.2, 0.3)),
+    ({"type": "roughplastic"}, "specular_reflectance", 0.5),
+    ({"type": "roughplastic"}, "alpha", 0.3),
+    ({"type": "roughplastic"}, "int_ior", 1.8),
+    ({"type": "roughplastic"}, "ext_ior", 1.2),
+    ({"type": "roughplastic"}, "distribution", "ggx"),
+    ({"type": "roughplastic"}, "nonlinear", True),
+    ({"type": "plastic"}, "diffuse_reflectance", RGB(0.1, 0.2, 0.3)),
+    ({"type": "plastic"}, "specular_reflectance", 0.5),
+    ({"type": "plastic"}, "int_ior", 1.8),
+    ({"type": "plastic"}, "ext_ior", 1.2),
+    ({"type": "plastic"}, "nonlinear", True),
+    ({"type": "roughconductor"}, "alpha", 0.3),
+    ({"type": "roughconductor"}, "alpha_u", None),  # alpha_u / alpha_v replace alpha
+    ({"type": "roughconductor"}, "material", "Cu"),
+    ({"type": "roughconductor"}, "eta", RGB(0.2, 0.9, 1.1)),
+    ({"type": "roughconductor", "eta": 0.5}, "k", RGB(3.0, 2.5, 2.0)),  # η = 0: F0 = 1 for any k
+    ({"type": "roughconductor"}, "specular_reflectance", 0.5),
+    ({"type": "roughconductor"}, "distribution", "ggx"),
+    ({"type": "conductor"}, "eta", RGB(0.2, 0.9, 1.1)),
+    ({"type": "conductor"}, "k", RGB(3.0, 2.5, 2.0)),
+    ({"type": "conductor"}, "material", "Cu"),
+    ({"type": "conductor"}, "specular_reflectance", 0.5),
+    ({"type": "dielectric"}, "int_ior", 1.8),
+    ({"type": "dielectric"}, "ext_ior", 1.2),
+    ({"type": "dielectric"}, "specular_reflectance", 0.5),
+    ({"type": "dielectric"}, "specular_transmittance", 0.5),
+    ({"type": "thindielectric"}, "int_ior", 1.8),
+    ({"type": "thindielectric"}, "specular_transmittance", 0.5),
+]
+
+
+def _with(base: dict, param: str, value) -> dict:
+    if param == "alpha_u":
+        return {**base, "alpha_u": 0.05, "alpha_v": 0.3}
+    return {**base, param: value}
+
+
+def _id(p):
+    return f"{p[0]['type']}-{p[1]}"
+
+
+@pytest.mark.parametrize("base,param,value", MAPPED_PARAMS, ids=map(_id, MAPPED_PARAMS))
+def test_every_mapped_parameter_changes_the_model_or_is_a_recorded_approximation(
+    base, param, value
+):
+    a, b = mapped(base), mapped(_with(base, param, value))
+    assert changed(a, b) or names(b, param), (param, a.mapped_from, b.approximations)
+
+
+#: coloured, with a clearcoat and sheen (so clearcoat_gloss, spec_tint, sheen_tint act)
+PRINCIPLED = {
+    "type": "principled",
+    "base_color": RGB(0.7, 0.3, 0.1),
+    "clearcoat": 0.3,
+    "sheen": 0.3,
+}
+#: spec_trans > 0: principledthin's specular reflection is weighted by it (eta, spec_tint act)
+PRINCIPLED_THIN = {
+    "type": "principledthin",
+    "base_color": RGB(0.7, 0.3, 0.1),
+    "sheen": 0.5,
+    "spec_trans": 0.5,
+}
+BLEND = {
+    "type": "blendbsdf",
+    "weight": 0.3,
+    "a": {"type": "diffuse"},
+    "b": {"type": "roughconductor"},
+}
+
+#: (base BSDF, parameter, another value): each changes Mitsuba's eval, so it must change the fit
+FITTED_PARAMS = [
+    *[(b, p, v) for b, p, v in MAPPED_PARAMS if b["type"] in ("roughplastic", "roughconductor")],
+    ({"type": "plastic"}, "diffuse_reflectance", RGB(0.1, 0.2, 0.3)),
+    ({"type": "plastic"}, "int_ior", 1.8),
+    ({"type": "plastic"}, "nonlinear", True),
+    *[
+        (PRINCIPLED, p, v)
+        for p, v in [
+            ("base_color", RGB(0.2, 0.5, 0.7)),
+            ("roughness", 0.2),
+            ("metallic", 0.6),
+            ("specular", 0.9),
+            ("spec_tint", 0.8),
+            ("anisotropic", 0.7),
+            ("sheen", 0.9),
+            ("sheen_tint", 0.9),
+            ("clearcoat", 0.9),
+            ("clearcoat_gloss", 0.1),
+            ("spec_trans", 0.5),
+            ("flatness", 0.8),
+        ]
+    ],
+    *[
+        (PRINCIPLED_THIN, p, v)
+        for p, v in [
+            ("base_color", RGB(0.2, 0.5, 0.7)),
+            ("roughness", 0.2),
+            ("eta", 1.9),
+            ("spec_tint", 0.8),
+            ("anisotropic", 0.7),
+            ("sheen", 0.9),
+            ("sheen_tint", 0.9),
+            ("spec_trans", 0.9),
+            ("diff_trans", 0.5),
+            ("flatness", 0.8),
+        ]
+    ],
+    ({"type": "roughdielectric"}, "alpha", 0.3),
+    ({"type": "roughdielectric"}, "int_ior", 1.8),
+    ({"type": "roughdielectric"}, "distribution", "ggx"),
+    (BLEND, "weight", 0.7),
+]
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("base,param,value", FITTED_PARAMS, ids=map(_id, FITTED_PARAMS))
+def test_every_fitted_parameter_changes_the_fit(base, param, value):
+    from localillum.scene import fit as F
+
+    # the change is visible to Mitsuba's eval (else there is nothing to honour) ...
+    p = F.direction_pairs(SMALL_ANISO)
+    ya, _ = F.sample_bsdf(mi.load_dict(base), p, F.uv_grid(1))
+    yb, _ = F.sample_bsdf(mi.load_dict(_with(base, param, value)), p, F.uv_grid(1))
+    assert not np.allclose(ya, yb, rtol=1e-3, atol=1e-6)
+    # ... and to the fit
+    a, b = fitted(base), fitted(_with(base, param, value))
+    assert a.mode == b.mode == "fitted"
+    assert changed(a, b), (param, a.mapped_from, b.mapped_from)
+
+
+@pytest.mark.parametrize(
+    "spec,notes",
+    [
+        # parameters that shape nothing Mitsuba's eval returns are recorded
+        ({"type": "plastic", "specular_reflectance": 0.5}, ["delta", "mirror image"]),
+        ({"type": "roughdielectric", "specular_transmittance": 0.5}, ["specular_transmittance"]),
+        ({"type": "roughconductor", "alpha_u": 0.05, "alpha_v": 0.3}, ["anisotropic"]),
+        ({"type": "roughconductor", "alpha": CHECKER}, ["textured"]),
+        ({"type": "principled"}, ["no hand rule"]),
+    ],
+)
+def test_what_a_fit_cannot_honour_is_recorded(spec, notes):
+    m = fitted(spec)
+    text = " ".join(m.approximations)
+    for w in notes:
+        assert w in text, (w, m.approximations)
+    assert not any(n.startswith("distribution = ") for n in m.approximations)
+
+
+@pytest.mark.parametrize(
+    "spec,param",
+    [
+        ({"type": "roughplastic"}, "sample_visible"),
+        ({"type": "roughconductor"}, "sample_visible"),
+    ],
+)
+def test_sampling_only_parameters_do_not_change_mitsubas_eval(spec, param):
+    # why they need no approximation note: eval, the fit's target, ignores them
+    from localillum.scene import fit as F
+
+    p = F.direction_pairs(SMALL)
+    a, _ = F.sample_bsdf(mi.load_dict({**spec, param: True}), p, F.uv_grid(1))
+    b, _ = F.sample_bsdf(mi.load_dict({**spec, param: False}), p, F.uv_grid(1))
+    assert np.array_equal(a, b)
+
+
+# ----------------------------------------------------------------- the rules
+
+
+@pytest.mark.parametrize(
+    "spec",
+    [
+        {"type": "diffuse"},
+        {"type": "roughplastic"},
+        {"type": "plastic"},
+        {"type": "roughconductor"},
+        {"type": "conductor"},
+        {"type": "dielectric"},
+        {"type": "roughdielectric"},
+        {"type": "thindielectric"},
+        {"type": "principled"},
+        {"type": "principledthin"},
+        {"type": "blendbsdf", "a": {"type": "diffuse"}, "b": {"type": "conductor"}, "weight": 0.5},
+        {"type": "twosided", "bsdf": {"type": "diffuse"}},
+        {"type": "mask", "opacity": 0.5, "bsdf": {"type": "diffuse"}},
+        {"type": "bumpmap", "arbitrary": {"type": "checkerboard"}, "bsdf": {"type": "diffuse"}},
+        {"type": "null"},
+        {"type": "pplastic"},
+    ],
+    ids=lambda s: s["type"],
+)
+def test_plugin_names_are_the_xml_names(spec):
+    assert plugin_name(mi.load_dict(spec)) == spec["type"]
+
+
+def test_delta_only_bsdfs_are_exactly_black_and_say_what_is_not_modelled():
+    for kind in ("conductor", "dielectric", "thindielectric"):
+        m = mapped({"type": kind})
+        assert m.mode == "exact" and m.kd_zero and not m.has_specular
+        assert "mirror image of area and environment lights" in " ".join(m.approximations)
+
+
+def test_hand_rules_spot_values():
+    # roughplastic defaults: η = 1.49/1.000277 (polypropylene/air), α_b = 0.1
+    m = mapped({"type": "roughplastic", "int_ior": 1.5, "ext_ior": 1.0, "alpha": 0.2})
+    assert np.allclose(m.k_s, 0.04) and m.alpha == pytest.approx(48.0)
+    assert np.allclose(m.kd_scale, 1) and np.allclose(m.kd_offset, 0)
+    # roughconductor: F0 = ((η−1)² + k²)/((η+1)² + k²) = (1 + 1)/(1 + 1) = 1 for η = 0, k = 1
+    c = mapped({"type": "roughconductor", "eta": 0.0, "k": 1.0, "alpha": 0.1})
+    assert np.allclose(c.k_s, 1.0) and c.kd_zero and c.alpha == pytest.approx(198.0)
+    # η = 2, k = 0: F0 = 1/9; specular_reflectance scales it
+    c = mapped({"type": "roughconductor", "eta": 2.0, "k": 0.0, "specular_reflectance": 0.5})
+    assert np.allclose(c.k_s, 0.5 / 9)
+    # α_b below 0.01 is clamped, and says so
+    s = mapped({"type": "roughconductor", "alpha": 0.001})
+    assert s.alpha == pytest.approx(19998.0) and names(s, "alpha")
+
+
+def test_twosided_and_wrappers_carry_the_nested_material():
+    m = mapped({"type": "twosided", "bsdf": {"type": "roughplastic", "alpha": 0.2}})
+    assert m.two_sided and m.bsdf_type == "roughplastic" and m.alpha == pytest.approx(48.0)
+    d = mapped({"type": "twosided", "a": {"type": "diffuse"}, "b": {"type": "roughplastic"}})
+    assert d.two_sided and d.bsdf_type == "diffuse"
+    assert "back BSDF (roughplastic)" in " ".join(d.approximations)
+    b = mapped({"type": "bumpmap", "arbitrary": CHECKER, "bsdf": {"type": "roughconductor"}})
+    assert b.bsdf_type == "roughconductor" and names(b, "bumpmap")
+
+
+def test_no_hand_rule_is_a_placeholder_until_fitted():
+    m = mapped({"type": "principled"})
+    assert m.needs_fit and m.has_specular and "no hand rule" in m.mapped_from
+    f = fitted({"type": "principled"})
+    assert f.mode == "fitted" and not f.needs_fit and f.fit.residual < 1
+    assert f.mapped_residual is None
+
+
+def test_fitted_material_records_its_fit_and_lobes():
+    f = fitted({"type": "roughplastic", "alpha": 0.2})
+    assert f.lobe == f.fit.best and f.fit.residual == f.fit.lobes[f.lobe].residual
+    assert f.mapped_residual is not None and f.fit.residual <= f.mapped_residual
+    # --model phong / blinn-phong: that lobe's own fit
+    other = "phong" if f.lobe == "blinn-phong" else "blinn-phong"
+    g = f.with_lobe(other)
+    assert g.lobe == other and g.alpha == pytest.approx(f.fit.lobes[other].alpha)
+    assert np.allclose(g.k_s, f.fit.lobes[other].k_s)
+    # a hand-mapped material keeps k_s and α under a forced lobe
+    m = mapped({"type": "roughplastic", "alpha": 0.2}).with_lobe("phong")
+    assert m.lobe == "phong" and m.alpha == pytest.approx(48.0)
+    d = f.report_dict()
+    for key in ("shape", "bsdf", "mode", "mapping", "lobe", "k_d_scale", "k_d_offset", "k_s",
+                "alpha", "approximations", "fit", "mapped_residual"):  # fmt: skip
+        assert key in d
+    assert d["fit"]["residual"] == f.fit.residual and set(d["fit"]["lobes"]) == set(M.LOBES)
+
+
+def test_a_conductor_fit_has_a_constant_diffuse_and_a_plastic_a_texture_scale():
+    c = fitted({"type": "roughconductor", "alpha": 0.2})
+    assert c.fit.diffuse_basis == "constant" and np.all(c.kd_scale == 0)
+    p = fitted({"type": "roughplastic", "diffuse_reflectance": CHECKER})
+    assert p.fit.diffuse_basis == "texture" and np.all(p.kd_offset == 0) and np.all(p.kd_scale > 0)
+    assert p.fit.uv_samples > 1
+
+
+# ----------------------------------------------------------------- per scene
+
+
+class _Loaded:
+    """The part of a LoadedScene that scene_materials reads."""
+
+    def __init__(self, specs):
+        self.label = "test.xml"
+        self.caches = {}
+        self.materials = [mapped(s) for s in specs]
+
+
+def test_scene_materials_modes(tmp_path, monkeypatch):
+    monkeypatch.setenv("LOCALILLUM_CACHE", str(tmp_path))
+    monkeypatch.setattr(M._fit, "ISOTROPIC_GRID", SMALL)
+    specs = [
+        {"type": "diffuse"},
+        {"type": "roughplastic", "alpha": 0.2},
+        {"type": "principled"},
+    ]
+    lo = _Loaded(specs)
+    mp = M.scene_materials(lo, "mapped")
+    assert [m.mode for m in mp] == ["exact", "mapped", "fitted"]  # no hand rule → fitted
+    ft = M.scene_materials(lo, "fitted")
+    assert [m.mode for m in ft] == ["exact", "fitted", "fitted"]
+    au = M.scene_materials(lo, "auto")
+    # auto: per material the smaller residual (the fit includes the hand rule as a candidate)
+    assert au[1].mode == ("fitted" if ft[1].fit.residual < ft[1].mapped_residual else "mapped")
+    assert M.scene_materials(lo, "auto") is au  # computed once per scene and mode
+    with pytest.raises(BadInputError, match="--materials"):
+        M.scene_materials(lo, "measured")

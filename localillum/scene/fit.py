@@ -84,7 +84,7 @@ import os
 import tempfile
 import time
 from collections.abc import Callable
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict, dataclass
 from pathlib import Path
 
 import numpy as np
@@ -195,6 +195,15 @@ def uv_grid(side: int) -> np.ndarray:
     return np.stack([u.reshape(-1), v.reshape(-1)], 1)
 
 
+def _channels(x, width: int) -> np.ndarray:
+    """A Dr.Jit colour of ``width`` lanes (or a literal broadcast: Mitsuba
+    returns a width-1 zero for a delta BSDF) as (width, 3) float64."""
+    a = np.asarray(x, np.float64)
+    a = a.reshape(a.shape[0], -1) if a.ndim == 2 else a.reshape(1, -1)
+    a = np.broadcast_to(a, (a.shape[0], width)).T
+    return np.repeat(a, 3, 1) if a.shape[1] == 1 else np.array(a[:, :3])
+
+
 def sample_bsdf(bsdf, pairs: PairSet, uv: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Mitsuba's ``bsdf.eval`` at every (uv, pair) and the diffuse texture at every uv.
 
@@ -229,15 +238,11 @@ def sample_bsdf(bsdf, pairs: PairSet, uv: np.ndarray) -> tuple[np.ndarray, np.nd
     f = bsdf.eval(mi.BSDFContext(), si, mi.Vector3f(wo[:, 0], wo[:, 1], wo[:, 2]), True)
     si_n = interaction(m, uv32, (np.zeros(m, np.float32),) * 2 + (np.ones(m, np.float32),))
     t = bsdf.eval_diffuse_reflectance(si_n, True)
-    y = np.asarray(f, np.float64).T.reshape(m, n, -1)
-    t = np.asarray(t, np.float64).T.reshape(m, -1)
-    if y.shape[-1] == 1:
-        y = np.repeat(y, 3, -1)
-    if t.shape[-1] == 1:
-        t = np.repeat(t, 3, -1)
+    y = _channels(f, m * n).reshape(m, n, 3)
+    t = _channels(t, m)
     y = np.where(np.isfinite(y), np.maximum(y, 0.0), 0.0)
     t = np.where(np.isfinite(t), np.maximum(t, 0.0), 0.0)
-    return y[..., :3], t[:, :3]
+    return y, t
 
 
 # ----------------------------------------------------------------- the local model
@@ -275,14 +280,16 @@ class _LobeBasis:
 
     def __init__(self, lobe: str, wi: np.ndarray, wo: np.ndarray):
         self.lobe = lobe
-        self.one = lobe_basis(lobe, 0.0, wi, wo)  # N(0)·[x > 0]·cos θ_o
-        x = np.where(self.one > 0, lobe_cosine(lobe, wi, wo), 1.0)
-        self.log_x = np.log(np.maximum(x, 1e-300))
+        x = lobe_cosine(lobe, wi, wo)
+        self.pos = x > 0
+        self.log_x = np.log(np.where(self.pos, x, 1.0))
+        self.cos_o = wo[:, 2]
 
     def __call__(self, alpha: float) -> np.ndarray:
-        n0, n1 = (8.0, 8.0) if self.lobe == "blinn-phong" else (2.0, 2.0)
+        N = (alpha + 8) / (8 * np.pi) if self.lobe == "blinn-phong" else (alpha + 2) / (2 * np.pi)
         with np.errstate(under="ignore"):
-            return self.one * ((alpha + n0) / n1) * np.exp(alpha * self.log_x)
+            p = np.where(self.pos, np.exp(alpha * self.log_x), 0.0 if alpha > 0 else 1.0)
+        return N * p * self.cos_o
 
 
 def loss_transform(loss: str, y: np.ndarray, weight: np.ndarray):
@@ -342,41 +349,29 @@ def residual(S: FitSamples, k_d, k_s, alpha: float, lobe: str) -> float:
 
 
 def _nnls2(G: np.ndarray, r: np.ndarray, yy: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Per channel: argmin_{x ≥ 0} xᵀGx − 2rᵀx + yy for 2×2 ``G`` (3, 2, 2).
+    """Per problem: argmin_{x ≥ 0} xᵀGx − 2rᵀx + yy for 2×2 ``G`` (..., 2, 2).
 
-    The unconstrained solution when it is ≥ 0, else the best of the faces
-    (one unknown 0) and the origin. Returns ``(x (3, 2), value (3,))``.
+    The candidates are the unconstrained solution (Cramer's rule, when it is
+    ≥ 0 and G is not singular), the two faces (one unknown 0) and the
+    origin; the best is returned as ``(x (..., 2), value (...))``.
     """
-    best_x = np.zeros((3, 2))
-    best_v = yy.copy()
-    for c in range(3):
-        cands = []
-        det = G[c, 0, 0] * G[c, 1, 1] - G[c, 0, 1] ** 2
-        if det > 1e-18 * max(G[c, 0, 0] * G[c, 1, 1], 1e-300):
-            x = np.linalg.solve(G[c], r[c])
-            if np.all(x >= 0):
-                cands.append(x)
-        for i in range(2):
-            if G[c, i, i] > 0:
-                x = np.zeros(2)
-                x[i] = max(0.0, r[c, i] / G[c, i, i])
-                cands.append(x)
-        for x in cands:
-            v = x @ G[c] @ x - 2 * r[c] @ x + yy[c]
-            if v < best_v[c]:
-                best_x[c], best_v[c] = x, v
-    return best_x, np.maximum(best_v, 0.0)
-
-
-def _sample_weights(S: FitSamples) -> np.ndarray:
-    """Per-sample weights (M, N, 3) of the weighted L2 the α search minimizes:
-    ``w`` (linear loss) or ``w·g'(y)²`` (the cube-root loss to first order,
-    :math:`g(m) - g(y) \approx g'(y)(m - y)`)."""
-    w = np.broadcast_to(S.pairs.weight[None, :, None], S.y.shape)
-    if S.loss == "linear":
-        return w
-    _, dg = loss_transform(S.loss, S.y, S.pairs.weight)
-    return w * dg(S.y) ** 2
+    g00, g01, g11 = G[..., 0, 0], G[..., 0, 1], G[..., 1, 1]
+    r0, r1 = r[..., 0], r[..., 1]
+    det = g00 * g11 - g01 * g01
+    # collinear bases (α = 0: the lobe is Lambertian too) leave the faces
+    regular = det > 1e-10 * np.maximum(g00 * g11, 1e-300)
+    safe = np.where(regular, det, 1.0)
+    zero = np.zeros_like(g00)
+    face_d = np.maximum(r0, 0) / np.where(g00 > 0, g00, np.inf)  # k_s = 0
+    face_s = np.maximum(r1, 0) / np.where(g11 > 0, g11, np.inf)  # k_d = 0
+    # candidates: unconstrained, k_d = 0, k_s = 0, origin
+    x0 = np.stack([(g11 * r0 - g01 * r1) / safe, zero, face_d, zero])
+    x1 = np.stack([(g00 * r1 - g01 * r0) / safe, face_s, zero, zero])
+    vals = x0 * x0 * g00 + 2 * x0 * x1 * g01 + x1 * x1 * g11 - 2 * (x0 * r0 + x1 * r1) + yy
+    vals[0] = np.where(regular & (x0[0] >= 0) & (x1[0] >= 0), vals[0], np.inf)
+    best = np.argmin(vals, 0)[None]
+    pick = lambda a: np.take_along_axis(a, best, 0)[0]  # noqa: E731
+    return np.stack([pick(x0), pick(x1)], -1), np.maximum(pick(vals), 0.0)
 
 
 @dataclass(frozen=True)
@@ -405,14 +400,15 @@ def _moments(S: FitSamples, W: np.ndarray) -> _Moments:
 
 
 def _weighted_solve(mo: _Moments, spec: np.ndarray):
-    """Closed-form (k_d, k_s) ≥ 0 per channel of the weighted L2 for one specular basis."""
-    G = np.empty((3, 2, 2))
-    G[:, 0, 0] = mo.Gdd
-    G[:, 0, 1] = G[:, 1, 0] = spec @ mo.wt_cd
-    G[:, 1, 1] = (spec * spec) @ mo.w_sum
-    r = np.stack([mo.rd, spec @ mo.wy], 1)
-    x, v = _nnls2(G, r, mo.yy.copy())
-    return x[:, 0], x[:, 1], v
+    """Closed-form (k_d, k_s) ≥ 0 per channel of the weighted L2 for specular
+    bases ``spec`` (N,) or (K, N); returns ``(k_d, k_s, value)``, each (…, 3)."""
+    G = np.empty(spec.shape[:-1] + (3, 2, 2))
+    G[..., 0, 0] = mo.Gdd
+    G[..., 0, 1] = G[..., 1, 0] = spec @ mo.wt_cd
+    G[..., 1, 1] = (spec * spec) @ mo.w_sum
+    r = np.stack([np.broadcast_to(mo.rd, G.shape[:-2]), spec @ mo.wy], -1)
+    x, v = _nnls2(G, r, mo.yy)
+    return x[..., 0], x[..., 1], v
 
 
 def golden_section(f: Callable[[float], float], lo: float, hi: float, tol: float) -> float:
@@ -460,7 +456,10 @@ def _search_alpha(S: FitSamples, basis: _LobeBasis, W: np.ndarray):
         return memo[x]
 
     grid = np.linspace(0.0, math.log1p(ALPHA_MAX), ALPHA_GRID)
-    i = int(np.argmin([value(float(x)) for x in grid]))
+    specs = np.stack([basis(math.expm1(float(x))) for x in grid])
+    vals = np.sum(_weighted_solve(mo, specs)[2], -1)  # the whole grid in one solve
+    memo.update({float(x): float(v) for x, v in zip(grid, vals)})
+    i = int(np.argmin(vals))
     lo, hi = float(grid[max(i - 1, 0)]), float(grid[min(i + 1, len(grid) - 1)])
     x = golden_section(value, lo, hi, ALPHA_TOL)
     if value(float(grid[i])) < value(x):
@@ -470,7 +469,7 @@ def _search_alpha(S: FitSamples, basis: _LobeBasis, W: np.ndarray):
 
 
 def _secant_weights(S: FitSamples, m: np.ndarray) -> np.ndarray:
-    """Weights that make the weighted L2 at ``m`` equal the loss:
+    r"""Weights that make the weighted L2 at ``m`` equal the loss:
     :math:`w\,s^2` with :math:`s = (g(m) - g(y))/(m - y)` (g' where m = y)."""
     g, dg = loss_transform(S.loss, S.y, S.pairs.weight)
     d = m - S.y

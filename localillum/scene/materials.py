@@ -112,6 +112,7 @@ _PLUGIN_OF_CLASS = {
     "NormalMap": "normalmap",
     "BumpMap": "bumpmap",
     "Mask": "mask",
+    "MaskBSDF": "mask",
     "Null": "null",
     "PolarizedPlastic": "pplastic",
     "Hair": "hair",
@@ -141,8 +142,12 @@ SUPPORTED_BSDFS = HAND_RULES + ("principled", "principledthin", "blendbsdf", "ro
 _WRAPPERS = ("twosided", "normalmap", "bumpmap", "mask")
 #: BSDFs whose ``eval_diffuse_reflectance`` is their diffuse texture (k_d scales it)
 _TEXTURE_DIFFUSE = ("diffuse", "roughplastic", "plastic", "principled", "principledthin")
-#: BSDFs with delta lobes only: black under delta lights, exactly
-_DELTA_ONLY = ("conductor", "dielectric", "thindielectric")
+#: BSDFs with delta lobes only (black under delta lights, exactly) and their XML parameters
+_DELTA_ONLY = {
+    "conductor": ("eta", "k", "material", "specular_reflectance"),
+    "dielectric": ("int_ior", "ext_ior", "specular_reflectance", "specular_transmittance"),
+    "thindielectric": ("int_ior", "ext_ior", "specular_reflectance", "specular_transmittance"),
+}
 _MIRROR_NOT_MODELLED = (
     "the mirror image of area and environment lights (delta lobe) is not modelled"
 )
@@ -395,7 +400,9 @@ def _unwrap(label: str, bsdf) -> tuple[Any, bool, list[str]]:
             return bsdf, two_sided, notes
         inner = _nested_bsdfs(bsdf)
         if not inner:
-            raise BadInputError(f"{label}: {object_name('BSDF', bsdf)}: {kind} without a nested BSDF")
+            raise BadInputError(
+                f"{label}: {object_name('BSDF', bsdf)}: {kind} without a nested BSDF"
+            )
         if kind == "twosided":
             two_sided = True
             if len(inner) > 1 and inner[1] is not inner[0] and str(inner[1]) != str(inner[0]):
@@ -404,7 +411,9 @@ def _unwrap(label: str, bsdf) -> tuple[Any, bool, list[str]]:
                     "side's material is used on both sides"
                 )
         elif kind in ("normalmap", "bumpmap"):
-            notes.append(f"{kind}: the nested BSDF's material (the perturbed normal is the G-buffer's)")
+            notes.append(
+                f"{kind}: the nested BSDF's material (the perturbed normal is the G-buffer's)"
+            )
         elif kind == "mask":
             notes.append("mask: the nested BSDF's material (opacity is the G-buffer's)")
         bsdf = inner[0]
@@ -483,8 +492,7 @@ def shape_material(label: str, shape, bsdf, two_sided: bool = False) -> ShapeMat
     if kind == "diffuse":
         return make("blinn-phong", np.zeros(3), 1.0, "diffuse → k_d (exact)", mode="exact")
     if kind in _DELTA_ONLY:
-        r = _Reader(inner)
-        names = ", ".join(sorted(set(r.params.keys()) | set(r.children))) or "its parameters"
+        names = ", ".join(_DELTA_ONLY[kind])
         return make(
             "blinn-phong",
             np.zeros(3),
@@ -492,7 +500,8 @@ def shape_material(label: str, shape, bsdf, two_sided: bool = False) -> ShapeMat
             f"{kind} → black under point/spot/directional lights (exact: delta lobes only)",
             mode="exact",
             kd_scale=0.0,
-            extra=[f"{kind}'s {names} shape only its delta lobes: {_MIRROR_NOT_MODELLED}"],
+            extra=[f"{kind}'s {names} shape only its delta lobes: {_MIRROR_NOT_MODELLED}"]
+            + _transmission_notes(inner),
         )
     if kind in ("roughplastic", "plastic"):
         r = _Reader(inner)
@@ -562,6 +571,17 @@ def shape_material(label: str, shape, bsdf, two_sided: bool = False) -> ShapeMat
 # ----------------------------------------------------------------- fitted materials
 
 
+def _transmission_notes(bsdf) -> list[str]:
+    import mitsuba as mi
+
+    if not int(bsdf.flags()) & int(mi.BSDFFlags.Transmission):
+        return []
+    return [
+        f"{plugin_name(bsdf)} transmits light (specular_transmittance, the far side's "
+        "light): only its reflection is modelled"
+    ]
+
+
 def _fit_notes(bsdf) -> list[str]:
     """What a fit cannot honour, from the BSDF's lobes and parameters."""
     import mitsuba as mi
@@ -571,8 +591,7 @@ def _fit_notes(bsdf) -> list[str]:
     notes = []
     if flags & int(mi.BSDFFlags.DeltaReflection):
         notes.append(f"{kind} has a delta reflection lobe: {_MIRROR_NOT_MODELLED}")
-    if flags & int(mi.BSDFFlags.Transmission):
-        notes.append(f"{kind} transmits light: the far side's light is not modelled")
+    notes += _transmission_notes(bsdf)
     if flags & int(mi.BSDFFlags.Anisotropic):
         notes.append(f"{kind} is anisotropic: fitted by one isotropic lobe")
     if _spatially_varying(bsdf):
@@ -618,8 +637,11 @@ def _from_lobe_fit(base: ShapeMaterial, fit, lobe: str) -> ShapeMaterial:
     )
 
 
-def fitted_material(label: str, m: ShapeMaterial, use_cache: bool = True) -> ShapeMaterial:
-    """``m``'s BSDF fitted (module docs), with the hand rule's residual when it has one."""
+def fitted_material(
+    label: str, m: ShapeMaterial, use_cache: bool = True, grid: tuple | None = None
+) -> ShapeMaterial:
+    """``m``'s BSDF fitted (module docs), with the hand rule's residual when it
+    has one; ``grid``: the direction-pair grid (None: the fit's default)."""
     bsdf = m.bsdf
     basis = "texture" if _has_texture_diffuse(bsdf) else "constant"
     varying = _spatially_varying(bsdf)
@@ -629,7 +651,7 @@ def fitted_material(label: str, m: ShapeMaterial, use_cache: bool = True) -> Sha
     try:
         fit = _fit.fit_bsdf(
             bsdf, diffuse_basis=basis, spatially_varying=varying, use_cache=use_cache,
-            mapped=mapped, anisotropic=_anisotropic(bsdf),
+            mapped=mapped, anisotropic=_anisotropic(bsdf), grid=grid,
         )  # fmt: skip
     except RuntimeError as e:  # Mitsuba could not evaluate it
         raise BadInputError(
