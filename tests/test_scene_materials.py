@@ -441,3 +441,115 @@ def test_scene_materials_modes(tmp_path, monkeypatch):
     assert M.scene_materials(lo, "auto") is au  # computed once per scene and mode
     with pytest.raises(BadInputError, match="--materials"):
         M.scene_materials(lo, "measured")
+
+
+# ----------------------------------------------------------------- in renders
+
+#: the issue's target for builtin:physically-based (mean ΔE2000 at the validate --quick size)
+PB_TARGET_DELTA_E = 1.5
+#: the validate --quick resolution of builtin:physically-based
+PB_QUICK = (160, 80)
+
+
+@pytest.fixture
+def small_fits(tmp_path, monkeypatch):
+    """Fits on the small grid into a private cache (fast, independent of ~/.cache)."""
+    from localillum.scene import fit as F
+
+    monkeypatch.setenv("LOCALILLUM_CACHE", str(tmp_path))
+    monkeypatch.setattr(F, "ISOTROPIC_GRID", SMALL)
+    monkeypatch.setattr(F, "ANISOTROPIC_GRID", SMALL_ANISO)
+
+
+def test_rendered_albedo_is_the_fitted_scale_of_the_texture_plus_offset(small_fits):
+    # NumPy oracle of the per-point k_d = scale ⊙ eval_diffuse_reflectance + offset
+    from localillum.gbuffer import trace_frame
+    from localillum.render import RenderConfig, render
+    from localillum.scene.loader import load_scene
+
+    res = (48, 24)
+    loaded = load_scene("builtin:physically-based")
+    out = render(loaded, RenderConfig(resolution=res, materials="fitted"))
+    _, hit = trace_frame(loaded, res)
+    index = np.asarray(hit.shape_index.numpy()).reshape(res[1], res[0])
+    valid = np.asarray(hit.valid.numpy()).reshape(res[1], res[0])
+    albedo = out.layers["albedo"]
+    for i, m in enumerate(M.scene_materials(loaded, "fitted")):
+        texture = _texture_rgb_of(m.bsdf)
+        expected = m.kd_scale * texture + m.kd_offset
+        px = albedo[valid & (index == i)]
+        assert len(px) and np.allclose(px, expected, rtol=1e-5, atol=1e-6), (m.shape_id, m.mode)
+    kinds = {m.bsdf_type: m for m in M.scene_materials(loaded, "fitted")}
+    assert np.any(kinds["roughconductor"].kd_offset > 0)  # the fit gives a conductor a diffuse term
+
+
+def _texture_rgb_of(bsdf) -> np.ndarray:
+    si = mi.SurfaceInteraction3f()
+    si.wi = mi.Vector3f(0, 0, 1)
+    t = np.asarray(bsdf.eval_diffuse_reflectance(si), np.float64).reshape(-1)
+    return np.where(np.isfinite(t), t, 0)[:3] if t.size >= 3 else np.full(3, t[0])
+
+
+def test_exact_materials_render_identically_under_every_mode(small_fits):
+    from localillum.render import RenderConfig, render
+    from localillum.scene.loader import load_scene
+
+    for name in ("builtin:diffuse-only-pb", "builtin:spheres"):
+        loaded = load_scene(name)
+        assert all(m.mode == "exact" for m in loaded.materials)
+        imgs = [
+            render(loaded, RenderConfig(resolution=(40, 20), materials=mode)).beauty
+            for mode in M.MATERIAL_MODES
+        ]
+        for img in imgs[1:]:
+            assert np.array_equal(img, imgs[0])
+
+
+def test_cli_render_materials_flag_and_header(tmp_path, small_fits):
+    from localillum.commands import main
+    from localillum.outputs.exr import read_exr
+
+    outs = {}
+    for mode in ("mapped", "fitted"):
+        out = tmp_path / f"{mode}.exr"
+        argv = ["render", "builtin:physically-based", "--resolution", "32x16"]
+        assert main([*argv, "--materials", mode, "-o", str(out)]) == 0
+        layers, attrs = read_exr(out)
+        assert attrs["localillum.materials"] == mode
+        outs[mode] = layers["beauty"]
+    assert not np.allclose(outs["mapped"], outs["fitted"])
+
+
+def test_batch_materials_key(tmp_path):
+    from dataclasses import asdict
+
+    from localillum.batch import parse_manifest
+    from localillum.batch.jobs import config_for_job
+
+    text = '[[render]]\nscene = "builtin:physically-based"\nmaterials = ["mapped", "fitted"]\n'
+    jobs = parse_manifest(text, base_dir=tmp_path).jobs
+    assert [j.options["materials"] for j in jobs] == ["mapped", "fitted"]
+    assert config_for_job(asdict(jobs[1])).materials == "fitted"
+    with pytest.raises(BadInputError, match="materials"):
+        parse_manifest(text.replace('"fitted"', '"measured"'), path="m.toml", base_dir=tmp_path)
+
+
+@pytest.mark.slow
+def test_fitted_materials_meet_the_physically_based_target(tmp_path, monkeypatch):
+    # issue 12: builtin:physically-based's best ΔE2000 from 2.9 (mapped) to ≤ 1.5
+    from localillum.render import RenderConfig, render
+    from localillum.scene.loader import load_scene
+    from localillum.validation.metrics.colour import delta_e2000_mean
+    from localillum.validation.references import get_reference
+
+    monkeypatch.setenv("LOCALILLUM_CACHE", str(tmp_path))
+    loaded = load_scene("builtin:physically-based")
+    ref = get_reference(loaded, 1, 0, resolution=PB_QUICK)
+    de = {
+        mode: delta_e2000_mean(
+            render(loaded, RenderConfig(resolution=PB_QUICK, materials=mode)).beauty, ref.image
+        )
+        for mode in M.MATERIAL_MODES
+    }
+    assert de["fitted"] <= PB_TARGET_DELTA_E < de["mapped"], de
+    assert de["auto"] <= de["fitted"] + 1e-9, de
