@@ -23,7 +23,7 @@ conductors, dielectrics, blends with them).
 
 Direction pairs (:func:`direction_pairs`): midpoints of a grid in
 Rusinkiewicz's (1998) half/difference angles (θ_h, φ_h, θ_d, φ_d), θ_h
-spaced as u² so the specular peak is resolved down to ~10⁻³ rad, each pair
+spaced as u² so the specular peak is resolved down to ~2·10⁻⁴ rad, each pair
 weighted by its share of the measure :math:`\cos\theta_v\,d\omega_v\,d\omega_l`
 (:math:`d\omega_v d\omega_l = 4\cos\theta_d\,d\omega_h\,d\omega_d`; the
 extra cos θ_v is the projected area a view direction covers on screen).
