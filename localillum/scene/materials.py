@@ -659,7 +659,13 @@ def fitted_material(
             f"so it has no local meaning: {' '.join(str(e).split())}"
         ) from None
     out = _from_lobe_fit(m, fit, fit.best)
+    lf = fit.lobes[fit.best]
     notes = [n for n in m.approximations if not _is_rule_note(n)] + _fit_notes(bsdf)
+    if lf.residual > 0:
+        notes.append(
+            f"{m.bsdf_type} is approximated by k_d and a {fit.best} lobe fitted to its eval: "
+            f"residual {lf.residual:.3g} (relative RMS of cube roots; 0 = exact)"
+        )
     if m.needs_fit:
         notes.insert(0, f"{m.bsdf_type}: no hand rule; fitted")
     return dataclasses.replace(out, approximations=notes, mapped_residual=fit.mapped_residual)
