@@ -35,6 +35,7 @@ from ..errors import BadInputError
 from ..gbuffer import Frame, Hit, make_frame, shape_index_table, trace, trace_ray
 from ..scene.lights import DEFAULT_AREA_SAMPLES
 from ..scene.loader import LoadedScene
+from ..scene.materials import MATERIAL_MODES  # auto | mapped | fitted (module docs there)
 from ..shading import kernels as K
 from ..shading.model import PackedLights, ShadingPoints, pack_lights, shade
 from ..shading.normals import VERTEX_NORMAL_WEIGHTS
@@ -67,10 +68,6 @@ __all__ = [
 ]
 
 MODELS = ("scene", "blinn-phong", "phong")
-#: how standard BSDFs become local materials: ``mapped`` (hand rules),
-#: ``fitted`` (least squares to Mitsuba's ``bsdf.eval``), ``auto`` (per
-#: material, the smaller fit residual)
-MATERIAL_MODES = ("auto", "mapped", "fitted")
 #: local representations of an ``envmap`` emitter: ``ambient`` (mean
 #: radiance × k_a), ``sh9`` (9 spherical-harmonic irradiance coefficients),
 #: ``directional`` (``env_samples`` directional lights drawn from the map)
@@ -162,6 +159,7 @@ class RenderConfig:
             "shadows": bool(self.shadows),
             "ao_samples": int(self.ao_samples),
             "spp": int(self.spp),
+            "materials": self.materials,
         }
 
     def label(self) -> str:
@@ -171,6 +169,8 @@ class RenderConfig:
             s += f"/ao{self.ao_samples}"
         if self.shading != "phong" and self.visibility != "fragment":
             s += f"/{self.visibility}-visibility"
+        if self.materials != "auto":  # the default keeps the labels baselines know
+            s += f"/{self.materials}"
         return s + f"/{self.spp}spp"
 
 
@@ -209,6 +209,7 @@ def header_attributes(loaded: LoadedScene, cfg: RenderConfig, variant: str) -> d
         "localillum.area_samples": str(cfg.area_samples),
         "localillum.vertex_normals": cfg.vertex_normals,
         "localillum.visibility": cfg.visibility,
+        "localillum.materials": cfg.materials,
         "localillum.resolution": f"{w}x{h}",
         "localillum.variant": variant,
         "mitsuba.version": mi.__version__,
@@ -247,7 +248,7 @@ def _prepare(loaded: LoadedScene, cfg: RenderConfig, frame: Frame) -> _Prepared:
     prep = _Prepared(
         cfg,
         lights,
-        material_table(loaded, cfg.model, cfg.exponent),
+        material_table(loaded, cfg.model, cfg.exponent, cfg.materials),
         lights.has_ambient and cfg.ao_samples > 0,
     )
     if cfg.shading != "phong":

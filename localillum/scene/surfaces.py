@@ -223,7 +223,14 @@ def probe_perturbation_flags(adapter, pert: Perturbation) -> tuple[bool, bool]:
     si.t = mi.Float(1.0)
     wo_v = mi.Vector3f(*wo.T.astype(np.float32))
     ctx = mi.BSDFContext()
-    truth = np.asarray(adapter.eval(ctx, si, wo_v).numpy(), np.float64)
+    try:
+        truth = np.asarray(adapter.eval(ctx, si, wo_v).numpy(), np.float64)
+    except RuntimeError as e:  # e.g. a bump texture without a gradient: Mitsuba fails too
+        msg = " ".join(str(e).split())
+        raise BadInputError(
+            f"{pert.kind}: Mitsuba cannot evaluate it with its "
+            f"{pert.texture.class_name()} texture ({msg[:200]})"
+        ) from None
     nested = _nested_bsdf(adapter, "normal/bump map")
     scale = np.maximum(np.abs(truth).max(), 1e-12)
     for flip in (True, False):
