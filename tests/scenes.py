@@ -119,3 +119,145 @@ def mesh_scene(tmp: Path, w: int = 80, h: int = 64, normals: bool = True) -> Pat
     fn = "" if normals else '\n    <boolean name="face_normals" value="true"/>'
     path.write_text(MESH_SCENE.format(w=w, h=h, ply=ply, face_normals=fn))
     return path
+
+
+def envmap_image(path: Path, rows: int = 32, cols: int = 64, sun: float = 40.0) -> Path:
+    """A lat-long EXR: a smooth sky brighter at the zenith (Mitsuba's envmap
+    frame: +y up) plus a small bright 'sun' blob, written with Mitsuba."""
+    y = np.arange(rows) / (rows - 1)  # Mitsuba 3.9: texel rows at θ = π·y/(rows−1)
+    x = (np.arange(cols) + 0.5) / cols
+    T, P = np.meshgrid(y * np.pi, x * 2 * np.pi, indexing="ij")
+    d = np.stack([np.sin(P) * np.sin(T), np.cos(T), -np.cos(P) * np.sin(T)], -1)
+    s = np.array([0.5, 0.7, -0.5]) / np.linalg.norm([0.5, 0.7, -0.5])
+    blob = sun * np.exp(-(1 - d @ s) / 0.01)
+    sky = 0.3 + 0.2 * np.clip(d[..., 1], -1, 1)
+    img = np.stack([sky * 0.8 + blob, sky + blob, sky * 1.3 + 0.9 * blob], -1)
+    mi.Bitmap(img.astype(np.float32)).write(str(path))
+    return path
+
+
+ENVMAP_SCENE = """<scene version="3.0.0">
+  <sensor type="perspective" id="cam">
+    <float name="fov" value="50"/>
+    <transform name="to_world"><lookat origin="0,-5,2" target="0,0,0.4" up="0,0,1"/></transform>
+    <film type="hdrfilm"><integer name="width" value="{w}"/><integer name="height" value="{h}"/>
+      <rfilter type="box"/></film>
+  </sensor>
+  <emitter type="envmap" id="sky">
+    <string name="filename" value="{exr}"/>
+    <float name="scale" value="{scale}"/>
+    <transform name="to_world"><rotate x="1" angle="90"/><rotate z="1" angle="30"/></transform>
+  </emitter>{extra}
+  <shape type="rectangle" id="ground">
+    <transform name="to_world"><scale value="3"/></transform>
+    <bsdf type="diffuse" id="floor"><rgb name="reflectance" value="0.5,0.5,0.5"/></bsdf>
+  </shape>
+  <shape type="sphere" id="ball">
+    <point name="center" value="0,0,0.7"/><float name="radius" value="0.7"/>
+    <bsdf type="{ball_bsdf}" id="red"><rgb name="{ball_param}" value="0.7,0.25,0.2"/></bsdf>
+  </shape>
+</scene>
+"""
+
+#: a visible rectangular area light with a radiance texture (``{tex}``)
+AREA_LAMP = """
+  <shape type="rectangle" id="lamp">
+    <transform name="to_world"><scale x="0.6" y="0.3"/><rotate x="1" angle="80"/>
+      <translate value="1.5,0.5,1.4"/></transform>
+    <bsdf type="diffuse"><rgb name="reflectance" value="0"/></bsdf>
+    <emitter type="area" id="lamp_light"><texture type="bitmap" name="radiance">
+      <string name="filename" value="{tex}"/><string name="filter_type" value="nearest"/>
+    </texture></emitter>
+  </shape>"""
+
+
+def envmap_scene(
+    tmp: Path,
+    w: int = 48,
+    h: int = 36,
+    *,
+    scale: float = 1.0,
+    ball_bsdf: str = "diffuse",
+    lamp: bool = False,
+    hide_emitters: bool | None = None,
+) -> Path:
+    """A diffuse ground and ball under :func:`envmap_image` (rotated by
+    ``to_world``, times ``scale``), the sky visible at the top of the frame;
+    ``lamp``: plus a visible textured area light; ``hide_emitters``: add a
+    ``direct`` integrator with that flag."""
+    exr = envmap_image(tmp / "sky.exr")
+    extra = ""
+    if lamp:
+        extra += AREA_LAMP.format(tex=checker_texture(tmp / "lamp.exr", 4, 2, (0.3, 1.0)))
+    if hide_emitters is not None:
+        flag = "true" if hide_emitters else "false"
+        extra += f'\n  <integrator type="direct"><boolean name="hide_emitters" value="{flag}"/>'
+        extra += "</integrator>"
+    param = "reflectance" if ball_bsdf == "diffuse" else "diffuse_reflectance"
+    path = tmp / f"envmap_{int(lamp)}_{hide_emitters}_{ball_bsdf}.xml"
+    path.write_text(
+        ENVMAP_SCENE.format(
+            w=w, h=h, exr=exr, scale=scale, extra=extra, ball_bsdf=ball_bsdf, ball_param=param
+        )
+    )
+    return path
+
+
+def checker_texture(path: Path, cols: int, rows: int, values=(0.25, 1.0)) -> Path:
+    """A ``cols`` × ``rows`` RGB checkerboard EXR (cell (0, 0) = ``values[0]``,
+    the others tinted per channel) for nearest-filtered emitter textures."""
+    X, Y = np.meshgrid(np.arange(cols), np.arange(rows))
+    v = np.where((X + Y) % 2 == 0, values[0], values[1])
+    img = np.stack([v, v * (0.5 + 0.5 * X / cols), v * (1 - 0.5 * Y / rows)], -1)
+    mi.Bitmap(img.astype(np.float32)).write(str(path))
+    return path
+
+
+TEXTURED_DELTA_LIGHTS = """<scene version="3.0.0">
+  <sensor type="perspective" id="cam">
+    <float name="fov" value="45"/>
+    <transform name="to_world"><lookat origin="0,-5,4" target="0,0,0" up="0,0,1"/></transform>
+    <film type="hdrfilm"><integer name="width" value="{w}"/><integer name="height" value="{h}"/>
+    </film>
+  </sensor>
+  <emitter type="spot" id="tspot">
+    <transform name="to_world"><lookat origin="1,-1,4" target="0,0,0" up="0,1,0"/></transform>
+    <float name="cutoff_angle" value="35"/><rgb name="intensity" value="30,30,30"/>
+    <texture type="bitmap" name="texture"><string name="filename" value="{tex}"/>
+      <string name="filter_type" value="nearest"/></texture>
+  </emitter>
+  <emitter type="projector" id="proj">
+    <transform name="to_world"><lookat origin="-2,-1,4" target="0,0,0" up="0,0,1"/></transform>
+    <float name="fov" value="40"/><float name="scale" value="6"/>
+    <texture type="bitmap" name="irradiance"><string name="filename" value="{tex}"/></texture>
+  </emitter>
+  <emitter type="projector" id="plain_proj">
+    <transform name="to_world"><lookat origin="2,1,4" target="0,0,0" up="0,0,1"/></transform>
+    <float name="fov" value="25"/><float name="scale" value="3"/>
+  </emitter>
+  <emitter type="point" id="warm">
+    <point name="position" value="-1,-2,2"/>
+    <spectrum name="intensity" value="400:4, 550:6, 700:9"/>
+  </emitter>
+  <shape type="rectangle" id="ground">
+    <transform name="to_world"><scale value="4"/></transform>
+    <bsdf type="blinnphong" id="floor"><float name="exponent" value="20"/>
+      <rgb name="specular_reflectance" value="0.1,0.1,0.1"/></bsdf>
+  </shape>
+  <shape type="sphere" id="ball">
+    <point name="center" value="0,0,0.8"/><float name="radius" value="0.8"/>
+    <bsdf type="phong" id="red"><float name="exponent" value="40"/>
+      <rgb name="diffuse_reflectance" value="0.7,0.2,0.2"/></bsdf>
+  </shape>
+</scene>
+"""
+
+
+def textured_delta_light_scene(tmp: Path, w: int = 64, h: int = 48) -> Path:
+    """A textured spot, a textured and a plain projector and a point light
+    with a sampled spectrum (RGB in an RGB variant) over ``phong``/``blinnphong`` surfaces: delta lights that
+    Mitsuba evaluates, so local = Mitsuba ``direct`` exactly."""
+    tex = checker_texture(tmp / "checker.exr", 8, 6)
+    path = tmp / "textured_delta.xml"
+    path.write_text(TEXTURED_DELTA_LIGHTS.format(w=w, h=h, tex=tex))
+    return path

@@ -50,6 +50,7 @@ LAYER_CHANNELS: Mapping[str, tuple[str, ...]] = {
     "ambient": _RGB,
     "diffuse": _RGB,
     "specular": _RGB,
+    "emission": _RGB,  # directly visible emitters and the background
     "albedo": _RGB,  # k_d
     "position": _XYZ,  # world space
     "normal": _XYZ,  # shading normal, world space

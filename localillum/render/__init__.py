@@ -23,6 +23,7 @@ primary rays once and shade N times.
 
 from __future__ import annotations
 
+import math
 import time
 from collections.abc import Sequence
 from dataclasses import dataclass, field
@@ -36,9 +37,10 @@ from ..gbuffer import Frame, Hit, make_frame, shape_index_table, trace
 from ..scene.lights import DEFAULT_AREA_SAMPLES
 from ..scene.loader import LoadedScene
 from ..shading import kernels as K
-from ..shading.model import PackedLights, ShadingPoints, pack_lights, shade
+from ..shading.model import PackedLights, ShadingPoints, pack_lights, sh_irradiance, shade
 from ..shading.normals import VERTEX_NORMAL_WEIGHTS
 from .elements import ElementShade, element_lookup, mesh_check, shade_elements
+from .environment import environment_lights
 from .materials import MaterialTable, material_table, point_materials
 from .occlusion import ambient_occlusion, ao_variance, lane_rng, visibility
 
@@ -68,8 +70,11 @@ MATERIAL_MODES = ("auto", "mapped", "fitted")
 ENVIRONMENT_MODES = ("ambient", "sh9", "directional")
 NORMALIZATIONS = ("energy", "classic")
 SHADING_MODES = ("phong", "gouraud", "flat")
-#: colour layers reconstructed per pixel, in EXR order (beauty is their sum)
-_RGB_LAYERS = ("ambient", "diffuse", "specular", "position", "normal", "albedo")
+#: colour layers reconstructed per pixel, in EXR order (beauty is the sum of
+#: ambient, diffuse, specular and emission)
+_RGB_LAYERS = ("ambient", "diffuse", "specular", "emission", "position", "normal", "albedo")
+#: scene emitter kinds that primary rays can see (Mitsuba's ``emitter.eval``)
+VISIBLE_KINDS = ("area", "environment", "ambient")
 #: every layer of a render
 LAYERS = ("beauty", *_RGB_LAYERS, "depth", "coverage")
 
@@ -208,25 +213,50 @@ class _Prepared:
     table: MaterialTable
     use_ao: bool
     elements: ElementShade | None = None
+    #: primary rays see emitters: the ``emission`` layer is computed
+    emission: bool = False
 
 
-def _packed_lights(loaded: LoadedScene, area_samples: int, seed: int) -> PackedLights:
+def _packed_lights(loaded: LoadedScene, cfg: RenderConfig) -> PackedLights:
+    """The packed local lights of ``cfg`` (cached per the settings they depend
+    on). Emitter ``j`` is sampled with seed ``cfg.seed + j``, as
+    :meth:`LoadedScene.lights`; environment emitters become lights here
+    (:mod:`.environment`)."""
     cache = loaded.caches.setdefault("packed_lights", {})
-    key = (int(area_samples), int(seed)) if "area" in loaded.light_kinds else None
+    kinds = loaded.light_kinds
+    key = (
+        (int(cfg.area_samples), int(cfg.seed)) if "area" in kinds else None,
+        (cfg.environment, int(cfg.env_samples), int(cfg.seed)) if "environment" in kinds else None,
+    )
     if key not in cache:
-        cache[key] = pack_lights(loaded.lights(area_samples, seed))
+        env_cache = loaded.caches.setdefault("environment", {})
+        lights: list = []
+        for j, e in enumerate(loaded.emitters):
+            if e.kind == "environment":
+                lights += environment_lights(
+                    e.emitter,
+                    cfg.environment,
+                    cfg.env_samples,
+                    cfg.seed + j,
+                    e.area_where,
+                    env_cache.setdefault(e.key, {}),
+                )
+            else:
+                lights += e.lights(cfg.area_samples, cfg.seed + j)
+        cache[key] = pack_lights(lights)
     return cache[key]
 
 
 def _prepare(loaded: LoadedScene, cfg: RenderConfig, frame: Frame) -> _Prepared:
     if cfg.shading != "phong":
         mesh_check(loaded, cfg.shading)
-    lights = _packed_lights(loaded, cfg.area_samples, cfg.seed)
+    lights = _packed_lights(loaded, cfg)
     prep = _Prepared(
         cfg,
         lights,
         material_table(loaded, cfg.model, cfg.exponent),
-        lights.has_ambient and cfg.ao_samples > 0,
+        (lights.has_ambient or lights.has_sh) and cfg.ao_samples > 0,
+        emission=not loaded.hide_emitters and bool(loaded.light_kinds & set(VISIBLE_KINDS)),
     )
     if cfg.shading != "phong":
         prep.elements = shade_elements(loaded, prep, frame)
@@ -269,8 +299,11 @@ def _sample_values(loaded: LoadedScene, prep: _Prepared, hit: Hit, rng):
             )
         )
         albedo = mat["k_d"]
-        if A is not None:
-            variance = ao_variance(mat["k_a"], lights.ambient_radiance, A, cfg.ao_samples)
+        if A is not None:  # the AO-weighted terms: k_a L_a (ambient) + k_d E_sh / π
+            c = mat["k_a"] * lights.ambient_radiance
+            if lights.has_sh:
+                c = c + mat["k_d"] * sh_irradiance(lights.sh, n_used) * (1.0 / math.pi)
+            variance = ao_variance(1.0, c, A, cfg.ao_samples)
     else:
         parts, albedo, n_used, variance = element_lookup(prep.elements, hit)
 
@@ -281,6 +314,7 @@ def _sample_values(loaded: LoadedScene, prep: _Prepared, hit: Hit, rng):
         "ambient": z(parts[0]),
         "diffuse": z(parts[1]),
         "specular": z(parts[2]),
+        **({"emission": _emission(loaded.mi_scene, si)} if prep.emission else {}),
         "position": z(mi.Vector3f(si.p)),
         "normal": z(mi.Vector3f(n_used)),
         "albedo": z(mi.Vector3f(albedo)),
@@ -290,6 +324,14 @@ def _sample_values(loaded: LoadedScene, prep: _Prepared, hit: Hit, rng):
     if variance is not None:
         values["variance"] = z(variance)
     return values, rng
+
+
+def _emission(scene, si):
+    """Radiance of the emitter each primary ray sees [W/(m²·sr)]: the hit
+    shape's area emitter (0 on its back), else the environment (``envmap``,
+    ``constant``) for rays that miss — Mitsuba ``direct``'s visible-emitter
+    term, ``si.emitter(scene).eval(si)``."""
+    return K.finite_or_zero(mi.Color3f(si.emitter(scene).eval(si)))
 
 
 # ----------------------------------------------------------------- the frame kernel
@@ -325,6 +367,7 @@ def _frame_values(loaded: LoadedScene, prep: _Prepared, frame: Frame, hit: Hit |
         "ambient": mi.Color3f,
         "diffuse": mi.Color3f,
         "specular": mi.Color3f,
+        **({"emission": mi.Color3f} if prep.emission else {}),
         "position": mi.Vector3f,
         "normal": mi.Vector3f,
         "albedo": mi.Vector3f,
@@ -359,8 +402,10 @@ def _to_numpy(values: dict, frame: Frame) -> tuple[dict, np.ndarray | None]:
         else:
             layers[k] = a.reshape(h, w)
     variance = layers.pop("variance", None)
-    parts = [layers[k] for k in ("ambient", "diffuse", "specular")]
-    layers = {"beauty": parts[0] + parts[1] + parts[2], **layers}
+    if "emission" not in layers:  # no visible emitter (or hide_emitters): exactly 0
+        layers["emission"] = np.zeros((h, w, 3), np.float32)
+    parts = [layers[k] for k in ("ambient", "diffuse", "specular", "emission")]
+    layers = {"beauty": parts[0] + parts[1] + parts[2] + parts[3], **layers}
     return layers, variance
 
 

@@ -2,10 +2,24 @@
 
 ``point``, ``spot``, ``directional``, ``constant``, ``attenuated_point`` and
 ``attenuated_spot`` map to one light each; an ``area`` emitter becomes K
-point lights stratified on its surface, each with intensity L·A/K and a
-cosine lobe. K (``area_samples``) and the stratification seed are render-time
-settings: :meth:`SceneEmitter.lights` draws them on demand. Other emitters
-(``envmap``, …) are an error naming the emitter.
+point lights stratified on its surface, each with intensity L(x_k)·A/K (the
+emitter's radiance, textured or not, at the sample) and a cosine lobe. K
+(``area_samples``) and the stratification seed are render-time settings:
+:meth:`SceneEmitter.lights` draws them on demand.
+
+Delta emitters that the local formulas do not describe — ``projector``, a
+``spot`` with a texture, a ``point`` or ``spot`` whose intensity is a
+spectrum Mitsuba keeps as a texture (e.g. ``blackbody``) — become an
+:class:`~localillum.shading.lights.EmitterLight`: Mitsuba's own
+``sample_direction`` in the shading kernel, exact as the native formulas.
+
+An ``envmap`` is an ``environment`` emitter with no fixed lights: its local
+representation (mean radiance, SH9 or K directional lights) is a render
+setting, built by :mod:`localillum.render.environment`. A
+``directionalarea`` emitter emits only along its surface normal, which
+Mitsuba's ``direct`` integrator never connects to (its ``sample_direction``
+returns zero): it contributes nothing, there and here, and says so in
+:attr:`SceneEmitter.note`. Any other emitter is an error naming it.
 """
 
 from __future__ import annotations
@@ -22,6 +36,7 @@ from ..shading.lights import (
     AreaSampleLight,
     Attenuation,
     DirectionalLight,
+    EmitterLight,
     PointLight,
     SpotLight,
 )
@@ -31,6 +46,7 @@ __all__ = [
     "SUPPORTED_EMITTERS",
     "SceneEmitter",
     "scene_emitter",
+    "stratified_unit_square",
 ]
 
 DEFAULT_AREA_SAMPLES = 16
@@ -43,6 +59,9 @@ SUPPORTED_EMITTERS = (
     "area",
     "attenuated_point",
     "attenuated_spot",
+    "envmap",
+    "projector",
+    "directionalarea",
 )
 _EMITTER_CLASS = {
     "PointLight": "point",
@@ -50,7 +69,12 @@ _EMITTER_CLASS = {
     "DirectionalEmitter": "directional",
     "ConstantBackgroundEmitter": "constant",
     "AreaLight": "area",
+    "EnvironmentMapEmitter": "environment",
+    "Projector": "projector",
+    "DirectionalArea": "directionalarea",
 }
+#: scene emitter kinds that are delta lights (a 1-spp reference is exact)
+DELTA_KINDS = ("point", "spot", "directional", "projector", "directionalarea")
 
 
 @dataclass
@@ -58,10 +82,13 @@ class SceneEmitter:
     """One emitter of a loaded scene and its local-model lights.
 
     ``key`` names it in per-emitter references (its id, else its position in
-    the source); ``kind`` is the local light kind (``point``, ``spot``,
-    ``directional``, ``ambient`` or ``area``); ``emitter`` is the
-    ``mi.Emitter``. Area emitters keep their radiance and are sampled into K
-    point lights by :meth:`lights`.
+    the source); ``kind`` is the scene emitter kind (``point``, ``spot``,
+    ``directional``, ``ambient``, ``area``, ``environment``, ``projector`` or
+    ``directionalarea``); ``emitter`` is the ``mi.Emitter``. Area emitters are
+    sampled into K point lights by :meth:`lights`; environment emitters have
+    no fixed lights (:mod:`localillum.render.environment`). ``note`` says
+    what the local model approximates or leaves out for this emitter ("" when
+    it is exact).
     """
 
     key: str
@@ -69,34 +96,77 @@ class SceneEmitter:
     emitter: Any = field(repr=False)
     fixed: list = field(default_factory=list)
     area_where: str = ""
-    area_radiance: np.ndarray | None = None
+    note: str = ""
     _cache: dict = field(default_factory=dict, repr=False)
 
     @property
     def is_delta(self) -> bool:
-        return self.kind in ("point", "spot", "directional")
+        return self.kind in DELTA_KINDS
 
     def lights(self, area_samples: int = DEFAULT_AREA_SAMPLES, seed: int = 0) -> list:
         """The local lights; for an area emitter K = ``area_samples`` stratified
-        samples drawn with ``seed`` (cached per (K, seed))."""
+        samples drawn with ``seed`` (cached per (K, seed)); none for an
+        ``environment`` emitter (its representation is a render setting:
+        :func:`localillum.render.environment.environment_lights`)."""
         if self.kind != "area":
             return self.fixed
         k = (int(area_samples), int(seed))
         if k not in self._cache:
-            self._cache[k] = _area_lights(
-                self.area_where, self.emitter, self.area_radiance, k[0], k[1]
-            )
+            self._cache[k] = _area_lights(self.area_where, self.emitter, k[0], k[1])
         return self._cache[k]
 
 
 def scene_emitter(label: str, emitter, key: str) -> SceneEmitter:
     """Read one ``mi.Emitter`` (bad input names the scene and the emitter)."""
+    eid = emitter.id() or key
+    where = f"{label}: emitter '{eid}'"
+    kind = _EMITTER_CLASS.get(emitter.class_name())
+    if kind == "environment":
+        note = (
+            f"emitter '{eid}' (envmap): represented as --environment "
+            "ambient (mean radiance × k_a), sh9 (9 SH irradiance coefficients, diffuse "
+            "only) or directional (K shadowed directional lights from Mitsuba's "
+            "importance sampling); the background shows the map exactly"
+        )
+        return SceneEmitter(key, "environment", emitter, area_where=where, note=note)
+    if kind == "directionalarea":
+        note = (
+            f"emitter '{eid}' (directionalarea): emits only along its surface normal; "
+            "Mitsuba's direct integrator never samples it, so it adds no light there "
+            "nor here"
+        )
+        return SceneEmitter(key, "directionalarea", emitter, area_where=where, note=note)
     out = _emitter_lights(label, emitter, key)
-    if isinstance(out, tuple):
-        _, where, L = out
-        return SceneEmitter(key, "area", emitter, area_where=where, area_radiance=L)
+    if out == "area":
+        return SceneEmitter(key, "area", emitter, area_where=where)
+    if kind == "projector":
+        return SceneEmitter(key, "projector", emitter, fixed=out)
     kinds = {x.kind for x in out}
-    return SceneEmitter(key, kinds.pop(), emitter, fixed=out)
+    local = kinds.pop()
+    if local == "emitter":  # a textured / spectral native light: its scene kind
+        local = kind
+    return SceneEmitter(key, local, emitter, fixed=out)
+
+
+def stratified_unit_square(k: int, seed: int) -> np.ndarray:
+    """K stratified points in [0, 1)², (K, 2), deterministic by ``seed``.
+
+    A jittered g × g grid when K = g² (one point per cell), else K-rooks
+    (Latin hypercube: one point per row and per column of a K × K grid,
+    columns permuted by ``seed``). Every point is uniform on the square on
+    its own, so an equal-weight sum over them is unbiased for any K (a g × g
+    grid partly filled, for K not a square, would not be).
+    """
+    k = int(k)
+    rng = np.random.default_rng(seed)
+    g = math.isqrt(k)
+    if g * g == k:
+        idx = np.arange(k)
+        cell = np.stack([idx % g, idx // g], axis=1).astype(np.float64)
+        return (cell + rng.uniform(0, 1, (k, 2))) / g
+    rows = np.arange(k, dtype=np.float64)
+    cols = rng.permutation(k).astype(np.float64)
+    return np.stack([rows, cols], axis=1) / k + rng.uniform(0, 1, (k, 2)) / k
 
 
 def _rgb(value) -> np.ndarray:
@@ -114,9 +184,9 @@ def _scalar(v) -> float:
     return float(np.asarray(v).reshape(-1)[0])
 
 
-def _emitter_lights(label: str, emitter, key: str) -> list | tuple:
-    """The lights of one emitter: a list, or ``("area", where, L)`` for an
-    area emitter (sampled at render time, :meth:`SceneEmitter.lights`)."""
+def _emitter_lights(label: str, emitter, key: str) -> list | str:
+    """The lights of one emitter: a list, or ``"area"`` for an area emitter
+    (sampled at render time, :meth:`SceneEmitter.lights`)."""
     eid = emitter.id() or key
     where = f"{label}: emitter '{eid}'"
     if hasattr(emitter, "intensity_rgb"):  # localillum plugins
@@ -153,17 +223,11 @@ def _emitter_lights(label: str, emitter, key: str) -> list | tuple:
     cls = emitter.class_name()
     kind = _EMITTER_CLASS.get(cls)
     p = _params(emitter)
+    if kind == "projector" or (kind in ("point", "spot") and not _plain(p, kind)):
+        return [_mitsuba_evaluated(where, emitter, p)]
     if kind == "point":
-        _require_constant(where, emitter, p, "intensity")
         return [PointLight(_rgb(p["position"]), _rgb(p["intensity.value"]), name=where)]
     if kind == "spot":
-        _require_constant(where, emitter, p, "intensity")
-        if (
-            "texture.value" not in p
-            and "texture" in str(emitter)
-            and "UniformSpectrum" not in str(emitter)
-        ):
-            raise BadInputError(f"{where}: textured spot lights are not supported")
         M = np.array(p["to_world"].matrix, dtype=np.float64).reshape(4, 4)
         axis = M[:3, :3] @ np.array([0, 0, 1.0])
         tex = _rgb(p["texture.value"]) if "texture.value" in p else np.ones(3)
@@ -191,10 +255,9 @@ def _emitter_lights(label: str, emitter, key: str) -> list | tuple:
         _require_constant(where, emitter, p, "radiance")
         return [AmbientLight(_rgb(p["radiance.value"]), name=where)]
     if kind == "area":
-        _require_constant(where, emitter, p, "radiance")
         if emitter.get_shape() is None:
             raise BadInputError(f"{where}: area emitter without a shape")
-        return ("area", where, _rgb(p["radiance.value"]))
+        return "area"
     raise BadInputError(
         f"{where}: emitter type {cls} has no local-model meaning "
         f"(supported: {', '.join(SUPPORTED_EMITTERS)})"
@@ -206,23 +269,68 @@ def _require_constant(where, emitter, p, name):
         raise BadInputError(f"{where}: a textured or spectral '{name}' is not supported")
 
 
-def _area_lights(where: str, emitter, L: np.ndarray, k: int, seed: int) -> list:
-    """K stratified samples on the emitter's shape, each I = L·A/K with a cosine lobe."""
+def _plain(p: dict, kind: str) -> bool:
+    """A native point / spot whose intensity (and spot texture) is one RGB value."""
+    if "intensity.value" not in p:
+        return False
+    texture = [k for k in p if k.startswith("texture.")]
+    return kind == "point" or not texture or texture == ["texture.value"]
+
+
+def _mitsuba_evaluated(where: str, emitter, p: dict) -> EmitterLight:
+    """A delta emitter left to Mitsuba's ``sample_direction`` (projector,
+    textured spot, spectral point): exact by construction.
+
+    It is evaluated once here: an emitter the active variant cannot evaluate
+    (a ``blackbody`` intensity in an RGB variant) fails Mitsuba's own
+    renderer too, and is bad input naming it.
+    """
+    import drjit as dr
+    import mitsuba as mi
+
+    if "to_world" in p:
+        M = np.array(p["to_world"].matrix, dtype=np.float64).reshape(4, 4)
+        position = M[:3, 3].copy()
+    else:
+        position = _rgb(p["position"])
+    try:
+        it = dr.zeros(mi.Interaction3f, 1)
+        _, w = emitter.sample_direction(it, mi.Point2f(0.5, 0.5))
+        dr.eval(w)
+    except RuntimeError as e:
+        msg = " ".join(str(e).split())
+        raise BadInputError(
+            f"{where}: Mitsuba's {mi.variant()} cannot evaluate this emitter ({msg})"
+        ) from None
+    return EmitterLight(emitter, position, name=where)
+
+
+def _area_lights(where: str, emitter, k: int, seed: int) -> list:
+    """K stratified samples x_k on the emitter's shape, each a point light of
+    intensity I_k = L(x_k)·A/K [W/sr] with a cosine lobe.
+
+    L(x_k) is Mitsuba's ``emitter.eval`` at the sample (the radiance texture
+    at its uv, seen along the normal), so a textured area light is its
+    radiance-weighted point lights; ``shape.sample_position`` is uniform in
+    area, so the sum estimates the emitted power without bias.
+    """
     import drjit as dr
     import mitsuba as mi
 
     shape = emitter.get_shape()
     if k < 1:
         raise BadInputError(f"{where}: --area-samples = {k} must be >= 1")
-    g = int(math.ceil(math.sqrt(k)))
-    rng = np.random.default_rng(seed)
-    idx = np.arange(k)
-    u = ((idx % g) + rng.uniform(0, 1, k)) / g
-    v = ((idx // g) + rng.uniform(0, 1, k)) / int(math.ceil(k / g))
-    ps = shape.sample_position(0.0, mi.Point2f(u.astype(np.float32), v.astype(np.float32)))
+    u = stratified_unit_square(k, seed).astype(np.float32)
+    ps = shape.sample_position(0.0, mi.Point2f(u[:, 0], u[:, 1]))
+    si = mi.SurfaceInteraction3f(ps, dr.zeros(mi.Color0f))
+    si.wi = mi.Vector3f(0, 0, 1)  # along the normal: the front side, which emits
+    L = emitter.eval(si)
     sa = shape.surface_area()
     area = float(sa[0]) if dr.is_array_v(sa) else float(sa)
     P = np.broadcast_to(np.asarray(ps.p.numpy(), np.float64).reshape(3, -1).T, (k, 3))
     N = np.broadcast_to(np.asarray(ps.n.numpy(), np.float64).reshape(3, -1).T, (k, 3))
-    I = L * area / k
-    return [AreaSampleLight(P[j], N[j], I, name=f"{where}[{j}]") for j in range(k)]
+    Lk = np.broadcast_to(np.asarray(mi.Color3f(L).numpy(), np.float64).reshape(3, -1).T, (k, 3))
+    if not np.all(np.isfinite(Lk)) or np.any(Lk < 0):
+        bad = Lk[~np.all(np.isfinite(Lk) & (Lk >= 0), axis=1)][0]
+        raise BadInputError(f"{where}: radiance {bad.tolist()} is negative or not finite")
+    return [AreaSampleLight(P[j], N[j], Lk[j] * area / k, name=f"{where}[{j}]") for j in range(k)]

@@ -52,6 +52,12 @@ class LoadedScene:
     #: per-process caches of data that depend only on the scene (element
     #: shading points, packed lights, ...), keyed by their owner module
     caches: dict = field(default_factory=dict, repr=False)
+    #: what the local model approximates or ignores in this scene, one
+    #: sentence each (environment maps, participating media, ...): reports show them
+    notes: list[str] = field(default_factory=list)
+    #: the scene integrator's ``hide_emitters`` (Mitsuba's default: False):
+    #: whether primary rays see emitters (the ``emission`` layer, the references)
+    hide_emitters: bool = False
 
     @property
     def label(self) -> str:
@@ -130,7 +136,36 @@ def load_scene(spec: str | os.PathLike | dict, defines: dict | None = None) -> L
             raise BadInputError(f"{label}: shape '{sh.id()}' has no BSDF")
         materials.append(shape_material(label, sh, b))
     _check_finite_parameters(label, scene)
-    return LoadedScene(source, scene, infos, materials, shapes, sensor, film_res)
+    notes = [e.note for e in infos if e.note] + _media_notes(shapes)
+    integrator = scene.integrator()
+    hide = bool(getattr(integrator, "hide_emitters", False)) if integrator is not None else False
+    return LoadedScene(
+        source,
+        scene,
+        infos,
+        materials,
+        shapes,
+        sensor,
+        film_res,
+        notes=notes,
+        hide_emitters=hide,
+    )
+
+
+def _media_notes(shapes) -> list[str]:
+    """Participating media are ignored, as Mitsuba's ``direct`` integrator
+    ignores them (it neither attenuates nor scatters in a medium)."""
+    with_media = [
+        sh.id() or sh.class_name()
+        for sh in shapes
+        if sh.interior_medium() is not None or sh.exterior_medium() is not None
+    ]
+    if not with_media:
+        return []
+    return [
+        f"participating media (on shape(s) {', '.join(with_media)}) are ignored, as "
+        "Mitsuba's direct integrator ignores them: no attenuation, no in-scattering"
+    ]
 
 
 def _check_finite_parameters(label: str, scene) -> None:

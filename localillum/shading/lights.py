@@ -1,4 +1,5 @@
-"""Light data model: point, spot, directional and ambient lights.
+"""Light data model: point, spot, directional, ambient, area-sample,
+spherical-harmonic environment and Mitsuba-evaluated delta lights.
 
 Units follow Mitsuba: intensity ``I`` [W/sr], irradiance ``E`` [W/m²],
 radiance ``L`` [W/(m²·sr)], angles in degrees. Every parameter is checked on
@@ -23,7 +24,7 @@ Spot falloffs:
 from __future__ import annotations
 
 from dataclasses import dataclass, field
-from typing import Literal
+from typing import Any, Literal
 
 import numpy as np
 
@@ -37,6 +38,9 @@ __all__ = [
     "DirectionalLight",
     "AreaSampleLight",
     "AmbientLight",
+    "SHEnvironmentLight",
+    "EmitterLight",
+    "SH9_BAND",
     "Light",
 ]
 
@@ -237,4 +241,85 @@ class AmbientLight:
         object.__setattr__(self, "radiance", _rgb(self.name, "radiance", self.radiance))
 
 
-Light = PointLight | SpotLight | DirectionalLight | AreaSampleLight | AmbientLight
+#: band l of each of the 9 real SH coefficients, in the order
+#: (0,0), (1,−1), (1,0), (1,1), (2,−2), (2,−1), (2,0), (2,1), (2,2)
+SH9_BAND = (0, 1, 1, 1, 2, 2, 2, 2, 2)
+
+
+@dataclass(frozen=True)
+class SHEnvironmentLight:
+    """Distant radiance as 9 real spherical-harmonic coefficients (bands 0–2).
+
+    ``coefficients`` is (9, 3): :math:`L_{lm}` [W/(m²·sr)] per RGB channel in
+    the order of :data:`SH9_BAND`, of the radiance arriving from world
+    direction ω, :math:`L(\\omega) \\approx \\sum_{lm} L_{lm} Y_{lm}(\\omega)`. The
+    local model uses only its irradiance (Ramamoorthi & Hanrahan 2001, "An
+    efficient representation for irradiance environment maps", eq. 12):
+
+    .. math:: E(\\mathbf n) = \\sum_{l \\le 2} \\hat A_l \\sum_m L_{lm} Y_{lm}(\\mathbf n),
+              \\quad \\hat A_0 = \\pi,\\ \\hat A_1 = 2\\pi/3,\\ \\hat A_2 = \\pi/4
+
+    for the diffuse term k_d·E/π. Coefficients may be negative (a band-limited
+    fit); they must be finite.
+    """
+
+    coefficients: np.ndarray
+    name: str = "sh9"
+    kind: Literal["sh9"] = field(default="sh9", init=False)
+
+    def __post_init__(self) -> None:
+        try:
+            c = np.asarray(self.coefficients, dtype=np.float64)
+        except (TypeError, ValueError):
+            raise BadInputError(f"{self.name}: parameter 'coefficients' is not numeric") from None
+        if c.shape != (9, 3):
+            raise BadInputError(
+                f"{self.name}: parameter 'coefficients' has shape {c.shape}, expected (9, 3)"
+            )
+        if not np.all(np.isfinite(c)):
+            raise BadInputError(f"{self.name}: parameter 'coefficients' is not finite")
+        c = c.copy()
+        c.setflags(write=False)
+        object.__setattr__(self, "coefficients", c)
+
+
+@dataclass(frozen=True)
+class EmitterLight:
+    """A delta-position Mitsuba emitter evaluated by Mitsuba itself.
+
+    ``projector``, a ``spot`` with a texture, a ``point`` whose intensity is a
+    spectrum Mitsuba does not reduce to an RGB value: the light term at a
+    point is the weight of ``emitter.sample_direction(it, ·)`` (for a delta
+    emitter: I(ω)·falloff/d² [W/m²], exactly what Mitsuba's ``direct``
+    multiplies the BSDF with), its direction ``ds.d`` and distance
+    ``ds.dist``. ``position`` [m] is where shadow rays end (``ds.p``: the
+    emitter's ``to_world`` translation).
+    """
+
+    emitter: Any = field(repr=False)
+    position: np.ndarray
+    name: str = "emitter"
+    kind: Literal["emitter"] = field(default="emitter", init=False)
+
+    def __post_init__(self) -> None:
+        import mitsuba as mi
+
+        if not isinstance(self.emitter, mi.Emitter):
+            raise BadInputError(f"{self.name}: parameter 'emitter' is not a Mitsuba emitter")
+        if not mi.has_flag(self.emitter.flags(), mi.EmitterFlags.DeltaPosition):
+            raise BadInputError(
+                f"{self.name}: emitter {self.emitter.class_name()} is not a delta-position "
+                "emitter (only those are evaluated by Mitsuba's sample_direction here)"
+            )
+        object.__setattr__(self, "position", check_vec3(self.name, "position", self.position))
+
+
+Light = (
+    PointLight
+    | SpotLight
+    | DirectionalLight
+    | AreaSampleLight
+    | AmbientLight
+    | SHEnvironmentLight
+    | EmitterLight
+)

@@ -5,6 +5,14 @@ normal, view direction, material); :class:`PackedLights` holds the lights as
 Dr.Jit arrays grouped by type; :func:`shade` sums every light's diffuse and
 specular terms and the ambient term, each as a separate :class:`Shade` part.
 
+Light groups: ``point``, ``spot``, ``directional`` and ``area`` (area-light
+samples) are evaluated by the local formulas (:mod:`.kernels`); ``emitter``
+lights (projectors, textured spots: :class:`~.lights.EmitterLight`) by
+Mitsuba's own ``sample_direction``; a spherical-harmonic environment
+(:class:`~.lights.SHEnvironmentLight`) adds its irradiance to the diffuse
+term (:func:`sh_irradiance`); ambient lights (``constant``, an environment
+map's mean) add k_a·L_a·A.
+
 Small light groups are unrolled into one fused kernel; large ones run in a
 Dr.Jit symbolic loop whose compile time does not grow with the count (see
 :func:`shade`). Parameters are gathered from the packed arrays rather than
@@ -17,20 +25,30 @@ from __future__ import annotations
 import inspect
 import math
 from collections.abc import Callable, Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from typing import Any
 
 import drjit as dr
 import numpy as np
 
 from . import kernels as K
-from .lights import AmbientLight, AreaSampleLight, DirectionalLight, PointLight, SpotLight
+from .lights import (
+    SH9_BAND,
+    AmbientLight,
+    AreaSampleLight,
+    DirectionalLight,
+    EmitterLight,
+    PointLight,
+    SHEnvironmentLight,
+    SpotLight,
+)
 
 __all__ = [
     "ShadingPoints",
     "PackedLights",
     "pack_lights",
     "light_sample",
+    "sh_irradiance",
     "shade",
     "LIGHT_LOOPS",
     "UNROLL_MAX",
@@ -76,10 +94,21 @@ class PackedLights:
     has_ambient: bool
     has_light_ambient: bool
     spot_kinds: tuple[str, ...]  # falloffs present ("linear", "cosine")
+    #: Mitsuba-evaluated delta emitters (:class:`~.lights.EmitterLight`): the
+    #: ``mi.Emitter`` objects (always unrolled) and their positions
+    n_emitter: int = 0
+    emitter: dict[str, Any] = field(default_factory=dict)
+    emitters: tuple = ()
+    #: summed spherical-harmonic environment: Color3f of width 9 (L_lm), or None
+    sh: Any = None
+
+    @property
+    def has_sh(self) -> bool:
+        return self.sh is not None
 
     @property
     def count(self) -> int:
-        return self.n_point + self.n_spot + self.n_directional + self.n_area
+        return self.n_point + self.n_spot + self.n_directional + self.n_area + self.n_emitter
 
     def groups(self) -> tuple[tuple[str, int], ...]:
         """``(kind, count)`` of every light group present."""
@@ -88,6 +117,7 @@ class PackedLights:
             ("spot", self.n_spot),
             ("directional", self.n_directional),
             ("area", self.n_area),
+            ("emitter", self.n_emitter),
         )
         return tuple((k, c) for k, c in counts if c)
 
@@ -125,6 +155,20 @@ def pack_lights(lights: Sequence[Any]) -> PackedLights:
     dirs = [x for x in lights if isinstance(x, DirectionalLight)]
     amb = [x for x in lights if isinstance(x, AmbientLight)]
     areas = [x for x in lights if isinstance(x, AreaSampleLight)]
+    emitters = [x for x in lights if isinstance(x, EmitterLight)]
+    shs = [x for x in lights if isinstance(x, SHEnvironmentLight)]
+    known = (
+        PointLight,
+        SpotLight,
+        DirectionalLight,
+        AmbientLight,
+        AreaSampleLight,
+        EmitterLight,
+        SHEnvironmentLight,
+    )
+    for x in lights:
+        if not isinstance(x, known):
+            raise TypeError(f"pack_lights: {x!r} is not a light of localillum.shading.lights")
     F, C, P, V, B = mi.Float, mi.Color3f, mi.Point3f, mi.Vector3f, mi.Bool
 
     def att(group):
@@ -174,6 +218,11 @@ def pack_lights(lights: Sequence[Any]) -> PackedLights:
             "intensity": _col(mi, [x.intensity for x in areas], C),
         }
     L_a = np.sum([x.radiance for x in amb], axis=0) if amb else np.zeros(3)
+    sh = None
+    if shs:  # irradiance is linear in L: several environments add their coefficients
+        L_lm = np.sum([x.coefficients for x in shs], axis=0)
+        sh = _col(mi, list(L_lm), C)
+    emitter = {"position": _col(mi, [x.position for x in emitters], P)} if emitters else {}
     return PackedLights(
         n_point=len(pts),
         n_spot=len(spots),
@@ -188,6 +237,10 @@ def pack_lights(lights: Sequence[Any]) -> PackedLights:
         has_ambient=bool(np.any(L_a > 0)),
         has_light_ambient=any(np.any(x.ambient > 0) for x in pts + spots),
         spot_kinds=tuple(sorted({x.falloff for x in spots})),
+        n_emitter=len(emitters),
+        emitter=emitter,
+        emitters=tuple(x.emitter for x in emitters),
+        sh=sh,
     )
 
 
@@ -201,10 +254,20 @@ def light_sample(lights: PackedLights, kind: str, i, p):
 
     ``E`` is the light term before visibility [W/m²]; ``att`` the
     attenuation × spot factor (used by the per-light ambient); ``d`` is
-    ``inf`` for directional lights.
+    ``inf`` for directional lights. An ``emitter`` light (``i`` a Python
+    ``int``: that group is always unrolled) is Mitsuba's
+    ``sample_direction(it, ·)`` at ``p``: ``l = ds.d``, ``d = ds.dist``, ``E``
+    its weight (the emitter's own intensity, texture and falloff over d²).
     """
     import mitsuba as mi
 
+    if kind == "emitter":
+        emitter = lights.emitters[int(i)]
+        it = dr.zeros(mi.Interaction3f, dr.width(p))
+        it.p = mi.Point3f(p)
+        ds, weight = emitter.sample_direction(it, mi.Point2f(0.5, 0.5))
+        E = K.finite_or_zero(mi.Color3f(weight))
+        return mi.Vector3f(ds.d), ds.dist, E, mi.Float(1)
     if kind == "directional":
         g = lights.directional
         l = _get(g, "l", i)
@@ -245,6 +308,47 @@ def light_sample(lights: PackedLights, kind: str, i, p):
         att = att * s
     E = _get(g, "intensity", i) * att
     return l, d, E, att
+
+
+#: real SH normalization constants (Ramamoorthi & Hanrahan 2001, eq. 3):
+#: Y00, Y1m / (x, y, z), Y2m (xy, yz, xz), Y20 / (3z² − 1), Y22 / (x² − y²)
+_SH_C0 = 0.5 / math.sqrt(math.pi)
+_SH_C1 = math.sqrt(3.0 / (4.0 * math.pi))
+_SH_C2 = math.sqrt(15.0 / (4.0 * math.pi))
+_SH_C20 = math.sqrt(5.0 / (16.0 * math.pi))
+_SH_C22 = math.sqrt(15.0 / (16.0 * math.pi))
+#: the clamped-cosine kernel's SH coefficients Â_l = π, 2π/3, π/4 (ibid., eq. 8)
+_SH_A = (math.pi, 2.0 * math.pi / 3.0, math.pi / 4.0)
+
+
+def sh_irradiance(L_lm, n):
+    """Irradiance E(n) [W/m²] of 9 SH radiance coefficients at unit normals ``n``.
+
+    Ramamoorthi & Hanrahan 2001, eq. 12:
+    :math:`E(\\mathbf n) = \\sum_{l\\le2,m} \\hat A_l L_{lm} Y_{lm}(\\mathbf n)`
+    with the real basis in the order of
+    :data:`~localillum.shading.lights.SH9_BAND`. ``L_lm`` is a ``Color3f`` of
+    width 9 [W/(m²·sr)]. A band-limited E can dip below 0 behind a bright
+    source (ringing); it is clamped to 0, as irradiance cannot be negative.
+    """
+    import mitsuba as mi
+
+    x, y, z = n.x, n.y, n.z
+    basis = (
+        _SH_C0,
+        _SH_C1 * y,
+        _SH_C1 * z,
+        _SH_C1 * x,
+        _SH_C2 * (x * y),
+        _SH_C2 * (y * z),
+        _SH_C20 * (3.0 * z * z - 1.0),
+        _SH_C2 * (x * z),
+        _SH_C22 * (x * x - y * y),
+    )
+    E = dr.zeros(mi.Color3f, dr.width(n))
+    for j, (band, Y) in enumerate(zip(SH9_BAND, basis)):
+        E = E + dr.gather(mi.Color3f, L_lm, j) * (_SH_A[band] * Y)
+    return K.finite_or_zero(dr.maximum(E, 0.0))
 
 
 Visibility = Callable[..., Any]
@@ -302,7 +406,8 @@ def shade(
     The kernel contains only what the configuration needs: no specular code
     with ``specular=False``, no shadow rays with ``visibility=None``, only the
     light types present in ``lights`` (and only the spot falloffs present), no
-    ambient or occlusion code without a ``constant`` emitter, no per-light
+    ambient or occlusion code without an ambient light (``constant`` or an
+    environment's mean), no SH code without an SH environment, no per-light
     ambient unless ``classic`` with a light that has one, one lobe when
     ``pts.is_phong`` is a Python bool. Light parameters are gathered from the
     packed arrays (never Python literals) and a loop's light count is opaque,
@@ -318,13 +423,15 @@ def shade(
         symbolic loop (``mi.UInt32(i)`` accepts both). A callable with a fifth
         parameter gets the lanes where the light contributes (front face, n·l
         > 0, E > 0, light index in range): only those need a shadow ray.
-    occlusion : ambient occlusion A per point (``None``: 1).
+    occlusion : ambient occlusion A per point (``None``: 1); it multiplies the
+        ambient term and the SH environment's diffuse term.
     light_loop : ``"auto"`` (unroll groups of at most :data:`UNROLL_MAX`
         lights, loop over larger ones), ``"unroll"`` (a Python loop: one
         straight-line kernel whose compile time grows with the count) or
         ``"loop"`` (a Dr.Jit symbolic ``while_loop`` over the light index,
         :data:`LOOP_CHUNK` lights per iteration: compile time flat). All give
-        the same values: the lights are summed in the same order.
+        the same values: the lights are summed in the same order. ``emitter``
+        lights are always unrolled (each is its own Mitsuba code).
     """
     import mitsuba as mi
 
@@ -346,7 +453,7 @@ def shade(
         slots of the loop's last chunk (their terms are exactly 0).
         """
         L_d, L_s, L_amb = acc
-        l, d, E, att = light_sample(lights, kind, idx, pts.p)
+        l, d, E, att = light_sample(lights, kind, i if kind == "emitter" else idx, pts.p)
         lit = active if in_range is None else active & in_range
         if visibility is not None:
             if vis_mask:  # a shadow ray only where the light adds something
@@ -378,12 +485,16 @@ def shade(
 
     acc = (L_d, L_s, L_amb)
     for kind, count in lights.groups():
-        if _unrolled(count, light_loop):
+        if kind == "emitter" or _unrolled(count, light_loop):
             for i in range(count):
                 acc = add_light(kind, i, mi.UInt32(i), acc)
         else:
             acc = _light_loop(kind, count, add_light, acc, specular, per_light_ambient)
     L_d, L_s, L_amb = acc
+    if lights.has_sh:  # Lambert under the SH environment: k_d E(n) / π, times A
+        A = 1.0 if occlusion is None else occlusion
+        E = sh_irradiance(lights.sh, n)
+        L_d = L_d + K.finite_or_zero(dr.select(active, pts.k_d * (E * (A * (1.0 / math.pi))), 0))
     if lights.has_ambient:
         A = 1.0 if occlusion is None else occlusion
         L_amb = L_amb + K.ambient_term(pts.k_a, lights.ambient_radiance, A, active)

@@ -6,6 +6,14 @@ biased (design.md §3). A reference therefore renders each emitter alone
 with ``emitter_samples = bsdf_samples = 1`` and sums the images (light
 transport is linear). With a box filter and pixel-centre rays (``spp = 1``)
 and delta lights this is exactly the quantity the local model computes.
+
+Directly visible emitters (an area light's surface, the ``envmap`` or
+``constant`` background) are in the references as in the scene's own
+integrator: ``hide_emitters`` is the scene's (:attr:`LoadedScene.hide_emitters`,
+Mitsuba's default False), as the local render's ``emission`` layer. Each
+emitter's render carries its own visible radiance, so the per-emitter sum
+has each exactly once; delta lights are never visible, so delta-light
+references (and their exactness) do not change.
 """
 
 from __future__ import annotations
@@ -62,7 +70,8 @@ def render_direct(
     for j, key in enumerate(keys):
         scene = instantiate(loaded.source, loaded.source.with_only_emitter(key))
         sensor = make_sensor(loaded.sensor, res, spp, seed + 7919 * j, loaded.label)
-        img = mi.render(scene, sensor=sensor, integrator=_direct(), spp=spp, seed=seed + 7919 * j)
+        integrator = _direct(hide_emitters=loaded.hide_emitters)
+        img = mi.render(scene, sensor=sensor, integrator=integrator, spp=spp, seed=seed + 7919 * j)
         mean = np.asarray(img, np.float64)[..., :3]
         per[key] = mean.astype(np.float32)
         total += mean
@@ -75,11 +84,11 @@ def render_direct(
 MAX_LANES = 1 << 22
 
 
-def _direct(emitter_samples: int = 1):
+def _direct(emitter_samples: int = 1, hide_emitters: bool = True):
     return mi.load_dict(
         {
             "type": "direct",
-            "hide_emitters": True,
+            "hide_emitters": bool(hide_emitters),
             "emitter_samples": emitter_samples,
             "bsdf_samples": 1,
         }
@@ -192,7 +201,8 @@ def render_direct_centres(
             scene = loaded.mi_scene
         else:
             scene = instantiate(loaded.source, loaded.source.with_only_emitter(key))
-        mean, v = sample_direct(scene, rays, spp, seed + 7919 * j, jitter=jitter)
+        integrator = _direct(hide_emitters=loaded.hide_emitters)
+        mean, v = sample_direct(scene, rays, spp, seed + 7919 * j, integrator, jitter=jitter)
         total += mean
         var += v
         if key is not None:

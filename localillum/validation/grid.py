@@ -31,10 +31,11 @@ class SceneTraits:
     has_area: bool
     has_light_ambient: bool
     exact_materials: bool  # every BSDF is a phong/blinnphong plugin
+    has_environment: bool = False  # an envmap (never exact, never delta)
 
     @property
     def delta_only(self) -> bool:
-        return not self.has_area and not self.has_ambient
+        return not self.has_area and not self.has_ambient and not self.has_environment
 
 
 def scene_traits(loaded: LoadedScene) -> SceneTraits:
@@ -50,6 +51,7 @@ def scene_traits(loaded: LoadedScene) -> SceneTraits:
             if x.kind in ("point", "spot")
         ),
         exact_materials=all(m.bsdf_type in ("phong", "blinnphong") for m in loaded.materials),
+        has_environment="environment" in kinds,
     )
 
 
@@ -75,7 +77,7 @@ class Candidate:
 
 def _is_implementation(t: SceneTraits, cfg: RenderConfig) -> bool:
     """Exact by construction (design.md §8, question 1)."""
-    if not t.exact_materials or t.has_area:
+    if not t.exact_materials or t.has_area or t.has_environment:
         return False
     if t.has_ambient and (t.has_specular or cfg.ao_samples == 0):
         return False

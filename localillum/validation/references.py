@@ -56,6 +56,8 @@ def reference_key(
                 mi.__version__,
                 mi.variant(),
                 "direct-centres-v1" if pixel_centres else "direct-film-box-v2",
+                # visible emitters follow the scene's hide_emitters (was: always hidden)
+                "hidden-emitters" if loaded.hide_emitters else "visible-emitters-v1",
             ]
         ).encode()
     )
