@@ -454,3 +454,83 @@ def test_shadowed_symbolic_loop_equals_unrolled_and_mitsuba(monkeypatch):
     ref = render_direct(loaded).image.astype(np.float64)
     rel = np.abs(loop - ref) / np.maximum(np.abs(ref), 1e-3)
     assert rel.max() <= 1e-4, rel.max()
+
+
+# ----------------------------------------------------------------- environment lights
+
+
+def _sh_oracle(L_lm, n):
+    """E(n) = Σ Â_l L_lm Y_lm(n) in float64 (R&H 2001, eq. 12), clamped at 0."""
+    from localillum.render.environment import sh_basis
+    from localillum.shading.lights import SH9_BAND
+
+    A = np.array([(math.pi, 2 * math.pi / 3, math.pi / 4)[b] for b in SH9_BAND])
+    return np.maximum(sh_basis(n) @ (A[:, None] * L_lm), 0)
+
+
+def test_sh_environment_adds_lambert_irradiance_times_occlusion(rng):
+    """Diffuse part = k_d E(n)/π · A, with n oriented toward the viewer as for
+    every light; nothing in ambient or specular; off lanes and back faces 0."""
+    from localillum.shading.lights import SHEnvironmentLight
+
+    pts, (p, n, v, k_d, *_) = _random_points(rng, 5000)
+    L_lm = rng.normal(0, 0.2, (9, 3))
+    L_lm[0] += 1.5
+    A = rng.uniform(0, 1, 5000).astype(np.float32)
+    half = [SHEnvironmentLight(L_lm * 0.25), SHEnvironmentLight(L_lm * 0.75)]  # they add
+    packed = M.pack_lights(half)
+    assert packed.has_sh and packed.count == 0 and not packed.has_ambient
+    out = M.shade(pts, packed, occlusion=flt(A))
+    n_or = np.where((O.dot(n, v) < 0)[:, None], -n, n)  # one-sided: the back is black
+    front = O.dot(n, v) > 0
+    want = np.where(front[:, None], k_d * _sh_oracle(L_lm, n_or) / math.pi * A[:, None], 0)
+    assert np.allclose(np3(out.diffuse), want, rtol=RTOL, atol=ATOL)
+    assert np.all(np3(out.ambient) == 0) and np.all(np3(out.specular) == 0)
+    assert front.mean() > 0.3 and (~front).mean() > 0.3
+
+
+def test_no_sh_code_without_an_sh_environment(rng):
+    from localillum.shading.lights import SHEnvironmentLight
+
+    pts, _ = _random_points(rng, 1000, static_lobe=True)
+    base = [PointLight([0, 0, 3], [1, 1, 1])]
+    ops = _jit_ops(lambda: M.shade(pts, M.pack_lights(base)))
+    sh = M.pack_lights(base + [SHEnvironmentLight(np.ones((9, 3)))])
+    assert not M.pack_lights(base).has_sh
+    assert _jit_ops(lambda: M.shade(pts, sh)) > ops + 20  # 9 basis terms × 3 channels
+
+
+def test_sh_environment_light_is_validated():
+    from localillum.errors import BadInputError
+    from localillum.shading.lights import SHEnvironmentLight
+
+    with pytest.raises(BadInputError, match=r"sky.*coefficients.*shape \(4, 3\)"):
+        SHEnvironmentLight(np.zeros((4, 3)), name="sky")
+    bad = np.zeros((9, 3))
+    bad[3, 1] = math.nan
+    with pytest.raises(BadInputError, match=r"sky.*not finite"):
+        SHEnvironmentLight(bad, name="sky")
+    with pytest.raises(TypeError, match="not a light"):
+        M.pack_lights([object()])
+
+
+def test_emitter_lights_are_unrolled_even_in_loop_mode(rng):
+    """A Mitsuba-evaluated light is its own code: light_loop="loop" keeps it
+    unrolled and gives the same values."""
+    from localillum.shading.lights import EmitterLight
+
+    pts, _ = _random_points(rng, 2000)
+    spots = [
+        mi.load_dict({
+            "type": "spot",
+            "to_world": mi.ScalarTransform4f().look_at(origin=[j, 0, 3], target=[0, 0, 0],
+                                                       up=[0, 1, 0]),
+            "cutoff_angle": 40.0,
+        })
+        for j in range(3)
+    ]  # fmt: skip
+    packed = M.pack_lights([EmitterLight(s, [j, 0, 3]) for j, s in enumerate(spots)])
+    assert packed.groups() == (("emitter", 3),)
+    a = M.shade(pts, packed, light_loop="loop")
+    b = M.shade(pts, packed, light_loop="unroll")
+    assert np.array_equal(np3(a.total), np3(b.total)) and np3(a.total).max() > 0

@@ -20,14 +20,19 @@ of three ways, each a render-time setting:
   environment analogue of an area light as K point lights). Deterministic by
   seed.
 
-The integrals (mean, SH projection) are sums over a latitude–longitude grid
-of directions in the *emitter's* frame, :data:`SUBDIVISIONS` × the map's
-texel grid in each axis, each cell weighted by its exact solid angle
-:math:`(\cos\theta_0 - \cos\theta_1)\,\Delta\phi` (the weights sum to 4π),
-with the radiance from Mitsuba's own ``emitter.eval`` (its bilinear
-interpolation, ``scale`` and ``to_world``) at the cell centre turned to world
-space by ``to_world``. So the coefficients are those of exactly what
-Mitsuba renders, for any Mitsuba version's texel layout.
+The integrals (mean, SH projection) are a product quadrature over the
+sphere in the *emitter's* frame: :data:`SUBDIVISIONS` × the map's texel grid
+in each axis, cells uniform in θ and φ, each cell with 2 Gauss–Legendre nodes
+in z = cos θ (weights: the cell's solid angle
+:math:`(\cos\theta_0 - \cos\theta_1)\,\Delta\phi`, halved; they sum to 4π)
+at the φ centre. The rule integrates every SH basis function of bands 0–2
+exactly (polynomials of degree ≤ 3 in z times trigonometric polynomials in
+φ), in any rotated frame, so a constant map has exactly L00 and nothing else.
+The radiance at the nodes is Mitsuba's own ``emitter.eval`` (its bilinear
+interpolation, ``scale`` and ``to_world``) along the node's world direction:
+the coefficients are those of exactly what Mitsuba renders, whatever its
+texel layout. (A ``to_world`` that is not a rotation distorts Mitsuba's
+lookup; the grid is then laid in world space, which integrates that too.)
 """
 
 from __future__ import annotations
@@ -46,6 +51,7 @@ __all__ = [
     "ENVIRONMENT_CLASSES",
     "SUBDIVISIONS",
     "RadianceGrid",
+    "sphere_quadrature",
     "radiance_grid",
     "sh_basis",
     "sh9_coefficients",
@@ -80,27 +86,36 @@ def _texel_grid(emitter) -> tuple[int, int]:
     return int(data.shape[0]), int(data.shape[1])
 
 
-def radiance_grid(emitter, subdivisions: int = SUBDIVISIONS) -> RadianceGrid:
-    """Mitsuba's radiance of ``emitter`` on a θ–φ grid (see module docs).
-
-    The grid is in the emitter's local frame (Mitsuba's convention: y up,
-    :math:`\\omega = (\\sin\\phi\\sin\\theta, \\cos\\theta, -\\cos\\phi\\sin\\theta)`),
-    aligned with the map's texels, and turned to world by ``to_world``.
-    """
-    rows, cols = _texel_grid(emitter)
-    n_theta, n_phi = rows * subdivisions, cols * subdivisions
-    theta_edges = np.linspace(0.0, math.pi, n_theta + 1)
-    theta = 0.5 * (theta_edges[:-1] + theta_edges[1:])
+def sphere_quadrature(n_theta: int, n_phi: int) -> tuple[np.ndarray, np.ndarray]:
+    """Unit directions (N, 3) and weights (N,) [sr] of the product rule of
+    the module docs, in Mitsuba's envmap convention (y up,
+    :math:`\\omega = (\\sin\\phi\\sin\\theta, \\cos\\theta, -\\cos\\phi\\sin\\theta)`)."""
+    z_edges = np.cos(np.linspace(0.0, math.pi, n_theta + 1))  # decreasing
+    mid, half = 0.5 * (z_edges[:-1] + z_edges[1:]), 0.5 * (z_edges[:-1] - z_edges[1:])
+    g = 1.0 / math.sqrt(3.0)  # 2-point Gauss–Legendre nodes ±1/√3, weights 1
+    z = np.stack([mid - g * half, mid + g * half], axis=1).reshape(-1)
+    wz = np.repeat(half, 2)  # ∫ dz over the cell, split between its 2 nodes
     phi = (np.arange(n_phi) + 0.5) * (2.0 * math.pi / n_phi)
-    band = np.cos(theta_edges[:-1]) - np.cos(theta_edges[1:])  # ∫ sin θ dθ per row
-    T, P = np.meshgrid(theta, phi, indexing="ij")
-    local = np.stack([np.sin(P) * np.sin(T), np.cos(T), -np.cos(P) * np.sin(T)], axis=-1).reshape(
-        -1, 3
-    )
+    Z, P = np.meshgrid(z, phi, indexing="ij")
+    r = np.sqrt(np.maximum(1.0 - Z * Z, 0.0))
+    d = np.stack([np.sin(P) * r, Z, -np.cos(P) * r], axis=-1).reshape(-1, 3)
+    return d, np.repeat(wz * (2.0 * math.pi / n_phi), n_phi)
+
+
+def radiance_grid(emitter, subdivisions: int = SUBDIVISIONS) -> RadianceGrid:
+    """Mitsuba's radiance of ``emitter`` at the nodes of
+    :func:`sphere_quadrature` (see module docs): laid in the emitter's frame
+    with :data:`SUBDIVISIONS` cells per texel along θ and φ, turned to world
+    by ``to_world``."""
+    rows, cols = _texel_grid(emitter)
+    local, weights = sphere_quadrature(max(rows - 1, 1) * subdivisions, cols * subdivisions)
     M = np.asarray(mi.traverse(emitter)["to_world"].matrix.numpy(), np.float64).reshape(4, 4)
-    world = local @ M[:3, :3].T
-    world /= np.linalg.norm(world, axis=1, keepdims=True)
-    weights = np.repeat(band * (2.0 * math.pi / n_phi), n_phi)
+    R = M[:3, :3]
+    if np.allclose(R.T @ R, np.eye(3), atol=1e-5):
+        world = local @ R.T
+        world /= np.linalg.norm(world, axis=1, keepdims=True)
+    else:  # not a rotation: integrate Mitsuba's (distorted) lookup over world directions
+        world = local
     si = dr.zeros(mi.SurfaceInteraction3f, len(world))
     w32 = np.ascontiguousarray(-world, np.float32)
     si.wi = mi.Vector3f(w32[:, 0], w32[:, 1], w32[:, 2])  # eval looks along −wi
