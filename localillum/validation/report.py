@@ -187,6 +187,8 @@ def _md_scene(s: dict) -> str:
         "\nMaterial mapping: "
         + "; ".join(f"`{m['shape']}`: {m['mapping']}" for m in s.get("materials", []))
     )
+    if s.get("notes"):  # what the local model approximates or ignores in this scene
+        out.append("\nApproximations: " + "; ".join(s["notes"]))
     for kind, title in (
         ("implementation", "Implementation checks (same BRDF, must match)"),
         ("model", "Model error (local model vs physically based reference)"),
@@ -244,6 +246,8 @@ def _html_scene(s: dict, out_dir: Path) -> str:
             f"<p class=fc>Failure case: <b>{html.escape(s['failure_case'])}</b> — "
             f"expected: {html.escape(str(s.get('expectation')))}</p>"
         )
+    if s.get("notes"):
+        parts.append("<p>Approximations: " + "; ".join(html.escape(n) for n in s["notes"]) + "</p>")
     chart = base64.b64encode(speed_accuracy_chart(s)).decode()
     parts.append(
         f"<img class=chart alt='speed–accuracy chart' src='data:image/png;base64,{chart}'>"

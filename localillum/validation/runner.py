@@ -223,6 +223,8 @@ def validate_scene(
             for mt in base.materials
         ],
         "lights": sorted(base.light_kinds),
+        # what the local model approximates or ignores (envmaps, media, ...)
+        "notes": list(base.notes),
         "area_samples_grid": [k for k in grid_area if k],
         "traits": traits.__dict__,
     }
