@@ -332,3 +332,16 @@ def test_k_directional_converges_to_mitsuba_direct(tmp_path):
     assert errors[1] > errors[16] > errors[256] > errors[1024], errors
     # exact: the distance to one reference is its noise σ; floor (two references) is √2·σ
     assert errors[1024] < floor, (errors, floor)
+
+
+def test_cli_environment_flags_and_notes(tmp_path, capsys):
+    xml = envmap_scene(tmp_path, 24, 18)
+    out = tmp_path / "env.exr"
+    args = ["render", str(xml), "-o", str(out), "--environment", "directional"]
+    assert main([*args, "--env-samples", "8"]) == 0
+    err = capsys.readouterr().err
+    assert "note: emitter 'sky' (envmap)" in err
+    layers, _ = read_exr(out)
+    assert layers["emission"].max() > 0 and layers["specular"].max() == 0  # diffuse scene
+    assert main([*args, "--env-samples", "0"]) == 2
+    assert "--env-samples" in capsys.readouterr().err

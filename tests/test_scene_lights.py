@@ -58,15 +58,18 @@ def _xml(tmp: Path, body: str, w: int = 32, h: int = 24) -> Path:
 # ----------------------------------------------------------------- stratification
 
 
-@pytest.mark.parametrize("k", [1, 2, 3, 7, 16, 64])
-def test_stratified_points_cover_the_square_once(k):
+@pytest.mark.parametrize(
+    "k, grid",
+    [(1, (1, 1)), (2, (2, 1)), (3, None), (7, None), (12, (4, 3)), (64, (8, 8)), (128, (16, 8))],
+)
+def test_stratified_points_cover_the_square_once(k, grid):
     u = stratified_unit_square(k, seed=5)
     assert u.shape == (k, 2) and np.all((u >= 0) & (u < 1))
-    g = math.isqrt(k)
-    if g * g == k:  # one point per cell of the g × g grid
-        cells = {(int(a * g), int(b * g)) for a, b in u}
+    if grid is not None:  # one point per cell of an n × m grid (n·m = K, m ≤ √K)
+        n, m = grid
+        cells = {(int(a * n), int(b * m)) for a, b in u}
         assert len(cells) == k
-    else:  # K-rooks: one point per row and per column
+    else:  # a prime K: K-rooks, one point per row and per column
         assert len(set((u[:, 0] * k).astype(int))) == k
         assert len(set((u[:, 1] * k).astype(int))) == k
     assert np.array_equal(u, stratified_unit_square(k, seed=5))  # deterministic

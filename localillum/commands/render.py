@@ -19,7 +19,7 @@ __all__ = ["add_parser", "run", "config_of"]
 
 
 def add_parser(sub):
-    from ..render import MODELS, NORMALIZATIONS, SHADING_MODES
+    from ..render import ENVIRONMENT_MODES, MODELS, NORMALIZATIONS, SHADING_MODES, RenderConfig
     from ..shading.normals import VERTEX_NORMAL_WEIGHTS
 
     r = sub.add_parser("render", help="render a scene with the local model to a layered EXR")
@@ -52,6 +52,22 @@ def add_parser(sub):
     r.add_argument("--spp", type=positive_int("--spp"), default=1)
     r.add_argument("--seed", type=nonneg_int("--seed"), default=0)
     r.add_argument("--vertex-normals", choices=VERTEX_NORMAL_WEIGHTS, default="uniform")
+    r.add_argument(
+        "--environment",
+        choices=ENVIRONMENT_MODES,
+        default=RenderConfig.environment,
+        help="how an envmap lights the scene: its mean radiance × k_a, 9 SH irradiance "
+        f"coefficients (diffuse), or --env-samples shadowed directional lights "
+        f"[{RenderConfig.environment}]",
+    )
+    r.add_argument(
+        "--env-samples",
+        type=positive_int("--env-samples"),
+        default=RenderConfig.env_samples,
+        metavar="K",
+        help="directional lights drawn from an envmap (--environment directional) "
+        f"[{RenderConfig.env_samples}]",
+    )
     r.add_argument("--preview", metavar="PNG", help="also write an sRGB PNG preview")
     add_scene_args(r)
     return r
@@ -72,6 +88,8 @@ def config_of(args):
         vertex_normals=args.vertex_normals,
         resolution=resolution_of(args),
         area_samples=area_samples_of(args),
+        environment=args.environment,
+        env_samples=args.env_samples,
     )
 
 
@@ -97,6 +115,8 @@ def run(args) -> int:
             write_png_preview(args.preview, result.beauty)
         step("write")
     h, w = result.beauty.shape[:2]
+    for note in loaded.notes:  # what the local model approximates in this scene
+        print(f"localillum render: note: {note}", file=sys.stderr)
     print(
         f"{out}: {w}x{h}, {cfg.label()}, {result.timings['total_s'] * 1e3:.1f} ms", file=sys.stderr
     )

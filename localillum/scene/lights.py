@@ -151,19 +151,21 @@ def scene_emitter(label: str, emitter, key: str) -> SceneEmitter:
 def stratified_unit_square(k: int, seed: int) -> np.ndarray:
     """K stratified points in [0, 1)², (K, 2), deterministic by ``seed``.
 
-    A jittered g × g grid when K = g² (one point per cell), else K-rooks
-    (Latin hypercube: one point per row and per column of a K × K grid,
-    columns permuted by ``seed``). Every point is uniform on the square on
-    its own, so an equal-weight sum over them is unbiased for any K (a g × g
-    grid partly filled, for K not a square, would not be).
+    A jittered m × n grid with m·n = K, m the largest divisor of K not above
+    √K (one point per cell: 8 × 8 for 64, 8 × 16 for 128); for a prime K,
+    K-rooks (Latin hypercube: one point per row and per column of a K × K
+    grid, columns permuted by ``seed``). The cells have equal areas and cover
+    the square, so an equal-weight sum over the points is unbiased for any K
+    (a g × g grid partly filled, for K not a square, was not).
     """
     k = int(k)
     rng = np.random.default_rng(seed)
-    g = math.isqrt(k)
-    if g * g == k:
+    m = max(d for d in range(1, math.isqrt(k) + 1) if k % d == 0)
+    if m > 1 or k == 1:
+        n = k // m
         idx = np.arange(k)
-        cell = np.stack([idx % g, idx // g], axis=1).astype(np.float64)
-        return (cell + rng.uniform(0, 1, (k, 2))) / g
+        cell = np.stack([idx % n, idx // n], axis=1).astype(np.float64)
+        return (cell + rng.uniform(0, 1, (k, 2))) / np.array([n, m], np.float64)
     rows = np.arange(k, dtype=np.float64)
     cols = rng.permutation(k).astype(np.float64)
     return np.stack([rows, cols], axis=1) / k + rng.uniform(0, 1, (k, 2)) / k
