@@ -264,12 +264,20 @@ def test_hide_emitters_hides_them_in_the_render_and_the_reference(tmp_path):
     assert np.all(ref.image[out.layers["coverage"] == 0] == 0)
 
 
-def test_delta_light_scenes_have_an_empty_emission_layer_in_the_exr(tmp_path):
+def test_delta_light_scenes_stay_exact_with_visible_emitters(tmp_path):
+    """An XML scene without an integrator has Mitsuba's hide_emitters = False:
+    its reference now renders visible emitters, and delta lights have none,
+    so the reference still equals the local render per pixel."""
     xml = every_delta_light_scene(tmp_path, 32, 24)
+    loaded = load_scene(str(xml))
+    assert not loaded.hide_emitters
+    ref = render_direct_centres(loaded, 1, resolution=(32, 24)).image.astype(np.float64)
     out = tmp_path / "o.exr"
     assert main(["render", str(xml), "-o", str(out)]) == 0
     layers, _ = read_exr(out)
     assert "emission" in layers and np.all(layers["emission"] == 0)
+    rel = np.abs(layers["beauty"] - ref) / np.maximum(np.abs(ref), 1e-3)
+    assert rel.max() <= 1e-4, rel.max()
 
 
 @pytest.mark.parametrize("mode", ["ambient", "sh9"])
