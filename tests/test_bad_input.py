@@ -63,11 +63,12 @@ SCENE_CASES = {
     ),
     "no-sensor": (re.sub(r"<sensor.*?</sensor>", "", GOOD_XML, flags=re.S), ["{file}", "sensor"]),
     "no-emitters": (_EMITTER.sub("", GOOD_XML), ["{file}", "emitters"]),
-    "envmap-emitter": (
+    # envmaps are supported now: a missing image is the error (file, line, plugin, value)
+    "envmap-image-missing": (
         _with_emitter(
             '<emitter type="envmap" id="sky"><string name="filename" value="sky.exr"/></emitter>'
         ),
-        ["{file}", "'sky'", "envmap"],
+        ["{file}", "envmap", "sky.exr"],
     ),
     "nan-intensity": (
         GOOD_XML.replace("10,8,6", "nan,8,6"),
@@ -291,7 +292,7 @@ def test_other_bad_arguments(argv, words, tmp_path, capfd):
 
 @pytest.mark.parametrize(
     "command, case",
-    [("render", "nan-intensity"), ("reference", "envmap-emitter"), ("batch", "no-sensor")],
+    [("render", "nan-intensity"), ("reference", "envmap-image-missing"), ("batch", "no-sensor")],
 )
 def test_a_real_process_prints_one_line_and_no_traceback(command, case, tmp_path):
     text, _ = SCENE_CASES[case]
