@@ -99,6 +99,7 @@ def test_layer_channels_cover_contract() -> None:
         "ambient",
         "diffuse",
         "specular",
+        "emission",  # second round: directly visible emitters and the background
         "albedo",
         "position",
         "normal",

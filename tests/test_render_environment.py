@@ -351,5 +351,6 @@ def test_cli_environment_flags_and_notes(tmp_path, capsys):
     assert "note: emitter 'sky' (envmap)" in err
     layers, _ = read_exr(out)
     assert layers["emission"].max() > 0 and layers["specular"].max() == 0  # diffuse scene
-    assert main([*args, "--env-samples", "0"]) == 2
-    assert "--env-samples" in capsys.readouterr().err
+    with pytest.raises(SystemExit) as bad:  # argparse: exit status 2, one line
+        main([*args, "--env-samples", "0"])
+    assert bad.value.code == 2 and "--env-samples 0" in capsys.readouterr().err
