@@ -165,7 +165,9 @@ def stratified_unit_square(k: int, seed: int) -> np.ndarray:
         n = k // m
         idx = np.arange(k)
         cell = np.stack([idx % n, idx // n], axis=1).astype(np.float64)
-        return (cell + rng.uniform(0, 1, (k, 2))) / np.array([n, m], np.float64)
+        # u jitters then v jitters: for a square K the points of earlier releases
+        jitter = np.stack([rng.uniform(0, 1, k), rng.uniform(0, 1, k)], axis=1)
+        return (cell + jitter) / np.array([n, m], np.float64)
     rows = np.arange(k, dtype=np.float64)
     cols = rng.permutation(k).astype(np.float64)
     return np.stack([rows, cols], axis=1) / k + rng.uniform(0, 1, (k, 2)) / k
