@@ -327,6 +327,7 @@ def test_ambient_occlusion_belongs_to_the_fragment(tmp_path):
 
 
 TWO_SIDED_SCENE = """<scene version="3.0.0">
+  <integrator type="direct"><boolean name="hide_emitters" value="true"/></integrator>
   <sensor type="perspective">
     <float name="fov" value="50"/>
     <transform name="to_world"><lookat origin="0.4,-4,1.2" target="0,0,0" up="0,0,1"/></transform>
