@@ -119,3 +119,40 @@ def mesh_scene(tmp: Path, w: int = 80, h: int = 64, normals: bool = True) -> Pat
     fn = "" if normals else '\n    <boolean name="face_normals" value="true"/>'
     path.write_text(MESH_SCENE.format(w=w, h=h, ply=ply, face_normals=fn))
     return path
+
+
+FLOATING_SPHERE = """<scene version="3.0.0">
+  <sensor type="perspective">
+    <float name="fov" value="45"/>
+    <transform name="to_world"><lookat origin="0,-8,4.5" target="0,0,0.6" up="0,0,1"/></transform>
+    <film type="hdrfilm"><integer name="width" value="{w}"/><integer name="height" value="{h}"/></film>
+  </sensor>
+  <emitter type="directional" id="sun">
+    <vector name="direction" value="-0.25,0.35,-1"/><rgb name="irradiance" value="3,3,3"/>
+  </emitter>
+  <shape type="ply" id="ground">
+    <string name="filename" value="{plane}"/>
+    <bsdf type="diffuse"><rgb name="reflectance" value="0.6,0.6,0.6"/></bsdf>
+  </shape>
+  <shape type="ply" id="ball">
+    <string name="filename" value="{ball}"/>
+    <transform name="to_world"><scale value="0.45"/><translate value="0,0,1.5"/></transform>
+    <bsdf type="diffuse"><rgb name="reflectance" value="0.7,0.3,0.2"/></bsdf>
+  </shape>
+</scene>
+"""
+
+
+def floating_sphere_scene(tmp: Path, w: int = 128, h: int = 96) -> Path:
+    """A diffuse sphere floating over a plane, one directional light: its shadow
+    covers a few per cent of the pixels (a mean error alone trades it away)."""
+    V, F, N = uv_sphere(16, 32)
+    ball = write_ply(tmp / "floating_ball.ply", V, F, N)
+    s = 6.0
+    plane_v = np.array([[-s, -s, 0], [s, -s, 0], [s, s, 0], [-s, s, 0]], np.float32)
+    plane = write_ply(
+        tmp / "floating_plane.ply", plane_v, np.array([[0, 1, 2], [0, 2, 3]], np.uint32)
+    )
+    path = tmp / "floating_sphere.xml"
+    path.write_text(FLOATING_SPHERE.format(w=w, h=h, plane=plane, ball=ball))
+    return path

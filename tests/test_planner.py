@@ -1,112 +1,143 @@
 """``--model auto``: scenes whose answer is known, the chosen configuration's
-full-resolution error, honesty when nothing meets the tolerance."""
+full-resolution error, a mean and a tail criterion (a small shadow is not
+traded away), the cheapest failure as runner-up, the summary printed once,
+honesty when nothing meets the tolerance."""
 
 from __future__ import annotations
 
+import numpy as np
 import pytest
+from scenes import floating_sphere_scene
 
 from localillum.commands import main
 from localillum.errors import BadInputError
 from localillum.outputs.exr import read_exr
-from localillum.render import render
+from localillum.render import RenderConfig, render
 from localillum.scene.loader import load_scene
 from localillum.validation.direct import render_direct_centres
 from localillum.validation.metrics import delta_e2000_mean
-from localillum.validation.planner import format_table, no_slower, parse_tolerance, plan
+from localillum.validation.planner import (
+    DEFAULT_TOLERANCES,
+    format_table,
+    parse_tolerances,
+    plan,
+)
 
-TOL = ("delta_e2000_mean", 1.0)
+MEAN_ONLY = {"delta_e2000_mean": 1.0}
 RES = (128, 128)
+#: the choice may be slower than an as-accurate candidate by timing noise, not
+#: by this factor (its fastest run against the other's slowest)
+NEAR_PARETO_FACTOR = 2.0
 
 
-def _full_resolution_error(spec, p, spp):
-    c = p.chosen
+def _full_resolution_error(spec, p, spp, res=RES):
     loaded = load_scene(spec)
-    ref = render_direct_centres(loaded, spp, seed=11, resolution=RES)
-    return delta_e2000_mean(render(loaded, c.at(RES)).beauty, ref.image)
+    ref = render_direct_centres(loaded, spp, seed=11, resolution=res)
+    cfg = p.chosen.config
+    assert cfg.resolution == res
+    return delta_e2000_mean(render(loaded, cfg).beauty, ref.image)
 
 
 def _near_pareto(p):
-    """No candidate at least as accurate is faster than the choice beyond the
-    timing noise of both (the planner's own notion of "as fast")."""
+    """No passing candidate is clearly faster than the choice."""
     c = p.chosen
-    return all(no_slower(c, o) for o in p.candidates if o.error <= c.error)
+    return all(c.timing.min <= NEAR_PARETO_FACTOR * o.timing.max for o in p.candidates if o.passed)
 
 
 def test_diffuse_sun_needs_no_shadows_no_specular_and_no_per_pixel_shading():
     # at the scene's own 256x256 the per-pixel work exceeds the per-vertex work
     # (96x96 grid); at tiny resolutions all three modes cost the same trace
-    p = plan("builtin:diffuse-sun", resolution=(256, 256), tolerance=TOL)
+    p = plan("builtin:diffuse-sun", resolution=(256, 256))
     table = format_table(p)  # shown when an assertion fails
     assert p.met and not p.analysis.has_specular and not p.analysis.has_occluders, table
     assert p.chosen.config.shadows is False, table
     assert p.chosen.config.shading in ("flat", "gouraud"), table
-    c = p.chosen
-    loaded = load_scene("builtin:diffuse-sun")
-    ref = render_direct_centres(loaded, 1, seed=11, resolution=(256, 256))
-    assert delta_e2000_mean(render(loaded, c.at((256, 256))).beauty, ref.image) <= TOL[1]
-    assert _near_pareto(p)
+    assert (
+        _full_resolution_error("builtin:diffuse-sun", p, 1, (256, 256))
+        <= MEAN_ONLY["delta_e2000_mean"]
+    )
+    assert _near_pareto(p), table
 
 
-def test_shadowed_sphere_needs_shadows():
-    p = plan("builtin:shadowed-sphere", resolution=RES, tolerance=TOL)
-    assert p.met and p.chosen.config.shadows is True
-    assert _full_resolution_error("builtin:shadowed-sphere", p, 1) <= TOL[1]
-    assert _near_pareto(p)
-    assert p.runner_up is not None and not p.runner_up.config.shadows  # the cheaper failure
+def test_shadowed_sphere_needs_shadows_and_names_the_cheapest_failure():
+    p = plan("builtin:shadowed-sphere", resolution=RES)
+    table = format_table(p)
+    assert p.met and p.chosen.config.shadows is True, table
+    assert _full_resolution_error("builtin:shadowed-sphere", p, 1) <= 1.0
+    assert _near_pareto(p), table
+    failed = [c for c in p.candidates if not c.passed]
+    assert failed and p.runner_up is min(failed, key=lambda c: c.time_s), table
+    assert f"runner-up (the cheapest that failed): {p.runner_up.label}" in p.summary()
+
+
+def test_floating_sphere_keeps_its_small_shadow(tmp_path):
+    """One directional light, a sphere over a plane: the shadow is a few per cent
+    of the pixels, so the mean ΔE of dropping it is below 1 (a mean-only
+    criterion picks a configuration without shadows); the default's tail
+    criterion keeps it."""
+    loaded = load_scene(str(floating_sphere_scene(tmp_path)))
+    lit = render(loaded, RenderConfig()).beauty
+    dark = render(loaded, RenderConfig(shadows=False)).beauty
+    shadow = np.any(np.abs(lit - dark) > 1e-3, axis=-1)
+    assert 0 < shadow.mean() < 0.05
+    assert delta_e2000_mean(dark, lit) < 1.0  # the mean alone cannot see it
+
+    p = plan(loaded)
+    assert p.tolerances == dict(DEFAULT_TOLERANCES)
+    assert p.met and p.chosen.config.shadows, format_table(p)
+    out = render(loaded, p.chosen.config).beauty
+    assert np.all(out[shadow] < 0.5 * dark[shadow])  # the shadow is there
+    # a mean-only tolerance trades the shadow away: what the tail criterion prevents
+    q = plan(loaded, tolerances=MEAN_ONLY)
+    assert q.met and not q.chosen.config.shadows, format_table(q)
 
 
 def test_coarse_sphere_with_tight_highlight_needs_phong_shading():
-    p = plan("builtin:coarse-sphere", resolution=RES, tolerance=TOL)
+    p = plan("builtin:coarse-sphere", resolution=RES)
     assert p.met and p.analysis.coarse_for_highlight
     assert p.chosen.config.shading == "phong"
-    assert _full_resolution_error("builtin:coarse-sphere", p, 1) <= TOL[1]
+    assert _full_resolution_error("builtin:coarse-sphere", p, 1) <= 1.0
     assert _near_pareto(p)
 
 
 @pytest.mark.slow
 def test_cornell_box_picks_enough_area_samples():
-    p = plan("builtin:cornell-box", resolution=RES, tolerance=TOL)
-    assert p.met and p.chosen.area_samples is not None
+    p = plan("builtin:cornell-box", resolution=RES)
+    table = format_table(p)
+    assert p.met and p.analysis.has_area, table
+    k = p.chosen.config.area_samples
     fewer = [
         c
         for c in p.candidates
-        if c.config == p.chosen.config and (c.area_samples or 0) < p.chosen.area_samples
+        if c.config.shading == p.chosen.config.shading
+        and c.config.shadows == p.chosen.config.shadows
+        and c.config.area_samples < k
     ]
-    assert fewer and all(not c.passed for c in fewer)  # fewer samples would not do
-    assert _full_resolution_error("builtin:cornell-box", p, 512) <= TOL[1]
-    assert _near_pareto(p)
+    assert fewer and all(not c.passed for c in fewer), table  # fewer samples would not do
+    assert _full_resolution_error("builtin:cornell-box", p, 512) <= 1.0
+    assert _near_pareto(p), table
 
 
 def test_calibration_is_cached_per_scene_content():
-    a = plan("builtin:coarse-sphere", resolution=(64, 64), tolerance=TOL)
-    b = plan("builtin:coarse-sphere", resolution=(64, 64), tolerance=TOL)
+    a = plan("builtin:coarse-sphere", resolution=(64, 64))
+    b = plan("builtin:coarse-sphere", resolution=(64, 64))
     assert b.cached and b.chosen.label == a.chosen.label
+    # the cache holds metrics, not verdicts: another tolerance reuses it
+    c = plan("builtin:coarse-sphere", resolution=(64, 64), tolerances={"flip_mean": 0.5})
+    assert c.cached and c.tolerances == {"flip_mean": 0.5}
 
 
-def test_cli_auto_explains_and_records_the_choice(tmp_path, capsys):
+def test_cli_auto_explains_records_and_prints_the_summary_once(tmp_path, capsys):
     out = tmp_path / "auto.exr"
-    assert (
-        main(
-            [
-                "render",
-                "builtin:shadowed-sphere",
-                "-o",
-                str(out),
-                "--model",
-                "auto",
-                "--resolution",
-                "64x64",
-                "--explain",
-            ]
-        )
-        == 0
-    )
+    args = ["render", "builtin:shadowed-sphere", "-o", str(out), "--model", "auto"]
+    assert main([*args, "--resolution", "64x64", "--explain"]) == 0
     err = capsys.readouterr().err
-    assert "auto: chose" in err and "analysis:" in err and "verdict" in err
+    assert err.count("auto: chose") == 1 and "analysis:" in err and "verdict" in err
     _, attrs = read_exr(out)
-    assert attrs["localillum.auto.choice"] == "phong/shadows"
+    assert attrs["localillum.auto.choice"] == "scene/energy/phong/shadows/1spp"
     assert "runner-up" in attrs["localillum.auto.summary"]
-    assert float(attrs["localillum.auto.predicted_error"]) <= 1.0
+    predicted = attrs["localillum.auto.predicted"]
+    assert "delta_e2000_mean" in predicted and "delta_e2000_worst_2x2" in predicted
 
 
 def test_cli_auto_is_honest_when_nothing_meets_the_tolerance(tmp_path, capsys):
@@ -130,9 +161,29 @@ def test_cli_auto_is_honest_when_nothing_meets_the_tolerance(tmp_path, capsys):
     assert "closest is" in attrs["localillum.auto.summary"]
 
 
+def test_tolerances_parse_and_replace_the_defaults():
+    assert parse_tolerances(None) == dict(DEFAULT_TOLERANCES)
+    assert set(DEFAULT_TOLERANCES) == {"delta_e2000_mean", "delta_e2000_worst_2x2"}
+    got = parse_tolerances(["delta_e2000_p95=3", "flip_mean=0.1"])
+    assert got == {"delta_e2000_p95": 3.0, "flip_mean": 0.1}
+
+
 @pytest.mark.parametrize(
-    "text", ["rmse=1", "delta_e2000_mean", "flip_mean=-1", "flip_mean=nan", "delta_e2000_mean=abc"]
+    "text",
+    [
+        "rmsee=1",
+        "ztest_pass_fraction=0.9",  # higher is better: not a tolerance
+        "delta_e2000_mean",
+        "flip_mean=-1",
+        "flip_mean=nan",
+        "delta_e2000_mean=abc",
+    ],
 )
 def test_bad_tolerance_is_bad_input(text):
     with pytest.raises(BadInputError, match="--tolerance"):
-        parse_tolerance(text)
+        parse_tolerances([text])
+
+
+def test_a_metric_given_twice_is_bad_input():
+    with pytest.raises(BadInputError, match="twice"):
+        parse_tolerances(["flip_mean=0.1", "flip_mean=0.2"])

@@ -34,8 +34,11 @@ def add_parser(sub):
     r.add_argument(
         "--tolerance",
         metavar="METRIC=VALUE",
+        action="append",
         default=None,
-        help="for --model auto: delta_e2000_mean=1.0 (default) or flip_mean=VALUE",
+        help="--model auto: an error bound every chosen configuration must meet "
+        "(repeatable; the given bounds replace the default "
+        "delta_e2000_mean=1.0 and delta_e2000_worst_2x2=10, a mean and a tail)",
     )
     r.add_argument("--explain", action="store_true", help="--model auto: print the candidates")
     r.add_argument(
@@ -107,11 +110,11 @@ def _render_auto(args, out: Path) -> int:
     from ..outputs.exr import write_exr
     from ..outputs.png import write_png_preview
     from ..render import render
-    from ..validation.planner import format_table, parse_tolerance, plan
+    from ..validation.planner import format_table, parse_tolerances, plan
 
-    tol = parse_tolerance(args.tolerance)
+    tol = parse_tolerances(args.tolerance)
     loaded = load(args)
-    p = plan(loaded, resolution=resolution_of(args), tolerance=tol, seed=args.seed)
+    p = plan(loaded, resolution=resolution_of(args), tolerances=tol, seed=args.seed)
     if args.explain:
         print(format_table(p), file=sys.stderr)
     print(p.summary(), file=sys.stderr)
@@ -123,7 +126,7 @@ def _render_auto(args, out: Path) -> int:
         )
         return 1
     choice = p.chosen or p.closest
-    result = render(loaded, choice.full_config)
+    result = render(loaded, choice.config)
     write_exr(out, result.layers, {**result.attributes, **p.attributes()})
     if args.preview:
         write_png_preview(args.preview, result.beauty)

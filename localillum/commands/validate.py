@@ -47,13 +47,15 @@ def add_parser(sub):
 
 
 def run(args) -> int:
-    import json
-
     import mitsuba as mi
 
     from .. import __version__
-    from ..progress import progress
-    from ..validation.baselines import check_baselines, load_baselines, make_baselines
+    from ..validation.baselines import (
+        check_baselines,
+        load_baselines,
+        make_baselines,
+        write_baselines,
+    )
     from ..validation.report import write_reports
     from ..validation.runner import validate_scene
     from ..validation.suite import check_expectations, load_suite
@@ -83,8 +85,8 @@ def run(args) -> int:
     except OSError as e:
         raise BadInputError(f"{args.output}: cannot create output folder ({e.strerror})") from None
     scenes = []
-    bar = progress(specs, desc="validate")
-    for spec in bar:
+    for i, spec in enumerate(specs):
+        _log(f"[{i + 1}/{len(specs)}] {spec}")
         scenes.append(
             validate_scene(
                 loaded[spec],
@@ -95,7 +97,7 @@ def run(args) -> int:
                 seed=args.seed,
                 use_cache=not args.no_cache,
                 max_side=max_side,
-                log=lambda m: print(m, file=sys.stderr),
+                log=_log,
             )
         )
     report = {
@@ -122,7 +124,7 @@ def run(args) -> int:
             print(f"expectation broken: {f}", file=sys.stderr)
             status = 1
     if args.write_baselines:
-        Path(args.write_baselines).write_text(json.dumps(make_baselines(report), indent=1))
+        write_baselines(args.write_baselines, make_baselines(report))
         print(f"recorded baselines in {args.write_baselines}", file=sys.stderr)
     if baselines is not None:
         failures, checked = check_baselines(report, baselines)
@@ -132,6 +134,13 @@ def run(args) -> int:
         if failures:
             status = 1
     return status
+
+
+def _log(message: str) -> None:
+    """One line on stderr that does not break a progress bar on a terminal."""
+    from tqdm import tqdm
+
+    tqdm.write(message, file=sys.stderr)
 
 
 def _is_xml(spec: str) -> bool:

@@ -20,7 +20,7 @@ from ..gbuffer import make_sensor
 from ..scene.loader import LoadedScene
 from ..scene.source import instantiate
 
-__all__ = ["DirectRender", "render_direct"]
+__all__ = ["DirectRender", "render_direct", "render_direct_centres", "user_render", "ladder_spps"]
 
 
 @dataclass
@@ -206,3 +206,38 @@ def render_direct_centres(
         spp,
         seed,
     )
+
+
+# ----------------------------------------------------------------------------- the spp ladder
+
+
+def user_render(loaded: LoadedScene, resolution: tuple[int, int], spp: int, seed: int = 0):
+    """What a Mitsuba user runs for this scene at ``spp``: a function that calls
+    ``mi.render`` of the loaded scene with ``direct`` (all emitters in one
+    pass, one picked per sample; Mitsuba's film path), returning its image.
+
+    The spp ladder of ``validate`` times this; its error is measured on
+    :func:`render_direct_centres` with ``per_emitter=False`` at the same spp
+    (the same estimator with pixel-centre primary rays, as the reference and
+    the local model), because Mitsuba's film integrates over the pixel area
+    and would add an antialiasing difference to its error that is not one.
+    """
+    sensor = make_sensor(loaded.sensor, resolution, spp, seed, loaded.label)
+    integrator = _direct()
+    scene = loaded.mi_scene
+
+    def run():
+        return mi.render(scene, sensor=sensor, integrator=integrator, spp=spp, seed=seed)
+
+    return run
+
+
+def ladder_spps(delta_only: bool, reference_spp: int, max_delta: int) -> list[int]:
+    """Samples per pixel of Mitsuba's ladder: 1, 2, 4, … up to the reference's
+    spp, or ``max_delta`` for delta-only scenes (whose reference needs 1)."""
+    top = max_delta if delta_only else reference_spp
+    out, spp = [], 1
+    while spp <= top:
+        out.append(spp)
+        spp *= 2
+    return out

@@ -1,256 +1,188 @@
-"""``--model auto``: the cheapest configuration that meets an error tolerance.
+"""``--model auto``: the cheapest configuration that meets every error tolerance.
 
-1. **Scene analysis** (at a low calibration resolution): light types; whether
-   any k_s > 0; whether anything can occlude a light from a visible surface
-   (a render with shadows differs from one without); how coarse the meshes
-   are against the highlight size (adjacent vertex normals vs the lobe's
-   half-width); how far visible surfaces are from area lights (in light
-   sizes). The analysis prunes the candidates and explains the choice.
-2. **Calibration**: every candidate is rendered at the calibration
-   resolution and compared with a cached Mitsuba reference (the error), and
-   timed at the *full* resolution (the fastest of several warm runs: timing
-   noise on a shared machine only ever adds; the cost a user pays).
-   Results are cached per scene content.
-3. **Choice**: the fastest candidate whose predicted error is within
-   ``SAFETY`` × tolerance (margin for the low-resolution estimate); among
-   candidates within ``TIME_TIE`` of it (timing noise) the simplest model
-   wins (flat < Gouraud < Phong shading, no shadows < shadows, fewer AO /
-   area samples) — model no more than the scene needs. "Within" allows
-   twice the measured timing noise of both (median minus fastest run).
+Built on the sweep engine (:mod:`localillum.validation.sweep`):
 
-When nothing meets the tolerance the planner says so and names the closest
-configuration; ``render`` then exits 1 unless ``--best-effort``.
+1. **Scene analysis** (:func:`~.sweep.analyze`) at the calibration
+   resolution (:data:`~.sweep.CALIBRATION_MAX_SIDE` on the long side): light
+   kinds, specular materials, occluders (a render with shadows differs from
+   one without), meshes too coarse for their highlights. It prunes the
+   candidates (:func:`~.sweep.auto_candidates`) and explains the choice.
+2. **Calibration**: every candidate rendered at the calibration resolution
+   (traced G-buffers shared) and compared with a cached Mitsuba reference;
+   timed at the *full* resolution as a user renders it, warm, interleaved
+   round-robin (:func:`~.sweep.time_candidates`): the median of
+   :data:`TIMING_RUNS` runs, the spread kept. Results are cached per scene
+   content.
+3. **Choice**: a candidate passes when *every* criterion holds with margin,
+   ``metric <= SAFETY × tolerance`` (the calibration is a low-resolution
+   estimate). The default criteria are a mean and a tail
+   (:data:`DEFAULT_TOLERANCES`): a small shadow or highlight is a tiny
+   fraction of the pixels, so a mean alone trades it away. Of the passing
+   candidates, the fastest wins; among those within timing noise of it
+   (:func:`no_slower`) the simplest model (flat < Gouraud < Phong, no shadows
+   < shadows, fewer samples) — no more model than the scene needs. The
+   **runner-up** is the cheapest candidate that failed, with the criterion it
+   failed.
+
+When nothing passes the planner says so and names the closest candidate
+(smallest worst metric / tolerance ratio); ``render`` then exits 1 unless
+``--best-effort``.
 """
 
 from __future__ import annotations
 
 import hashlib
-import itertools
 import json
 import math
-import time
-from dataclasses import dataclass, field, replace
+from collections.abc import Iterable, Mapping
+from dataclasses import dataclass
 from pathlib import Path
 
-import numpy as np
-
 from ..errors import BadInputError
-from ..render import RenderConfig, render, render_many
-from ..scene.loader import DEFAULT_AREA_SAMPLES, LoadedScene, load_scene
+from ..scene.loader import LoadedScene, load_scene
+from ..timing import Timing
+from . import sweep
+from .metrics import LOWER_IS_BETTER
 
 __all__ = [
     "TOLERANCE_METRICS",
-    "DEFAULT_TOLERANCE",
-    "parse_tolerance",
-    "SceneAnalysis",
-    "analyze",
-    "Candidate",
+    "DEFAULT_TOLERANCES",
+    "SAFETY",
+    "parse_tolerances",
+    "Scored",
     "Plan",
     "plan",
     "format_table",
     "no_slower",
 ]
 
-TOLERANCE_METRICS = ("delta_e2000_mean", "flip_mean")
-DEFAULT_TOLERANCE = ("delta_e2000_mean", 1.0)
-#: long side of the calibration renders [pixels]
-CALIBRATION_MAX_SIDE = 96
-#: predicted error must be <= SAFETY x tolerance
+#: metrics a tolerance may bound (every lower-is-better sweep metric)
+TOLERANCE_METRICS = tuple(m for m in sweep.SWEEP_METRICS if LOWER_IS_BETTER.get(m, True))
+#: a mean and a tail criterion: ΔE2000 1 is about one just-noticeable
+#: difference on average; no 2×2 pixel block may reach ΔE2000 10 (a clearly
+#: different colour: a missing shadow or highlight is 20–100)
+DEFAULT_TOLERANCES: Mapping[str, float] = {"delta_e2000_mean": 1.0, "delta_e2000_worst_2x2": 10.0}
+#: predicted error must be <= SAFETY × tolerance
 SAFETY = 0.85
 #: candidates this close in time count as equally fast
 TIME_TIE = 1.2
-#: reference spp for scenes with area or constant emitters
-CALIBRATION_REFERENCE_SPP = 1024
-AO_OPTIONS = (0, 4, 16, 64)
-AREA_OPTIONS = (1, 4, 16, 64)
+#: warm timing runs per candidate
 TIMING_RUNS = 5
-SHADING_COST = {"flat": 0, "gouraud": 1, "phong": 2}
+#: names in sentences
+METRIC_TITLES = {
+    "rmse": "RMSE",
+    "relmse": "relMSE",
+    "smape": "SMAPE",
+    "delta_e2000_mean": "ΔE2000 mean",
+    "delta_e2000_p95": "ΔE2000 p95",
+    "delta_e2000_p99": "ΔE2000 p99",
+    "delta_e2000_worst_2x2": "ΔE2000 worst 2×2",
+    "flip_mean": "ꟻLIP mean",
+    "flip_p99": "ꟻLIP p99",
+}
 
 
-def parse_tolerance(text: str | None) -> tuple[str, float]:
-    """``"delta_e2000_mean=1.0"`` → ``("delta_e2000_mean", 1.0)``."""
-    if text is None:
-        return DEFAULT_TOLERANCE
-    metric, sep, value = str(text).partition("=")
-    metric = metric.strip()
-    if not sep or metric not in TOLERANCE_METRICS:
-        raise BadInputError(
-            f"--tolerance {text!r}: expected METRIC=VALUE with METRIC one of "
-            f"{', '.join(TOLERANCE_METRICS)}"
-        )
-    try:
-        v = float(value)
-    except ValueError:
-        raise BadInputError(f"--tolerance {text!r}: {value!r} is not a number") from None
-    if not (math.isfinite(v) and v > 0):
-        raise BadInputError(f"--tolerance {text!r}: the value must be finite and > 0")
-    return metric, v
+def parse_tolerances(texts: Iterable[str] | str | None) -> dict[str, float]:
+    """``["delta_e2000_mean=1", "flip_p99=0.5"]`` → ``{metric: value}``.
+
+    None or empty: :data:`DEFAULT_TOLERANCES`. Given tolerances replace the
+    defaults: exactly the criteria named are required.
+    """
+    if texts is None:
+        return dict(DEFAULT_TOLERANCES)
+    if isinstance(texts, str):
+        texts = [texts]
+    out: dict[str, float] = {}
+    for text in texts:
+        metric, sep, value = str(text).partition("=")
+        metric = metric.strip()
+        if not sep or metric not in TOLERANCE_METRICS:
+            raise BadInputError(
+                f"--tolerance {text!r}: expected METRIC=VALUE with METRIC one of "
+                f"{', '.join(TOLERANCE_METRICS)}"
+            )
+        try:
+            v = float(value)
+        except ValueError:
+            raise BadInputError(f"--tolerance {text!r}: {value!r} is not a number") from None
+        if not (math.isfinite(v) and v > 0):
+            raise BadInputError(f"--tolerance {text!r}: the value must be finite and > 0")
+        if metric in out:
+            raise BadInputError(f"--tolerance {text!r}: {metric} is given twice")
+        out[metric] = v
+    return out or dict(DEFAULT_TOLERANCES)
 
 
-# --------------------------------------------------------------------------- analysis
-
-
-@dataclass
-class SceneAnalysis:
-    light_kinds: list[str]
-    has_specular: bool
-    all_meshes: bool
-    has_occluders: bool
-    coarse_for_highlight: bool
-    max_normal_step_deg: float
-    min_lobe_halfwidth_deg: float
-    area_distance_in_sizes: float | None
-    notes: list[str] = field(default_factory=list)
-
-
-def _lobe_halfwidth_deg(alpha: float) -> float:
-    """Half-width at half maximum of cos^α [deg] (∞ for α = 0)."""
-    if alpha <= 0:
-        return 180.0
-    return math.degrees(math.acos(0.5 ** (1.0 / alpha)))
-
-
-def _normal_step_deg(shape) -> float:
-    """Largest angle between the vertex normals of a triangle's corners [deg]."""
-    import drjit as dr
-    import mitsuba as mi
-
-    F = shape.face_count()
-    fi = shape.face_indices(dr.arange(mi.UInt32, F))
-    if shape.has_vertex_normals():
-        n = [np.asarray(shape.vertex_normal(fi[k]).numpy()).reshape(3, -1).T for k in range(3)]
-    else:  # faceted: the normal jumps across every edge; use the face's own size instead
-        return 180.0
-    n = [x / np.maximum(np.linalg.norm(x, axis=1, keepdims=True), 1e-12) for x in n]
-    c = np.minimum.reduce([np.sum(n[0] * n[1], 1), np.sum(n[1] * n[2], 1), np.sum(n[0] * n[2], 1)])
-    return float(np.degrees(np.arccos(np.clip(np.min(c), -1, 1)))) if F else 0.0
-
-
-def analyze(low: LoadedScene, resolution: tuple[int, int] | None = None) -> SceneAnalysis:
-    """Scene analysis at the calibration ``resolution`` (see module docs)."""
-    kinds = sorted(low.light_kinds)
-    all_meshes = all(s.is_mesh() for s in low.shapes)
-    spec = [m for m in low.materials if m.has_specular]
-    lobe = min((_lobe_halfwidth_deg(m.alpha) for m in spec), default=180.0)
-    step = max(
-        (
-            _normal_step_deg(s)
-            for s, m in zip(low.shapes, low.materials)
-            if s.is_mesh() and m.has_specular
-        ),
-        default=0.0,
-    )
-    a, nb = render_many(
-        low,
-        [
-            RenderConfig(shadows=True, resolution=resolution),
-            RenderConfig(shadows=False, resolution=resolution),
-        ],
-    )
-    a, b = a.beauty, nb.beauty
-    occluders = not np.array_equal(a, b)
-    area_d = None
-    if "area" in kinds:
-        from ..shading.lights import AreaSampleLight
-
-        pts = [x.position for x in low.lights() if isinstance(x, AreaSampleLight)]
-        size = float(np.max(np.ptp(np.array(pts), axis=0))) if len(pts) > 1 else 1.0
-        out = nb
-        p = out.layers["position"][out.layers["depth"] > 0].reshape(-1, 3)
-        if len(p):
-            d = np.min(np.linalg.norm(p[:, None, :] - np.array(pts)[None, :, :], axis=-1))
-            area_d = float(d / max(size, 1e-9))
-    notes = [f"lights: {', '.join(kinds)}"]
-    notes.append("specular materials" if spec else "no specular material: specular code omitted")
-    notes.append(
-        "occluders between lights and visible surfaces"
-        if occluders
-        else "nothing occludes any light: shadows cannot change the image"
-    )
-    coarse = bool(spec) and step > lobe
-    if spec and all_meshes:
-        notes.append(
-            f"largest normal step across a triangle {step:.1f}° vs highlight half-width "
-            f"{lobe:.1f}°: " + ("coarse for its highlight" if coarse else "fine enough")
-        )
-    if not all_meshes:
-        notes.append("analytic shapes: only Phong shading")
-    if area_d is not None:
-        notes.append(f"nearest visible surface {area_d:.2f} area-light sizes from the light")
-    return SceneAnalysis(
-        kinds, bool(spec), all_meshes, occluders, coarse, step, lobe, area_d, notes
-    )
-
-
-# --------------------------------------------------------------------------- candidates
+# --------------------------------------------------------------------------- results
 
 
 @dataclass
-class Candidate:
-    config: RenderConfig
-    area_samples: int | None
-    error: float = math.nan
-    metrics: dict = field(default_factory=dict)
-    time_s: float = math.nan
-    time_noise_s: float = 0.0
-    passed: bool = False
-    #: render-time settings of the plan (full resolution, seed)
-    resolution: tuple[int, int] | None = None
-    seed: int = 0
+class Scored:
+    """A candidate with its calibration metrics and full-resolution timing."""
 
-    @property
-    def full_config(self) -> RenderConfig:
-        """The configuration as the plan renders it (full resolution)."""
-        return self.at(self.resolution)
-
-    def at(self, resolution) -> RenderConfig:
-        return replace(
-            self.config,
-            resolution=resolution,
-            seed=self.seed,
-            area_samples=self.area_samples or DEFAULT_AREA_SAMPLES,
-        )
+    candidate: sweep.Candidate
+    metrics: dict[str, float]
+    timing: Timing
+    tolerances: Mapping[str, float]
 
     @property
     def label(self) -> str:
-        s = f"{self.config.shading}/{'shadows' if self.config.shadows else 'no-shadows'}"
-        if self.config.ao_samples:
-            s += f"/ao{self.config.ao_samples}"
-        if self.area_samples:
-            s += f"/area{self.area_samples}"
-        return s
+        return self.candidate.label
 
     @property
-    def complexity(self) -> tuple:
-        return (
-            SHADING_COST[self.config.shading],
-            int(self.config.shadows),
-            self.config.ao_samples,
-            self.area_samples or 0,
+    def config(self):
+        """The configuration at the plan's full resolution and seed."""
+        return self.candidate.config
+
+    @property
+    def time_s(self) -> float:
+        return self.timing.warm
+
+    @property
+    def time_noise_s(self) -> float:
+        return self.timing.noise
+
+    @property
+    def failed_on(self) -> list[str]:
+        """The criteria this candidate misses (``metric > SAFETY × tolerance``)."""
+        return [m for m, t in self.tolerances.items() if not self.metrics[m] <= SAFETY * t]
+
+    @property
+    def passed(self) -> bool:
+        return not self.failed_on
+
+    @property
+    def ratio(self) -> float:
+        """The worst metric / tolerance ratio (<= SAFETY passes every criterion)."""
+        return max(self.metrics[m] / t for m, t in self.tolerances.items())
+
+    def describe(self, metrics: Iterable[str] | None = None) -> str:
+        ms = list(self.tolerances) if metrics is None else list(metrics)
+        crit = ", ".join(
+            f"{METRIC_TITLES.get(m, m)} {self.metrics[m]:.3g}"
+            + (" ≤ " if self.metrics[m] <= SAFETY * self.tolerances[m] else " > ")
+            + f"{SAFETY * self.tolerances[m]:.3g}"
+            for m in ms
         )
+        t = self.timing
+        return f"{crit}; {t.warm * 1e3:.1f} ms [{t.min * 1e3:.1f}–{t.max * 1e3:.1f}]"
 
 
-def _candidates(an: SceneAnalysis) -> list[Candidate]:
-    shadings = ("flat", "gouraud", "phong") if an.all_meshes else ("phong",)
-    shadows = (False, True) if an.has_occluders else (False,)
-    ao = AO_OPTIONS if "ambient" in an.light_kinds else (0,)
-    area = AREA_OPTIONS if "area" in an.light_kinds else (None,)
-    return [
-        Candidate(RenderConfig(shading=s, shadows=sh, ao_samples=a), k)
-        for s, sh, a, k in itertools.product(shadings, shadows, ao, area)
-    ]
+def no_slower(c: Scored, ref: Scored) -> bool:
+    """``c`` costs no more than ``ref`` within timing noise: its median is at
+    most :data:`TIME_TIE` × ``ref``'s plus twice both noises (median − fastest)."""
+    return c.time_s <= TIME_TIE * ref.time_s + 2.0 * (c.time_noise_s + ref.time_noise_s)
 
 
 @dataclass
 class Plan:
     scene: str
-    metric: str
-    tolerance: float
-    analysis: SceneAnalysis
-    candidates: list[Candidate]  # sorted by time
-    chosen: Candidate | None
-    runner_up: Candidate | None  # the most accurate failing candidate no slower than the choice
-    closest: Candidate
+    tolerances: dict[str, float]
+    analysis: sweep.SceneAnalysis
+    candidates: list[Scored]  # sorted by time
+    chosen: Scored | None
+    runner_up: Scored | None  # the cheapest candidate that failed
+    closest: Scored
     calibration_resolution: tuple[int, int]
     cached: bool
 
@@ -258,54 +190,69 @@ class Plan:
     def met(self) -> bool:
         return self.chosen is not None
 
+    def criteria(self) -> str:
+        return " and ".join(
+            f"{METRIC_TITLES.get(m, m)} <= {t:g}" for m, t in self.tolerances.items()
+        )
+
     def summary(self) -> str:
-        m = {"delta_e2000_mean": "ΔE2000 mean", "flip_mean": "ꟻLIP mean"}[self.metric]
+        """One line: the choice (or that none passes) and the runner-up."""
+        margin = f"(each at most {SAFETY:g} × its tolerance at {self._calib()})"
         if self.chosen is None:
             c = self.closest
             return (
-                f"auto: no configuration meets {m} <= {self.tolerance:g} on {self.scene}; "
-                f"closest is {c.label} ({m} {c.error:.3g}, {c.time_s * 1e3:.1f} ms)"
+                f"auto: no configuration meets {self.criteria()} on {self.scene} {margin}; "
+                f"closest is {c.label} ({c.describe()})"
             )
         c = self.chosen
-        s = (
-            f"auto: chose {c.label} (predicted {m} {c.error:.3g} <= {self.tolerance:g}, "
-            f"{c.time_s * 1e3:.1f} ms)"
-        )
-        if self.runner_up is not None:
-            r = self.runner_up
-            s += f"; runner-up {r.label} failed ({m} {r.error:.3g}, {r.time_s * 1e3:.1f} ms)"
+        s = f"auto: chose {c.label} for {self.criteria()} {margin}: {c.describe()}"
+        r = self.runner_up
+        if r is not None:
+            s += f"; runner-up (the cheapest that failed): {r.label} ({r.describe(r.failed_on)})"
         else:
-            s += "; no configuration as fast failed"
+            s += "; every candidate passes"
         return s
+
+    def _calib(self) -> str:
+        w, h = self.calibration_resolution
+        return f"{w}x{h}"
 
     def attributes(self) -> dict[str, str]:
         a = {
-            "localillum.auto.metric": self.metric,
-            "localillum.auto.tolerance": repr(self.tolerance),
+            "localillum.auto.tolerances": json.dumps(self.tolerances),
+            "localillum.auto.safety": repr(SAFETY),
             "localillum.auto.summary": self.summary(),
         }
         if self.chosen is not None:
             a["localillum.auto.choice"] = self.chosen.label
-            a["localillum.auto.predicted_error"] = repr(self.chosen.error)
+            a["localillum.auto.predicted"] = json.dumps(
+                {m: self.chosen.metrics[m] for m in self.tolerances}
+            )
         if self.runner_up is not None:
-            a["localillum.auto.runner_up"] = f"{self.runner_up.label} ({self.runner_up.error:.4g})"
+            a["localillum.auto.runner_up"] = self.runner_up.label
         return a
 
 
 def format_table(p: Plan) -> str:
-    """The whole candidate table (``--explain``)."""
+    """The candidate table (``--explain``); the summary line is apart (:meth:`Plan.summary`)."""
+    w, h = p.calibration_resolution
     lines = [
-        f"{p.scene}: calibration {p.calibration_resolution[0]}x"
-        f"{p.calibration_resolution[1]} against Mitsuba, timing at full resolution"
-        + (" (cached)" if p.cached else "")
+        f"{p.scene}: calibration {w}x{h} against Mitsuba, timing at full resolution "
+        f"(median of {TIMING_RUNS} warm interleaved runs)" + (" (cached)" if p.cached else "")
     ]
     lines += [f"  analysis: {n}" for n in p.analysis.notes]
-    lines.append(f"  {'configuration':28s} {'time [ms]':>9s} {p.metric:>17s}  verdict")
+    ms = list(p.tolerances)
+    head = "".join(f" {m:>22s}" for m in ms)
+    lines.append(f"  {'configuration':44s} {'time [ms]':>9s} {'min–max [ms]':>15s}{head}  verdict")
     for c in p.candidates:
         mark = "CHOSEN" if c is p.chosen else ("pass" if c.passed else "fail")
-        lines.append(f"  {c.label:28s} {c.time_s * 1e3:9.2f} {c.error:17.4g}  {mark}")
-    lines.append("  " + p.summary())
+        spread = f"{c.timing.min * 1e3:.2f}–{c.timing.max * 1e3:.2f}"
+        vals = "".join(f" {c.metrics[m]:22.4g}" for m in ms)
+        lines.append(f"  {c.label:44s} {c.time_s * 1e3:9.2f} {spread:>15s}{vals}  {mark}")
     return "\n".join(lines)
+
+
+# --------------------------------------------------------------------------- cache
 
 
 def _cache_path(key: str) -> Path:
@@ -314,34 +261,40 @@ def _cache_path(key: str) -> Path:
     return cache_dir().parent / "planner" / f"{key}.json"
 
 
-def _time_all(cands: list, loaded: LoadedScene) -> None:
-    """Warm every candidate, then time them round-robin (so a change in the
-    machine's load hits all alike): ``time_s`` is the fastest run (noise only
-    adds time), ``time_noise_s`` the median minus the fastest."""
-    runs: dict[int, list[float]] = {id(c): [] for c in cands}
-    for c in cands:
-        render(loaded, c.full_config)
-    for _ in range(TIMING_RUNS):
-        for c in cands:
-            t0 = time.perf_counter()
-            render(loaded, c.full_config)
-            runs[id(c)].append(time.perf_counter() - t0)
-    for c in cands:
-        ts = sorted(runs[id(c)])
-        c.time_s = ts[0]
-        c.time_noise_s = ts[len(ts) // 2] - ts[0]
+def _read_cache(path: Path, labels: list[str]) -> dict | None:
+    """The cached calibration, None when absent or not what this plan needs."""
+    try:
+        data = json.loads(path.read_text())
+        entries = {k: data[k] for k in labels}
+        for d in entries.values():
+            Timing(float(d["cold_s"]), tuple(float(x) for x in d["times_s"]))
+            if not all(math.isfinite(float(v)) for v in d["metrics"].values()):
+                return None
+        return entries
+    except (OSError, ValueError, KeyError, TypeError):
+        return None
 
 
-def no_slower(c, ref) -> bool:
-    """``c`` costs no more than ``ref`` within timing noise."""
-    return c.time_s <= TIME_TIE * ref.time_s + 2.0 * (c.time_noise_s + ref.time_noise_s)
+def _write_cache(path: Path, scored: list[Scored]) -> None:
+    from ..outputs.exr import atomic_output
+
+    data = {
+        s.label: {"metrics": s.metrics, "cold_s": s.timing.cold, "times_s": list(s.timing.times)}
+        for s in scored
+    }
+    path.parent.mkdir(parents=True, exist_ok=True)
+    with atomic_output(path) as f:
+        f.write(json.dumps(data).encode())
+
+
+# --------------------------------------------------------------------------- plan
 
 
 def plan(
     spec: str | LoadedScene,
     *,
     resolution: tuple[int, int] | None = None,
-    tolerance=DEFAULT_TOLERANCE,
+    tolerances: Mapping[str, float] | None = None,
     seed: int = 0,
     use_cache: bool = True,
 ) -> Plan:
@@ -349,84 +302,88 @@ def plan(
     import mitsuba as mi
 
     from .. import __version__
-    from .metrics import compute_metrics
-    from .references import get_reference, is_delta_only
+    from .references import get_reference
 
-    metric, tol = tolerance
+    tol = dict(DEFAULT_TOLERANCES if tolerances is None else tolerances)
+    bad = [m for m in tol if m not in TOLERANCE_METRICS]
+    if bad:
+        raise BadInputError(f"tolerance on {bad[0]!r}: choose from {', '.join(TOLERANCE_METRICS)}")
     full = spec if isinstance(spec, LoadedScene) else load_scene(spec)
-    spec = full.label
+    label = full.label
     w, h = full.resolution(resolution)
-    s = min(1.0, CALIBRATION_MAX_SIDE / max(w, h))
-    low_res = (max(8, round(w * s)), max(8, round(h * s)))
-    an = analyze(full, low_res)
-    cands = _candidates(an)
-    for c in cands:
-        c.resolution, c.seed = (w, h), seed
+    low_res = sweep.downscale((w, h), sweep.CALIBRATION_MAX_SIDE)
+    an = sweep.analyze(full, low_res)
+    cands = [c.at((w, h), seed) for c in sweep.auto_candidates(an)]
+    labels = [c.label for c in cands]
     key = hashlib.sha256(
         json.dumps(
             [
-                full.source.content_hash(),
+                full.content_hash(),
                 [w, h],
                 list(low_res),
-                metric,
                 seed,
-                [c.label for c in cands],
+                labels,
+                TIMING_RUNS,
                 mi.__version__,
                 __version__,
                 mi.variant(),
-                "planner-v3",
+                "planner-v4",
             ]
         ).encode()
     ).hexdigest()[:32]
     path = _cache_path(key)
-    cached = False
-    if use_cache and path.is_file():
-        data = json.loads(path.read_text())
-        for c in cands:
-            d = data[c.label]
-            c.error, c.time_s, c.time_noise_s, c.metrics = (
-                d["error"],
-                d["time_s"],
-                d["time_noise_s"],
-                d["metrics"],
+    data = _read_cache(path, labels) if use_cache else None
+    cached = data is not None
+    if data is None:
+        spp = sweep.reference_spp(an.delta_only)
+        bar = sweep.stage(label, "references", len(full.emitters))
+        try:
+            ref = get_reference(
+                full, spp, seed, resolution=low_res, progress=lambda _k: bar.update(1)
             )
-        cached = True
-    else:
-        spp = 1 if is_delta_only(full) else CALIBRATION_REFERENCE_SPP
-        ref = get_reference(full, spp, seed, resolution=low_res)
-        outs = render_many(full, [c.at(low_res) for c in cands])
-        for c, o in zip(cands, outs):
-            c.metrics = compute_metrics(o.beauty, ref.image)
-            c.error = c.metrics[metric]
-        _time_all(cands, full)
-        if use_cache:
-            path.parent.mkdir(parents=True, exist_ok=True)
-            path.write_text(
-                json.dumps(
-                    {
-                        c.label: {
-                            "error": c.error,
-                            "time_s": c.time_s,
-                            "time_noise_s": c.time_noise_s,
-                            "metrics": c.metrics,
-                        }
-                        for c in cands
-                    }
-                )
-            )
-    for c in cands:
-        c.passed = c.error <= SAFETY * tol
-    cands.sort(key=lambda c: (c.time_s, c.complexity))
-    passing = [c for c in cands if c.passed]
+        finally:
+            bar.close()
+        metrics = {}
+        bar = sweep.stage(label, "configurations", len(cands))
+        try:
+            for ev in sweep.evaluate(
+                full,
+                [c.at(low_res, seed) for c in cands],
+                ref,
+                deterministic=an.delta_only,
+                exact_rtol=sweep.exact_tolerance(full),
+                on_done=lambda: bar.update(1),
+            ):
+                metrics[ev.candidate.label] = ev.metrics
+        finally:
+            bar.close()
+        timings, _ = sweep.time_candidates(full, cands, TIMING_RUNS)
+        data = {
+            c.label: {
+                "metrics": metrics[c.label],
+                "cold_s": timings[c.label].cold,
+                "times_s": timings[c.label].times,
+            }
+            for c in cands
+        }
+    scored = [
+        Scored(
+            c,
+            dict(data[c.label]["metrics"]),
+            Timing(float(data[c.label]["cold_s"]), tuple(data[c.label]["times_s"])),
+            tol,
+        )
+        for c in cands
+    ]
+    if use_cache and not cached:
+        _write_cache(path, scored)
+    scored.sort(key=lambda c: (c.time_s, c.candidate.complexity))
+    passing = [c for c in scored if c.passed]
     chosen = None
     if passing:
         tied = [c for c in passing if no_slower(c, passing[0])]
-        chosen = min(tied, key=lambda c: (c.complexity, c.time_s))
-    runner = None
-    if chosen is not None:
-        # the most accurate failing candidate that is no slower (within timing noise):
-        # what one would have liked to pick
-        cheaper_failed = [c for c in cands if not c.passed and no_slower(c, chosen)]
-        runner = min(cheaper_failed, key=lambda c: c.error) if cheaper_failed else None
-    closest = min(cands, key=lambda c: (c.error, c.time_s))
-    return Plan(spec, metric, tol, an, cands, chosen, runner, closest, low_res, cached)
+        chosen = min(tied, key=lambda c: (c.candidate.complexity, c.time_s))
+    failed = [c for c in scored if not c.passed]
+    runner = failed[0] if failed else None  # sorted by time: the cheapest failure
+    closest = min(scored, key=lambda c: (c.ratio, c.time_s))
+    return Plan(label, tol, an, scored, chosen, runner, closest, low_res, cached)

@@ -1,0 +1,219 @@
+"""The sweep engine of validate and --model auto: ladders from the scene's
+emitters and materials, implementation checks wherever the local model is
+exact, shared traces, interleaved timing, Mitsuba's ladder timed as a user
+runs it, the noise floor's z-test with both references' variances."""
+
+from __future__ import annotations
+
+import json
+from dataclasses import replace
+
+import mitsuba as mi
+import pytest
+
+import localillum.render as render_mod
+from localillum.render import RenderConfig
+from localillum.scene.loader import load_scene
+from localillum.timing import Timing, time_interleaved
+from localillum.validation import sweep
+from localillum.validation.references import get_reference
+from localillum.validation.runner import validate_scene
+
+#: a delta-light scene of plugin BSDFs, meshes, specular (the analysis a scene
+#: like builtin:spheres gets), as a starting point for synthetic analyses
+PLUGIN_SCENE = sweep.SceneAnalysis(
+    label="synthetic",
+    light_kinds=("directional", "point"),
+    bsdf_types=("blinnphong", "phong"),
+    all_meshes=True,
+    has_specular=True,
+    has_light_ambient=False,
+    has_occluders=True,
+)
+#: what the z-test of two independent references must reach (each pixel's two
+#: estimates differ by their noise only; Šidák-corrected α = 0.01 over the image)
+NOISE_FLOOR_ZTEST_MIN = 0.99
+
+
+def _labels(cands):
+    return [c.label for c in cands]
+
+
+# ----------------------------------------------------------------------------- ladders
+
+
+def test_delta_light_plugin_scene_varies_no_sample_axis():
+    cands = sweep.validate_candidates(PLUGIN_SCENE)
+    assert len(set(_labels(cands))) == len(cands)  # labels identify candidates
+    assert {c.config.ao_samples for c in cands} == {0}
+    assert {(c.config.environment, c.config.env_samples) for c in cands} == {("sh9", 16)}
+    assert {c.config.materials for c in cands} == {"auto"}
+    assert cands[0].config == RenderConfig()  # the default first
+    assert cands[0].kind == "implementation"
+
+
+def test_envmap_scenes_get_the_environment_ladder():
+    an = replace(PLUGIN_SCENE, light_kinds=("envmap", "point"))
+    val = sweep.validate_candidates(an)
+    envs = {(c.config.environment, c.config.env_samples) for c in val}
+    assert {("ambient", 16), ("sh9", 16), ("directional", 4), ("directional", 64)} <= envs
+    assert "scene/energy/phong/shadows/1spp/env-dir64" in _labels(val)
+    assert not any(c.kind == "implementation" for c in val)  # an envmap is never exact
+    auto = sweep.auto_candidates(an)
+    # crossed with shading x shadows: every environment at every shading mode
+    assert len(auto) == 3 * 2 * len(sweep.ENV_LADDER)
+    assert len(set(_labels(auto))) == len(auto)
+
+
+def test_approximated_materials_get_the_material_axis():
+    an = replace(PLUGIN_SCENE, bsdf_types=("roughplastic", "diffuse"))
+    mats = {c.config.materials for c in sweep.validate_candidates(an)}
+    assert mats == {"auto", "mapped", "fitted"}
+    assert {c.config.materials for c in sweep.auto_candidates(an)} == mats
+    # exact BSDFs (plugins, Lambert) have nothing to map or fit
+    exact = replace(PLUGIN_SCENE, bsdf_types=("diffuse", "phong"))
+    assert {c.config.materials for c in sweep.validate_candidates(exact)} == {"auto"}
+
+
+def test_ambient_and_area_ladders_follow_the_emitters():
+    amb = replace(PLUGIN_SCENE, light_kinds=("ambient", "point"), has_specular=False)
+    assert {c.config.ao_samples for c in sweep.validate_candidates(amb)} == {0, *sweep.AO_LADDER}
+    area = replace(PLUGIN_SCENE, light_kinds=("area",))
+    ks = {c.config.area_samples for c in sweep.auto_candidates(area)}
+    assert ks == set(sweep.AREA_LADDER)
+    # nothing occludes: auto does not try shadows
+    open_scene = replace(PLUGIN_SCENE, has_occluders=False)
+    assert {c.config.shadows for c in sweep.auto_candidates(open_scene)} == {False}
+
+
+@pytest.mark.parametrize(
+    "changes, exact",
+    [
+        ({}, True),  # plugins + delta lights
+        ({"bsdf_types": ("diffuse", "diffuse"), "has_specular": False}, True),
+        ({"bsdf_types": ("diffuse", "roughplastic")}, False),
+        ({"light_kinds": ("area", "point")}, False),
+        ({"light_kinds": ("envmap",)}, False),
+        ({"light_kinds": ("ambient", "point")}, False),  # specular + constant: no
+    ],
+)
+def test_implementation_checks_wherever_the_local_model_is_exact(changes, exact):
+    an = replace(PLUGIN_SCENE, **changes)
+    assert sweep.is_implementation(an, RenderConfig()) is exact
+    # never for an approximate mode
+    assert not sweep.is_implementation(an, RenderConfig(shading="gouraud"))
+    assert not sweep.is_implementation(an, RenderConfig(shadows=False))
+
+
+def test_classic_normalization_is_exact_without_specular():
+    diffuse = replace(PLUGIN_SCENE, bsdf_types=("diffuse",), has_specular=False)
+    # classic diffuse is Lambert: E/pi * k_d * cos = energy's k_d/pi * E * cos
+    assert sweep.is_implementation(diffuse, RenderConfig(normalization="classic"))
+    assert not sweep.is_implementation(PLUGIN_SCENE, RenderConfig(normalization="classic"))
+
+
+# ----------------------------------------------------------------------------- rules
+
+
+def test_downscale_and_reference_spp_rules():
+    assert sweep.downscale((1024, 768), 160) == (160, 120)
+    assert sweep.downscale((64, 48), 160) == (64, 48)  # never up
+    assert sweep.downscale((1000, 10), 100) == (100, 8)  # never below 8 pixels
+    assert sweep.downscale((300, 200), None) == (300, 200)
+    assert sweep.reference_spp(True, override=4096) == 1  # delta lights: exact at 1 spp
+    assert sweep.reference_spp(False) == sweep.REFERENCE_SPP
+    assert sweep.reference_spp(False, quick=True) == sweep.REFERENCE_SPP_QUICK
+    assert sweep.reference_spp(False, override=64) == 64
+
+
+def test_worst_2x2_ignores_lone_pixels_and_keeps_small_features():
+    import numpy as np
+
+    de = np.zeros((32, 32))
+    de[5, 7] = 80.0  # one aliased pixel
+    m_lone = sweep.TAIL_METRICS["delta_e2000_worst_2x2"][1](de)
+    de[20:22, 10:12] = 60.0  # a 2x2 shadow: 0.4 % of the image
+    m_feature = sweep.TAIL_METRICS["delta_e2000_worst_2x2"][1](de)
+    assert m_lone == 0.0 and m_feature == 60.0
+    assert np.percentile(de, 99) == 0.0  # a percentile hides it
+
+
+# ----------------------------------------------------------------------------- timing
+
+
+def test_timing_is_warm_and_interleaved_round_robin():
+    calls = []
+    t = time_interleaved({"a": lambda: calls.append("a"), "b": lambda: calls.append("b")}, 3)
+    assert calls == ["a", "b"] + ["a", "b"] * 3  # one cold call each, then rounds
+    assert list(t) == ["a", "b"] and all(x.runs == 3 for x in t.values())
+
+
+def test_timing_statistics():
+    t = Timing(cold=5.0, times=(3.0, 1.0, 2.0, 10.0, 2.5))
+    assert (t.warm, t.min, t.max, t.runs) == (2.5, 1.0, 10.0, 5)
+    assert t.noise == 1.5 and t.compile == 2.5
+    assert t.to_dict() == {"runs": 5, "median_s": 2.5, "min_s": 1.0, "max_s": 10.0, "cold_s": 5.0}
+    with pytest.raises(ValueError):
+        Timing(1.0, ())
+
+
+# ----------------------------------------------------------------------------- scenes
+
+
+def test_candidates_of_one_camera_share_one_trace(monkeypatch):
+    loaded = load_scene("builtin:spheres")
+    res = (24, 16)
+    an = sweep.analyze(loaded, res, probe=False)
+    cands = [c.at(res) for c in sweep.validate_candidates(an)]
+    ref = get_reference(loaded, 1, 0, resolution=res)
+    traces = []
+    real = render_mod.trace
+    monkeypatch.setattr(render_mod, "trace", lambda *a, **k: traces.append(1) or real(*a, **k))
+    evs = list(sweep.evaluate(loaded, cands, ref, deterministic=True))
+    assert len(evs) == len(cands) > 5 and len(traces) == 1
+
+
+def test_diffuse_scene_gets_an_implementation_check_that_passes(tmp_path):
+    entry = validate_scene("builtin:diffuse-only-pb", tmp_path, max_side=32, runs=1)
+    impl = [r for r in entry["results"] if r["kind"] == "implementation"]
+    assert "scene/energy/phong/shadows/1spp" in {r["label"] for r in impl}
+    assert all(r["passed"] for r in impl), [(r["label"], r["metrics"]) for r in impl]
+
+
+@pytest.fixture(scope="module")
+def ambient_entry(tmp_path_factory):
+    """validate on a scene with a constant emitter (a Monte Carlo reference),
+    counting Mitsuba's ``mi.render`` calls."""
+    calls = []
+    real = mi.render
+    with pytest.MonkeyPatch.context() as mp:
+        mp.setattr(mi, "render", lambda *a, **k: calls.append(k.get("spp")) or real(*a, **k))
+        entry = validate_scene(
+            "builtin:spheres-ambient",
+            tmp_path_factory.mktemp("ambient"),
+            max_side=24,
+            reference_spp=64,
+            runs=2,
+        )
+    return entry, calls
+
+
+def test_ladder_times_mi_render_with_the_same_runs_as_the_configurations(ambient_entry):
+    entry, calls = ambient_entry
+    ladder, results = entry["mitsuba_ladder"], entry["results"]
+    assert [x["spp"] for x in ladder] == [1, 2, 4, 8, 16, 32, 64]
+    # mi.render per rung: one cold call and the same warm runs as the local configurations
+    assert sorted(calls) == sorted(s for x in ladder for s in [x["spp"]] * 3)
+    for x in ladder + results:
+        t = x["timing"]
+        assert t["runs"] == 2 and t["min_s"] <= t["median_s"] == x["time_s"] <= t["max_s"]
+    assert entry["timing_method"]["statistic"] == "median"
+    json.dumps(entry)  # report.json material
+
+
+def test_noise_floor_ztest_uses_both_references_variances(ambient_entry):
+    entry, _ = ambient_entry
+    floor = entry["reference"]["noise_floor_all"]
+    assert not entry["reference"]["exact"]
+    assert floor["ztest_pass_fraction"] >= NOISE_FLOOR_ZTEST_MIN
+    assert floor["delta_e2000_mean"] > 0  # the references do differ
