@@ -9,6 +9,7 @@ import numpy as np
 import pytest
 from scenes import floating_sphere_scene
 
+import localillum.scene.loader as loader_mod
 from localillum.commands import main
 from localillum.errors import BadInputError
 from localillum.outputs.exr import read_exr
@@ -127,10 +128,16 @@ def test_calibration_is_cached_per_scene_content():
     assert c.cached and c.tolerances == {"flip_mean": 0.5}
 
 
-def test_cli_auto_explains_records_and_prints_the_summary_once(tmp_path, capsys):
+def test_cli_auto_loads_once_explains_records_and_prints_the_summary_once(
+    tmp_path, capsys, monkeypatch
+):
+    loads = []
+    real = loader_mod.load_scene
+    monkeypatch.setattr(loader_mod, "load_scene", lambda *a, **k: loads.append(a) or real(*a, **k))
     out = tmp_path / "auto.exr"
     args = ["render", "builtin:shadowed-sphere", "-o", str(out), "--model", "auto"]
     assert main([*args, "--resolution", "64x64", "--explain"]) == 0
+    assert len(loads) == 1  # analysis, calibration, timing and the render share it
     err = capsys.readouterr().err
     assert err.count("auto: chose") == 1 and "analysis:" in err and "verdict" in err
     _, attrs = read_exr(out)

@@ -12,6 +12,7 @@ import pytest
 from localillum.commands import main
 from localillum.validation.baselines import check_baselines, load_baselines
 from localillum.validation.suite import check_expectations, load_suite
+from localillum.validation.sweep import SWEEP_METRICS
 
 ROOT = Path(__file__).resolve().parents[1]
 SUITE = ROOT / "validation" / "suite.toml"
@@ -31,8 +32,25 @@ def test_suite_matches_baselines(suite_report):
     rc, report = suite_report
     failures, checked = check_baselines(report, load_baselines(BASELINES))
     assert not failures, "\n".join(failures)
-    assert checked >= 7 * 100  # every scene, every configuration, seven metrics
+    # every scene, every configuration, every metric (report.json's seven and the tails)
+    n = sum(len(s["results"]) for s in report["scenes"])
+    assert checked == n * len(SWEEP_METRICS) and n >= 100
     assert rc == 0
+
+
+def test_baselines_hold_every_suite_scene_by_content():
+    """The gate checks what the suite runs: each suite scene's identity (its
+    content hash) has an entry. Fails when a scene, or what its hash covers,
+    changes: re-record with
+    ``localillum validate --suite validation/suite.toml -o DIR --write-baselines
+    validation/baselines.json`` (and review the diff)."""
+    from localillum.scene.loader import load_scene
+
+    entries = load_baselines(BASELINES)["scenes"]
+    for sc in load_suite(SUITE).scenes:
+        key = load_scene(sc.name).content_hash()
+        assert key in entries, f"{sc.name}: no baseline for content hash {key[:16]}"
+        assert entries[key]["scene"] == sc.name
 
 
 @pytest.mark.slow

@@ -129,8 +129,11 @@ def run(args) -> int:
     if baselines is not None:
         failures, checked = check_baselines(report, baselines)
         for f in failures:
-            print(f"regression: {f}", file=sys.stderr)
-        print(f"baselines: {checked} metrics checked, {len(failures)} regressions", file=sys.stderr)
+            print(f"baseline check FAILED: {f}", file=sys.stderr)
+        print(
+            f"baselines: {checked} metrics checked, {len(failures)} failures ({args.baselines})",
+            file=sys.stderr,
+        )
         if failures:
             status = 1
     return status

@@ -189,7 +189,9 @@ def validate_scene(
             lad = render_direct_centres(
                 loaded, spp, seed + 1000 + spp, resolution=res, per_emitter=False
             )
-            m, _ = sweep.sweep_metrics(lad.image, ref.image, exact_rtol=exact_rtol)
+            m, _ = sweep.sweep_metrics(
+                lad.image, ref.image, variance=lad.variance + ref.variance, spp=spp
+            )
             t = ladder_t[f"mitsuba {spp} spp"]
             ladder.append({"spp": spp, **timing_entry(t), "metrics": m, "cold_s": t.cold})
             bar.update(1)
