@@ -166,11 +166,13 @@ def _validate(tmp, scene, capfd, *extra):
     return rc, capfd.readouterr().err
 
 
+@pytest.mark.slow
 def test_validate_loads_the_scene_once(recorded):
     _, _, rc, loads = recorded
     assert rc == 0 and len(loads) == 1
 
 
+@pytest.mark.slow
 def test_baselines_match_the_scene_however_its_path_is_typed(recorded, capfd):
     tmp, scene, _, _ = recorded
     rc, err = _validate(tmp, scene.resolve(), capfd, "--baselines", str(tmp / "b.json"))
@@ -182,6 +184,7 @@ def test_baselines_match_the_scene_however_its_path_is_typed(recorded, capfd):
     assert rc == 0, err
 
 
+@pytest.mark.slow
 def test_an_edited_scene_has_no_baseline_and_fails(recorded, capfd):
     tmp, scene, _, _ = recorded
     edited = tmp / "edited.xml"

@@ -173,6 +173,7 @@ def test_candidates_of_one_camera_share_one_trace(monkeypatch):
     assert len(evs) == len(cands) > 5 and len(traces) == 1
 
 
+@pytest.mark.slow
 def test_diffuse_scene_gets_an_implementation_check_that_passes(tmp_path):
     entry = validate_scene("builtin:diffuse-only-pb", tmp_path, max_side=32, runs=1)
     impl = [r for r in entry["results"] if r["kind"] == "implementation"]
@@ -198,6 +199,7 @@ def ambient_entry(tmp_path_factory):
     return entry, calls
 
 
+@pytest.mark.slow
 def test_ladder_times_mi_render_with_the_same_runs_as_the_configurations(ambient_entry):
     entry, calls = ambient_entry
     ladder, results = entry["mitsuba_ladder"], entry["results"]
@@ -211,6 +213,7 @@ def test_ladder_times_mi_render_with_the_same_runs_as_the_configurations(ambient
     json.dumps(entry)  # report.json material
 
 
+@pytest.mark.slow
 def test_noise_floor_ztest_uses_both_references_variances(ambient_entry):
     entry, _ = ambient_entry
     floor = entry["reference"]["noise_floor_all"]
