@@ -59,7 +59,7 @@ SCENE_CASES = {
     ),
     "unknown-bsdf-plugin": (
         GOOD_XML.replace('type="blinnphong"', 'type="nosuchbsdf"'),
-        ["{file}", "line 11", "nosuchbsdf", "not found"],
+        ["{file}:11", "nosuchbsdf", "not found"],
     ),
     "no-sensor": (re.sub(r"<sensor.*?</sensor>", "", GOOD_XML, flags=re.S), ["{file}", "sensor"]),
     "no-emitters": (_EMITTER.sub("", GOOD_XML), ["{file}", "emitters"]),

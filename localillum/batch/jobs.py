@@ -63,21 +63,30 @@ def ensure_variant(variant: str) -> None:
     _VARIANT_SET["name"] = variant
 
 
-#: loaded scenes of this process, most recent last (a batch loads each scene once)
-_SCENES: dict[str, Any] = {}
+#: loaded scenes of this process by (scene, defines), most recent last (a batch
+#: loads each scene once)
+_SCENES: dict[tuple[str, str], Any] = {}
 #: how many loaded scenes a process keeps
 SCENE_CACHE_SIZE = 4
 
 
 def load_for_job(job: dict):
-    """The job's loaded scene: loaded once per process and scene."""
+    """The job's loaded scene: loaded once per process, scene and content
+    (a scene whose files changed since the manifest was read is bad input)."""
     from ..scene.loader import load_scene
 
-    key = job["scene"]
+    defines = job["options"].get("defines") or {}
+    key = (job["scene"], json.dumps(defines, sort_keys=True), job.get("scene_hash", ""))
     if key in _SCENES:
         _SCENES[key] = _SCENES.pop(key)  # most recently used
         return _SCENES[key]
-    loaded = load_scene(key)
+    loaded = load_scene(job["scene"], defines)
+    if job.get("scene_hash") and not job["scene"].startswith("builtin:"):
+        if loaded.content_hash() != job["scene_hash"]:
+            raise BadInputError(
+                f"{job['scene']}: the scene or a file it reads changed after the manifest "
+                "was read (run the batch again)"
+            )
     _SCENES[key] = loaded
     while len(_SCENES) > SCENE_CACHE_SIZE:
         _SCENES.pop(next(iter(_SCENES)))
@@ -242,7 +251,9 @@ def run_jobs(jobs: list[dict], out_dir: str, on_result=None) -> list[dict]:
 
     by_scene: dict[tuple, list[int]] = {}
     for i, job in enumerate(jobs):
-        key = (job["kind"], job["scene"], job["variant"]) if job["kind"] == "render" else (i,)
+        defines = json.dumps(job["options"].get("defines") or {}, sort_keys=True)
+        scene = (job["kind"], job["scene"], defines, job["variant"])
+        key = scene if job["kind"] == "render" else (i,)
         by_scene.setdefault(key, []).append(i)
     for idx in by_scene.values():
         first = jobs[idx[0]]

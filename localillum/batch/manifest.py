@@ -14,6 +14,9 @@ a table are the cartesian product of its lists)::
     [[validate]]
     scene = "builtin:coarse-sphere"
     quick = true
+    [[render]]
+    scene = "docs/scenes/integrator_direct_both.xml"
+    defines = {spp = 4}           # Mitsuba's -D spp=4 (XML scenes only; a list sweeps)
 
 Keys (:data:`RENDER_KEYS`, :data:`VALIDATE_KEYS`; ``[defaults]`` takes any
 of both, minus ``scene``/``name``, plus ``variant``) are checked strictly:
@@ -35,8 +38,11 @@ Outputs in ``DIR``:
 Resume: a job is skipped when its outputs are complete *and valid* — the EXR
 decodes, has every layer, is finite and carries the job's hash; the report
 parses, names the scene and the marker holds the hash. The hash covers the
-job's settings, the scene file's bytes, the variant and the localillum
-version, so editing the manifest or the scene redoes the affected jobs.
+job's settings (``defines`` included), the scene's identity — the content of
+every file it reads (includes, meshes, textures, …, see
+:meth:`localillum.scene.source.SceneSource.content_hash`) —, the variant and
+the localillum version, so editing the manifest, the scene or any file it
+reads redoes the affected jobs.
 Hidden temporary files (``.*.tmp``) left by a killed run are removed first.
 
 Job ids are readable and filesystem-safe: the scene's name (``builtin:NAME``
@@ -114,7 +120,7 @@ def _choices(name: str) -> tuple[str, ...]:
 
 @dataclass(frozen=True)
 class _Key:
-    kind: str  # "choice" | "bool" | "int" | "float" | "resolution" | "scene" | "name"
+    kind: str  # "choice" | "bool" | "int" | "float" | "resolution" | "scene" | "name" | "defines"
     default: Any = None
     minimum: int | float = 0
     maximum: int | float | None = None
@@ -135,6 +141,7 @@ RENDER_KEYS: dict[str, _Key] = {
     "area_samples": _Key("int", 16, 1, _MAX_SAMPLES),
     "vertex_normals": _Key("choice", "uniform"),
     "exponent": _Key("float", None, 0.0),
+    "defines": _Key("defines", {}),
 }
 #: keys of a ``[[validate]]`` table (the ``validate`` command's flags)
 VALIDATE_KEYS: dict[str, _Key] = {
@@ -146,6 +153,7 @@ VALIDATE_KEYS: dict[str, _Key] = {
     "seed": _Key("int", 0, 0, (1 << 32) - 1),
     "max_side": _Key("int", None, 1, _MAX_SIDE),
     "cache": _Key("bool", True),
+    "defines": _Key("defines", {}),
 }
 #: keys of ``[defaults]``
 DEFAULTS_KEYS = (
@@ -175,6 +183,8 @@ class Job:
     hash: str
     table: str
     explicit: tuple = ()
+    #: the scene's identity when the manifest was read (its content hash)
+    scene_hash: str = ""
 
     @property
     def output(self) -> str:
@@ -239,6 +249,8 @@ def _check_value(where: str, key: str, spec: _Key, value: Any, base_dir: Path) -
         return value
     if spec.kind == "scene":
         return _check_scene(where, value, base_dir)
+    if spec.kind == "defines":
+        return _check_defines(where, value)
     raise AssertionError(spec.kind)  # pragma: no cover
 
 
@@ -269,6 +281,22 @@ def _check_scene(where: str, value: Any, base_dir: Path) -> tuple[str, str]:
     if path.suffix.lower() != ".xml":
         raise _bad(where, "scene", value, "must be a Mitsuba XML file (.xml) or builtin:NAME")
     return str(path), value
+
+
+def _check_defines(where: str, value: Any) -> dict[str, str]:
+    """``defines = {spp = 4}``: ``$key`` values of an XML scene (``-D``), as strings."""
+    if not isinstance(value, dict):
+        raise _bad(where, "defines", value, "must be a table of $parameters, e.g. {spp = 4}")
+    out = {}
+    for k, v in sorted(value.items()):
+        if not re.fullmatch(r"[A-Za-z_][A-Za-z0-9_]*", k):
+            raise _bad(where, "defines", value, f"has a key {k!r} that is not a $parameter name")
+        if isinstance(v, float) and not math.isfinite(v):
+            raise _bad(where, "defines", value, f"has a value {k} = {v!r} that is not finite")
+        if not isinstance(v, (str, int, float, bool)):
+            raise _bad(where, "defines", value, f"has a value {k} = {_show(v)}: not a scalar")
+        out[k] = repr(v) if isinstance(v, float) else _fmt(v)
+    return out
 
 
 def _check_table(where: str, table: Any, allowed: set[str]) -> dict:
@@ -351,6 +379,7 @@ def parse_manifest(
 
     jobs: list[Job] = []
     total = 0
+    digests: dict[tuple[str, str], str] = {}
     for kind, keys in _KINDS.items():
         tables = data.get(kind, [])
         if not isinstance(tables, list) or not all(isinstance(t, dict) for t in tables):
@@ -376,7 +405,9 @@ def parse_manifest(
             names = list(axes)
             for combo in itertools.product(*(axes[k] for k in names)):
                 values = dict(zip(names, combo))
-                jobs.append(_make_job(kind, keys, values, swept, tuple(table), where, chosen, path))
+                jobs.append(
+                    _make_job(kind, keys, values, swept, tuple(table), where, chosen, digests)
+                )
     if not jobs:
         raise BadInputError(f"{path}: no jobs (add a [[render]] or [[validate]] table)")
     return Manifest(path, _unique_ids(jobs, path), chosen)
@@ -396,16 +427,26 @@ def load_manifest(path: str | os.PathLike, *, variant: str | None = None) -> Man
     return parse_manifest(text, path=str(path), base_dir=p.resolve().parent, variant=variant)
 
 
-def _scene_digest(scene: str) -> str:
+def _scene_digest(scene: str, defines: dict[str, str], where: str, digests: dict) -> str:
+    """The scene's identity: its dependency closure and defines, hashed
+    (``builtin:NAME`` is its name: its content comes with the version).
+    ``digests`` remembers them: one parse per scene and defines."""
     if scene.startswith("builtin:"):
+        if defines:
+            raise BadInputError(f"{where}: defines: only XML scenes have $parameters")
         return scene
-    try:
-        return hashlib.sha256(Path(scene).read_bytes()).hexdigest()
-    except OSError as e:
-        raise BadInputError(f"{scene}: cannot read scene file ({e.strerror})") from None
+    from ..scene.source import read_source
+
+    key = (scene, json.dumps(defines, sort_keys=True))
+    if key not in digests:
+        try:
+            digests[key] = read_source(scene, defines).content_hash()
+        except BadInputError as e:
+            raise BadInputError(f"{where}: {' '.join(str(e).split())}") from None
+    return digests[key]
 
 
-def _make_job(kind, keys, values, swept, explicit, where, variant, path) -> Job:
+def _make_job(kind, keys, values, swept, explicit, where, variant, digests) -> Job:
     scene, as_written = values.pop("scene")
     name = values.pop("name", None)
     options = {k: spec.default for k, spec in keys.items() if k not in ("scene", "name")}
@@ -413,12 +454,13 @@ def _make_job(kind, keys, values, swept, explicit, where, variant, path) -> Job:
     digest = {
         "kind": kind,
         "scene": scene,
-        "scene_content": _scene_digest(scene),
+        "scene_content": _scene_digest(scene, options.get("defines") or {}, where, digests),
         "options": options,
         "variant": variant,
         "localillum": __version__,
     }
     h = hashlib.sha256(json.dumps(digest, sort_keys=True).encode()).hexdigest()
+    scene_hash = digest["scene_content"]
     stem = name or (scene.split(":", 1)[1] if scene.startswith("builtin:") else Path(scene).stem)
     parts = [_safe(stem)] + [
         f"{k}={_safe(_fmt(options[k]))}" for k in swept if k not in ("scene", "name")
@@ -434,10 +476,13 @@ def _make_job(kind, keys, values, swept, explicit, where, variant, path) -> Job:
         h,
         where.split(": ", 1)[1],
         tuple(k for k in explicit if k not in ("scene", "name") and k not in swept),
+        scene_hash,
     )
 
 
 def _fmt(value: Any) -> str:
+    if isinstance(value, dict):
+        return ",".join(f"{k}={_fmt(v)}" for k, v in value.items())
     if isinstance(value, bool):
         return "true" if value else "false"
     if isinstance(value, float):

@@ -25,6 +25,7 @@ from ..shading.lights import (
     PointLight,
     SpotLight,
 )
+from .names import object_name, plugin_name
 
 __all__ = [
     "DEFAULT_AREA_SAMPLES",
@@ -117,8 +118,7 @@ def _scalar(v) -> float:
 def _emitter_lights(label: str, emitter, key: str) -> list | tuple:
     """The lights of one emitter: a list, or ``("area", where, L)`` for an
     area emitter (sampled at render time, :meth:`SceneEmitter.lights`)."""
-    eid = emitter.id() or key
-    where = f"{label}: emitter '{eid}'"
+    where = f"{label}: {object_name('emitter', emitter)}"
     if hasattr(emitter, "intensity_rgb"):  # localillum plugins
         att = Attenuation(
             emitter.constant_attenuation,
@@ -196,7 +196,7 @@ def _emitter_lights(label: str, emitter, key: str) -> list | tuple:
             raise BadInputError(f"{where}: area emitter without a shape")
         return ("area", where, _rgb(p["radiance.value"]))
     raise BadInputError(
-        f"{where}: emitter type {cls} has no local-model meaning "
+        f"{where}: type '{plugin_name(emitter) or cls}' has no local-model meaning "
         f"(supported: {', '.join(SUPPORTED_EMITTERS)})"
     )
 

@@ -28,6 +28,7 @@ import numpy as np
 from ..errors import BadInputError
 from .lights import DEFAULT_AREA_SAMPLES, SceneEmitter, scene_emitter
 from .materials import ShapeMaterial, shape_material
+from .names import object_key_name, object_name
 from .source import SceneSource, instantiate, read_source
 
 __all__ = ["LoadedScene", "load_scene", "DEFAULT_AREA_SAMPLES", "scene_copy_with_emitter"]
@@ -91,7 +92,14 @@ class LoadedScene:
         return w, h
 
     def content_hash(self) -> str:
+        """The scene's identity: the hash of its dependency closure and defines
+        (:meth:`~localillum.scene.source.SceneSource.content_hash`)."""
         return self.source.content_hash()
+
+    @property
+    def dependencies(self) -> list:
+        """Every file the scene reads (absolute paths, in reading order)."""
+        return self.source.dependencies
 
 
 def load_scene(spec: str | os.PathLike | dict, defines: dict | None = None) -> LoadedScene:
@@ -109,28 +117,54 @@ def load_scene(spec: str | os.PathLike | dict, defines: dict | None = None) -> L
     film_res = (int(size[0]), int(size[1]))
     if film_res[0] <= 0 or film_res[1] <= 0:
         raise BadInputError(
-            f"{label}: sensor '{sensor.id() or 'sensor'}': film size "
+            f"{label}: {object_name('sensor', sensor)}: film size "
             f"{film_res[0]}x{film_res[1]} must be positive (width and height > 0)"
         )
-    keys = source.emitter_keys()
     emitters = list(scene.emitters())
     if not emitters:
         raise BadInputError(f"{label}: the scene has no emitters (lights)")
+    key_of = {j: key for key, j in source.parse.emitters}
     infos = []
-    for j, e in enumerate(emitters):
-        key = e.id() or (keys[j] if j < len(keys) else f"emitter_{j}")
-        infos.append(scene_emitter(label, e, key))
+    for e in emitters:
+        node = source.parse.objects.get(int(e.ptr))
+        if node not in key_of:  # every emitter comes from a node of the parse
+            raise RuntimeError(f"{label}: {object_name('emitter', e)} is not in the parse")
+        infos.append(scene_emitter(label, e, key_of[node]))
     shapes = list(scene.shapes())
     if not shapes:
         raise BadInputError(f"{label}: the scene has no shapes")
+    _check_meshes(source, shapes)
     materials = []
     for sh in shapes:
         b = sh.bsdf()
         if b is None:
-            raise BadInputError(f"{label}: shape '{sh.id()}' has no BSDF")
+            raise BadInputError(f"{label}: {object_name('shape', sh)} has no BSDF")
         materials.append(shape_material(label, sh, b))
     _check_finite_parameters(label, scene)
     return LoadedScene(source, scene, infos, materials, shapes, sensor, film_res)
+
+
+def _check_meshes(source: SceneSource, shapes) -> None:
+    """Meshes Mitsuba loads without complaint but cannot render: no faces or
+    vertices, or faces that index past the vertex count (a gather out of
+    bounds: different pixels on every run)."""
+
+    for sh in shapes:
+        if not sh.is_mesh():
+            continue
+        file = source.file_of(sh)
+        what = f"{source.label}: {object_name('shape', sh)}" + (
+            f": mesh file '{file}'" if file else ""
+        )
+        n_v, n_f = int(sh.vertex_count()), int(sh.face_count())
+        if n_v == 0 or n_f == 0:
+            raise BadInputError(f"{what} has {'no vertices' if n_v == 0 else 'no faces'}")
+        top = int(np.asarray(sh.faces_buffer().numpy()).max())
+        if top >= n_v:
+            raise BadInputError(
+                f"{what}: a face uses vertex index {top}, but the mesh has {n_v} vertices "
+                f"(indices 0..{n_v - 1})"
+            )
 
 
 def _check_finite_parameters(label: str, scene) -> None:
@@ -147,7 +181,7 @@ def _check_finite_parameters(label: str, scene) -> None:
         value = params[key]
         if isinstance(value, (bool, int, str)) or value is None:
             continue
-        if hasattr(value, "matrix"):
+        if "Transform" in type(value).__name__:  # (hasattr would match a swizzle)
             value = value.matrix
         try:
             a = np.asarray(value, dtype=np.float64)
@@ -155,10 +189,9 @@ def _check_finite_parameters(label: str, scene) -> None:
             continue  # not numeric (objects, strings)
         if a.size and not np.all(np.isfinite(a)):
             obj, _, name = key.partition(".")
+            owner = object_key_name(obj)
             shown = a.tolist() if a.size <= 16 else f"an array of {a.size} values with NaN/Inf"
-            raise BadInputError(
-                f"{label}: object '{obj}': parameter '{name}' = {shown} is not finite"
-            )
+            raise BadInputError(f"{label}: {owner}: parameter '{name}' = {shown} is not finite")
 
 
 def scene_copy_with_emitter(loaded: LoadedScene, key: str | None):

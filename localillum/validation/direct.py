@@ -17,8 +17,7 @@ import mitsuba as mi
 import numpy as np
 
 from ..gbuffer import make_sensor
-from ..scene.loader import LoadedScene
-from ..scene.source import instantiate
+from ..scene.loader import LoadedScene, scene_copy_with_emitter
 
 __all__ = ["DirectRender", "render_direct"]
 
@@ -60,7 +59,7 @@ def render_direct(
     total = np.zeros((h, w, 3), np.float64)
     per = {}
     for j, key in enumerate(keys):
-        scene = instantiate(loaded.source, loaded.source.with_only_emitter(key))
+        scene = scene_copy_with_emitter(loaded, key)
         sensor = make_sensor(loaded.sensor, res, spp, seed + 7919 * j, loaded.label)
         img = mi.render(scene, sensor=sensor, integrator=_direct(), spp=spp, seed=seed + 7919 * j)
         mean = np.asarray(img, np.float64)[..., :3]
@@ -191,7 +190,7 @@ def render_direct_centres(
         if key is None:
             scene = loaded.mi_scene
         else:
-            scene = instantiate(loaded.source, loaded.source.with_only_emitter(key))
+            scene = scene_copy_with_emitter(loaded, key)
         mean, v = sample_direct(scene, rays, spp, seed + 7919 * j, jitter=jitter)
         total += mean
         var += v

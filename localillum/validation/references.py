@@ -3,9 +3,12 @@
 A reference is Mitsuba ``direct`` rendered one emitter at a time with
 pixel-centre primary rays (:func:`localillum.reference.render_direct_centres`),
 its per-pixel variance of the mean stored as an EXR layer. References are
-cached on disk keyed by a hash of (scene content, resolution, area samples,
-spp, seed, Mitsuba version) in ``$LOCALILLUM_CACHE`` (default
-``~/.cache/localillum``)/references.
+cached on disk keyed by a hash of (the scene's identity — the content of
+every file it reads and its defines, :meth:`LoadedScene.content_hash` —,
+resolution, spp, seed, Mitsuba version and variant) in ``$LOCALILLUM_CACHE``
+(default ``~/.cache/localillum``)/references. An entry is used only when it
+carries its key and has the expected shape and finite values
+(:func:`_cached_entry`); anything else is rendered again and overwritten.
 """
 
 from __future__ import annotations
@@ -33,6 +36,28 @@ def cache_dir() -> Path:
     return root / "references"
 
 
+def _cached_entry(path: Path, key: str, shape: tuple[int, int, int]):
+    """``(layers, attributes)`` of a cache entry that is this reference: its
+    ``localillum.reference_key`` is ``key``, ``beauty`` and ``variance`` have
+    ``shape``, every value is finite and the variance is >= 0. None otherwise
+    (missing, truncated, foreign or corrupt: the caller renders again)."""
+    if not is_complete_exr(path, ("beauty", "variance")):
+        return None
+    try:
+        layers, attrs = read_exr(path)
+        float(attrs.get("localillum.render_time_s", "0"))
+    except Exception:  # noqa: BLE001 - an unusable entry is recomputed
+        return None
+    if attrs.get("localillum.reference_key") != key:
+        return None
+    beauty, variance = layers["beauty"], layers["variance"]
+    if beauty.shape != shape or variance.shape != shape:
+        return None
+    if not (np.all(np.isfinite(beauty)) and np.all(np.isfinite(variance))):
+        return None
+    return (layers, attrs) if np.all(variance >= 0) else None
+
+
 def is_delta_only(loaded: LoadedScene) -> bool:
     """True when every emitter is a delta light (point, spot, directional)."""
     return loaded.delta_only
@@ -46,7 +71,7 @@ def reference_key(
     resolution: tuple[int, int] | None = None,
 ) -> str:
     h = hashlib.sha256()
-    h.update(loaded.source.content_hash().encode())
+    h.update(loaded.content_hash().encode())
     h.update(
         json.dumps(
             [
@@ -93,8 +118,10 @@ def get_reference(
     """
     key = reference_key(loaded, spp, seed, pixel_centres, resolution)
     path = cache_dir() / f"{key}.exr"
-    if use_cache and is_complete_exr(path, ("beauty", "variance")):
-        layers, attrs = read_exr(path)
+    w, h = loaded.resolution(resolution)
+    entry = _cached_entry(path, key, (h, w, 3)) if use_cache else None
+    if entry is not None:
+        layers, attrs = entry
         t = float(attrs.get("localillum.render_time_s", "0"))
         return Reference(layers["beauty"], layers["variance"], spp, seed, 0.0, t, True, path)
     t0 = time.perf_counter()
@@ -112,6 +139,7 @@ def get_reference(
                 "localillum.spp": str(spp),
                 "localillum.seed": str(seed),
                 "localillum.render_time_s": repr(t),
+                "localillum.reference_key": key,
                 "mitsuba.version": mi.__version__,
             },
         )
