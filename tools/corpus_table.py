@@ -28,6 +28,7 @@ import argparse
 import contextlib
 import io
 import json
+import os
 import re
 import sys
 import tempfile
@@ -129,18 +130,20 @@ def walk(folder: Path, resolution: str = "16x12") -> list[Outcome]:
     return [walk_scene(p, resolution) for p in sorted(Path(folder).glob("*.xml"))]
 
 
-def short_reason(outcome: Outcome) -> str:
-    """The refusal without ``localillum render: error: <scene path>:``."""
+def short_reason(outcome: Outcome, folder: Path | None = None) -> str:
+    """The refusal without ``localillum render: error: <scene path>:`` (and
+    with paths relative to ``folder``)."""
     msg = re.sub(r"^localillum \w+: (?:internal )?error: ", "", outcome.message)
     head, sep, rest = msg.partition(": ")
-    return rest if sep and head.endswith(outcome.scene) else msg
+    msg = rest if sep and head.endswith(outcome.scene) else msg
+    return msg.replace(f"{folder}{os.sep}", "") if folder is not None else msg
 
 
-def markdown(outcomes: list[Outcome]) -> str:
+def markdown(outcomes: list[Outcome], folder: Path | None = None) -> str:
     """The support table and the counts, as Markdown."""
     rows = ["| scene | outcome | reason |", "|---|---|---|"]
     for o in outcomes:
-        reason = short_reason(o).replace("|", "\\|") if o.status != "rendered" else ""
+        reason = short_reason(o, folder).replace("|", "\\|") if o.status != "rendered" else ""
         defines = " ".join(f"-D {k}={v}" for k, v in o.defines.items())
         name = f"`{o.scene}`" + (f" ({defines})" if defines else "")
         rows.append(f"| {name} | {o.status} | {reason} |")
@@ -160,7 +163,7 @@ def main(argv=None) -> int:
         print(f"corpus folder not found ({args.folder or CORPUS})", file=sys.stderr)
         return 2
     outcomes = walk(folder, args.resolution)
-    print(markdown(outcomes))
+    print(markdown(outcomes, folder.resolve()))
     if args.json:
         Path(args.json).write_text(json.dumps([asdict(o) for o in outcomes], indent=1))
     return 1 if any(o.status == "failed" for o in outcomes) else 0

@@ -163,7 +163,9 @@ def _emitter_lights(label: str, emitter, key: str) -> list | tuple:
             and "texture" in str(emitter)
             and "UniformSpectrum" not in str(emitter)
         ):
-            raise BadInputError(f"{where}: textured spot lights are not supported")
+            raise BadInputError(
+                f"{where}: type 'spot' with a 'texture' (a textured beam) is not supported"
+            )
         M = np.array(p["to_world"].matrix, dtype=np.float64).reshape(4, 4)
         axis = M[:3, :3] @ np.array([0, 0, 1.0])
         tex = _rgb(p["texture.value"]) if "texture.value" in p else np.ones(3)

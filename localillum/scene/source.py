@@ -281,7 +281,7 @@ def _children(state) -> dict[int, tuple[int, str]]:
     return out
 
 
-def _parse_scene(source: SceneSource, state, resolver, shown: _Shown, files: dict) -> _Parse:
+def _parse_scene(state, resolver, shown: _Shown, files: dict) -> _Parse:
     """Tables of the parse: plugins, locations, emitter keys, the closure."""
     import mitsuba as mi
 
@@ -491,7 +491,7 @@ def _read_dict(source: SceneSource) -> SceneSource:
         except Exception as e:
             raise BadInputError(f"{source.label}: {mitsuba_message(e)}") from None
     shown = _Shown(source.label, None)
-    source.parse = _parse_scene(source, state, resolver, shown, {})
+    source.parse = _parse_scene(state, resolver, shown, {})
     _closure(source, source.parse, {}, shown)
     _check_nodes(source, source.parse)
     return source
@@ -533,7 +533,7 @@ def _read_xml_source(spec: str, defines: dict) -> SceneSource:
     source = SceneSource(
         spec, "xml", text=text, base_dir=str(top.parent), defines=defines, path=str(top)
     )
-    source.parse = _parse_scene(source, state, resolver, shown, files)
+    source.parse = _parse_scene(state, resolver, shown, files)
     _closure(source, source.parse, {p: trees[p] for p in files}, shown)
     _check_nodes(source, source.parse)
     return source
@@ -564,7 +564,7 @@ def instantiate(source: SceneSource, variant_data=None):
             for key, j in parse.emitters:
                 if keep is not ... and key != keep and j in parents:
                     p, name = parents[j]
-                    state.nodes[p].props.remove_property(name)
+                    del state.nodes[p].props[name]
             scene = mi.parser.instantiate(config, state)
     except BadInputError:
         raise
