@@ -12,13 +12,14 @@ from __future__ import annotations
 
 import importlib.util
 import re
+import sys
 from pathlib import Path
 
 import pytest
 
 _TOOL = Path(__file__).resolve().parents[1] / "tools" / "corpus_table.py"
 _spec = importlib.util.spec_from_file_location("corpus_table", _TOOL)
-corpus_table = importlib.util.module_from_spec(_spec)
+corpus_table = sys.modules.setdefault("corpus_table", importlib.util.module_from_spec(_spec))
 _spec.loader.exec_module(corpus_table)
 
 CORPUS = corpus_table.find_corpus()
