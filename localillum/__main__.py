@@ -1,7 +1,21 @@
 """``python -m localillum``: the command line."""
 
+import os
+import signal
 import sys
 
-from localillum.commands import main
+
+def _early_interrupt(signum, frame):  # pragma: no cover - timing dependent
+    """SIGINT / SIGTERM before the command line is up: nothing written yet."""
+    name = signal.Signals(signum).name
+    os.write(2, f"localillum: interrupted by {name} while starting\n".encode())
+    os._exit(128 + signum)
+
+
+for _s in (signal.SIGINT, signal.SIGTERM):
+    if signal.getsignal(_s) is not signal.SIG_IGN:
+        signal.signal(_s, _early_interrupt)
+
+from localillum.commands import main  # noqa: E402  (after the early handlers)
 
 sys.exit(main())

@@ -5,7 +5,9 @@ Dr.Jit loads ``libLLVM`` at run time and reads ``DRJIT_LIBLLVM_PATH``
 (``LLVM ERROR: Cannot select ... fminimum``); LLVM 16 and newer work. This
 module is imported by :mod:`localillum` before anything imports drjit: when
 the variable is unset it points it at the newest ``libLLVM`` >= 16 found on
-the usual Linux paths.
+the usual Linux paths; a value the user set is checked first (its version
+from the file name, else ``LLVMGetVersion``) and, when it cannot work,
+reported in one line naming the fix instead of an LLVM abort.
 """
 
 from __future__ import annotations
@@ -19,7 +21,15 @@ from pathlib import Path
 
 from .errors import LLVMNotFoundError
 
-__all__ = ["MIN_LLVM_MAJOR", "find_libllvm", "configure_libllvm", "llvm_major"]
+__all__ = [
+    "MIN_LLVM_MAJOR",
+    "find_libllvm",
+    "configure_libllvm",
+    "check_user_libllvm",
+    "libllvm_problem",
+    "library_major",
+    "llvm_major",
+]
 
 #: Oldest LLVM major version whose JIT Dr.Jit 1.5 can use.
 MIN_LLVM_MAJOR = 16
@@ -95,22 +105,101 @@ def _cuda_driver_present() -> bool:
     return any(glob.glob(os.path.join(d, "libcuda.so*")) for d in dirs)
 
 
-def configure_libllvm() -> str | None:
-    """Set ``DRJIT_LIBLLVM_PATH`` when it is unset; return the path used.
+def library_major(path: str | os.PathLike) -> int | None:
+    """Major LLVM version of the library at ``path``: from its name (or the
+    name it links to), else asked of the library itself.
 
-    A value the user set is kept. When no usable libLLVM exists the error is
-    raised, unless a CUDA driver is present (then only the ``cuda_*``
-    variants work and choosing an ``llvm_*`` variant raises it later).
+    ``LLVMGetVersion`` exists in LLVM's C API from LLVM 16 on: a libLLVM
+    without it is 15 or older and gives ``MIN_LLVM_MAJOR - 1``. ``None``:
+    not a loadable libLLVM.
     """
+    major = llvm_major(path)
+    if major is None:
+        major = llvm_major(os.path.realpath(path))
+    if major is not None:
+        return major
+    import ctypes
+
+    try:
+        lib = ctypes.CDLL(os.fspath(path), mode=getattr(os, "RTLD_LOCAL", 0))
+    except OSError:
+        return None
+    get_version = getattr(lib, "LLVMGetVersion", None)
+    if get_version is None:
+        return MIN_LLVM_MAJOR - 1 if hasattr(lib, "LLVMContextCreate") else None
+    parts = [ctypes.c_uint(0) for _ in range(3)]
+    get_version(*(ctypes.byref(p) for p in parts))
+    return int(parts[0].value)
+
+
+def check_user_libllvm(path: str, dirs: tuple[str, ...] = SEARCH_DIRS) -> str | None:
+    """What is wrong with a ``DRJIT_LIBLLVM_PATH`` the user set (one sentence
+    naming the fix), or ``None`` when it is a libLLVM >= 16."""
+    if not os.path.isfile(path):
+        what = "does not exist" if not os.path.exists(path) else "is not a file"
+        return f"DRJIT_LIBLLVM_PATH={path} {what}; {_fix_for_user(dirs)}"
+    major = library_major(path)
+    if major is None:
+        return f"DRJIT_LIBLLVM_PATH={path} is not a libLLVM; {_fix_for_user(dirs)}"
+    if major < MIN_LLVM_MAJOR:
+        named = llvm_major(path) is not None or llvm_major(os.path.realpath(path)) is not None
+        version = f"LLVM {major}" if named else f"LLVM {major} or older (no LLVMGetVersion)"
+        return (
+            f"DRJIT_LIBLLVM_PATH={path} is {version}, which crashes Dr.Jit's JIT "
+            f"(LLVM >= {MIN_LLVM_MAJOR} needed); {_fix_for_user(dirs)}"
+        )
+    return None
+
+
+def _fix_for_user(dirs: tuple[str, ...]) -> str:
+    try:
+        good = find_libllvm(dirs)
+    except LLVMNotFoundError:
+        return _FIX
+    return (
+        f"unset DRJIT_LIBLLVM_PATH (localillum then uses {good}) or set it to a "
+        f"libLLVM-<version>.so with version >= {MIN_LLVM_MAJOR}"
+    )
+
+
+#: why the ``llvm_*`` variants cannot run (one sentence naming the fix), or None
+_PROBLEM: str | None = None
+
+
+def libllvm_problem() -> str | None:
+    """Why Dr.Jit's LLVM backend cannot be used (one line naming the fix), or
+    ``None``; :func:`localillum.variant.set_variant` raises it for ``llvm_*``."""
+    return _PROBLEM
+
+
+def configure_libllvm() -> str | None:
+    """Point ``DRJIT_LIBLLVM_PATH`` at a working libLLVM; return the path used.
+
+    Runs when :mod:`localillum` is imported, before drjit is (drjit loads the
+    library when it is imported). Never raises: what is wrong is kept for
+    :func:`libllvm_problem` (``set_variant`` reports it for the ``llvm_*``
+    variants; the ``cuda_*`` ones do not need LLVM).
+
+    - Unset: the newest libLLVM >= 16 on the usual paths.
+    - Set by the user to a libLLVM >= 16: kept.
+    - Set to something that cannot work (missing, not a libLLVM, LLVM <= 15,
+      which aborts in the JIT): a problem naming the fix; a working libLLVM,
+      when there is one, goes into the variable for this process so that
+      drjit never loads the bad one (LLVM 14 and a missing file make it
+      print, LLVM 15 crashes the first kernel).
+    """
+    global _PROBLEM
     current = os.environ.get("DRJIT_LIBLLVM_PATH")
     if current:
-        return current
+        _PROBLEM = check_user_libllvm(current)
+        if _PROBLEM is None:
+            return current
     try:
         path = find_libllvm()
-    except LLVMNotFoundError:
-        if _cuda_driver_present():
-            return None
-        raise
+    except LLVMNotFoundError as e:
+        if _PROBLEM is None:
+            _PROBLEM = str(e)
+        return None
     if "drjit" in sys.modules:
         warnings.warn(
             "drjit was imported before localillum; DRJIT_LIBLLVM_PATH is set "
@@ -118,4 +207,4 @@ def configure_libllvm() -> str | None:
             stacklevel=3,
         )
     os.environ["DRJIT_LIBLLVM_PATH"] = path
-    return path
+    return None if _PROBLEM is not None else path

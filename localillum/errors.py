@@ -4,11 +4,17 @@
 parameter, manifest or output path). Its message is a single sentence that
 names the file, the object and the offending value; the command line prints
 it on one line and exits with status 2.
+
+:class:`Interrupted` is what SIGINT and SIGTERM raise in the command line
+(:mod:`localillum.commands`): exit status 128 + the signal number (130 for
+Ctrl-C, 143 for SIGTERM), after every temporary file has been removed.
 """
 
 from __future__ import annotations
 
-__all__ = ["BadInputError", "LLVMNotFoundError"]
+import signal
+
+__all__ = ["BadInputError", "LLVMNotFoundError", "Interrupted"]
 
 
 class BadInputError(ValueError):
@@ -17,3 +23,20 @@ class BadInputError(ValueError):
 
 class LLVMNotFoundError(RuntimeError):
     """No usable libLLVM (>= 16) for Dr.Jit's LLVM backend was found."""
+
+
+class Interrupted(KeyboardInterrupt):
+    """SIGINT or SIGTERM arrived: the command stops, leaving no partial output.
+
+    A :class:`KeyboardInterrupt`, so that ``except Exception`` (per-job error
+    handling in batch, for example) never swallows it.
+    """
+
+    def __init__(self, signum: int) -> None:
+        self.signum = int(signum)
+        super().__init__(signal.Signals(self.signum).name)
+
+    @property
+    def exit_status(self) -> int:
+        """128 + the signal number, as a shell reports a process it ended."""
+        return 128 + self.signum

@@ -1,4 +1,11 @@
-"""Choose the Mitsuba / Dr.Jit variant (only the CLI and tests call this)."""
+"""Choose the Mitsuba / Dr.Jit variant (only the CLI and tests call this).
+
+:data:`SUPPORTED_VARIANTS` are the variants every command works in end to
+end (render, reference, validate, batch, bench). ``scalar_rgb`` registers the
+plugins for Mitsuba's own scalar renders (:data:`PLUGIN_VARIANTS`,
+``set_variant(..., plugins_only=True)``) but cannot run localillum's
+vectorized kernels, so the command line does not offer it.
+"""
 
 from __future__ import annotations
 
@@ -6,43 +13,57 @@ import os
 
 from .errors import BadInputError, LLVMNotFoundError
 
-__all__ = ["DEFAULT_VARIANT", "SUPPORTED_VARIANTS", "set_variant", "current_variant"]
+__all__ = [
+    "DEFAULT_VARIANT",
+    "SUPPORTED_VARIANTS",
+    "PLUGIN_VARIANTS",
+    "set_variant",
+    "current_variant",
+]
 
 DEFAULT_VARIANT = "llvm_ad_rgb"
-SUPPORTED_VARIANTS = ("llvm_ad_rgb", "cuda_ad_rgb", "scalar_rgb")
+#: variants localillum renders, references and validates in (the ``--variant`` choices)
+SUPPORTED_VARIANTS = ("llvm_ad_rgb", "cuda_ad_rgb")
+#: variants the plugins register in (Mitsuba's own renders of them)
+PLUGIN_VARIANTS = SUPPORTED_VARIANTS + ("scalar_rgb",)
 
 
-def set_variant(name: str | None = None) -> str:
+def set_variant(name: str | None = None, *, plugins_only: bool = False) -> str:
     """Set the Mitsuba variant and register localillum's plugins.
 
     Parameters
     ----------
     name
-        ``llvm_ad_rgb`` (default, CPU), ``cuda_ad_rgb`` (NVIDIA GPU) or
-        ``scalar_rgb`` (plugins only). ``None`` reads ``LOCALILLUM_VARIANT``.
+        ``llvm_ad_rgb`` (default, CPU) or ``cuda_ad_rgb`` (NVIDIA GPU).
+        ``None`` reads ``LOCALILLUM_VARIANT``.
+    plugins_only
+        Also accept ``scalar_rgb`` (:data:`PLUGIN_VARIANTS`): the plugins
+        for Mitsuba's own scalar renders, not localillum's kernels.
 
     Raises
     ------
     BadInputError
         The variant is unknown or cannot run on this machine.
+    LLVMNotFoundError
+        An ``llvm_*`` variant without a usable libLLVM (one line naming the fix).
     """
     import drjit as dr
     import mitsuba as mi
 
     name = name or os.environ.get("LOCALILLUM_VARIANT") or DEFAULT_VARIANT
-    if name not in SUPPORTED_VARIANTS:
+    allowed = PLUGIN_VARIANTS if plugins_only else SUPPORTED_VARIANTS
+    if name not in allowed:
         raise BadInputError(
-            f"variant {name!r} is not supported; choose one of {', '.join(SUPPORTED_VARIANTS)}"
+            f"variant {name!r} is not supported; choose one of {', '.join(allowed)}"
         )
     if name not in mi.variants():
         raise BadInputError(f"variant {name!r} is not in this Mitsuba build ({mi.__version__})")
-    if name.startswith("llvm") and not os.environ.get("DRJIT_LIBLLVM_PATH"):
-        from ._llvm import find_libllvm
+    if name.startswith("llvm"):
+        from ._llvm import libllvm_problem
 
-        try:
-            find_libllvm()
-        except LLVMNotFoundError as e:
-            raise BadInputError(f"variant {name!r} needs LLVM: {e}") from None
+        problem = libllvm_problem()
+        if problem is not None:
+            raise LLVMNotFoundError(f"variant {name!r} needs LLVM: {problem}")
     if name.startswith("cuda") and not dr.has_backend(dr.JitBackend.CUDA):
         raise BadInputError(
             f"variant {name!r} is unavailable: no CUDA device or driver found; "

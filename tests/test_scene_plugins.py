@@ -906,7 +906,7 @@ def test_other_variant_registers_in_subprocess():
     code = """
 import json, localillum
 from localillum.variant import set_variant
-set_variant("scalar_rgb")
+set_variant("scalar_rgb", plugins_only=True)
 import drjit as dr, mitsuba as mi
 from localillum.scene import plugins
 plugins.register()

@@ -37,7 +37,8 @@ decodes, has every layer, is finite and carries the job's hash; the report
 parses, names the scene and the marker holds the hash. The hash covers the
 job's settings, the scene file's bytes, the variant and the localillum
 version, so editing the manifest or the scene redoes the affected jobs.
-Hidden temporary files (``.*.tmp``) left by a killed run are removed first.
+The temporary files a killed run left (``.NAME.<12 hex>.localillum-tmp``, a
+name only localillum makes) are removed first; nobody else's files are touched.
 
 Job ids are readable and filesystem-safe: the scene's name (``builtin:NAME``
 → ``NAME``, a file → its stem, or the table's ``name``) and the swept values,
@@ -62,7 +63,6 @@ client checks, resumes and writes the summary.
 from __future__ import annotations
 
 import os
-import re
 import time
 from collections.abc import Callable
 from dataclasses import asdict, dataclass, field
@@ -70,6 +70,7 @@ from pathlib import Path
 from typing import Any
 
 from ..errors import BadInputError
+from ..outputs.exr import TEMPORARY_NAME
 from .jobs import (
     REQUIRED_LAYERS,
     check_shading,
@@ -109,8 +110,9 @@ __all__ = [
     "check_output_dir",
 ]
 
-#: temporaries of atomic_output (``.NAME.<12 hex>.tmp``) and of the reports (mkstemp)
-_TEMP = re.compile(r"^\..+\.(?:[0-9a-f]{12}|[a-z0-9_]{8})\.tmp$")
+#: the temporaries a killed run leaves: atomic_output's names, which no one else
+#: makes (``.NAME.<12 hex>.localillum-tmp``); other ``.*.tmp`` files are not ours
+_TEMP = TEMPORARY_NAME
 
 
 @dataclass
@@ -142,11 +144,12 @@ def check_output_dir(path: str | os.PathLike) -> Path:
 
 
 def _clean_temporaries(out_dir: Path) -> int:
-    """Remove hidden ``.*.tmp`` files a killed run left behind."""
+    """Remove the temporary files a killed run left behind (only names that
+    :func:`~localillum.outputs.exr.atomic_output` makes, :data:`_TEMP`)."""
     n = 0
     for root, _, files in os.walk(out_dir):
         for name in files:
-            if _TEMP.match(name):
+            if _TEMP.match(name) and os.path.isfile(os.path.join(root, name)):
                 try:
                     os.unlink(os.path.join(root, name))
                     n += 1

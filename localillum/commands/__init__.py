@@ -1,22 +1,60 @@
 """The ``localillum`` command line (design.md §7): one module per command.
 
 Each command module has ``add_parser(subparsers)`` and ``run(args) -> int``.
-Exit status: 0 success, 2 bad input (one line on stderr naming the file,
-object and value; no traceback), 1 internal error. Nothing in the library
-imports this package.
+Nothing in the library imports this package.
+
+Exit status and message (one line on stderr, no traceback):
+
+===========================  ======  =============================================
+what happened                status  message
+===========================  ======  =============================================
+success                      0
+bad input                    2       ``error:`` the file, object and value
+an OS error (disk full, …)   1       ``error:`` the path and the system's reason
+SIGINT (Ctrl-C) / SIGTERM    130/143 ``interrupted by SIGINT`` / ``SIGTERM``
+anything else                1       ``internal error:`` (``LOCALILLUM_DEBUG=1``
+                                     prints the traceback)
+===========================  ======  =============================================
+
+Interrupts. Python runs a signal handler only between bytecodes, and a
+Dr.Jit kernel runs inside one call (``dr.eval``, ``.numpy()``, which release
+the GIL while they wait for the kernel). So two things listen for SIGINT and
+SIGTERM while a command runs (:func:`interruptible`):
+
+1. the main thread's handler raises :class:`~localillum.errors.Interrupted`
+   at the next bytecode (between kernel launches); the stack unwinds, every
+   :func:`~localillum.outputs.exr.atomic_output` removes its temporary file,
+   and :func:`main` ends the process;
+2. a watchdog thread, woken by the C-level handler through
+   :func:`signal.set_wakeup_fd`, ends the process itself when the main thread
+   has not done so within :data:`GRACE_S` (it is waiting for a long kernel):
+   it removes the open temporary files
+   (:func:`~localillum.outputs.exr.remove_temporaries`) and calls
+   :func:`os._exit`. A second signal ends it at once.
+
+Either way outputs appear only by an atomic rename, so each is complete or
+absent. The process ends with :func:`os._exit` (no interpreter shutdown, which
+would wait for the kernels still queued) when :func:`main` runs the process
+(``argv`` not given); called with ``argv`` (tests), :func:`main` returns the
+status instead.
 """
 
 from __future__ import annotations
 
+import contextlib
+import errno
 import os
+import select
+import signal
 import sys
+import threading
 import traceback
-from collections.abc import Sequence
+from collections.abc import Iterator, Sequence
 
 from . import batch, bench, demo, reference, render, scenes, validate
 from ._common import Parser
 
-__all__ = ["main", "build_parser", "COMMANDS"]
+__all__ = ["main", "build_parser", "interruptible", "COMMANDS", "GRACE_S", "SIGNALS"]
 
 #: command name → its module (``add_parser`` and ``run``), in ``--help`` order
 COMMANDS = {
@@ -28,6 +66,18 @@ COMMANDS = {
     "bench": bench,
     "demo": demo,
 }
+
+#: signals that interrupt a command (exit status 128 + the number)
+SIGNALS = (signal.SIGINT, signal.SIGTERM)
+#: how long the main thread may take to unwind after a signal before the
+#: watchdog ends the process [s]
+GRACE_S = 0.5
+
+_EXIT_LOCK = threading.Lock()
+#: signals received by :func:`interruptible`'s handler: an Interrupted raised
+#: inside a C++ callback (an import, a Dr.Jit call) can reach :func:`main`
+#: re-wrapped as another exception, and is still an interrupt
+_RECEIVED: list[int] = []
 
 
 def build_parser() -> Parser:
@@ -43,25 +93,184 @@ def build_parser() -> Parser:
     return p
 
 
+def _one_line(text: object) -> str:
+    return " ".join(str(text).split())
+
+
+def _interrupted_message(command: str, signum: int) -> str:
+    return (
+        f"localillum {command}: interrupted by {signal.Signals(signum).name}; "
+        "incomplete outputs removed"
+    )
+
+
+def _end_process(command: str, signum: int) -> None:
+    """Remove the open temporaries, print one line and end the process now."""
+    from ..outputs.exr import remove_temporaries
+
+    if not _EXIT_LOCK.acquire(blocking=False):  # the other thread is ending it
+        threading.Event().wait()
+    remove_temporaries(final=True)
+    with contextlib.suppress(Exception):
+        sys.stdout.flush()
+    with contextlib.suppress(Exception):
+        sys.stderr.flush()
+    with contextlib.suppress(OSError):
+        os.write(2, (_interrupted_message(command, signum) + "\n").encode())
+    os._exit(128 + signum)
+
+
+def _watch(fd: int, command: str, done: threading.Event) -> None:
+    """The watchdog (see the module docs): wake on a signal, give the main
+    thread :data:`GRACE_S` to end the process, else end it here."""
+    numbers = {int(s) for s in SIGNALS}
+    while True:
+        try:
+            data = os.read(fd, 64)
+        except OSError:
+            return
+        if done.is_set() or not data:
+            return
+        hits = [b for b in data if b in numbers]
+        if not hits:
+            continue
+        ready, _, _ = select.select([fd], [], [], GRACE_S)  # a second signal: at once
+        if done.is_set():
+            return
+        if ready:
+            with contextlib.suppress(OSError):
+                more = [b for b in os.read(fd, 64) if b in numbers]
+                hits += more
+        _end_process(command, hits[-1])
+
+
+@contextlib.contextmanager
+def interruptible(command: str, *, own_process: bool) -> Iterator[None]:
+    """SIGINT and SIGTERM raise :class:`~localillum.errors.Interrupted` in the
+    main thread while the block runs; with ``own_process`` a watchdog thread
+    also ends the process within :data:`GRACE_S` (see the module docs).
+
+    Signals that were ignored when the command started (``nohup``, a
+    background job) stay ignored. Outside the main thread nothing changes.
+    """
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+    from ..errors import Interrupted
+
+    def raise_interrupted(signum, frame):
+        _RECEIVED.append(signum)
+        raise Interrupted(signum)
+
+    previous = {}
+    for s in SIGNALS:
+        handler = signal.getsignal(s)
+        if handler is not signal.SIG_IGN:
+            previous[s] = handler
+            signal.signal(s, raise_interrupted)
+    if not own_process or not previous:
+        try:
+            yield
+        finally:
+            for s, handler in previous.items():
+                signal.signal(s, handler)
+        return
+    r, w = os.pipe()
+    os.set_blocking(w, False)
+    old_fd = signal.set_wakeup_fd(w, warn_on_full_buffer=False)
+    done = threading.Event()
+    watchdog = threading.Thread(
+        target=_watch, args=(r, command, done), name="localillum-signals", daemon=True
+    )
+    watchdog.start()
+    try:
+        yield
+    finally:
+        done.set()
+        signal.set_wakeup_fd(old_fd)
+        for s, handler in previous.items():
+            signal.signal(s, handler)
+        with contextlib.suppress(OSError):
+            os.write(w, b"\0")
+        watchdog.join(timeout=1.0)
+        os.close(w)
+        if not watchdog.is_alive():
+            os.close(r)
+
+
+def _os_error_message(e: OSError) -> str:
+    """``PATH: reason (ENAME)``; a second path for a failed rename or link."""
+    reason = e.strerror or _one_line(e)
+    if e.errno in errno.errorcode:
+        reason += f" ({errno.errorcode[e.errno]})"
+    paths = [p for p in (e.filename, e.filename2) if p is not None]
+    where = " -> ".join(os.fsdecode(p) if isinstance(p, bytes) else str(p) for p in paths)
+    return f"{where}: {reason}" if where else reason
+
+
 def main(argv: Sequence[str] | None = None) -> int:
+    """Run one command; its exit status (module docs). ``argv`` None: the
+    process's own command line, and an interrupt ends the process."""
+
+    own_process = argv is None
+    command = "".join(a for a in (argv if argv is not None else sys.argv[1:])[:1]) or "?"
+    del _RECEIVED[:]
+    try:
+        with interruptible(command, own_process=own_process):
+            args = build_parser().parse_args(argv)
+            command = args.command
+            return COMMANDS[args.command].run(args)
+    except SystemExit:
+        raise
+    except BaseException as e:
+        signum = _interrupt_of(e)
+        if signum is None:
+            return _report(command, e)
+        if own_process:
+            _end_process(command, signum)
+        from ..outputs.exr import remove_temporaries
+
+        remove_temporaries()
+        print(_interrupted_message(command, signum), file=sys.stderr)
+        return 128 + signum
+
+
+def _interrupt_of(e: BaseException) -> int | None:
+    """The signal number when ``e`` is (or was caused by) an interrupt."""
+    from ..errors import Interrupted
+
+    if isinstance(e, Interrupted):
+        return e.signum
+    if _RECEIVED:
+        return _RECEIVED[0]
+    if isinstance(e, KeyboardInterrupt):
+        return int(signal.SIGINT)
+    return None
+
+
+def _report(command: str, e: BaseException) -> int:
+    """One line on stderr for an error; its exit status (module docs)."""
     from ..errors import BadInputError, LLVMNotFoundError
 
-    args = build_parser().parse_args(argv)
-    try:
-        return COMMANDS[args.command].run(args)
-    except (BadInputError, LLVMNotFoundError) as e:
-        msg = " ".join(str(e).split())
-        print(f"localillum {args.command}: error: {msg}", file=sys.stderr)
+    if isinstance(e, (BadInputError, LLVMNotFoundError)):
+        print(f"localillum {command}: error: {_one_line(e)}", file=sys.stderr)
         return 2
-    except KeyboardInterrupt:
-        print("localillum: interrupted", file=sys.stderr)
-        return 130
-    except Exception as e:  # internal error: one line, the traceback on request
-        if os.environ.get("LOCALILLUM_DEBUG"):
-            traceback.print_exc()
+    if os.environ.get("LOCALILLUM_DEBUG"):
+        traceback.print_exception(e)
+    if isinstance(e, MemoryError):
         print(
-            f"localillum {args.command}: internal error: {type(e).__name__}: "
-            f"{' '.join(str(e).split())[:500]} (set LOCALILLUM_DEBUG=1 for a traceback)",
+            f"localillum {command}: error: out of memory (try a smaller --resolution or --spp)",
             file=sys.stderr,
         )
         return 1
+    if isinstance(e, OSError):  # disk full, I/O error, …: the path and the system's reason
+        print(f"localillum {command}: error: {_one_line(_os_error_message(e))}", file=sys.stderr)
+        return 1
+    if not isinstance(e, Exception):
+        raise e
+    print(
+        f"localillum {command}: internal error: {type(e).__name__}: "
+        f"{_one_line(e)[:500]} (set LOCALILLUM_DEBUG=1 for a traceback)",
+        file=sys.stderr,
+    )
+    return 1

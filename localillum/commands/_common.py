@@ -8,6 +8,7 @@ import os
 from pathlib import Path
 
 from ..errors import BadInputError
+from ..outputs.exr import check_output_name
 
 __all__ = [
     "Parser",
@@ -98,6 +99,7 @@ def check_output_path(path: str, suffix: str = ".exr") -> Path:
     parent = out.parent if str(out.parent) else Path(".")
     if not parent.is_dir():
         raise BadInputError(f"{path}: output folder {str(parent)!r} does not exist")
+    check_output_name(out)  # a name the file system cannot hold fails now, not after rendering
     if not os.access(parent, os.W_OK):
         raise BadInputError(f"{path}: output folder {str(parent)!r} is not writable")
     if out.is_dir():

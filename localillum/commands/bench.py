@@ -4,7 +4,6 @@ from __future__ import annotations
 
 import argparse
 import json
-import os
 import sys
 from pathlib import Path
 
@@ -47,10 +46,9 @@ def _check_output(path: str | None) -> Path | None:
 
 def _write_json(path: Path, data: dict) -> None:
     from ..bench.probes import json_default
+    from ..outputs.exr import atomic_write
 
-    tmp = path.with_name(f".{path.name}.tmp{os.getpid()}")
-    tmp.write_text(json.dumps(data, indent=2, default=json_default))
-    os.replace(tmp, path)
+    atomic_write(path, json.dumps(data, indent=2, default=json_default))
 
 
 def run(args) -> int:

@@ -52,6 +52,7 @@ def run(args) -> int:
     import mitsuba as mi
 
     from .. import __version__
+    from ..outputs.exr import atomic_write
     from ..progress import progress
     from ..validation.baselines import check_baselines, load_baselines, make_baselines
     from ..validation.report import write_reports
@@ -122,7 +123,7 @@ def run(args) -> int:
             print(f"expectation broken: {f}", file=sys.stderr)
             status = 1
     if args.write_baselines:
-        Path(args.write_baselines).write_text(json.dumps(make_baselines(report), indent=1))
+        atomic_write(args.write_baselines, json.dumps(make_baselines(report), indent=1))
         print(f"recorded baselines in {args.write_baselines}", file=sys.stderr)
     if baselines is not None:
         failures, checked = check_baselines(report, baselines)

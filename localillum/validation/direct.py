@@ -128,6 +128,8 @@ def sample_direct(scene, rays, spp: int, seed: int, integrator=None, jitter=None
         sampler.seed(mi.UInt32((seed * 1_000_003 + k) % (1 << 32)), n)
         ray = dr.gather(type(rays), rays, pix) if jitter is None else jitter(pix, sampler)
         L, _, _ = integrator.sample(scene, sampler, ray)
+        # float64 sums: L² overflows float32 from L ≈ 1.8e19 (a 1e30 [W/sr] light)
+        L = dr.float64_array_t(type(L))(L)
         a = dr.block_sum(L, s)
         b = dr.block_sum(L * L, s)
         dr.eval(a, b)
@@ -136,8 +138,35 @@ def sample_direct(scene, rays, spp: int, seed: int, integrator=None, jitter=None
         done += s
         k += 1
     mean = s1 / spp
-    var_sample = np.maximum(s2 / spp - mean * mean, 0.0) * (spp / max(spp - 1, 1))
+    m2 = s2 / spp
+    # E[L²] − E[L]² cancels: a difference within the sums' rounding error
+    # (≤ 3·spp·ε·E[L²], Higham 2002 §4.2) is indistinguishable from 0 and is 0
+    # (a delta light's identical samples: no variance however large L is)
+    diff = m2 - mean * mean
+    diff[diff <= 3.0 * spp * np.finfo(np.float64).eps * m2] = 0.0
+    var_sample = diff * (spp / max(spp - 1, 1))
     return mean, var_sample / spp
+
+
+#: largest finite float32, the EXR pixel type [same unit as the value]
+FLOAT32_MAX = float(np.finfo(np.float32).max)
+
+
+def _float32(loaded: LoadedScene, what: str, value: np.ndarray, emitter: str | None):
+    """``value`` as float32, or bad input naming the scene, emitter and bound when
+    it does not fit (an intensity of 1e30 [W/sr] has a variance of ~1e58)."""
+    from ..errors import BadInputError
+
+    peak = float(np.max(np.abs(value), initial=0.0))
+    if np.isfinite(value).all() and peak <= FLOAT32_MAX:
+        return value.astype(np.float32)
+    scale = np.sqrt(peak / FLOAT32_MAX) if what == "variance" else peak / FLOAT32_MAX
+    source = f"emitter {emitter!r}" if emitter else "its emitters"
+    raise BadInputError(
+        f"{loaded.label}: the Mitsuba reference's {what} reaches {peak:.3g} with "
+        f"{source}, beyond float32's {FLOAT32_MAX:.3g}; scale the emitters' "
+        f"intensities down by a factor of at least {scale:.3g}"
+    )
 
 
 def _jittered_rays(loaded: LoadedScene, resolution: tuple[int, int]):
@@ -196,12 +225,13 @@ def render_direct_centres(
         total += mean
         var += v
         if key is not None:
-            per[key] = mean.reshape(h, w, 3).astype(np.float32)
+            per[key] = _float32(loaded, "image", mean.reshape(h, w, 3), key)
+            _float32(loaded, "variance", v, key)
         if progress is not None:
             progress(str(key))
     return DirectRender(
-        total.reshape(h, w, 3).astype(np.float32),
-        var.reshape(h, w, 3).astype(np.float32),
+        _float32(loaded, "image", total.reshape(h, w, 3), None),
+        _float32(loaded, "variance", var.reshape(h, w, 3), None),
         per,
         spp,
         seed,

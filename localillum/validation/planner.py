@@ -309,9 +309,50 @@ def format_table(p: Plan) -> str:
 
 
 def _cache_path(key: str) -> Path:
-    from .references import cache_dir
+    from .. import cache
 
-    return cache_dir().parent / "planner" / f"{key}.json"
+    return cache.entry_path("planner", key, ".json")
+
+
+def _read_cache(key: str, labels: list[str]) -> dict | None:
+    """The cached calibration of every candidate (verified: :mod:`localillum.cache`),
+    or None when absent or not what this plan needs."""
+    from .. import cache
+
+    def check(data) -> str | None:
+        if not isinstance(data, dict):
+            return "not an object"
+        for label in labels:
+            d = data.get(label)
+            if not isinstance(d, dict):
+                return f"no entry for {label!r}"
+            numbers = [d.get(k) for k in ("error", "time_s", "time_noise_s")]
+            metrics = d.get("metrics")
+            if not isinstance(metrics, dict):
+                return f"{label!r} has no metrics"
+            if not all(cache.finite_number(x) for x in numbers + list(metrics.values())):
+                return f"{label!r} has a missing or non-finite number"
+        return None
+
+    return cache.read_json("planner", key, check)
+
+
+def _write_cache(key: str, cands: list) -> None:
+    from .. import cache
+
+    cache.write_json(
+        "planner",
+        key,
+        {
+            c.label: {
+                "error": c.error,
+                "time_s": c.time_s,
+                "time_noise_s": c.time_noise_s,
+                "metrics": c.metrics,
+            }
+            for c in cands
+        },
+    )
 
 
 def _time_all(cands: list, loaded: LoadedScene) -> None:
@@ -378,10 +419,9 @@ def plan(
             ]
         ).encode()
     ).hexdigest()[:32]
-    path = _cache_path(key)
+    data = _read_cache(key, [c.label for c in cands]) if use_cache else None
     cached = False
-    if use_cache and path.is_file():
-        data = json.loads(path.read_text())
+    if data is not None:
         for c in cands:
             d = data[c.label]
             c.error, c.time_s, c.time_noise_s, c.metrics = (
@@ -400,20 +440,7 @@ def plan(
             c.error = c.metrics[metric]
         _time_all(cands, full)
         if use_cache:
-            path.parent.mkdir(parents=True, exist_ok=True)
-            path.write_text(
-                json.dumps(
-                    {
-                        c.label: {
-                            "error": c.error,
-                            "time_s": c.time_s,
-                            "time_noise_s": c.time_noise_s,
-                            "metrics": c.metrics,
-                        }
-                        for c in cands
-                    }
-                )
-            )
+            _write_cache(key, cands)
     for c in cands:
         c.passed = c.error <= SAFETY * tol
     cands.sort(key=lambda c: (c.time_s, c.complexity))

@@ -12,7 +12,6 @@ from __future__ import annotations
 
 import hashlib
 import json
-import os
 import time
 from dataclasses import dataclass
 from pathlib import Path
@@ -20,7 +19,7 @@ from pathlib import Path
 import mitsuba as mi
 import numpy as np
 
-from ..outputs.exr import is_complete_exr, read_exr, write_exr
+from .. import cache
 from ..scene.loader import LoadedScene
 from .direct import render_direct_centres
 
@@ -28,9 +27,8 @@ __all__ = ["Reference", "cache_dir", "reference_key", "get_reference", "is_delta
 
 
 def cache_dir() -> Path:
-    """Folder of cached references (created on demand)."""
-    root = Path(os.environ.get("LOCALILLUM_CACHE", Path.home() / ".cache" / "localillum"))
-    return root / "references"
+    """Folder of cached references (:mod:`localillum.cache`; created on demand)."""
+    return cache.root() / "references"
 
 
 def is_delta_only(loaded: LoadedScene) -> bool:
@@ -92,9 +90,12 @@ def get_reference(
     positions in the pixel (``moment``-wrapped), the pixel-area integral.
     """
     key = reference_key(loaded, spp, seed, pixel_centres, resolution)
-    path = cache_dir() / f"{key}.exr"
-    if use_cache and is_complete_exr(path, ("beauty", "variance")):
-        layers, attrs = read_exr(path)
+    path = cache.entry_path("references", key, ".exr")
+    w, h = loaded.resolution(resolution)
+    shapes = {"beauty": (h, w, 3), "variance": (h, w, 3)}
+    entry = cache.read_exr("references", key, shapes) if use_cache else None
+    if entry is not None:
+        layers, attrs = entry
         t = float(attrs.get("localillum.render_time_s", "0"))
         return Reference(layers["beauty"], layers["variance"], spp, seed, 0.0, t, True, path)
     t0 = time.perf_counter()
@@ -103,9 +104,9 @@ def get_reference(
     )
     t = time.perf_counter() - t0
     if use_cache:
-        path.parent.mkdir(parents=True, exist_ok=True)
-        write_exr(
-            path,
+        cache.write_exr(
+            "references",
+            key,
             {"beauty": ref.image, "variance": ref.variance},
             {
                 "localillum.scene": loaded.label,

@@ -8,14 +8,12 @@ import base64
 import html
 import io
 import json
-import os
-import tempfile
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
-from ..outputs.exr import read_exr
+from ..outputs.exr import atomic_write, read_exr
 from ..outputs.png import srgb_oetf
 
 __all__ = ["write_reports", "speed_accuracy_chart", "REPORT_METRIC"]
@@ -26,15 +24,7 @@ _FLOOR = 1e-6
 
 
 def _atomic_text(path: Path, text: str) -> None:
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
-    try:
-        with os.fdopen(fd, "w", encoding="utf-8") as f:
-            f.write(text)
-        os.replace(tmp, path)
-    except BaseException:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
-        raise
+    atomic_write(path, text)
 
 
 def _png_uri(rgb: np.ndarray) -> str:
