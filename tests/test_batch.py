@@ -16,7 +16,7 @@ import pytest
 from localillum import commands as cli
 from localillum.batch import REQUIRED_LAYERS, job_complete, load_manifest, parse_manifest
 from localillum.errors import BadInputError
-from localillum.outputs.exr import is_complete_exr, read_exr
+from localillum.outputs.exr import TEMPORARY_NAME, is_complete_exr, read_exr
 
 #: a small scene with a blinnphong BSDF (an XML file for the exponent sweep)
 SCENE_XML = """<scene version="3.0.0">
@@ -252,14 +252,18 @@ def test_rerun_skips_complete_outputs_and_redoes_invalid_ones(reference_run, tmp
     # corrupt one output, give another a foreign job hash, leave a stale temporary
     flat = out / "coarse-sphere__shading=flat.exr"
     flat.write_bytes(flat.read_bytes()[: flat.stat().st_size // 2])
-    stale = out / ".ball__exponent=8.exr.0123456789ab.tmp"
+    stale = out / ".ball__exponent=8.exr.0123456789ab.localillum-tmp"
     stale.write_bytes(b"partial")
+    foreign = out / "notes" / ".x.backup_1.tmp"  # someone else's: kept
+    foreign.parent.mkdir()
+    foreign.write_bytes(b"mine")
     assert batch_main([str(manifest), "-o", str(out)]) == 0
     summary = json.loads((out / "summary.json").read_text())
     status = {r["id"]: r["status"] for r in summary["jobs"]}
     assert status.pop("coarse-sphere__shading=flat") == "done"
     assert set(status.values()) == {"skipped"}
     assert not stale.exists()
+    assert foreign.read_bytes() == b"mine"
     for p in exr_outputs(out):
         if p.name != flat.name:
             assert p.stat().st_mtime_ns == mtimes[p.name]  # untouched
@@ -367,7 +371,7 @@ def test_sigkill_mid_batch_then_rerun_completes_every_output(tmp_path):
     summary = json.loads((out / "summary.json").read_text())
     assert summary["counts"]["done"] + summary["counts"]["skipped"] == 8
     assert summary["counts"]["skipped"] >= len(finished)
-    assert not [p for p in out.iterdir() if p.name.endswith(".tmp")]
+    assert not [p for p in out.rglob("*") if TEMPORARY_NAME.match(p.name)]
     clean = tmp_path / "clean"
     assert batch_main([str(manifest), "-o", str(clean)]) == 0
     for j in jobs:

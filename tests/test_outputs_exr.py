@@ -66,7 +66,7 @@ def _layers(seed: int = 0) -> dict[str, np.ndarray]:
 
 
 def _leftovers(directory: Path) -> list[str]:
-    return sorted(p.name for p in directory.iterdir() if p.name.endswith(".tmp"))
+    return sorted(p.name for p in directory.iterdir() if exr.TEMPORARY_NAME.match(p.name))
 
 
 # --- channel naming ---------------------------------------------------------
@@ -272,7 +272,7 @@ def test_unwritable_directory_simulated(tmp_path: Path, monkeypatch: pytest.Monk
     real_open = os.open
 
     def refuse(path: object, flags: int, *args: object) -> int:
-        if str(path).endswith(".tmp"):
+        if exr.TEMPORARY_NAME.match(Path(path).name):
             raise PermissionError(13, "Permission denied")
         return real_open(path, flags, *args)  # type: ignore[arg-type]
 
