@@ -6,9 +6,9 @@ import sys
 
 
 def _early_interrupt(signum, frame):  # pragma: no cover - timing dependent
-    """SIGINT / SIGTERM before the command line is up: nothing written yet."""
-    name = signal.Signals(signum).name
-    os.write(2, f"localillum: interrupted by {name} while starting\n".encode())
+    """SIGINT / SIGTERM while the command line is not up (starting, or ending
+    after the command returned): nothing is being written."""
+    os.write(2, f"localillum: interrupted by {signal.Signals(signum).name}\n".encode())
     os._exit(128 + signum)
 
 

@@ -14,7 +14,13 @@ from __future__ import annotations
 
 import signal
 
-__all__ = ["BadInputError", "LLVMNotFoundError", "Interrupted"]
+__all__ = [
+    "BadInputError",
+    "LLVMNotFoundError",
+    "Interrupted",
+    "RECEIVED_SIGNALS",
+    "check_interrupt",
+]
 
 
 class BadInputError(ValueError):
@@ -40,3 +46,19 @@ class Interrupted(KeyboardInterrupt):
     def exit_status(self) -> int:
         """128 + the signal number, as a shell reports a process it ended."""
         return 128 + self.signum
+
+
+#: SIGINT / SIGTERM received while a command runs (recorded by the command
+#: line's handler, :func:`localillum.commands.interruptible`)
+RECEIVED_SIGNALS: list[int] = []
+
+
+def check_interrupt() -> None:
+    """Raise :class:`Interrupted` when a signal arrived during the command.
+
+    For code that catches ``Exception`` per item and goes on (a batch's
+    jobs): an Interrupted raised inside a C++ callback (a Dr.Jit loop body)
+    reaches it re-wrapped as another exception, and must still end the run.
+    """
+    if RECEIVED_SIGNALS:
+        raise Interrupted(RECEIVED_SIGNALS[0])

@@ -6,6 +6,7 @@ The XML, manifest and suite loaders are fuzzed: success or BadInputError only.""
 from __future__ import annotations
 
 import copy
+import json
 import os
 import re
 import subprocess
@@ -13,6 +14,7 @@ import sys
 import xml.etree.ElementTree as ET
 from pathlib import Path
 
+import numpy as np
 import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
@@ -21,6 +23,7 @@ from localillum import batch
 from localillum import commands as cli
 from localillum.batch import parse_manifest
 from localillum.errors import BadInputError
+from localillum.outputs.exr import read_exr
 from localillum.scene.loader import load_scene
 from localillum.validation.suite import load_suite
 
@@ -519,3 +522,89 @@ def test_bad_validation_suite_file(text, words, tmp_path, capfd):
         ["validate", "--suite", str(suite), "-o", str(tmp_path / "out" / "v")], capfd
     )
     _check(rc, out, err, [str(suite), *words], tmp_path)
+
+
+# --------------------------------------------------------------------------- output names
+
+
+def test_a_245_character_output_name_is_legal(tmp_path, capfd):
+    """Found: a legal 245-character name was refused after rendering: the
+    temporary name (``.NAME.<hex>.tmp``) was longer than 255 bytes."""
+    (tmp_path / "out").mkdir()
+    stem = "a" * 241
+    out, preview = tmp_path / "out" / f"{stem}.exr", tmp_path / "out" / f"{stem}.png"
+    argv = ["render", "builtin:shadowed-sphere", "-o", str(out), "--resolution", "8x6"]
+    rc, _, err = _run([*argv, "--preview", str(preview)], capfd)
+    assert rc == 0, err
+    assert sorted(p.name for p in (tmp_path / "out").iterdir()) == [out.name, preview.name]
+
+
+@pytest.mark.parametrize("command", ["render", "reference", "validate-baselines"])
+def test_an_output_name_too_long_for_the_file_system_is_bad_input(command, tmp_path, capfd):
+    (tmp_path / "out").mkdir()
+    suffix = ".json" if command == "validate-baselines" else ".exr"
+    out = tmp_path / "out" / ("b" * (256 - len(suffix)) + suffix)
+    if command == "validate-baselines":
+        argv = ["validate", "builtin:shadowed-sphere", "-o", str(tmp_path / "out" / "v")]
+        argv += ["--write-baselines", str(out)]
+    else:
+        argv = [command, "builtin:shadowed-sphere", "-o", str(out)]
+    rc, out_text, err = _run(argv, capfd)
+    _check(rc, out_text, err, ["256 bytes", "more than the 255"], tmp_path)
+
+
+def test_a_variant_that_does_not_work_end_to_end_is_not_offered(tmp_path, capfd):
+    """Found: ``--variant scalar_rgb`` was accepted and ended in a TypeError (exit 1)."""
+    argv = _argv("render", tmp_path, "builtin:shadowed-sphere", flags=("--variant", "scalar_rgb"))
+    rc, out, err = _run(argv, capfd)
+    _check(rc, out, err, ["'scalar_rgb'", "llvm_ad_rgb, cuda_ad_rgb"], tmp_path)
+
+
+# --------------------------------------------------------------------------- float32's range
+
+#: the lamp of GOOD_XML, 1e29 times brighter: radiance ~1e29, its square 1e58
+#: (float32 ends at 3.4e38)
+HUGE_XML = GOOD_XML.replace("10,8,6", "1e30,8e29,6e29")
+#: float32 products of the same inputs scaled by 1e29 agree to a few ulps
+SCALED_RTOL = 1e-5
+
+
+def test_a_reference_of_a_1e30_light_is_exact_in_float64(tmp_path, capfd):
+    """Found: intensity 1e30 rendered, but ``reference`` and ``validate``
+    exited 1: the sum of squared radiance overflowed float32."""
+    (tmp_path / "huge.xml").write_text(HUGE_XML)
+    (tmp_path / "plain.xml").write_text(GOOD_XML)
+    out = tmp_path / "out"
+    out.mkdir()
+    images = {}
+    for name in ("huge", "plain"):
+        # 64 spp of a delta light: identical samples, whose variance is 0 however large
+        argv = ["reference", str(tmp_path / f"{name}.xml"), "-o", str(out / f"{name}.exr")]
+        rc, _, err = _run([*argv, "--pixel-centres", "--spp", "64", "--no-cache"], capfd)
+        assert rc == 0, err
+        images[name], _ = read_exr(out / f"{name}.exr")
+    huge, plain = images["huge"], images["plain"]
+    assert np.isfinite(huge["beauty"]).all() and huge["beauty"].max() > 1e27
+    np.testing.assert_allclose(huge["beauty"] / 1e29, plain["beauty"], rtol=SCALED_RTOL)
+    assert not huge["variance"].any() and not plain["variance"].any()
+
+
+def test_a_reference_variance_beyond_float32_is_bad_input_with_the_bound(tmp_path, capfd):
+    # the box filter integrates over pixels across the ball's silhouette: a real
+    # variance ~(1e29)², which float32 cannot hold
+    scene = tmp_path / "huge.xml"
+    scene.write_text(HUGE_XML)
+    argv = _argv("reference", tmp_path, str(scene), flags=("--spp", "4", "--no-cache"))
+    rc, out, err = _run(argv, capfd)
+    _check(rc, out, err, ["huge.xml", "'lamp'", "variance", "3.4e+38", "at least"], tmp_path)
+
+
+@pytest.mark.slow
+def test_validate_of_a_1e30_light(tmp_path, capfd):
+    scene = tmp_path / "huge.xml"
+    scene.write_text(HUGE_XML)
+    rc, _, err = _run(["validate", str(scene), "-o", str(tmp_path / "v"), "--quick"], capfd)
+    assert rc == 0, err
+    report = json.loads((tmp_path / "v" / "report.json").read_text())
+    impl = [r for r in report["scenes"][0]["results"] if r.get("kind") == "implementation"]
+    assert impl and all(r["passed"] for r in impl)

@@ -234,12 +234,15 @@ def check_cache(cache_dir: Path) -> None:
         assert json.loads(p.read_text())["key"] == p.stem, p
 
 
-def check_interrupted(r: Run, sig) -> None:
-    """The exit status, the time and the message of a signalled run."""
+def check_interrupted(r: Run, sig, finished: bool) -> None:
+    """The exit status, the time and the message of a signalled run;
+    ``finished``: every output is there."""
     if r.rc == 0:  # it finished before the signal came
         return
-    if r.rc == -sig and not r.stderr.strip():
-        return  # ended by the signal before localillum's first line (Python's startup)
+    if r.rc == -sig and (finished or not r.stderr.strip()):
+        # ended by the signal outside localillum's code: in the interpreter's
+        # own startup (nothing written) or its shutdown (all written)
+        return
     assert r.rc == 128 + sig, (r.rc, r.stderr)
     assert r.after_signal_s is not None and r.after_signal_s < INTERRUPT_BOUND_S, r
     assert_messages_are_lines(r)
@@ -270,8 +273,9 @@ def _fault_trial(name, signame, u, lab, tmp_path):
         if name == "batch":
             assert not temporaries(out), "the resumed batch left temporaries"
         return
-    check_interrupted(r, sig)
     check_outputs(name, out, clean, complete=r.rc == 0)
+    finished = all((out / rel).exists() for rel in WORKLOADS[name].outputs)
+    check_interrupted(r, sig, finished)
     assert not temporaries(out, cache_dir), r.stderr
 
 

@@ -389,3 +389,54 @@ def test_read_rejects_unknown_channel_layout(tmp_path: Path) -> None:
     ).write(str(path))
     with pytest.raises(BadInputError, match=r"rgba\.exr.*'beauty'"):
         read_exr(path)
+
+
+# --- temporary names, interrupts, OS errors ---------------------------------
+
+
+@pytest.mark.parametrize("length", [5, 200, 245, 255])
+def test_a_legal_name_has_a_legal_temporary_name(tmp_path: Path, length: int) -> None:
+    name = "é" * ((length - 4) // 2) + "x" * ((length - 4) % 2) + ".exr"  # 2-byte characters
+    assert len(name.encode()) == length
+    tmp = exr.temporary_name(name)
+    assert len(os.fsencode(tmp)) <= 255 and exr.TEMPORARY_NAME.match(tmp)
+    assert os.fsencode(tmp).startswith(b"." + os.fsencode(name)[:100])
+    write_exr(tmp_path / name, _layers())
+    assert [p.name for p in tmp_path.iterdir()] == [name]
+
+
+@pytest.mark.parametrize(
+    "name", [".x.backup_1.tmp", ".notes.txt.0123456789ab.tmp", "a.0123456789ab.localillum-tmp"]
+)
+def test_only_localillum_temporaries_match(name: str) -> None:
+    assert not exr.TEMPORARY_NAME.match(name)
+
+
+def test_a_name_longer_than_the_file_system_allows_is_bad_input(tmp_path: Path) -> None:
+    with pytest.raises(BadInputError, match="256 bytes long, more than the 255"):
+        exr.check_output_name(tmp_path / ("n" * 252 + ".exr"))
+    with pytest.raises(BadInputError, match="256 bytes"):
+        write_exr(tmp_path / ("n" * 252 + ".exr"), _layers())
+
+
+def test_remove_temporaries_removes_the_open_ones(tmp_path: Path) -> None:
+    with pytest.raises(FileNotFoundError):  # the rename finds nothing to move: no output
+        with exr.atomic_output(tmp_path / "a.exr") as f:
+            f.write(b"partial")
+            assert len(_leftovers(tmp_path)) == 1
+            assert exr.remove_temporaries() == 1  # what an interrupt does
+            assert _leftovers(tmp_path) == []
+    assert list(tmp_path.iterdir()) == []
+
+
+def test_a_failed_write_names_the_output_and_the_reason(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    def full(fd: int) -> None:
+        raise OSError(28, "No space left on device")  # names no file, as write(2) does
+
+    monkeypatch.setattr(os, "fsync", full)
+    with pytest.raises(OSError) as info:
+        write_exr(tmp_path / "render.exr", _layers())
+    assert info.value.errno == 28 and info.value.filename == str(tmp_path / "render.exr")
+    assert list(tmp_path.iterdir()) == []

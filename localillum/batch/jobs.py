@@ -13,7 +13,7 @@ from pathlib import Path
 from typing import Any
 
 from .. import __version__
-from ..errors import BadInputError, LLVMNotFoundError
+from ..errors import BadInputError, LLVMNotFoundError, check_interrupt
 from .manifest import Job
 
 __all__ = [
@@ -207,6 +207,7 @@ def _new_result(job: dict) -> dict:
 
 
 def _failed(result: dict, e: BaseException) -> None:
+    check_interrupt()  # an interrupt re-wrapped by Dr.Jit is no job failure: the batch ends
     if isinstance(e, (BadInputError, LLVMNotFoundError)):
         result.update(status="failed", error=" ".join(str(e).split()), bad_input=True)
         return

@@ -51,6 +51,7 @@ import threading
 import traceback
 from collections.abc import Iterator, Sequence
 
+from ..errors import RECEIVED_SIGNALS
 from . import batch, bench, demo, reference, render, scenes, validate
 from ._common import Parser
 
@@ -74,10 +75,11 @@ SIGNALS = (signal.SIGINT, signal.SIGTERM)
 GRACE_S = 0.5
 
 _EXIT_LOCK = threading.Lock()
-#: signals received by :func:`interruptible`'s handler: an Interrupted raised
-#: inside a C++ callback (an import, a Dr.Jit call) can reach :func:`main`
-#: re-wrapped as another exception, and is still an interrupt
-_RECEIVED: list[int] = []
+# Signals received by interruptible's handler (errors.RECEIVED_SIGNALS): an
+# Interrupted raised inside a C++ callback (an import, a Dr.Jit loop) can reach
+# main re-wrapped as another exception, or be caught on the way, and is still
+# an interrupt.
+_RECEIVED = RECEIVED_SIGNALS
 
 
 def build_parser() -> Parser:
@@ -211,6 +213,7 @@ def _os_error_message(e: OSError) -> str:
 def main(argv: Sequence[str] | None = None) -> int:
     """Run one command; its exit status (module docs). ``argv`` None: the
     process's own command line, and an interrupt ends the process."""
+    from ..errors import check_interrupt
 
     own_process = argv is None
     command = "".join(a for a in (argv if argv is not None else sys.argv[1:])[:1]) or "?"
@@ -219,7 +222,9 @@ def main(argv: Sequence[str] | None = None) -> int:
         with interruptible(command, own_process=own_process):
             args = build_parser().parse_args(argv)
             command = args.command
-            return COMMANDS[args.command].run(args)
+            status = COMMANDS[args.command].run(args)
+            check_interrupt()  # an Interrupted that code below caught and went on
+            return status
     except SystemExit:
         raise
     except BaseException as e:

@@ -268,9 +268,9 @@ def atomic_output(path: str | os.PathLike[str]) -> Iterator[BinaryIO]:
         raise BadInputError(
             f"Cannot write {path}: the directory {parent} does not exist or is not a directory."
         )
+    check_output_name(path)
     if path.is_dir():
         raise BadInputError(f"Cannot write {path}: it is a directory.")
-    check_output_name(path)
     tmp = os.path.abspath(parent / temporary_name(path.name, name_max(parent)))
     flags = os.O_WRONLY | os.O_CREAT | os.O_EXCL | getattr(os, "O_BINARY", 0)
     with _LIVE_LOCK:
