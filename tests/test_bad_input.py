@@ -603,7 +603,8 @@ def test_a_reference_variance_beyond_float32_is_bad_input_with_the_bound(tmp_pat
 def test_validate_of_a_1e30_light(tmp_path, capfd):
     scene = tmp_path / "huge.xml"
     scene.write_text(HUGE_XML)
-    rc, _, err = _run(["validate", str(scene), "-o", str(tmp_path / "v"), "--quick"], capfd)
+    argv = ["validate", str(scene), "-o", str(tmp_path / "v"), "--quick", "--max-side", "16"]
+    rc, _, err = _run([*argv, "--runs", "1"], capfd)
     assert rc == 0, err
     report = json.loads((tmp_path / "v" / "report.json").read_text())
     impl = [r for r in report["scenes"][0]["results"] if r.get("kind") == "implementation"]

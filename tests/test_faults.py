@@ -249,9 +249,10 @@ def check_interrupted(r: Run, sig, finished: bool) -> None:
     assert f"interrupted by {signal.Signals(sig).name}" in r.lines[-1], r.stderr
 
 
-def _trials(name: str, sigs) -> list[tuple[str, str, int]]:
+def _trials(name: str, sigs, repeat: int = 1) -> list[tuple[str, str, float]]:
+    """(command, signal, point as a fraction of a clean run's time), seeded."""
     rng = random.Random(f"{SEED}-{name}")
-    return [(name, s, rng.random()) for s in sigs for _ in range(2 if s == "SIGINT" else 1)]
+    return [(name, s, rng.random()) for s in sigs for _ in range(repeat)]
 
 
 def _fault_trial(name, signame, u, lab, tmp_path):
@@ -279,7 +280,7 @@ def _fault_trial(name, signame, u, lab, tmp_path):
     assert not temporaries(out, cache_dir), r.stderr
 
 
-FAST = _trials("render", ["SIGINT", "SIGTERM", "SIGKILL"])
+FAST = _trials("render", ["SIGINT", "SIGTERM", "SIGKILL"], repeat=2)
 SLOW = [
     t
     for name in ("reference", "validate", "batch")
