@@ -382,6 +382,33 @@ def test_an_interrupt_removes_the_open_temporary_file(mode, sig, tmp_path):
     assert list(out.parent.iterdir()) == []
 
 
+@SIGNALS
+def test_in_process_an_interrupt_returns_the_status_and_restores_the_handlers(
+    sig, tmp_path, monkeypatch, capfd
+):
+    """``main(argv)`` (a caller's process, as these tests): the status is
+    returned, not the process ended, and the caller's handlers come back."""
+    from localillum.errors import RECEIVED_SIGNALS
+
+    before = {s: signal.getsignal(s) for s in (signal.SIGINT, signal.SIGTERM)}
+    out = tmp_path / "x.exr"
+
+    def run_interrupted(args):
+        with exr.atomic_output(out) as f:
+            f.write(b"partial")
+            os.kill(os.getpid(), sig)  # delivered at the next bytecode
+            time.sleep(RUN_TIMEOUT_S)
+        raise AssertionError("not interrupted")
+
+    monkeypatch.setattr(cli.render, "run", run_interrupted)
+    r = _in_process(["render", SCENE, "-o", out], capfd)
+    assert r.rc == 128 + sig and r.lines == [
+        f"localillum render: interrupted by {sig.name}; incomplete outputs removed"
+    ]
+    assert list(tmp_path.iterdir()) == []
+    assert {s: signal.getsignal(s) for s in before} == before and not RECEIVED_SIGNALS
+
+
 # --------------------------------------------------------------------------- a full disk
 
 

@@ -238,6 +238,8 @@ def main(argv: Sequence[str] | None = None) -> int:
         remove_temporaries()
         print(_interrupted_message(command, signum), file=sys.stderr)
         return 128 + signum
+    finally:
+        del _RECEIVED[:]  # library code run after this command is not interrupted
 
 
 def _interrupt_of(e: BaseException) -> int | None:
