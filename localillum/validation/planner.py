@@ -36,7 +36,6 @@ import json
 import math
 from collections.abc import Iterable, Mapping
 from dataclasses import dataclass
-from pathlib import Path
 
 from ..errors import BadInputError
 from ..scene.loader import LoadedScene, load_scene
@@ -255,36 +254,46 @@ def format_table(p: Plan) -> str:
 # --------------------------------------------------------------------------- cache
 
 
-def _cache_path(key: str) -> Path:
-    from .references import cache_dir
+def _read_cache(key: str, labels: list[str]) -> dict | None:
+    """The cached calibration of every candidate (verified by
+    :mod:`localillum.cache`: key, schema, finite numbers, every label with
+    its metrics and timing), or None when absent or not what this plan needs."""
+    from .. import cache
 
-    return cache_dir().parent / "planner" / f"{key}.json"
-
-
-def _read_cache(path: Path, labels: list[str]) -> dict | None:
-    """The cached calibration, None when absent or not what this plan needs."""
-    try:
-        data = json.loads(path.read_text())
-        entries = {k: data[k] for k in labels}
-        for d in entries.values():
-            Timing(float(d["cold_s"]), tuple(float(x) for x in d["times_s"]))
-            if not all(math.isfinite(float(v)) for v in d["metrics"].values()):
-                return None
-        return entries
-    except (OSError, ValueError, KeyError, TypeError):
+    def check(data) -> str | None:
+        if not isinstance(data, dict):
+            return "not an object"
+        for label in labels:
+            d = data.get(label)
+            if not isinstance(d, dict):
+                return f"no entry for {label!r}"
+            metrics, times = d.get("metrics"), d.get("times_s")
+            if not isinstance(metrics, dict) or not isinstance(times, list) or not times:
+                return f"{label!r} has no metrics or timing"
+            numbers = [d.get("cold_s"), *times, *metrics.values()]
+            if not all(cache.finite_number(x) for x in numbers):
+                return f"{label!r} has a missing or non-finite number"
         return None
 
+    data = cache.read_json("planner", key, check)
+    return None if data is None else {k: data[k] for k in labels}
 
-def _write_cache(path: Path, scored: list[Scored]) -> None:
-    from ..outputs.exr import atomic_output
 
-    data = {
-        s.label: {"metrics": s.metrics, "cold_s": s.timing.cold, "times_s": list(s.timing.times)}
-        for s in scored
-    }
-    path.parent.mkdir(parents=True, exist_ok=True)
-    with atomic_output(path) as f:
-        f.write(json.dumps(data).encode())
+def _write_cache(key: str, scored: list[Scored]) -> None:
+    from .. import cache
+
+    cache.write_json(
+        "planner",
+        key,
+        {
+            s.label: {
+                "metrics": s.metrics,
+                "cold_s": s.timing.cold,
+                "times_s": list(s.timing.times),
+            }
+            for s in scored
+        },
+    )
 
 
 # --------------------------------------------------------------------------- plan
@@ -331,8 +340,7 @@ def plan(
             ]
         ).encode()
     ).hexdigest()[:32]
-    path = _cache_path(key)
-    data = _read_cache(path, labels) if use_cache else None
+    data = _read_cache(key, labels) if use_cache else None
     cached = data is not None
     if data is None:
         spp = sweep.reference_spp(an.delta_only)
@@ -376,7 +384,7 @@ def plan(
         for c in cands
     ]
     if use_cache and not cached:
-        _write_cache(path, scored)
+        _write_cache(key, scored)
     scored.sort(key=lambda c: (c.time_s, c.candidate.complexity))
     passing = [c for c in scored if c.passed]
     chosen = None

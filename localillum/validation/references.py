@@ -8,14 +8,14 @@ every file it reads and its defines, :meth:`LoadedScene.content_hash` —,
 resolution, spp, seed, Mitsuba version and variant) in ``$LOCALILLUM_CACHE``
 (default ``~/.cache/localillum``)/references. An entry is used only when it
 carries its key and has the expected shape and finite values
-(:func:`_cached_entry`); anything else is rendered again and overwritten.
+(verified by :mod:`localillum.cache`: key, schema, shapes, finite values,
+variance >= 0); anything else is rendered again and overwritten.
 """
 
 from __future__ import annotations
 
 import hashlib
 import json
-import os
 import time
 from dataclasses import dataclass
 from pathlib import Path
@@ -23,7 +23,7 @@ from pathlib import Path
 import mitsuba as mi
 import numpy as np
 
-from ..outputs.exr import is_complete_exr, read_exr, write_exr
+from .. import cache
 from ..scene.loader import LoadedScene
 from .direct import render_direct_centres
 
@@ -31,31 +31,8 @@ __all__ = ["Reference", "cache_dir", "reference_key", "get_reference", "is_delta
 
 
 def cache_dir() -> Path:
-    """Folder of cached references (created on demand)."""
-    root = Path(os.environ.get("LOCALILLUM_CACHE", Path.home() / ".cache" / "localillum"))
-    return root / "references"
-
-
-def _cached_entry(path: Path, key: str, shape: tuple[int, int, int]):
-    """``(layers, attributes)`` of a cache entry that is this reference: its
-    ``localillum.reference_key`` is ``key``, ``beauty`` and ``variance`` have
-    ``shape``, every value is finite and the variance is >= 0. None otherwise
-    (missing, truncated, foreign or corrupt: the caller renders again)."""
-    if not is_complete_exr(path, ("beauty", "variance")):
-        return None
-    try:
-        layers, attrs = read_exr(path)
-        float(attrs.get("localillum.render_time_s", "0"))
-    except Exception:  # noqa: BLE001 - an unusable entry is recomputed
-        return None
-    if attrs.get("localillum.reference_key") != key:
-        return None
-    beauty, variance = layers["beauty"], layers["variance"]
-    if beauty.shape != shape or variance.shape != shape:
-        return None
-    if not (np.all(np.isfinite(beauty)) and np.all(np.isfinite(variance))):
-        return None
-    return (layers, attrs) if np.all(variance >= 0) else None
+    """Folder of cached references (:mod:`localillum.cache`; created on demand)."""
+    return cache.root() / "references"
 
 
 def is_delta_only(loaded: LoadedScene) -> bool:
@@ -119,9 +96,12 @@ def get_reference(
     positions in the pixel (``moment``-wrapped), the pixel-area integral.
     """
     key = reference_key(loaded, spp, seed, pixel_centres, resolution)
-    path = cache_dir() / f"{key}.exr"
+    path = cache.entry_path("references", key, ".exr")
     w, h = loaded.resolution(resolution)
-    entry = _cached_entry(path, key, (h, w, 3)) if use_cache else None
+    shapes = {"beauty": (h, w, 3), "variance": (h, w, 3)}
+    entry = cache.read_exr("references", key, shapes) if use_cache else None
+    if entry is not None and not np.all(entry[0]["variance"] >= 0):
+        entry = None  # a variance below 0 is no reference's: render again
     if entry is not None:
         layers, attrs = entry
         t = float(attrs.get("localillum.render_time_s", "0"))
@@ -132,16 +112,15 @@ def get_reference(
     )
     t = time.perf_counter() - t0
     if use_cache:
-        path.parent.mkdir(parents=True, exist_ok=True)
-        write_exr(
-            path,
+        cache.write_exr(
+            "references",
+            key,
             {"beauty": ref.image, "variance": ref.variance},
             {
                 "localillum.scene": loaded.label,
                 "localillum.spp": str(spp),
                 "localillum.seed": str(seed),
                 "localillum.render_time_s": repr(t),
-                "localillum.reference_key": key,
                 "mitsuba.version": mi.__version__,
             },
         )
