@@ -13,8 +13,10 @@ Sample positions (:class:`FilmSampler`):
   sampling** (Ernst, Stamminger & Greiner 2006, "Filter importance sampling";
   pbrt-v4's ``FilterSampler``): each sample of pixel (x, y) lands at the pixel
   centre plus an offset drawn from the separable filter :math:`f(x)f(y)`
-  (tabulated on ``FILTER_TABLE`` nodes, piecewise linear), with weight
-  :math:`w = f(x)f(y)/p(x)p(y)`, and the pixel value is
+  (:math:`|f|` tabulated on ``FILTER_TABLE`` nodes; the offset interpolates
+  its inverse CDF tabulated on a uniform grid of ``u``: two gathers, not a
+  binary search), with weight :math:`w = f(x)f(y)/p(x)p(y)`, :math:`p` the
+  exact density of that map, and the pixel value is
   :math:`\sum_s w_s L_s / \sum_s w_s`. This estimates the same filtered image
   as Mitsuba's splatting into an ``ImageBlock`` (:math:`\int f L / \int f`),
   for every filter Mitsuba has (``box``, ``tent``, ``gaussian``,
@@ -36,6 +38,7 @@ import drjit as dr
 import mitsuba as mi
 import numpy as np
 
+from .counters import count
 from .errors import BadInputError
 
 __all__ = [
@@ -117,18 +120,28 @@ def make_sensor(sensor, resolution: tuple[int, int], spp: int = 1, seed: int = 0
 
 
 class FilmSampler:
-    """Importance sampling of a film's reconstruction filter (see module docs).
+    r"""Importance sampling of a film's reconstruction filter (see module docs).
 
     ``offset(u)`` maps a uniform ``Point2f`` to an offset from the pixel
     centre [pixels] and the sample's weight ``f/p``. A box filter of radius
     0.5 is exact (offset ``u − 0.5``, weight 1).
+
+    Other filters: the inverse CDF of :math:`|f|` is tabulated at
+    ``FILTER_TABLE`` uniform values of ``u`` (:math:`x_j`, from the
+    trapezoidal CDF of :math:`|f|` on as many nodes over :math:`[-r, r]`) and
+    a sample is :math:`x = x_j + (x_{j+1} - x_j)\,t` with
+    :math:`u (N - 1) = j + t`. The density of this map is
+    :math:`p(x) = 1 / ((N - 1)(x_{j+1} - x_j))` on interval :math:`j`, so the
+    weight :math:`f(x)/p(x) = f(x)(N-1)(x_{j+1}-x_j)` is exact: the estimate
+    is unbiased for any table size (the table only sets the variance) and
+    negative lobes give negative weights.
     """
 
     def __init__(self, rfilter):
         self.name = rfilter.class_name() if rfilter is not None else "BoxFilter"
         self.radius = float(rfilter.radius()) if rfilter is not None else 0.5
         self.is_box = rfilter is None or (rfilter.is_box_filter() and self.radius == 0.5)
-        self._dist = None
+        self._inverse = None
         self.has_negative_lobes = False
         if not self.is_box:
             r = self.radius
@@ -139,19 +152,31 @@ class FilmSampler:
             pdf = np.abs(f)
             if not np.any(pdf > 0):
                 raise BadInputError(f"film filter {self.name} is zero everywhere")
-            self._dist = mi.ContinuousDistribution(
-                mi.ScalarVector2f(-r, r), mi.Float(pdf.astype(np.float32))
-            )
+            cdf = np.concatenate([[0.0], np.cumsum(0.5 * (pdf[1:] + pdf[:-1]))])
+            cdf /= cdf[-1]
+            inverse = np.interp(np.linspace(0.0, 1.0, FILTER_TABLE), cdf, x)
+            inverse[0], inverse[-1] = -r, r
+            self._inverse = mi.Float(inverse.astype(np.float32))
             self._filter = rfilter
+
+    def _sample_1d(self, u):
+        """``(x, f(x)/p(x))`` for uniform ``u`` (``Float``), by the inverse table."""
+        n = FILTER_TABLE
+        t = u * float(n - 1)
+        j = dr.minimum(mi.UInt32(t), n - 2)
+        a = dr.gather(mi.Float, self._inverse, j)
+        b = dr.gather(mi.Float, self._inverse, j + 1)
+        width = b - a
+        x = dr.fma(width, t - mi.Float(j), a)
+        return x, self._filter.eval(x) * (width * float(n - 1))
 
     def offset(self, u):
         """``(offset, weight)`` for uniform ``u`` (``Point2f``)."""
         if self.is_box:
             return mi.Vector2f(u.x - 0.5, u.y - 0.5), mi.Float(1.0)
-        dx, pdf_x = self._dist.sample_pdf(u.x)
-        dy, pdf_y = self._dist.sample_pdf(u.y)
-        fx, fy = self._filter.eval(dx), self._filter.eval(dy)
-        w = (fx * fy) / (pdf_x * pdf_y)
+        dx, wx = self._sample_1d(u.x)
+        dy, wy = self._sample_1d(u.y)
+        w = wx * wy
         return mi.Vector2f(dx, dy), dr.select(dr.isfinite(w), w, 0.0)
 
 
@@ -243,8 +268,10 @@ def trace(scene, frame: Frame, pixel, lookup, rng=None) -> Hit:
     """Trace one primary sample of each lane's ``pixel`` (``UInt32`` index).
 
     ``rng`` (a ``PCG32``) draws the film-filter sample; ``None`` means the
-    pixel centre.
+    pixel centre. Counted (:mod:`localillum.counters`, ``"trace"``): once per
+    kernel that traces primary rays (a frame or a tile, at any spp).
     """
+    count("trace")
     w, h = frame.resolution
     y = pixel // w
     x = pixel - y * w

@@ -183,6 +183,7 @@ def run_batch(
     scheduler: str | Any | None = None,
     precheck: bool = True,
     on_progress: Callable[[dict], None] | None = None,
+    max_memory: int | None = None,
 ) -> BatchResult:
     """Run the manifest's jobs into ``out_dir``, skipping complete ones.
 
@@ -199,6 +200,10 @@ def run_batch(
         Load every scene first (bad input before any output is written).
     on_progress
         Called with each finished job's result.
+    max_memory
+        Memory budget of each render job [B] (default: the process's,
+        :func:`localillum.render.tiles.memory_budget`); a job over it fails
+        alone, before rendering. Dask workers use their own default.
     """
     from ..progress import progress
 
@@ -245,7 +250,12 @@ def run_batch(
 
         try:
             if client is None:
-                run_jobs([asdict(j) for j in pending], str(out), on_result=finished)
+                run_jobs(
+                    [asdict(j) for j in pending],
+                    str(out),
+                    on_result=finished,
+                    max_memory=max_memory,
+                )
             else:
                 from .cluster import run_on_cluster
 

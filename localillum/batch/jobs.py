@@ -225,13 +225,18 @@ def run_job(job: dict, out_dir: str) -> dict:
     return run_jobs([job], out_dir)[0]
 
 
-def run_jobs(jobs: list[dict], out_dir: str, on_result=None) -> list[dict]:
-    """Run jobs, sharing work: render jobs of one scene load it once, and
-    those with the same camera trace its primary rays once
-    (:func:`localillum.render.render_iter`). Results in job order;
-    ``on_result(result)`` is called as each job finishes."""
-    from ..render import render_iter
+def run_jobs(
+    jobs: list[dict], out_dir: str, on_result=None, max_memory: int | None = None
+) -> list[dict]:
+    """Run jobs, sharing work: render jobs are grouped by scene (loaded once
+    per process) and, inside a scene, by camera (resolution, spp, seed):
+    :func:`localillum.render.render_iter` traces a group's primary rays once
+    at 1 spp and shades every configuration from that G-buffer. Results in job
+    order; ``on_result(result)`` is called as each job finishes.
 
+    A job that cannot render (its frame over ``max_memory`` [B], or any other
+    error) fails alone, before rendering where it can be known in advance;
+    the other jobs of its scene go on."""
     out = Path(out_dir)
     results: dict[int, dict] = {}
 
@@ -257,32 +262,43 @@ def run_jobs(jobs: list[dict], out_dir: str, on_result=None) -> list[dict]:
             r["time_s"] = time.perf_counter() - t0
             done(idx[0], r)
             continue
-        t0 = time.perf_counter()
-        pending = {i: _new_result(jobs[i]) for i in idx}
-        try:
-            ensure_variant(first["variant"])
-            loaded = load_for_job(first)
-            cfgs = []
-            for i in idx:
-                cfgs.append(config_for_job(jobs[i]))
-            for k, result in render_iter(loaded, cfgs):
-                i = idx[k]
-                r = pending.pop(i)
-                try:
-                    r["metrics"] = _write_render(jobs[i], result, out)
-                except Exception as e:  # noqa: BLE001
-                    _failed(r, e)
-                r["time_s"] = time.perf_counter() - t0
-                t0 = time.perf_counter()
-                done(i, r)
-        except Exception as e:  # noqa: BLE001 - the scene (or a config) failed: its jobs
-            for i, r in list(pending.items()):
-                if i in results:
-                    continue
-                _failed(r, e)
-                r["time_s"] = time.perf_counter() - t0
-                done(i, r)
+        _run_render_group(jobs, idx, out, done, max_memory)
     return [results[i] for i in range(len(jobs))]
+
+
+def _run_render_group(jobs: list[dict], idx: list[int], out: Path, done, max_memory) -> None:
+    """The render jobs ``idx`` of one scene: one load, :func:`render_iter`
+    (trace once per camera), one EXR per job; ``done(i, result)`` per job."""
+    from ..render import render_iter
+
+    t0 = time.perf_counter()
+    pending = {i: _new_result(jobs[i]) for i in idx}
+
+    def finish(i: int, error: Exception | None = None, result=None) -> None:
+        nonlocal t0
+        r = pending.pop(i)
+        if error is not None:
+            _failed(r, error)
+        else:
+            try:
+                r["metrics"] = _write_render(jobs[i], result, out)
+            except Exception as e:  # noqa: BLE001 - reported per job
+                _failed(r, e)
+        r["time_s"] = time.perf_counter() - t0
+        t0 = time.perf_counter()
+        done(i, r)
+
+    try:
+        ensure_variant(jobs[idx[0]]["variant"])
+        loaded = load_for_job(jobs[idx[0]])
+        cfgs = [config_for_job(jobs[i]) for i in idx]
+        for k, result in render_iter(
+            loaded, cfgs, max_memory=max_memory, on_error=lambda k, e: finish(idx[k], e)
+        ):
+            finish(idx[k], result=result)
+    except Exception as e:  # noqa: BLE001 - the scene failed: its remaining jobs
+        for i in list(pending):
+            finish(i, e)
 
 
 def job_complete(job: Job, out_dir: str | os.PathLike) -> dict | None:

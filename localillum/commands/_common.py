@@ -17,6 +17,8 @@ __all__ = [
     "add_scene_args",
     "check_output_path",
     "load",
+    "add_memory_arg",
+    "apply_memory_arg",
 ]
 
 
@@ -125,3 +127,26 @@ def area_samples_of(args) -> int:
     from ..scene.lights import DEFAULT_AREA_SAMPLES
 
     return getattr(args, "area_samples", None) or DEFAULT_AREA_SAMPLES
+
+
+def add_memory_arg(p):
+    """``--max-memory SIZE``: the memory budget of every render of the command."""
+    p.add_argument(
+        "--max-memory",
+        metavar="SIZE",
+        default=None,
+        help="memory budget of a render (8G = 8 GiB, 8GB = 8e9 B, 512M); larger frames "
+        "render in tiles, a frame that cannot fit is refused before rendering "
+        "[80%% of the available memory]",
+    )
+
+
+def apply_memory_arg(args) -> int | None:
+    """``--max-memory`` parsed [B] and set as this process's render budget
+    (:func:`localillum.render.tiles.set_memory_limit`); None when not given."""
+    from ..render.tiles import parse_memory, set_memory_limit
+
+    text = getattr(args, "max_memory", None)
+    limit = None if text is None else parse_memory(text)
+    set_memory_limit(limit)
+    return limit

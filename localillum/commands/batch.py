@@ -21,19 +21,22 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
         default=None,
         help="Dask scheduler (tcp://HOST:PORT); default: run in this process",
     )
-    from ._common import add_variant_arg
+    from ._common import add_memory_arg, add_variant_arg
 
     add_variant_arg(p)
+    add_memory_arg(p)
     return p
 
 
 def run(args) -> int:
     """The ``batch`` command: 0 all jobs done, 2 bad input, 1 a job failed."""
     from ..batch import check_output_dir, load_manifest, run_batch
+    from ._common import apply_memory_arg
 
+    max_memory = apply_memory_arg(args)
     manifest = load_manifest(args.manifest, variant=args.variant)
     check_output_dir(args.output)
-    result = run_batch(manifest, args.output, scheduler=args.scheduler)
+    result = run_batch(manifest, args.output, scheduler=args.scheduler, max_memory=max_memory)
     c = result.counts
     for f in result.failures:
         print(f"job {f['id']} failed: {f['error']}", file=sys.stderr)

@@ -6,7 +6,9 @@ import sys
 from pathlib import Path
 
 from ._common import (
+    add_memory_arg,
     add_scene_args,
+    apply_memory_arg,
     area_samples_of,
     check_output_path,
     load,
@@ -54,6 +56,7 @@ def add_parser(sub):
     r.add_argument("--vertex-normals", choices=VERTEX_NORMAL_WEIGHTS, default="uniform")
     r.add_argument("--preview", metavar="PNG", help="also write an sRGB PNG preview")
     add_scene_args(r)
+    add_memory_arg(r)
     return r
 
 
@@ -79,18 +82,22 @@ def run(args) -> int:
     from ..outputs.exr import write_exr
     from ..outputs.png import write_png_preview
     from ..progress import stages
-    from ..render import render
+    from ..render import plan_render, render
+    from ..render.tiles import check_disk
 
     out = check_output_path(args.output)
     if args.preview:
         check_output_path(args.preview, ".png")
+    max_memory = apply_memory_arg(args)
     if args.model == "auto":
         return _render_auto(args, out)
     with stages(["load", "render", "write"], desc="render") as step:
         loaded = load(args)
         cfg = config_of(args)
+        # memory and disk space are checked before any kernel runs (exit 2)
+        check_disk(out, plan_render(loaded, cfg, max_memory=max_memory))
         step("load")
-        result = render(loaded, cfg)
+        result = render(loaded, cfg, max_memory=max_memory)
         step("render")
         write_exr(out, result.layers, result.attributes)
         if args.preview:

@@ -8,7 +8,9 @@ from pathlib import Path
 from ..errors import BadInputError
 from ._common import (
     add_define_arg,
+    add_memory_arg,
     add_variant_arg,
+    apply_memory_arg,
     check_output_path,
     defines_of,
     nonneg_int,
@@ -43,6 +45,7 @@ def add_parser(sub):
     v.add_argument("--no-cache", action="store_true", help="re-render references")
     add_define_arg(v)
     add_variant_arg(v)
+    add_memory_arg(v)
     return v
 
 
@@ -59,6 +62,7 @@ def run(args) -> int:
     from ..validation.suite import check_expectations, load_suite
     from ..variant import set_variant
 
+    apply_memory_arg(args)
     suite = load_suite(args.suite) if args.suite else None
     specs = list(args.scenes) + ([s.name for s in suite.scenes] if suite else [])
     if not specs:

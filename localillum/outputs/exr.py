@@ -30,6 +30,8 @@ from localillum.errors import BadInputError
 
 __all__ = [
     "BEAUTY",
+    "COMPRESSIONS",
+    "DEFAULT_COMPRESSION",
     "LAYER_CHANNELS",
     "atomic_output",
     "channel_names",
@@ -40,6 +42,22 @@ __all__ = [
 
 BEAUTY = "beauty"
 """Name of the layer stored in the top-level ``R, G, B`` channels."""
+
+COMPRESSIONS: Mapping[str, object] = {
+    "zip": OpenEXR.ZIP_COMPRESSION,  # zlib, 16 scanlines per block (the default)
+    "zips": OpenEXR.ZIPS_COMPRESSION,  # zlib, 1 scanline per block
+    "piz": OpenEXR.PIZ_COMPRESSION,  # wavelet + Huffman
+    "dwaa": OpenEXR.DWAA_COMPRESSION,  # lossy (DCT), 32 scanlines per block
+    "none": OpenEXR.NO_COMPRESSION,
+}
+"""EXR compressions :func:`write_exr` offers, by name (all lossless but ``dwaa``)."""
+
+DEFAULT_COMPRESSION = "zip"
+"""Chosen by ``localillum bench`` (read-back / EXR write table): lossless, the
+design's contract (design.md §6), about 3x smaller than ``none``; ``zips`` is
+as large and no faster, ``piz`` about 10 % smaller and slower to write,
+``dwaa`` is lossy (position, depth and normals change) and ``none`` is
+fastest but 3x larger."""
 
 _RGB = ("R", "G", "B")
 _XYZ = ("X", "Y", "Z")
@@ -233,8 +251,8 @@ def _layer_channels(
             f"Cannot write {path}: layer {name!r} has {n_channels} channels,"
             f" expected {_expected_channels(name)}."
         )
-    with np.errstate(over="ignore"):
-        planes = array.astype(np.float32)
+    with np.errstate(over="ignore"):  # no copy of float32 input (render layers)
+        planes = array.astype(np.float32, copy=False)
     if not np.isfinite(planes).all():
         raise ValueError(
             f"Layer {name!r} written to {path} contains NaN or infinite values"
@@ -248,6 +266,7 @@ def write_exr(
     path: str | os.PathLike[str],
     layers: Mapping[str, np.ndarray],
     attributes: Mapping[str, str] | None = None,
+    compression: str = DEFAULT_COMPRESSION,
 ) -> Path:
     """Write layers and string attributes to a float32 OpenEXR file.
 
@@ -264,6 +283,8 @@ def write_exr(
     attributes
         Header attributes stored as strings under their exact names, e.g.
         ``{"localillum.version": "0.1.0", "mitsuba.version": "3.6.0"}``.
+    compression
+        A name of :data:`COMPRESSIONS` (default :data:`DEFAULT_COMPRESSION`).
 
     Returns
     -------
@@ -284,11 +305,18 @@ def write_exr(
 
     Notes
     -----
-    The file is single-part scanline, ZIP-compressed (16 rows per block),
-    pixel type FLOAT, written atomically (:func:`atomic_output`).
+    The file is single-part scanline, ZIP-compressed (16 rows per block) by
+    default, pixel type FLOAT, written atomically (:func:`atomic_output`).
+    A layer whose channels are contiguous planes (the render's layers) is
+    written without a copy.
     """
     path = Path(path)
     _check_exr_suffix(path)
+    if compression not in COMPRESSIONS:
+        raise BadInputError(
+            f"Cannot write {path}: compression {compression!r} is not one of"
+            f" {', '.join(COMPRESSIONS)}."
+        )
     if not layers:
         raise BadInputError(f"Cannot write {path}: no layers were given.")
 
@@ -308,7 +336,7 @@ def write_exr(
         channels.update(layer_channels)
 
     header: dict[str, object] = {
-        "compression": OpenEXR.ZIP_COMPRESSION,
+        "compression": COMPRESSIONS[compression],
         "type": OpenEXR.scanlineimage,
         "lineOrder": OpenEXR.INCREASING_Y,
     }

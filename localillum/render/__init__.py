@@ -24,13 +24,14 @@ primary rays once and shade N times.
 from __future__ import annotations
 
 import time
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 
 import drjit as dr
 import mitsuba as mi
 import numpy as np
 
+from ..counters import count
 from ..errors import BadInputError
 from ..gbuffer import Frame, Hit, make_frame, shape_index_table, trace
 from ..scene.lights import DEFAULT_AREA_SAMPLES
@@ -41,6 +42,14 @@ from ..shading.normals import VERTEX_NORMAL_WEIGHTS
 from .elements import ElementShade, element_lookup, mesh_check, shade_elements
 from .materials import MaterialTable, material_table, point_materials
 from .occlusion import ambient_occlusion, ao_variance, lane_rng, visibility
+from .tiles import (
+    INITIAL_LANE_SAMPLES,
+    SAMPLE_BLOCK,
+    FramePlan,
+    LaunchLimits,
+    Schedule,
+    plan_frame,
+)
 
 __all__ = [
     "MODELS",
@@ -54,6 +63,7 @@ __all__ = [
     "render",
     "render_many",
     "render_iter",
+    "plan_render",
     "header_attributes",
 ]
 
@@ -72,6 +82,9 @@ SHADING_MODES = ("phong", "gouraud", "flat")
 _RGB_LAYERS = ("ambient", "diffuse", "specular", "position", "normal", "albedo")
 #: every layer of a render
 LAYERS = ("beauty", *_RGB_LAYERS, "depth", "coverage")
+#: samples per pixel are counted in UInt32 (launches are tiles of pixels, so
+#: pixels × spp is not bounded; render time is)
+MAX_SPP = (1 << 32) - 1
 
 
 @dataclass(frozen=True)
@@ -113,6 +126,8 @@ class RenderConfig:
                 raise BadInputError(f"{name} {value!r}: choose one of {', '.join(allowed)}")
         if int(self.spp) < 1:
             raise BadInputError(f"--spp {self.spp}: must be >= 1")
+        if int(self.spp) > MAX_SPP:
+            raise BadInputError(f"--spp {self.spp}: at most {MAX_SPP} (2^32 - 1) samples per pixel")
         if int(self.ao_samples) < 0:
             raise BadInputError(f"--ao {self.ao_samples}: must be >= 0")
         if int(self.env_samples) < 1:
@@ -164,6 +179,9 @@ class RenderOutput:
     #: (H, W, 3) variance of the per-pixel estimate from the Monte Carlo
     #: ambient occlusion, None when the render is deterministic
     variance: np.ndarray | None = None
+    #: how the frame was split: tiles, tile lanes, launches, memory budget
+    #: (:meth:`localillum.render.tiles.Schedule.summary`)
+    tiling: dict = field(default_factory=dict)
 
     @property
     def beauty(self) -> np.ndarray:
@@ -294,84 +312,259 @@ def _sample_values(loaded: LoadedScene, prep: _Prepared, hit: Hit, rng):
 
 # ----------------------------------------------------------------- the frame kernel
 
+#: layers whose sum is the beauty image (those a configuration has)
+BEAUTY_PARTS = ("ambient", "diffuse", "specular", "emission")
 
-def _frame_values(loaded: LoadedScene, prep: _Prepared, frame: Frame, hit: Hit | None = None):
-    """Per-pixel values of every layer (Dr.Jit arrays, not yet evaluated).
 
-    ``spp = 1``: one pixel-centre sample per lane (``hit``: a traced G-buffer
-    to reuse). ``spp > 1``: a symbolic loop over the samples, each weighted by
-    its film-filter weight, normalized by the sum of the weights.
-    """
-    scene, lookup = loaded.mi_scene, _lookup(loaded)
-    pixel = dr.arange(mi.UInt32, frame.pixels)
-    rng = lane_rng(frame.seed, pixel)
-    if frame.spp == 1:
-        hit = hit or trace(scene, frame, pixel, lookup)
-        values, _ = _sample_values(loaded, prep, hit, rng)
-        return values
-    names = None
+def _channels(t) -> int:
+    """Components of a layer's Dr.Jit type (``Color3f`` 3, ``Float`` 1)."""
+    return dr.size_v(t) if dr.depth_v(t) > 1 else 1
 
-    def cond(s, rng, wsum, *acc):
-        return s < frame.spp
 
-    def body(s, rng, wsum, *acc):
+def _components(v) -> list:
+    """A layer value's components as flat Dr.Jit arrays."""
+    return [v[i] for i in range(dr.size_v(v))] if dr.depth_v(v) > 1 else [v]
+
+
+def _layer_types(loaded: LoadedScene, prep: _Prepared, frame: Frame) -> dict[str, type]:
+    """Each layer of this configuration and its Dr.Jit type, in the order of
+    :func:`_sample_values` (read from one pixel-centre lane, never evaluated;
+    cached per configuration)."""
+    cache = loaded.caches.setdefault("layer_types", {})
+    key = (prep.cfg, frame.spp > 1)
+    if key not in cache:
+        pixel = dr.zeros(mi.UInt32, 1)
+        hit = trace(loaded.mi_scene, frame, pixel, _lookup(loaded))
+        values, _ = _sample_values(loaded, prep, hit, lane_rng(frame.seed, pixel))
+        cache[key] = {k: type(v) for k, v in values.items()}
+    return cache[key]
+
+
+def _hit_lane_bytes(loaded: LoadedScene, frame: Frame) -> int:
+    """Bytes per lane of an evaluated G-buffer (:class:`~localillum.gbuffer.Hit`),
+    measured on a 16-lane trace."""
+    cache = loaded.caches.setdefault("hit_lane_bytes", {})
+    if "bytes" not in cache:
+        from ..timing import _leaves
+
+        hit = trace(loaded.mi_scene, frame, dr.arange(mi.UInt32, 16), _lookup(loaded))
+        parts = [hit.ray, hit.si, hit.pi, hit.valid, hit.shape_index]
+        dr.eval(*parts)
+        total = 0
+        for x in _leaves(parts):
+            if dr.is_array_v(x) and dr.depth_v(x) == 1 and dr.width(x) == 16:
+                total += dr.itemsize_v(x) * 16
+        cache["bytes"] = max(total // 16, 1)
+    return cache["bytes"]
+
+
+def _pixels(start: int, lanes: int):
+    """Global pixel indices ``[start, start + lanes)`` (``start`` opaque: one
+    kernel for every tile)."""
+    return dr.opaque(mi.UInt32, start) + dr.arange(mi.UInt32, lanes)
+
+
+def _wide(frame: Frame) -> bool:
+    """Sums in float64 across blocks of :data:`~localillum.render.tiles.SAMPLE_BLOCK`
+    samples (float32 alone stops growing past 2²⁴ terms)."""
+    return frame.spp > SAMPLE_BLOCK
+
+
+def _centre_values(loaded: LoadedScene, prep: _Prepared, frame: Frame, pixel, hit=None) -> dict:
+    """``spp = 1``: every layer of the pixel-centre sample of each lane."""
+    hit = hit or trace(loaded.mi_scene, frame, pixel, _lookup(loaded))
+    values, _ = _sample_values(loaded, prep, hit, lane_rng(frame.seed, pixel))
+    return values
+
+
+def _initial_state(frame: Frame, types: dict, pixel, lanes: int) -> tuple:
+    """Loop state before sample 0: ``(s, rng, wsum, *acc[, wsum64, *acc64])``."""
+    state = (
+        dr.opaque(mi.UInt32, 0, lanes),
+        lane_rng(frame.seed, pixel),
+        dr.zeros(mi.Float, lanes),
+        *(dr.zeros(t, lanes) for t in types.values()),
+    )
+    if _wide(frame):
+        state += (dr.zeros(mi.Float64, lanes),)
+        state += tuple(dr.zeros(_float64(t), lanes) for t in types.values())
+    return state
+
+
+def _float64(t):
+    """The float64 type of a layer type (``Color3f`` → ``Color3d``)."""
+    return {mi.Float: mi.Float64, mi.Color3f: mi.Color3d, mi.Vector3f: mi.Vector3d}[t]
+
+
+def _advance(loaded: LoadedScene, prep: _Prepared, frame: Frame, types: dict, pixel, state, s1):
+    """Run samples ``[s, s1)`` of every lane from ``state`` (a symbolic loop:
+    trace, shade, add each layer times the sample's film-filter weight, in
+    sample order); the new state, not yet evaluated."""
+    scene, lookup, names = loaded.mi_scene, _lookup(loaded), list(types)
+    n = len(names)
+    wide = _wide(frame)
+    end = dr.opaque(mi.UInt32, s1)
+
+    def cond(s, rng, *rest):
+        return s < end
+
+    def body(s, rng, wsum, *rest):
+        acc = rest[:n]
         h = trace(scene, frame, pixel, lookup, rng)
         vals, rng = _sample_values(loaded, prep, h, rng)
         acc = tuple(a + h.weight * vals[k] for a, k in zip(acc, names))
-        return (s + 1, rng, wsum + h.weight, *acc)
+        wsum = wsum + h.weight
+        s = s + 1
+        if not wide:
+            return (s, rng, wsum, *acc)
+        # at the end of a block (or of the pixel's samples) the float32 sums
+        # go to the float64 ones and restart from 0
+        wsum64, acc64 = rest[n], rest[n + 1 :]
+        flush = (s % SAMPLE_BLOCK == 0) | (s == frame.spp)
+        wsum64 = dr.select(flush, wsum64 + mi.Float64(wsum), wsum64)
+        acc64 = tuple(dr.select(flush, b + type(b)(a), b) for a, b in zip(acc, acc64))
+        wsum = dr.select(flush, 0.0, wsum)
+        acc = tuple(dr.select(flush, 0.0, a) for a in acc)
+        return (s, rng, wsum, *acc, wsum64, *acc64)
 
-    # the loop state: one accumulator per layer, typed as the layer
-    probe = {
-        "ambient": mi.Color3f,
-        "diffuse": mi.Color3f,
-        "specular": mi.Color3f,
-        "position": mi.Vector3f,
-        "normal": mi.Vector3f,
-        "albedo": mi.Vector3f,
-        "depth": mi.Float,
-        "coverage": mi.Float,
-    }
-    if prep.use_ao and (prep.elements is None or prep.elements.variance is not None):
-        probe["variance"] = mi.Color3f
-    names = list(probe)
-    n = frame.pixels
-    state = (
-        dr.zeros(mi.UInt32, n),
-        rng,
-        dr.zeros(mi.Float, n),
-        *(dr.zeros(t, n) for t in probe.values()),
-    )
-    _, _, wsum, *acc = dr.while_loop(state, cond, body, label="samples")
-    inv = dr.select(wsum != 0, dr.rcp(wsum), 0.0)
-    out = {k: a * inv for k, a in zip(names, acc)}
+    return dr.while_loop(state, cond, body, label="samples")
+
+
+def _normalized(frame: Frame, types: dict, state) -> dict:
+    """Per-pixel layer values from the loop state after the last sample:
+    Σ w·L / Σ w (0 where every weight is 0)."""
+    names, n = list(types), len(types)
+    if _wide(frame):
+        wsum, acc = state[3 + n], state[4 + n :]
+        inv = dr.select(wsum != 0, dr.rcp(wsum), 0.0)
+        out = {k: types[k](a * inv) for k, a in zip(names, acc)}
+    else:
+        wsum, acc = state[2], state[3 : 3 + n]
+        inv = dr.select(wsum != 0, dr.rcp(wsum), 0.0)
+        out = {k: a * inv for k, a in zip(names, acc)}
     if "variance" in out:  # variance of a mean of spp samples: mean(var) / spp
         out["variance"] = out["variance"] * (1.0 / frame.spp)
     return out
 
 
-def _to_numpy(values: dict, frame: Frame) -> tuple[dict, np.ndarray | None]:
+def _frame_values(loaded: LoadedScene, prep: _Prepared, frame: Frame, hit: Hit | None = None):
+    """Per-pixel values of every layer of the whole frame in one launch
+    (Dr.Jit arrays, not yet evaluated; ``hit``: a traced G-buffer to reuse
+    at ``spp = 1``). :func:`render` runs the same kernels in tiles."""
+    pixel = _pixels(0, frame.pixels)
+    if frame.spp == 1:
+        return _centre_values(loaded, prep, frame, pixel, hit)
+    types = _layer_types(loaded, prep, frame)
+    state = _initial_state(frame, types, pixel, frame.pixels)
+    return _normalized(frame, types, _advance(loaded, prep, frame, types, pixel, state, frame.spp))
+
+
+def _cost(prep: _Prepared) -> float:
+    """Rough cost of one lane-sample relative to a frame with 4 lights and
+    shadows (only the first launch's size; later ones are timed)."""
+    c = prep.cfg
+    rays = prep.lights.count * (2 if c.shadows else 1) + 2 * (c.ao_samples if prep.use_ao else 0)
+    return max(1.0, (1 + rays) / 9)
+
+
+def _plan(loaded, prep, frame, types, shared_bytes, max_memory) -> FramePlan:
+    channels = sum(_channels(t) for t in types.values()) + 3  # + beauty
+    exr = channels - (3 if "variance" in types else 0)
+    if frame.spp == 1:
+        lane = 4 * (channels - 3)
+    else:
+        state = 4 * (channels - 3 + 2) + 16 + (8 * (channels - 3 + 1) if _wide(frame) else 0)
+        lane = 2 * state + 4 * (channels - 3)
+    w, h = frame.resolution
+    return plan_frame(w, h, frame.spp, channels, exr, lane, shared_bytes, max_memory)
+
+
+def _render_frame(
+    loaded: LoadedScene,
+    prep: _Prepared,
+    frame: Frame,
+    plan: FramePlan,
+    types: dict,
+    hit: Hit | None = None,
+    limits: LaunchLimits | None = None,
+):
+    """Every layer of the frame in planar NumPy arrays ``{name: (C, P)}``,
+    rendered tile by tile (:class:`~localillum.render.tiles.Schedule`); the
+    schedule and the kernel / read-back times."""
+    from ..progress import progress
+
+    sched = Schedule(plan, LaunchLimits.one_launch() if hit is not None else limits, _cost(prep))
+    p, spp = plan.pixels, frame.spp
+    out = {k: np.empty((_channels(t), p), np.float32) for k, t in types.items()}
+    parts = [k for k in BEAUTY_PARTS if k in out]
+    beauty = np.empty((3, p), np.float32)
+    t_kernel = t_read = 0.0
+    bar = progress(total=p * spp, desc="render") if p * spp > INITIAL_LANE_SAMPLES else None
+    try:
+        for start, lanes in sched.tiles():
+            pixel = _pixels(start, lanes)
+            t0 = time.perf_counter()
+            if spp == 1:
+                values = _centre_values(loaded, prep, frame, pixel, hit)
+                _evaluate(values)
+                sched.timed(lanes, time.perf_counter() - t0)
+            else:
+                state = _initial_state(frame, types, pixel, lanes)
+                for s0, s1 in sched.batches(lanes):
+                    t1 = time.perf_counter()
+                    state = _advance(loaded, prep, frame, types, pixel, state, s1)
+                    if s1 == spp:  # the last batch: normalize in the same launch
+                        state = values = _normalized(frame, types, state)
+                    _evaluate(state)
+                    sched.timed(lanes * (s1 - s0), time.perf_counter() - t1)
+                    if bar is not None:
+                        bar.update(lanes * (s1 - s0))
+                del state
+            t1 = time.perf_counter()
+            t_kernel += t1 - t0
+            sl = slice(start, start + lanes)
+            for k, v in values.items():
+                dst = out[k]
+                for c, x in enumerate(_components(v)):
+                    dst[c, sl] = x.numpy()
+            del values
+            b = beauty[:, sl]
+            np.copyto(b, out[parts[0]][:, sl])
+            for k in parts[1:]:
+                b += out[k][:, sl]
+            for k, a in (("beauty", b), *((k, out[k][:, sl]) for k in out)):
+                if not np.isfinite(a).all():  # the kernels guard every term: a bug
+                    raise RuntimeError(f"non-finite values in layer {k!r} of {loaded.label}")
+            t_read += time.perf_counter() - t1
+            if bar is not None and spp == 1:
+                bar.update(lanes)
+    finally:
+        if bar is not None:
+            bar.close()
+    return {"beauty": beauty, **out}, sched, t_kernel, t_read
+
+
+def _evaluate(x) -> None:
+    """Evaluate every Dr.Jit array in ``x`` (a PyTree: one launch) and wait for it."""
+    dr.eval(x)
+    dr.sync_thread()
+
+
+def _to_numpy(planar: dict, frame: Frame) -> tuple[dict, np.ndarray | None]:
+    """``{name: (C, P)}`` planar arrays as the layers of :class:`RenderOutput`:
+    (H, W, 3) views of the planar buffers (each channel contiguous, so the EXR
+    writer copies nothing) and (H, W) arrays; the variance apart."""
     w, h = frame.resolution
     layers = {}
-    for k, v in values.items():
-        a = np.asarray(v.numpy(), np.float32)
-        if a.ndim == 2 or a.size == 3 * w * h:
-            layers[k] = a.reshape(3, h, w).transpose(1, 2, 0).copy()
-        else:
-            layers[k] = a.reshape(h, w)
+    for k, a in planar.items():
+        layers[k] = a.reshape(3, h, w).transpose(1, 2, 0) if a.shape[0] == 3 else a.reshape(h, w)
     variance = layers.pop("variance", None)
-    parts = [layers[k] for k in ("ambient", "diffuse", "specular")]
-    layers = {"beauty": parts[0] + parts[1] + parts[2], **layers}
     return layers, variance
 
 
-def _finish(loaded, prep, frame, values, t0, t_prep) -> RenderOutput:
-    dr.eval(*values.values())
-    dr.sync_thread()
-    t_kernel = time.perf_counter()
-    layers, variance = _to_numpy(values, frame)
-    for k, v in layers.items():
-        if not np.all(np.isfinite(v)):  # the kernels guard every term: this is a bug
-            raise RuntimeError(f"non-finite values in layer {k!r} of {loaded.label}")
+def _finish(loaded, prep, frame, plan, types, t0, t_prep, hit=None, limits=None) -> RenderOutput:
+    planar, sched, t_kernel, t_read = _render_frame(loaded, prep, frame, plan, types, hit, limits)
+    layers, variance = _to_numpy(planar, frame)
     t_end = time.perf_counter()
     return RenderOutput(
         layers,
@@ -379,54 +572,141 @@ def _finish(loaded, prep, frame, values, t0, t_prep) -> RenderOutput:
         header_attributes(loaded, prep.cfg, mi.variant()),
         {
             "prepare_s": t_prep - t0,
-            "kernel_s": t_kernel - t_prep,
-            "readback_s": t_end - t_kernel,
+            "kernel_s": t_kernel,
+            "readback_s": t_read,
             "total_s": t_end - t0,
         },
         variance,
+        sched.summary(),
     )
 
 
-def render(loaded: LoadedScene, cfg: RenderConfig = RenderConfig()) -> RenderOutput:
-    """Render ``loaded`` with the local model; returns the EXR layers."""
+def plan_render(
+    loaded: LoadedScene, cfg: RenderConfig = RenderConfig(), *, max_memory: int | None = None
+) -> FramePlan:
+    """The memory plan of ``render(loaded, cfg)`` (raises
+    :class:`~localillum.render.tiles.MemoryBudgetError` when it cannot fit),
+    without rendering: for checks before any work (disk space, budget)."""
+    frame = make_frame(loaded, cfg.resolution, cfg.spp, cfg.seed)
+    prep = _prepare(loaded, cfg, frame)
+    plan = _plan(loaded, prep, frame, _layer_types(loaded, prep, frame), 0, max_memory)
+    plan.check(loaded.label)
+    return plan
+
+
+def render(
+    loaded: LoadedScene,
+    cfg: RenderConfig = RenderConfig(),
+    *,
+    max_memory: int | None = None,
+    limits: LaunchLimits | None = None,
+) -> RenderOutput:
+    """Render ``loaded`` with the local model; returns the EXR layers.
+
+    The frame is rendered in tiles and sample batches that fit ``max_memory``
+    [B] (default: :func:`~localillum.render.tiles.memory_budget`) and keep each
+    launch short; the result does not depend on the split
+    (:mod:`localillum.render.tiles`). A frame that cannot fit is refused
+    before any kernel runs (:class:`~localillum.render.tiles.MemoryBudgetError`).
+    ``limits`` caps launches (tests).
+    """
     t0 = time.perf_counter()
     frame = make_frame(loaded, cfg.resolution, cfg.spp, cfg.seed)
     prep = _prepare(loaded, cfg, frame)
+    types = _layer_types(loaded, prep, frame)
+    plan = _plan(loaded, prep, frame, types, 0, max_memory)
+    plan.check(loaded.label)
+    count("trace")
     t_prep = time.perf_counter()
-    return _finish(loaded, prep, frame, _frame_values(loaded, prep, frame), t0, t_prep)
+    return _finish(loaded, prep, frame, plan, types, t0, t_prep, None, limits)
 
 
-def render_many(loaded: LoadedScene, cfgs: Sequence[RenderConfig]) -> list[RenderOutput]:
+def render_many(
+    loaded: LoadedScene, cfgs: Sequence[RenderConfig], *, max_memory: int | None = None
+) -> list[RenderOutput]:
     """Render several configurations of one scene; the outputs in order
     (:func:`render_iter`)."""
     out: list[RenderOutput | None] = [None] * len(cfgs)
-    for i, o in render_iter(loaded, cfgs):
+    for i, o in render_iter(loaded, cfgs, max_memory=max_memory):
         out[i] = o
     return out  # type: ignore[return-value]
 
 
-def render_iter(loaded: LoadedScene, cfgs: Sequence[RenderConfig]):
+def render_iter(
+    loaded: LoadedScene,
+    cfgs: Sequence[RenderConfig],
+    *,
+    max_memory: int | None = None,
+    limits: LaunchLimits | None = None,
+    on_error: Callable[[int, Exception], None] | None = None,
+):
     """Yield ``(index, output)`` for every configuration, as each finishes.
 
     Configurations with the same camera (:meth:`RenderConfig.camera_key`)
     and one sample per pixel trace the primary rays once (an evaluated
-    G-buffer) and shade N times; the values are bit-identical to
-    :func:`render`'s (tests/test_render_sweep.py).
+    G-buffer of the whole frame, when it fits the memory budget next to one
+    frame's layers) and shade N times; otherwise each configuration traces its
+    own tiles. At ``spp > 1`` each configuration traces its own samples: the
+    primary rays are a small part of a frame with shadows (``localillum
+    bench``, sweep section) and a G-buffer of P × spp samples is large. The
+    values are bit-identical to :func:`render`'s (tests/test_render_sweep.py).
+
+    ``on_error(index, exception)``: when given, a configuration that fails
+    (bad input such as a frame over the memory budget, or an internal error)
+    is reported there and the others go on; otherwise the error propagates.
     """
     groups: dict[tuple, list[int]] = {}
     for i, c in enumerate(cfgs):
         groups.setdefault(c.camera_key(), []).append(i)
+
+    def failed(i: int, e: Exception) -> None:
+        if on_error is None:
+            raise e
+        on_error(i, e)
+
     for idx in groups.values():
         c0 = cfgs[idx[0]]
-        frame = make_frame(loaded, c0.resolution, c0.spp, c0.seed)
+        try:
+            frame = make_frame(loaded, c0.resolution, c0.spp, c0.seed)
+        except Exception as e:  # noqa: BLE001 - the group's camera: every config fails
+            for i in idx:
+                failed(i, e)
+            continue
+        preps: dict[int, tuple] = {}
+        for i in idx:  # every configuration is checked before the group renders
+            try:
+                prep = _prepare(loaded, cfgs[i], frame)
+                types = _layer_types(loaded, prep, frame)
+                _plan(loaded, prep, frame, types, 0, max_memory).check(loaded.label)
+                preps[i] = (prep, types)
+            except Exception as e:  # noqa: BLE001 - reported per configuration
+                failed(i, e)
+        idx = [i for i in idx if i in preps]
         hit = None
         if c0.spp == 1 and len(idx) > 1:
-            pixel = dr.arange(mi.UInt32, frame.pixels)
-            hit = trace(loaded.mi_scene, frame, pixel, _lookup(loaded))
-            dr.eval(hit.ray, hit.si, hit.pi, hit.valid, hit.shape_index)
+            shared = _hit_lane_bytes(loaded, frame) * frame.pixels
+            prep0, types0 = preps[idx[0]]
+            plan = _plan(loaded, prep0, frame, types0, shared, max_memory)
+            if plan.max_lanes >= frame.pixels:
+                hit = trace(loaded.mi_scene, frame, _pixels(0, frame.pixels), _lookup(loaded))
+                dr.eval(hit.ray, hit.si, hit.pi, hit.valid, hit.shape_index)
+                count("trace")
         for i in idx:
             t0 = time.perf_counter()
-            prep = _prepare(loaded, cfgs[i], frame)
+            prep, types = preps[i]
+            own = hit
+            if hit is not None:  # the shared G-buffer needs the frame in one tile
+                shared = _hit_lane_bytes(loaded, frame) * frame.pixels
+                plan = _plan(loaded, prep, frame, types, shared, max_memory)
+                if plan.max_lanes < frame.pixels:
+                    own = None
+            if own is None:
+                plan = _plan(loaded, prep, frame, types, 0, max_memory)
+                count("trace")
             t_prep = time.perf_counter()
-            values = _frame_values(loaded, prep, frame, hit)
-            yield i, _finish(loaded, prep, frame, values, t0, t_prep)
+            try:
+                out = _finish(loaded, prep, frame, plan, types, t0, t_prep, own, limits)
+            except Exception as e:  # noqa: BLE001 - reported per configuration
+                failed(i, e)
+                continue
+            yield i, out

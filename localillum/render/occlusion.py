@@ -45,8 +45,18 @@ def ao_variance(k_a, L_a, A, samples: int):
 
 
 def lane_rng(seed: int, index):
-    """A ``PCG32`` per lane: stream ``index`` (pixel or element), state ``seed``."""
-    return mi.PCG32(size=dr.width(index), initstate=mi.UInt64(seed), initseq=mi.UInt64(index))
+    """A ``PCG32`` per lane, a function of ``(seed, index)`` only (``index``:
+    the pixel or element), so a pixel's numbers do not depend on the tile it
+    is rendered in: ``seed(initstate = seed + index, initseq = 2 index)``.
+
+    (``PCG32(size, initstate, initseq)`` adds the lane's position in the array
+    to both; over a whole frame that is the pixel index, hence these values,
+    but in a tile it is not.)
+    """
+    index = mi.UInt64(index)
+    rng = mi.PCG32(size=dr.width(index))
+    rng.seed(initstate=mi.UInt64(seed) + index, initseq=index + index)
+    return rng
 
 
 def ambient_occlusion(scene, si, n, samples: int, rng, active):

@@ -25,6 +25,7 @@ from typing import Any
 
 import numpy as np
 
+from ..counters import count
 from ..errors import BadInputError
 from .lights import DEFAULT_AREA_SAMPLES, SceneEmitter, scene_emitter
 from .materials import ShapeMaterial, shape_material
@@ -98,7 +99,9 @@ def load_scene(spec: str | os.PathLike | dict, defines: dict | None = None) -> L
     """Load a scene and extract its emitters and materials (see module docs).
 
     ``defines`` fill ``$key`` parameters of an XML scene (``-D key=value``).
+    Every call is counted (:mod:`localillum.counters`, ``"load_scene"``).
     """
+    count("load_scene")
     source = read_source(spec, defines)
     scene = instantiate(source)
     label = source.label
