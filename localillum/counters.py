@@ -1,10 +1,14 @@
 """Process-wide event counters: how often a process loads and traces a scene.
 
 ``localillum bench`` reports them per command (the target is one load per
-scene per process). :func:`count` is called by :func:`localillum.scene.loader.load_scene`
-(``"load_scene"``) and :func:`localillum.gbuffer.trace` (``"trace"``: one
-primary-ray trace built into a kernel, i.e. once per frame or tile, whatever
-the number of samples per pixel).
+scene per process). Counted events:
+
+- ``"load_scene"``: :func:`localillum.scene.loader.load_scene` (a scene
+  instantiated and read);
+- ``"trace"``: a frame's primary rays traced by the render driver
+  (:mod:`localillum.render`): once per rendered configuration, or once per
+  group of configurations that share a traced G-buffer; a frame rendered in
+  several tiles counts once.
 """
 
 from __future__ import annotations

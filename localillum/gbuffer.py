@@ -38,7 +38,6 @@ import drjit as dr
 import mitsuba as mi
 import numpy as np
 
-from .counters import count
 from .errors import BadInputError
 
 __all__ = [
@@ -268,10 +267,8 @@ def trace(scene, frame: Frame, pixel, lookup, rng=None) -> Hit:
     """Trace one primary sample of each lane's ``pixel`` (``UInt32`` index).
 
     ``rng`` (a ``PCG32``) draws the film-filter sample; ``None`` means the
-    pixel centre. Counted (:mod:`localillum.counters`, ``"trace"``): once per
-    kernel that traces primary rays (a frame or a tile, at any spp).
+    pixel centre.
     """
-    count("trace")
     w, h = frame.resolution
     y = pixel // w
     x = pixel - y * w

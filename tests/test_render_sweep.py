@@ -1,0 +1,125 @@
+"""A sweep renders like the same jobs one at a time, pixel for pixel.
+
+A batch groups its render jobs by scene (one load) and camera (one traced
+G-buffer at 1 spp, shaded N times: :func:`localillum.render.render_iter`).
+Sharing work must not change a single value: every EXR layer of a sweep's job
+is bit-identical to the same job run alone in its own batch.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from scenes import every_delta_light_scene
+
+from localillum import counters
+from localillum.batch import jobs as batch_jobs
+from localillum.batch import load_manifest, run_batch
+from localillum.outputs.exr import read_exr
+from localillum.render import RenderConfig, render, render_many
+
+#: a Gaussian film (no rfilter in the XML: Mitsuba's default), three delta
+#: light types, Blinn-Phong; spp 1 and 3; AO; flat / Gouraud / Phong
+SWEEP = """
+[defaults]
+resolution = "40x30"
+[[render]]
+scene = "{xml}"
+name = "delta"
+exponent = [4, 500]
+normalization = ["energy", "classic"]
+spp = [1, 3]
+[[render]]
+scene = "builtin:spheres-ambient"
+ao_samples = [0, 2]
+[[render]]
+scene = "builtin:coarse-sphere"
+shading = ["flat", "gouraud"]
+"""
+#: jobs, distinct scenes and distinct cameras (scene, resolution, spp, seed)
+JOBS, SCENES, CAMERAS = 8 + 2 + 2, 3, 2 + 1 + 1
+#: configurations of the delta scene's 3-spp camera (each traces its own)
+OWN_TRACES = 4
+
+
+def _toml_value(v) -> str:
+    if isinstance(v, bool):
+        return "true" if v else "false"
+    if isinstance(v, str):
+        return f'"{v}"'
+    return repr(v)
+
+
+def _single_manifest(job) -> str:
+    """A manifest with ``job`` alone, every option written out."""
+    lines = ["[[render]]", f'scene = "{job.scene}"']
+    for k, v in job.options.items():
+        if v is not None:
+            lines.append(f"{k} = {_toml_value(v)}")
+    return "\n".join(lines) + "\n"
+
+
+@pytest.fixture(scope="module")
+def sweep(tmp_path_factory):
+    tmp = tmp_path_factory.mktemp("sweep")
+    xml = every_delta_light_scene(tmp, 40, 30)
+    path = tmp / "sweep.toml"
+    path.write_text(SWEEP.format(xml=xml.as_posix()))
+    manifest = load_manifest(path)
+    batch_jobs._SCENES.clear()  # this batch loads its scenes itself
+    counters.reset()
+    result = run_batch(manifest, tmp / "out")
+    return manifest, result, counters.counts(), tmp
+
+
+def test_the_sweep_runs_every_job(sweep):
+    manifest, result, _, _ = sweep
+    assert len(manifest.jobs) == JOBS
+    assert result.counts["done"] == len(manifest.jobs) and not result.failures
+
+
+def test_the_sweep_loads_each_scene_once_and_traces_each_camera_once(sweep):
+    manifest, _, counts, _ = sweep
+    assert counts["load_scene"] == SCENES
+    # 1-spp cameras trace once for all their configurations; the 3-spp camera
+    # of the delta scene traces once per configuration
+    assert counts["trace"] == (CAMERAS - 1) + OWN_TRACES
+
+
+def test_sweep_outputs_are_bit_identical_to_the_jobs_run_one_by_one(sweep):
+    manifest, _, _, tmp = sweep
+    for n, job in enumerate(manifest.jobs):
+        single = tmp / f"single{n}.toml"
+        single.write_text(_single_manifest(job))
+        alone = load_manifest(single)
+        assert len(alone.jobs) == 1 and alone.jobs[0].options == job.options
+        out = tmp / f"single{n}"
+        assert run_batch(alone, out).counts["done"] == 1
+        want, _ = read_exr(out / f"{alone.jobs[0].id}.exr")
+        got, _ = read_exr(tmp / "out" / f"{job.id}.exr")
+        assert sorted(got) == sorted(want), job.id
+        for layer in want:
+            assert np.array_equal(got[layer], want[layer]), (job.id, layer)
+
+
+def test_render_many_equals_render_with_a_shared_gbuffer(tmp_path):
+    """The API path: configurations sharing a 1-spp camera trace once and
+    give render()'s values, bit for bit (variance included)."""
+    from localillum.scene.loader import load_scene
+
+    loaded = load_scene("builtin:spheres-ambient")
+    cfgs = [
+        RenderConfig(resolution=(32, 24), ao_samples=ao, normalization=norm)
+        for ao in (0, 3)
+        for norm in ("energy", "classic")
+    ]
+    counters.reset()
+    many = render_many(loaded, cfgs)
+    assert counters.counts()["trace"] == 1
+    for cfg, got in zip(cfgs, many):
+        want = render(loaded, cfg)
+        for k in want.layers:
+            assert np.array_equal(got.layers[k], want.layers[k]), (cfg.label(), k)
+        assert (got.variance is None) == (want.variance is None)
+        if want.variance is not None:
+            assert np.array_equal(got.variance, want.variance)
