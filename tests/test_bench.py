@@ -90,6 +90,58 @@ def test_scaling_compile_and_memory(smoke):
     assert "skipped" in smoke["cuda"]
 
 
+def test_memory_refusal_of_a_16k_frame_under_8_gib(smoke):
+    ref = smoke["memory"]["refusal"]
+    assert ref["size"] == [16384, 16384] and ref["status"] == 2  # refused, exit 2
+    assert ref["peak_rss_bytes"] < ref["limit_bytes"] < ref["estimated_output_bytes"]
+    assert ref["max_lanes_under_limit"] == 0
+
+
+def test_spp_ladder_against_mitsuba(smoke):
+    lad = smoke["spp_ladder"]
+    cfg = bench.BENCH_CONFIGS["smoke"]
+    assert [r["spp"] for r in lad["rows"]] == list(cfg.ladder_spp)
+    assert lad["film_filter"] == "gaussian" and lad["resolution"] == list(cfg.ladder_size)
+    for r in lad["rows"]:
+        for key in ("local_s", "mitsuba_s", "speedup", "local_readback_s", "local_cold_s"):
+            assert _finite(r[key]) and r[key] > 0, key
+    # both estimate the same Gaussian-filtered image: the means agree (noise
+    # of 2 spp over 768 pixels is ~1 %; a wrong filter weight is far more)
+    assert lad["mean_rel_diff_at_top_spp"] < 0.05
+
+
+def test_sweep_section_loads_once_and_traces_once(smoke):
+    sw = smoke["sweep"]
+    assert sw["jobs"] == bench.BENCH_CONFIGS["smoke"].sweep_jobs == len(sw["exponents"])
+    assert sw["counts"]["load_scene"] == 1 and sw["counts"]["trace"] == 1
+    assert sw["singles"]["runs"] == sw["jobs"] and sw["startup"]["runs"] == sw["jobs"]
+    for key in ("sweep_cold_s", "sweep_warm_s", "singles_net_s", "gain_cold", "gain_warm"):
+        assert _finite(sw[key]) and sw[key] > 0, key
+    assert 0 < sw["trace_share"]["share"] < 1.5 and "fresh process" in sw["method"]
+
+
+def test_load_counts_per_command(smoke):
+    rows = {r["command"]: r for r in smoke["loads"]}
+    assert set(rows) == set(bench.BENCH_CONFIGS["smoke"].load_commands)
+    for r in rows.values():
+        assert r["status"] == 0, r
+        assert r["load_scene"] == r["scenes"] and r["loads_per_scene"] == 1.0, r
+        assert r["trace"] >= 1
+
+
+def test_exr_table_covers_every_compression(smoke):
+    from localillum.outputs.exr import COMPRESSIONS, DEFAULT_COMPRESSION
+
+    ex = smoke["exr"]
+    rows = {r["compression"]: r for r in ex["rows"]}
+    assert set(rows) == set(COMPRESSIONS) and ex["default"] == DEFAULT_COMPRESSION
+    for name, r in rows.items():
+        assert _finite(r["write_s_per_mp"]) and _finite(r["mb_per_mp"]) and r["mb_per_mp"] > 0
+        assert r["lossless"] == (name != "dwaa"), name
+    assert rows["none"]["ratio"] < 1.0 < rows["zip"]["ratio"]  # headers make none < 1
+    assert _finite(ex["readback_s_per_mp"]) and ex["channels"] == 23
+
+
 def test_targets_are_listed_with_pass_or_not_measured(smoke):
     keys = [t["key"] for t in smoke["targets"]]
     assert set(keys) <= {k for k, *_ in bench.TARGETS} and len(keys) == len(set(keys))
@@ -103,7 +155,17 @@ def test_targets_are_listed_with_pass_or_not_measured(smoke):
 
 def test_table_is_printed(smoke):
     text = bench.format_report(smoke)
-    for words in ("shading kernel alone", "full frame", "scaling", "targets", "memory"):
+    for words in (
+        "shading kernel alone",
+        "full frame",
+        "scaling",
+        "targets",
+        "memory",
+        "spp ladder",
+        "sweep",
+        "scene loads",
+        "EXR write",
+    ):
         assert words in text
 
 

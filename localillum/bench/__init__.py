@@ -19,8 +19,15 @@ writes JSON (``-o BENCH.json``); it never fails on a slow result. Sections:
 - **scaling**: time per pixel·light from 256² to 2048² pixels and 1 to 512
   lights; compile time against the light count (a subprocess with Dr.Jit's
   disk cache off, so every kernel is compiled from scratch).
-- **memory**: peak RSS of a 3840×2160 render (a subprocess).
-- **cuda**: the same on ``cuda_ad_rgb`` when a GPU is present.
+- **memory**: peak RSS of a 3840×2160 render (a subprocess) against the
+  tile planner's estimate, and a 16384×16384 render under an 8 GiB limit
+  (refused before rendering, or rendered in tiles).
+- **spp ladder**, **sweep**, **loads**, **exr** (:mod:`localillum.bench.pipeline`):
+  ``render()`` vs Mitsuba ``direct`` at 1, 4, 16, 64 spp with the film
+  filter; a 12-job sweep in one batch vs 12 single-job batches; scene loads
+  per command; read-back and EXR write per megapixel and compression.
+- **cuda**: the same on ``cuda_ad_rgb`` when a GPU is present (skipped with
+  a note otherwise; no section needs one).
 
 Timings are the median of ``runs`` (>= 5) warm runs, candidates measured
 round-robin so they share the machine's noise, with ``dr.sync_thread()``
@@ -39,6 +46,7 @@ from typing import Any
 
 from ._common import _proc_kib
 from .config import BENCH_CONFIGS, TARGETS, BenchConfig
+from .pipeline import _exr_section, _loads_section, _spp_ladder_section, _sweep_section
 from .report import format_report
 from .sections import (
     _compile_section,
@@ -146,6 +154,24 @@ def _targets(report: dict, cfg: BenchConfig) -> list[dict]:
                     f"{auto[512]:.3f} s vs {auto[8]:.3f} s, from scratch",
                 )
             )
+    lad = report.get("spp_ladder")
+    if lad:
+        row = next((r for r in lad["rows"] if r["spp"] == 16), None)
+        size = "" if tuple(lad["resolution"]) == (1024, 768) else f"at {lad['resolution']}"
+        out.append(_target("spp16_vs_mitsuba", row["speedup"] if row else None, size or "1024x768"))
+    sw = report.get("sweep")
+    if sw:
+        out.append(
+            _target(
+                "sweep_gain",
+                sw["gain_cold"] if sw["jobs"] == 12 else None,
+                f"{sw['jobs']} jobs at {sw['resolution']}; warm {sw['gain_warm']:.2f}x",
+            )
+        )
+    loads = report.get("loads")
+    if loads:
+        worst = max(loads, key=lambda r: r["loads_per_scene"])
+        out.append(_target("loads_per_scene", worst["loads_per_scene"], worst["command"]))
     mem = report.get("memory")
     if mem:
         ok_size = tuple(mem["size"]) == (3840, 2160)
@@ -174,6 +200,11 @@ def run_bench(cfg: BenchConfig, variant: str | None = None, *, subprocesses: boo
         + 2
         + len(cfg.scaling_sizes) * len(cfg.scaling_lights)
         + 2
+        + len(cfg.ladder_spp)
+        + 2
+        + 5
+        + 4
+        + len(cfg.load_commands)
     )
     bar = progress(total=n_steps, desc=f"bench ({cfg.mode})")
 
@@ -192,7 +223,11 @@ def run_bench(cfg: BenchConfig, variant: str | None = None, *, subprocesses: boo
         report["specialization"] = _specialization_rows(cfg, step)
         report["frame"] = _frame_section(cfg, step)
         report["scaling"] = {"pixel_light": _scaling_rows(cfg, report["kernel"], step)}
+        report["spp_ladder"] = _spp_ladder_section(cfg, step)
+        report["exr"] = _exr_section(cfg, step)
         if subprocesses:
+            report["sweep"] = _sweep_section(cfg, variant, step)
+            report["loads"] = _loads_section(cfg, variant, step)
             report["compile"] = _compile_section(cfg, variant, step)
             report["scaling"]["compile"] = [
                 r for r in report["compile"]["rows"] if r["light_loop"] == "auto"

@@ -16,6 +16,19 @@ TARGETS = (
     ("pixel_light_64_512", "time per pixel·light, max/min over 64..512 lights", "<=", 1.5),
     ("compile_512_vs_8", "compile time, 512 lights / 8 lights", "<=", 2.0),
     ("rss_4k_gb", "peak RSS of a 3840x2160 render [GB = 1e9 B]", "<=", 3.0),
+    (
+        "spp16_vs_mitsuba",
+        "render() vs Mitsuba direct per emitter, 16 spp, filter, shadows",
+        ">=",
+        3.0,
+    ),
+    (
+        "sweep_gain",
+        "12-job sweep in one batch vs 12 single-job batches, net of start-up",
+        ">=",
+        4.0,
+    ),
+    ("loads_per_scene", "scene loads per scene and process, worst command", "<=", 1.0),
 )
 
 
@@ -39,6 +52,20 @@ class BenchConfig:
     cuda: bool = True
     #: warm runs of the full-frame section (cheap, and the noisiest numbers)
     frame_runs: int = 5
+    #: spp ladder against Mitsuba: frame size, spp values, warm runs
+    ladder_size: tuple[int, int] = (1024, 768)
+    ladder_spp: tuple[int, ...] = (1, 4, 16, 64)
+    ladder_runs: int = 3
+    #: sweep gain: frame size and job count
+    sweep_size: tuple[int, int] = (1024, 768)
+    sweep_jobs: int = 12
+    #: commands whose scene loads are counted (bench.pipeline.LOAD_COMMANDS)
+    load_commands: tuple[str, ...] = ("render", "render --model auto", "validate", "demo", "batch")
+    #: read-back / EXR write table: frame size
+    exr_size: tuple[int, int] = (1024, 1024)
+    #: render refused (or not) under a memory limit: size and limit [B]
+    refusal_size: tuple[int, int] | None = (16384, 16384)
+    refusal_limit: int = 8 << 30
 
 
 BENCH_CONFIGS = {
@@ -68,6 +95,10 @@ BENCH_CONFIGS = {
         scaling_lights=(1, 8, 64),
         compile_lights=(1, 8, 64, 512),
         memory_size=(3840, 2160),
+        ladder_size=(256, 192),
+        ladder_spp=(1, 4, 16),
+        sweep_size=(256, 192),
+        exr_size=(512, 512),
     ),
     # a few seconds: the schema test (tests/test_bench.py); numbers mean nothing
     "smoke": BenchConfig(
@@ -84,5 +115,13 @@ BENCH_CONFIGS = {
         memory_size=(96, 54),
         cuda=False,
         frame_runs=1,
+        ladder_size=(32, 24),
+        ladder_spp=(1, 2),
+        ladder_runs=1,
+        sweep_size=(32, 24),
+        sweep_jobs=2,
+        load_commands=("render", "batch"),
+        exr_size=(32, 32),
+        refusal_size=(16384, 16384),
     ),
 }

@@ -1,6 +1,7 @@
 """Benchmark probes that run in a child process (``python -m
 localillum.bench.probes PROBE SPEC``): compile times from scratch, peak
-memory, the CUDA run. The parent reads the child's JSON and peak RSS."""
+memory, scene loads per command, process start-up, the CUDA run. The parent
+reads the child's JSON and peak RSS."""
 
 from __future__ import annotations
 
@@ -107,9 +108,34 @@ def _probe_memory(spec: dict) -> dict:
         "size": [w, h],
         "time_s": elapsed,
         "timings": out.timings,
+        "tiling": out.tiling,
         "vm_hwm_bytes": hwm,
         "ru_maxrss_bytes": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss * 1024,
     }
+
+
+def _probe_loads(spec: dict) -> dict:
+    """Run one CLI command (``spec["argv"]``) in this process; its exit
+    status, time and :mod:`localillum.counters` (scene loads, traces)."""
+    import contextlib
+    import io
+
+    from .. import counters
+    from ..commands import main
+
+    counters.reset()
+    t0 = time.perf_counter()
+    with contextlib.redirect_stdout(io.StringIO()):  # stdout carries the JSON
+        status = main(spec["argv"])
+    return {"status": status, "counts": counters.counts(), "time_s": time.perf_counter() - t0}
+
+
+def _probe_startup(spec: dict) -> dict:
+    """What a ``localillum`` process does before its command: import the
+    commands and set the variant (done by :func:`run_probe`)."""
+    from .. import commands  # noqa: F401
+
+    return {}
 
 
 def run_probe(probe: str, spec: dict) -> int:
@@ -122,6 +148,10 @@ def run_probe(probe: str, spec: dict) -> int:
         data = _probe_compile(spec)
     elif probe == "memory":
         data = _probe_memory(spec)
+    elif probe == "loads":
+        data = _probe_loads(spec)
+    elif probe == "startup":
+        data = _probe_startup(spec)
     elif probe == "bench":  # the CUDA run: every section but the probes
         data = run_bench(BENCH_CONFIGS[spec["mode"]], spec["variant"], subprocesses=False)
     else:

@@ -139,6 +139,26 @@ def format_report(r: dict) -> str:
             f"memory: {w}x{h} render (shadows) peak RSS {mem['peak_rss_gb']:.2f} GB "
             f"({mem['peak_rss_bytes'] / 2**30:.2f} GiB), {_fmt_t(mem['time_s'])} incl. compile",
         ]
+        ref = mem.get("refusal")
+        if ref:
+            rw, rh = ref["size"]
+            what = (
+                "refused before rendering (exit 2)"
+                if ref["status"] == 2
+                else (f"exit status {ref['status']}")
+            )
+            out.append(
+                f"  {rw}x{rh} under --max-memory {ref['limit_bytes'] / 2**30:.0f} GiB: {what} "
+                f"in {_fmt_t(ref['time_s'])}, peak RSS {ref['peak_rss_bytes'] / 1e9:.2f} GB; "
+                f"layers need {ref['estimated_output_bytes'] / 1e9:.1f} GB"
+            )
+        if mem.get("tiling"):
+            t = mem["tiling"]
+            out.append(
+                f"  tiles {t['tiles']} x {t['tile_lanes']} lanes, {t['launches']} launches; "
+                f"planned peak {t['estimated_peak_bytes'] / 1e9:.2f} GB over the base process"
+            )
+    out += _pipeline_tables(r)
     cu = r.get("cuda")
     if cu is not None:
         out += ["", "cuda_ad_rgb: " + (cu["skipped"] if "skipped" in cu else "see JSON 'cuda'")]
@@ -149,3 +169,87 @@ def format_report(r: dict) -> str:
         out.append(f"  [{mark}] {t['target']:66} measured {val:>8}  {t['note']}")
     out.append(f"\nelapsed {r['elapsed_s']:.0f} s")
     return "\n".join(out)
+
+
+def _pipeline_tables(r: dict) -> list[str]:
+    """The spp ladder, sweep, load counts and EXR tables (bench.pipeline)."""
+    out: list[str] = []
+    lad = r.get("spp_ladder")
+    if lad:
+        w, h = lad["resolution"]
+        out += [
+            "",
+            f"spp ladder {w}x{h}, {lad['lights']} delta lights, {lad['film_filter']} film, "
+            "shadows: render() (read-back incl.) vs Mitsuba direct one emitter at a time",
+        ]
+        out.append(
+            f"{'spp':>5} {'local':>10} {'kernel':>10} {'read-back':>10} {'Mitsuba':>10} "
+            f"{'speed-up':>9} {'cold':>7} {'ns/px·s':>8}"
+        )
+        for x in lad["rows"]:
+            out.append(
+                f"{x['spp']:>5} {_fmt_t(x['local_s']):>10} {_fmt_t(x['local_kernel_s']):>10} "
+                f"{_fmt_t(x['local_readback_s']):>10} {_fmt_t(x['mitsuba_s']):>10} "
+                f"{x['speedup']:>8.2f}x {x['speedup_cold']:>6.2f}x "
+                f"{x['local_ns_per_pixel_sample']:>8.1f}"
+            )
+        out.append(
+            f"  image means agree to {lad['mean_rel_diff_at_top_spp']:.1e} (relative) at the "
+            "top spp; time / (1-spp time x spp): "
+            + ", ".join(f"{k}: {v:.2f}" for k, v in lad["time_per_spp_vs_1spp"].items())
+        )
+    sw = r.get("sweep")
+    if sw:
+        w, h = sw["resolution"]
+        out += ["", f"sweep: {sw['jobs']} exponents of {sw['scene']} at {w}x{h}"]
+        out.append(
+            f"  one batch (in-process): cold {_fmt_t(sw['sweep_cold_s'])}, warm "
+            f"{_fmt_t(sw['sweep_warm_s'])}; loads {sw['counts'].get('load_scene', 0)}, traces "
+            f"{sw['counts'].get('trace', 0)}"
+        )
+        out.append(
+            f"  {sw['jobs']} single-job batches (fresh processes): {_fmt_t(sw['singles_total_s'])}"
+            f", start-up {_fmt_t(sw['startup']['median_s'])} each, net "
+            f"{_fmt_t(sw['singles_net_s'])}"
+        )
+        out.append(
+            f"  gain net of start-up: {sw['gain_cold']:.2f}x cold, {sw['gain_warm']:.2f}x warm"
+        )
+        ts = sw.get("trace_share")
+        if ts:
+            out.append(
+                f"  primary rays alone at {ts['spp']} spp: {_fmt_t(ts['primary_s'])} of "
+                f"{_fmt_t(ts['frame_s'])} ({ts['share']:.0%}): the most a shared multi-sample "
+                "G-buffer could save per configuration"
+            )
+    loads = r.get("loads")
+    if loads:
+        out += ["", "scene loads and traces per command (fresh process each)"]
+        out.append(
+            f"{'command':22} {'scenes':>6} {'loads':>6} {'traces':>7} {'status':>6} {'time':>9}"
+        )
+        for x in loads:
+            out.append(
+                f"{x['command']:22} {x['scenes']:>6} {x['load_scene']:>6} {x['trace']:>7} "
+                f"{x['status']:>6} {_fmt_t(x['time_s']):>9}"
+            )
+    ex = r.get("exr")
+    if ex:
+        w, h = ex["resolution"]
+        out += [
+            "",
+            f"read-back and EXR write per megapixel ({w}x{h}, {ex['channels']} float32 "
+            f"channels): read-back {_fmt_t(ex['readback_s_per_mp'])}/MP",
+        ]
+        out.append(
+            f"{'compression':>11} {'write/MP':>10} {'read/MP':>10} {'MB/MP':>7} {'ratio':>6} "
+            f"{'lossless':>8}"
+        )
+        for x in ex["rows"]:
+            mark = " (default)" if x["compression"] == ex["default"] else ""
+            out.append(
+                f"{x['compression']:>11} {_fmt_t(x['write_s_per_mp']):>10} "
+                f"{_fmt_t(x['read_s_per_mp']):>10} {x['mb_per_mp']:>7.1f} {x['ratio']:>5.1f}x "
+                f"{'yes' if x['lossless'] else 'no':>8}{mark}"
+            )
+    return out

@@ -406,7 +406,49 @@ def _memory_section(cfg: BenchConfig, variant: str, step) -> dict | None:
     step(f"peak RSS of a {w}x{h} render (subprocess)")
     data, maxrss = child("memory", {"variant": variant, "size": [w, h]})
     peak = max(maxrss, data.get("vm_hwm_bytes", 0))
-    return {**data, "peak_rss_bytes": peak, "peak_rss_gb": peak / _GB}
+    out = {**data, "peak_rss_bytes": peak, "peak_rss_gb": peak / _GB}
+    if cfg.refusal_size is not None:
+        out["refusal"] = _refusal(cfg, variant, step)
+    return out
+
+
+def _refusal(cfg: BenchConfig, variant: str, step) -> dict:
+    """``render`` at ``refusal_size`` under ``--max-memory refusal_limit`` (a
+    child process): refused before rendering (exit 2) or rendered in tiles;
+    its time, peak RSS and the memory plan."""
+    import tempfile
+
+    from ..render import RenderConfig, plan_render
+    from ..scene.loader import load_scene
+
+    w, h = cfg.refusal_size
+    step(f"memory: {w}x{h} under {cfg.refusal_limit / 2**30:.0f} GiB (subprocess)")
+    plan = plan_render(
+        load_scene(bench_scene((64, 64))), RenderConfig(resolution=(w, h)), max_memory=1 << 60
+    )
+    with tempfile.TemporaryDirectory(prefix="localillum-big-") as tmp:
+        argv = ["render", "builtin:three-spheres", "--resolution", f"{w}x{h}"]
+        argv += [
+            "--max-memory",
+            str(cfg.refusal_limit),
+            "-o",
+            f"{tmp}/big.exr",
+            "--variant",
+            variant,
+        ]
+        data, maxrss = child("loads", {"variant": variant, "argv": argv})
+    return {
+        "size": [w, h],
+        "limit_bytes": cfg.refusal_limit,
+        "status": data["status"],
+        "time_s": data["time_s"],
+        "peak_rss_bytes": maxrss,
+        "estimated_output_bytes": plan.output_bytes,
+        "lane_bytes": plan.lane_bytes,
+        "max_lanes_under_limit": max(
+            int((cfg.refusal_limit - plan.output_bytes) // plan.lane_bytes), 0
+        ),
+    }
 
 
 def _cuda_section(cfg: BenchConfig, variant: str) -> dict:

@@ -5,7 +5,10 @@ traces the pixel-centre ray and shades it, at ``spp > 1`` a Dr.Jit symbolic
 loop over the pixel's samples traces, shades and accumulates every output
 layer in registers (film-filter importance sampling,
 :mod:`localillum.gbuffer`), so the time is linear in spp and memory does not
-grow with it.
+grow with it. The frame is launched as pixel tiles and sample batches under a
+memory budget, each launch short (:mod:`localillum.render.tiles`); the split
+never changes a value. The layers are read back into planar NumPy buffers
+tile by tile (one pass, no copy left for the EXR writer).
 
 Shading modes (design.md §5):
 

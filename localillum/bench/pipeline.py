@@ -1,0 +1,381 @@
+"""Bench sections of the render pipeline: the spp ladder against Mitsuba,
+the sweep gain of a batch, load counts per command, read-back and EXR write.
+
+- **spp ladder**: ``render()`` (read-back included) against Mitsuba
+  ``direct`` one emitter at a time at the same spp, both with the scene's
+  Gaussian film filter and shadows, at 1, 4, 16, 64 spp.
+- **sweep**: a 12-job exponent sweep of one scene in one batch
+  (:func:`localillum.batch.run_batch` in this process) against the 12 jobs as
+  single-job batches, each ``localillum batch`` in a fresh process, net of
+  process start-up (a process that imports localillum and sets the variant,
+  timed alongside); and the share of the primary-ray trace in a multi-sample
+  frame (why ``render_iter`` traces once only at 1 spp).
+- **loads**: how many times each command loads and traces a scene
+  (:mod:`localillum.counters`, a fresh process per command).
+- **exr**: read-back and ``write_exr`` per megapixel for every compression
+  (time and size), and the read time.
+"""
+
+from __future__ import annotations
+
+import os
+import statistics
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+from ._common import _measure, _stats, bench_scene
+from .config import BenchConfig
+from .probes import child
+
+#: Mitsuba ``direct`` as the references use it (design.md §3)
+_DIRECT = {"type": "direct", "hide_emitters": True, "emitter_samples": 1, "bsdf_samples": 1}
+
+
+def ladder_scene(resolution: tuple[int, int]) -> dict:
+    """:func:`bench_scene` with Mitsuba's default film filter (``gaussian``)
+    and an ``independent`` sampler (Mitsuba renders any spp, not squares)."""
+    d = bench_scene(resolution)
+    d["sensor"]["film"]["rfilter"] = {"type": "gaussian"}
+    d["sensor"]["sampler"] = {"type": "independent", "sample_count": 1}
+    return d
+
+
+def _spp_ladder_section(cfg: BenchConfig, step) -> dict:
+    """Local render vs Mitsuba ``direct`` one emitter at a time, same spp."""
+    import mitsuba as mi
+    import numpy as np
+
+    from .. import render as R
+    from ..scene.loader import load_scene
+    from ..scene.source import instantiate
+
+    w, h = cfg.ladder_size
+    loaded = load_scene(ladder_scene((w, h)))
+    integrator = mi.load_dict(_DIRECT)
+    per_emitter = [
+        instantiate(loaded.source, loaded.source.with_only_emitter(k)) for k in loaded.emitter_keys
+    ]
+    rows = []
+    images = {}
+    for spp in cfg.ladder_spp:
+        step(f"spp ladder {w}x{h}: {spp} spp")
+        rc = R.RenderConfig(spp=spp, shadows=True)
+
+        def local(rc=rc, spp=spp):
+            out = R.render(loaded, rc)
+            images[("local", spp)] = out.beauty
+            t = out.timings
+            return {
+                "kernel_s": t["prepare_s"] + t["kernel_s"],
+                "readback_s": t["readback_s"],
+                "launches": float(out.tiling["launches"]),
+            }
+
+        def mitsuba(spp=spp):
+            img = None
+            for j, s in enumerate(per_emitter):
+                x = mi.render(s, integrator=integrator, spp=spp, seed=7919 * j)
+                img = x if img is None else img + x
+            images[("mitsuba", spp)] = img
+            return img
+
+        m = _measure({"local": local, "mitsuba": mitsuba}, cfg.ladder_runs)
+        lo, mt = m["local"], m["mitsuba"]
+        rows.append(
+            {
+                "spp": spp,
+                "local_s": lo["median_s"],
+                "local_cold_s": lo["cold_s"],
+                "local_kernel_s": lo["kernel_s"]["median_s"],
+                "local_readback_s": lo["readback_s"]["median_s"],
+                "local_launches": int(lo["launches"]["median_s"]),
+                "mitsuba_s": mt["median_s"],
+                "mitsuba_cold_s": mt["cold_s"],
+                "speedup": mt["median_s"] / lo["median_s"],
+                "speedup_cold": mt["cold_s"] / lo["cold_s"],
+                "local_ns_per_pixel_sample": lo["median_s"] / (w * h * spp) * 1e9,
+                "local_times_s": lo["times_s"],
+                "mitsuba_times_s": mt["times_s"],
+            }
+        )
+    top = max(cfg.ladder_spp)
+    a = np.asarray(images[("local", top)], np.float64)
+    b = np.asarray(images[("mitsuba", top)], np.float64)[..., :3]
+    t1 = next(r for r in rows if r["spp"] == min(cfg.ladder_spp))
+    return {
+        "resolution": [w, h],
+        "lights": len(loaded.lights()),
+        "film_filter": "gaussian",
+        "rows": rows,
+        # both estimate the same filtered image: their means agree to noise
+        "mean_rel_diff_at_top_spp": float(abs(a.mean() - b.mean()) / max(b.mean(), 1e-30)),
+        "time_per_spp_vs_1spp": {
+            str(r["spp"]): r["local_s"] / (t1["local_s"] * r["spp"] / t1["spp"]) for r in rows
+        },
+    }
+
+
+def _exponents(n: int) -> list[float]:
+    """``n`` Blinn-Phong exponents from 2 to 1024, log-spaced."""
+    return [round(2.0 ** (1 + 9 * k / max(n - 1, 1)), 3) for k in range(n)]
+
+
+def _manifest(scene: str, resolution: tuple[int, int], exponents: list[float]) -> str:
+    values = ", ".join(repr(e) for e in exponents)
+    return (
+        f'[[render]]\nscene = "{scene}"\nresolution = "{resolution[0]}x{resolution[1]}"\n'
+        f"exponent = [{values}]\n"
+    )
+
+
+def _python_env() -> dict:
+    env = dict(os.environ)
+    root = str(Path(__file__).resolve().parent.parent.parent)
+    env["PYTHONPATH"] = root + os.pathsep + env.get("PYTHONPATH", "")
+    return env
+
+
+def _wall(cmd: list[str], env: dict) -> float:
+    t0 = time.perf_counter()
+    p = subprocess.run(cmd, env=env, capture_output=True, text=True)
+    t = time.perf_counter() - t0
+    if p.returncode != 0:
+        tail = " ".join(p.stderr.strip().splitlines()[-2:])[:300]
+        raise RuntimeError(f"bench: {' '.join(cmd[2:4])} failed ({p.returncode}): {tail}")
+    return t
+
+
+def _sweep_section(cfg: BenchConfig, variant: str, step) -> dict:
+    """One batch of ``sweep_jobs`` exponents vs as many single-job batches."""
+    import drjit as dr
+
+    from .. import counters
+    from ..batch import jobs as batch_jobs
+    from ..batch import load_manifest, run_batch
+
+    scene, size, n = "builtin:three-spheres", cfg.sweep_size, cfg.sweep_jobs
+    exps = _exponents(n)
+    env = _python_env()
+    out: dict = {"scene": scene, "resolution": list(size), "jobs": n, "exponents": exps}
+    with tempfile.TemporaryDirectory(prefix="localillum-sweep-") as tmp:
+        t = Path(tmp)
+        sweep = t / "sweep.toml"
+        sweep.write_text(_manifest(scene, size, exps))
+        times = {}
+        for label in ("cold", "warm"):
+            step(f"sweep: {n} jobs in one batch ({label})")
+            if label == "cold":  # the batch loads its scene, its kernels from disk
+                batch_jobs._SCENES.clear()
+                dr.flush_kernel_cache()
+            counters.reset()
+            t0 = time.perf_counter()
+            res = run_batch(load_manifest(sweep, variant=variant), t / f"sweep-{label}")
+            times[label] = time.perf_counter() - t0
+            if res.counts["done"] != n:
+                raise RuntimeError(f"bench sweep: {res.counts} (expected {n} done)")
+            if label == "cold":
+                out["counts"] = counters.counts()
+                out["per_job_s"] = [r["time_s"] for r in res.jobs]
+        step(f"sweep: {n} single-job batches (fresh processes)")
+        py = sys.executable
+        startup_cmd = [
+            py,
+            "-m",
+            "localillum.bench.probes",
+            "startup",
+            f'{{"variant": "{variant}"}}',
+        ]
+        singles, startups = [], []
+        for k, e in enumerate(exps):
+            m = t / f"single{k}.toml"
+            m.write_text(_manifest(scene, size, [e]))
+            cmd = [py, "-m", "localillum", "batch", str(m), "-o", str(t / f"single{k}")]
+            cmd += ["--variant", variant]
+            singles.append(_wall(cmd, env))
+            startups.append(_wall(startup_cmd, env))  # interleaved: the same load
+    start = statistics.median(startups)
+    net = sum(max(s - start, 0.0) for s in singles)
+    out.update(
+        sweep_cold_s=times["cold"],
+        sweep_warm_s=times["warm"],
+        singles=_stats(singles),
+        singles_total_s=sum(singles),
+        startup=_stats(startups),
+        singles_net_s=net,
+        gain_cold=net / times["cold"],
+        gain_warm=net / times["warm"],
+        method=(
+            "sweep: localillum.batch.run_batch in this process (cold: scene cache and "
+            "in-memory kernel cache cleared, kernels from Dr.Jit's disk cache as in a fresh "
+            "process; warm: a second run); singles: `python -m localillum batch` per job in a "
+            "fresh process, minus the median start-up of a process that imports localillum and "
+            "sets the variant (timed after each single)"
+        ),
+    )
+    out["trace_share"] = _trace_share(cfg, step)
+    return out
+
+
+def _trace_share(cfg: BenchConfig, step) -> dict:
+    """Time of the primary rays alone (film sampling, intersection, surface
+    interaction) against the whole frame, at the ladder's middle spp."""
+    import drjit as dr
+    import mitsuba as mi
+
+    from .. import render as R
+    from ..gbuffer import make_frame, trace
+    from ..render.occlusion import lane_rng
+    from ..scene.loader import load_scene
+
+    spp = 16 if 16 in cfg.ladder_spp else max(cfg.ladder_spp)
+    loaded = load_scene(ladder_scene(cfg.ladder_size))
+    frame = make_frame(loaded, None, spp, 0)
+    lookup = R._lookup(loaded)
+    step(f"sweep: primary-ray share at {spp} spp")
+
+    def primary():
+        pixel = dr.arange(mi.UInt32, frame.pixels)
+
+        def body(s, rng, acc):
+            h = trace(loaded.mi_scene, frame, pixel, lookup, rng)
+            si = h.si
+            x = si.p.x + si.sh_frame.n.y + si.uv.x + dr.select(h.valid, 1.0, 0.0)
+            return s + 1, rng, acc + h.weight * x
+
+        state = (
+            dr.zeros(mi.UInt32, frame.pixels),
+            lane_rng(0, pixel),
+            dr.zeros(mi.Float, frame.pixels),
+        )
+        return dr.while_loop(state, lambda s, *_: s < spp, body)[2]
+
+    def full():
+        R.render(loaded, R.RenderConfig(spp=spp))
+        return {}
+
+    m = _measure({"primary": primary, "frame": full}, cfg.ladder_runs)
+    return {
+        "spp": spp,
+        "primary_s": m["primary"]["median_s"],
+        "frame_s": m["frame"]["median_s"],
+        "share": m["primary"]["median_s"] / m["frame"]["median_s"],
+    }
+
+
+#: the commands whose scene loads are counted, and their arguments (``{tmp}``
+#: is a temporary folder)
+LOAD_COMMANDS = {
+    "render": ["render", "builtin:spheres", "--resolution", "64x48", "-o", "{tmp}/r.exr"],
+    "render --model auto": [
+        "render",
+        "builtin:diffuse-sun",
+        "--model",
+        "auto",
+        "--resolution",
+        "48x48",
+        "-o",
+        "{tmp}/a.exr",
+    ],
+    "validate": ["validate", "builtin:shadowed-sphere", "--quick", "-o", "{tmp}/v"],
+    "demo": ["demo", "-o", "{tmp}/d"],
+    "batch": ["batch", "{tmp}/m.toml", "-o", "{tmp}/b"],
+}
+#: the batch of the load count: 2 scenes, 4 render jobs
+LOAD_BATCH = """[defaults]
+resolution = "32x24"
+[[render]]
+scene = "builtin:spheres"
+exponent = [8, 64]
+[[render]]
+scene = "builtin:coarse-sphere"
+shading = ["flat", "phong"]
+"""
+#: distinct scenes each command above loads
+LOAD_SCENES = {"render": 1, "render --model auto": 1, "validate": 1, "demo": 1, "batch": 2}
+
+
+def _loads_section(cfg: BenchConfig, variant: str, step) -> list[dict]:
+    """Scene loads and traces per command, each in a fresh process."""
+    rows = []
+    with tempfile.TemporaryDirectory(prefix="localillum-loads-") as tmp:
+        (Path(tmp) / "m.toml").write_text(LOAD_BATCH)
+        for name in cfg.load_commands:
+            step(f"loads: {name}")
+            argv = [a.format(tmp=tmp) for a in LOAD_COMMANDS[name]]
+            data, _ = child("loads", {"variant": variant, "argv": argv + ["--variant", variant]})
+            c = data["counts"]
+            rows.append(
+                {
+                    "command": name,
+                    "argv": " ".join(LOAD_COMMANDS[name]),
+                    "status": data["status"],
+                    "scenes": LOAD_SCENES[name],
+                    "load_scene": c.get("load_scene", 0),
+                    "trace": c.get("trace", 0),
+                    "loads_per_scene": c.get("load_scene", 0) / LOAD_SCENES[name],
+                    "time_s": data["time_s"],
+                }
+            )
+    return rows
+
+
+def _exr_section(cfg: BenchConfig, step) -> dict:
+    """Read-back and EXR write per megapixel, per compression (time, size)."""
+    import numpy as np
+
+    from .. import render as R
+    from ..outputs.exr import COMPRESSIONS, DEFAULT_COMPRESSION, read_exr, write_exr
+    from ..scene.loader import load_scene
+
+    w, h = cfg.exr_size
+    mp = w * h / 1e6
+    loaded = load_scene(bench_scene((w, h)))
+    step(f"exr: read-back {w}x{h}")
+    res = {}
+
+    def readback():
+        res["out"] = R.render(loaded, R.RenderConfig())
+        return {"readback_s": res["out"].timings["readback_s"]}
+
+    rb = _measure({"render": readback}, cfg.runs)["render"]["readback_s"]
+    layers, attrs = res["out"].layers, res["out"].attributes
+    rows = []
+    with tempfile.TemporaryDirectory(prefix="localillum-exr-") as tmp:
+        for name in COMPRESSIONS:
+            step(f"exr: write {name}")
+            path = Path(tmp) / f"{name}.exr"
+
+            def write(path=path, name=name) -> dict:
+                write_exr(path, layers, attrs, compression=name)
+                return {}  # NumPy and file I/O: nothing for Dr.Jit to wait for
+
+            def read(path=path) -> dict:
+                read_exr(path)
+                return {}
+
+            write()  # the read case needs the file
+            m = _measure({"write": write, "read": read}, cfg.runs)
+            back, _ = read_exr(path)
+            diff = max(float(np.abs(back[k] - layers[k]).max()) for k in layers)
+            size = path.stat().st_size
+            rows.append(
+                {
+                    "compression": name,
+                    "write_s_per_mp": m["write"]["median_s"] / mp,
+                    "read_s_per_mp": m["read"]["median_s"] / mp,
+                    "mb_per_mp": size / 1e6 / mp,
+                    "ratio": sum(a.size * 4 for a in layers.values()) / size,
+                    "lossless": diff == 0.0,
+                    "max_abs_diff": diff,
+                }
+            )
+    return {
+        "resolution": [w, h],
+        "channels": sum(1 if a.ndim == 2 else a.shape[2] for a in layers.values()),
+        "readback_s_per_mp": rb["median_s"] / mp,
+        "rows": rows,
+        "default": DEFAULT_COMPRESSION,
+    }
