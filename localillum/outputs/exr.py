@@ -53,11 +53,12 @@ COMPRESSIONS: Mapping[str, object] = {
 """EXR compressions :func:`write_exr` offers, by name (all lossless but ``dwaa``)."""
 
 DEFAULT_COMPRESSION = "zip"
-"""Chosen by ``localillum bench`` (read-back / EXR write table): lossless, the
-design's contract (design.md §6), about 3x smaller than ``none``; ``zips`` is
-as large and no faster, ``piz`` about 10 % smaller and slower to write,
-``dwaa`` is lossy (position, depth and normals change) and ``none`` is
-fastest but 3x larger."""
+"""Chosen from ``localillum bench``'s read-back / EXR write table (23 float32
+channels of a render): ``zip`` is the fastest lossless codec that compresses
+(about 3:1, 30 MB per megapixel), ``zips`` is as large and about 10 % slower,
+``piz`` 4 % smaller but about twice as slow to write, ``dwaa`` lossy
+(positions, depths and normals change), ``none`` about 5x faster to write but
+3x larger. It is also design.md §6's contract."""
 
 _RGB = ("R", "G", "B")
 _XYZ = ("X", "Y", "Z")
