@@ -123,3 +123,27 @@ def test_render_many_equals_render_with_a_shared_gbuffer(tmp_path):
         assert (got.variance is None) == (want.variance is None)
         if want.variance is not None:
             assert np.array_equal(got.variance, want.variance)
+
+
+def test_a_shared_gbuffer_that_does_not_fit_is_not_shared():
+    """With room for one frame's layers but not for a traced G-buffer of the
+    whole frame, each configuration traces its own tiles: same values."""
+    from localillum.gbuffer import make_frame
+    from localillum.render import _hit_lane_bytes, plan_render
+    from localillum.scene.loader import load_scene
+
+    loaded = load_scene("builtin:spheres")
+    cfgs = [RenderConfig(resolution=(96, 64), exponent=e) for e in (8.0, 64.0)]
+    plan = plan_render(loaded, cfgs[0], max_memory=1 << 40)
+    hit_bytes = _hit_lane_bytes(loaded, make_frame(loaded, (96, 64)))
+    assert hit_bytes > 100  # ray, surface interaction, preliminary hit per lane
+    budget = plan.output_bytes + 96 * 64 * plan.lane_bytes + hit_bytes * 96 * 64 // 2
+    counters.reset()
+    tight = render_many(loaded, cfgs, max_memory=budget)
+    assert counters.counts()["trace"] == len(cfgs)
+    counters.reset()
+    roomy = render_many(loaded, cfgs)
+    assert counters.counts()["trace"] == 1
+    for a, b in zip(tight, roomy):
+        for k in a.layers:
+            assert np.array_equal(a.layers[k], b.layers[k]), k

@@ -348,16 +348,23 @@ def _hit_lane_bytes(loaded: LoadedScene, frame: Frame) -> int:
     measured on a 16-lane trace."""
     cache = loaded.caches.setdefault("hit_lane_bytes", {})
     if "bytes" not in cache:
-        from ..timing import _leaves
+        lanes = 16
+        hit = trace(loaded.mi_scene, frame, dr.arange(mi.UInt32, lanes), _lookup(loaded))
+        parts = (hit.ray, hit.si, hit.pi, hit.valid, hit.shape_index)
+        dr.eval(parts)
 
-        hit = trace(loaded.mi_scene, frame, dr.arange(mi.UInt32, 16), _lookup(loaded))
-        parts = [hit.ray, hit.si, hit.pi, hit.valid, hit.shape_index]
-        dr.eval(*parts)
-        total = 0
-        for x in _leaves(parts):
-            if dr.is_array_v(x) and dr.depth_v(x) == 1 and dr.width(x) == 16:
-                total += dr.itemsize_v(x) * 16
-        cache["bytes"] = max(total // 16, 1)
+        def size(x) -> int:  # bytes of the evaluated arrays in a PyTree
+            if isinstance(x, (tuple, list)):
+                return sum(size(y) for y in x)
+            if hasattr(x, "DRJIT_STRUCT"):
+                return sum(size(getattr(x, k)) for k in x.DRJIT_STRUCT)
+            if not dr.is_array_v(x):
+                return 0
+            if dr.depth_v(x) > 1:
+                return sum(size(x[i]) for i in range(len(x)))
+            return dr.itemsize_v(x) * dr.width(x) if dr.width(x) == lanes else 0
+
+        cache["bytes"] = max(size(parts) // lanes, 1)
     return cache["bytes"]
 
 
@@ -650,8 +657,9 @@ def render_iter(
     G-buffer of the whole frame, when it fits the memory budget next to one
     frame's layers) and shade N times; otherwise each configuration traces its
     own tiles. At ``spp > 1`` each configuration traces its own samples: the
-    primary rays are a small part of a frame with shadows (``localillum
-    bench``, sweep section) and a G-buffer of P × spp samples is large. The
+    primary rays are about a quarter of a 16-spp frame with shadows
+    (``localillum bench``, sweep section: the most sharing could save) while a
+    G-buffer of P × spp samples costs ~200 B per sample to write and read. The
     values are bit-identical to :func:`render`'s (tests/test_render_sweep.py).
 
     ``on_error(index, exception)``: when given, a configuration that fails
