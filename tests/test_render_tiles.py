@@ -20,6 +20,7 @@ from localillum import counters
 from localillum.commands import main
 from localillum.render import RenderConfig, plan_render, render
 from localillum.render.tiles import (
+    MIN_LAUNCH_LANE_SAMPLES,
     LaunchLimits,
     MemoryBudgetError,
     Schedule,
@@ -193,11 +194,13 @@ def test_launches_follow_the_measured_rate():
     first = next(sched.tiles())[1]
     batch = next(sched.batches(first))
     assert first * (batch[1] - batch[0]) <= sched.target
-    sched.timed(first * (batch[1] - batch[0]), 100.0)  # far too slow: shrink, at most 4x
-    assert sched.target == pytest.approx(first * (batch[1] - batch[0]) / 4, rel=0.5)
-    before = sched.target
+    done = first * (batch[1] - batch[0])
+    sched.timed(done, 100.0)  # far too slow: shrink, at most 4x, not below the floor
+    assert sched.target == max(done / 4, MIN_LAUNCH_LANE_SAMPLES)
+    sched.timed(done, 1e6)  # slower still: the floor holds
+    assert sched.target == MIN_LAUNCH_LANE_SAMPLES
     sched.timed(1000, 1e-6)  # far too fast: grow, at most 4x
-    assert sched.target == pytest.approx(4 * before)
+    assert sched.target == 4 * MIN_LAUNCH_LANE_SAMPLES
 
 
 def test_huge_spp_is_split_into_short_batches():

@@ -43,6 +43,7 @@ __all__ = [
     "DEFAULT_FRACTION",
     "TARGET_LAUNCH_S",
     "MIN_LANES",
+    "MIN_LAUNCH_LANE_SAMPLES",
     "MAX_PIXELS",
     "SAMPLE_BLOCK",
     "LaunchLimits",
@@ -65,6 +66,10 @@ TARGET_LAUNCH_S = 0.5
 #: lane-samples of the first launch of a frame (before any launch was timed),
 #: divided by the configuration's cost hint
 INITIAL_LANE_SAMPLES = 1 << 22
+#: fewest lane-samples of a timed launch: a launch also costs Python tracing
+#: (tens of ms), so on a loaded machine launches grow rather than multiply
+#: (about 0.3 s on an idle 2-core machine with 4 lights and shadows)
+MIN_LAUNCH_LANE_SAMPLES = 1 << 21
 #: smallest pixel tile (smaller tiles waste launches; a frame that cannot
 #: afford this many lanes is refused)
 MIN_LANES = 1 << 12
@@ -341,7 +346,7 @@ class Schedule:
         self.plan = plan
         self.limits = limits or LaunchLimits()
         self.cost = max(float(cost), 1e-3)
-        self.target = INITIAL_LANE_SAMPLES / self.cost
+        self.target = max(INITIAL_LANE_SAMPLES / self.cost, MIN_LAUNCH_LANE_SAMPLES)
         cap = plan.max_lanes
         if self.limits.lanes is not None:
             cap = min(cap, self.limits.lanes)
@@ -385,7 +390,8 @@ class Schedule:
         if self._timed() and seconds > 0:
             rate = lane_samples / seconds
             want = rate * self.limits.seconds
-            self.target = min(max(want, self.target / 4), self.target * 4)
+            target = min(max(want, self.target / 4), self.target * 4)
+            self.target = max(target, MIN_LAUNCH_LANE_SAMPLES)
 
     def summary(self) -> dict:
         """Tiles, launches and the plan's numbers (``RenderOutput.tiling``)."""
