@@ -164,8 +164,24 @@ def _sweep_section(cfg: BenchConfig, variant: str, step) -> dict:
         t = Path(tmp)
         sweep = t / "sweep.toml"
         sweep.write_text(_manifest(scene, size, exps))
-        times = {}
-        for label in ("cold", "warm"):
+        py = sys.executable
+        startup_cmd = [
+            py,
+            "-m",
+            "localillum.bench.probes",
+            "startup",
+            f'{{"variant": "{variant}"}}',
+        ]
+        singles, startups, times = [], [], {}
+
+        def single(k: int, e: float) -> None:
+            m = t / f"single{k}.toml"
+            m.write_text(_manifest(scene, size, [e]))
+            cmd = [py, "-m", "localillum", "batch", str(m), "-o", str(t / f"single{k}")]
+            singles.append(_wall([*cmd, "--variant", variant], env))
+            startups.append(_wall(startup_cmd, env))  # interleaved: the same load
+
+        def batch(label: str) -> None:
             step(f"sweep: {n} jobs in one batch ({label})")
             if label == "cold":  # the batch loads its scene, its kernels from disk
                 batch_jobs._SCENES.clear()
@@ -179,23 +195,21 @@ def _sweep_section(cfg: BenchConfig, variant: str, step) -> dict:
             if label == "cold":
                 out["counts"] = counters.counts()
                 out["per_job_s"] = [r["time_s"] for r in res.jobs]
+
+        # singles and batches alternate (half the singles, the cold batch, the
+        # other half, the warm batch) so a drifting machine load hits both
+        load = [os.getloadavg()[0]]
+        half = (n + 1) // 2
         step(f"sweep: {n} single-job batches (fresh processes)")
-        py = sys.executable
-        startup_cmd = [
-            py,
-            "-m",
-            "localillum.bench.probes",
-            "startup",
-            f'{{"variant": "{variant}"}}',
-        ]
-        singles, startups = [], []
-        for k, e in enumerate(exps):
-            m = t / f"single{k}.toml"
-            m.write_text(_manifest(scene, size, [e]))
-            cmd = [py, "-m", "localillum", "batch", str(m), "-o", str(t / f"single{k}")]
-            cmd += ["--variant", variant]
-            singles.append(_wall(cmd, env))
-            startups.append(_wall(startup_cmd, env))  # interleaved: the same load
+        for k in range(half):
+            single(k, exps[k])
+        batch("cold")
+        load.append(os.getloadavg()[0])
+        for k in range(half, n):
+            single(k, exps[k])
+        batch("warm")
+        load.append(os.getloadavg()[0])
+        out["load_average"] = load
     start = statistics.median(startups)
     net = sum(max(s - start, 0.0) for s in singles)
     out.update(

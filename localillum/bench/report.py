@@ -215,6 +215,11 @@ def _pipeline_tables(r: dict) -> list[str]:
         out.append(
             f"  gain net of start-up: {sw['gain_cold']:.2f}x cold, {sw['gain_warm']:.2f}x warm"
         )
+        if sw.get("load_average"):
+            out.append(
+                "  load average (start, after the cold batch, end): "
+                + ", ".join(f"{x:.1f}" for x in sw["load_average"])
+            )
         ts = sw.get("trace_share")
         if ts:
             out.append(
