@@ -2,7 +2,15 @@
 
 Importing the package points Dr.Jit at a working libLLVM (see
 :mod:`localillum._llvm`) and does nothing else: no variant is chosen and
-nothing is rendered. Choose a variant with :func:`localillum.variant.set_variant`.
+nothing is rendered. The Python API (:mod:`localillum.api`) is imported on
+first use::
+
+    import localillum as li
+    scene = li.load("builtin:spheres")
+    img = li.render(scene, shading="gouraud", spp=4)
+
+Its first call chooses a Mitsuba variant (``llvm_ad_rgb`` unless told
+otherwise: :func:`localillum.api.use_variant`).
 """
 
 from __future__ import annotations
@@ -10,7 +18,35 @@ from __future__ import annotations
 from ._llvm import configure_libllvm as _configure_libllvm
 
 __version__ = "0.1.0"
-__all__ = ["__version__", "LIBLLVM_PATH"]
+
+#: names of :mod:`localillum.api` available as ``localillum.<name>``
+_API = (
+    "Scene",
+    "Image",
+    "Report",
+    "DiffResult",
+    "use_variant",
+    "load",
+    "render",
+    "validate",
+    "diff",
+    "light_breakdown",
+)
+
+__all__ = ["__version__", "LIBLLVM_PATH", *_API]
 
 #: The libLLVM Dr.Jit uses (None when only CUDA variants can run).
 LIBLLVM_PATH = _configure_libllvm()
+
+
+def __getattr__(name: str):
+    # PEP 562: the API (and with it Mitsuba and Dr.Jit) loads on first use only
+    if name in _API:
+        from . import api
+
+        return getattr(api, name)
+    raise AttributeError(f"module 'localillum' has no attribute {name!r}")
+
+
+def __dir__():
+    return sorted(set(globals()) | set(_API))

@@ -51,6 +51,7 @@ __all__ = [
     "shape_index_table",
     "trace",
     "trace_frame",
+    "camera_matrices",
 ]
 
 SUPPORTED_SENSORS = ("PerspectiveCamera", "OrthographicCamera")
@@ -272,3 +273,51 @@ def trace_frame(loaded, resolution=None) -> tuple[Frame, Hit]:
     hit = trace(loaded.mi_scene, frame, pixel, shape_index_table(loaded.mi_scene))
     dr.eval(hit.ray, hit.si, hit.pi, hit.valid, hit.shape_index)
     return frame, hit
+
+
+def camera_matrices(sensor, resolution: tuple[int, int]) -> dict[str, np.ndarray]:
+    """OpenEXR's ``worldToCamera`` and ``worldToNDC`` of ``sensor`` at ``resolution``.
+
+    OpenEXR's standard attributes (``ImfStandardAttributes.h``) use row
+    vectors, :math:`p' = [x\\,y\\,z\\,1]\\,M`, so each matrix is the transpose of
+    the column-vector one:
+
+    - camera space is left-handed: +x right and +y up in the image, +z the
+      viewing direction (Mitsuba's camera space has +x *left*, so x flips);
+    - NDC has (0, 0) at the upper-left and (1, 1) at the lower-right corner of
+      the display window, after the projective divide by w; this is Mitsuba's
+      sample space (``perspective_projection`` / ``orthographic_projection``
+      of the full film, shifted by the principal point offset).
+
+    Returns ``{"worldToCamera", "worldToNDC"}`` as float32 4×4 arrays
+    (m44f), or ``{}`` for a sensor that is neither perspective nor
+    orthographic.
+    """
+    cls = sensor.class_name()
+    if cls not in SUPPORTED_SENSORS:
+        return {}
+    p = mi.traverse(sensor)
+
+    def f(key, default=0.0):
+        if key not in p:
+            return default
+        return float(dr.ravel(p[key])[0]) if dr.is_array_v(p[key]) else float(p[key])
+
+    to_world = np.asarray(p["to_world"].matrix.numpy(), np.float64).reshape(4, 4)
+    world_to_mitsuba_camera = np.linalg.inv(to_world)
+    size = mi.ScalarVector2i(int(resolution[0]), int(resolution[1]))
+    near, far = f("near_clip", 1e-2), f("far_clip", 1e4)
+    if cls == "PerspectiveCamera":
+        proj = mi.perspective_projection(size, size, mi.ScalarVector2i(0, 0), f("x_fov"), near, far)
+        shift = np.eye(4)
+        shift[0, 3] = -f("principal_point_offset_x")
+        shift[1, 3] = -f("principal_point_offset_y")
+    else:
+        proj = mi.orthographic_projection(size, size, mi.ScalarVector2i(0, 0), near, far)
+        shift = np.eye(4)
+    camera_to_sample = shift @ np.asarray(proj.matrix.numpy(), np.float64).reshape(4, 4)
+    flip_x = np.diag([-1.0, 1.0, 1.0, 1.0])  # Mitsuba +x left -> OpenEXR +x right
+    return {
+        "worldToCamera": (flip_x @ world_to_mitsuba_camera).T.astype(np.float32),
+        "worldToNDC": (camera_to_sample @ world_to_mitsuba_camera).T.astype(np.float32),
+    }

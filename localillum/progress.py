@@ -1,26 +1,34 @@
-"""Progress bars (tqdm) on a terminal; silent when stderr is not one."""
+"""Progress bars (tqdm) on a terminal; silent when stderr is not one.
+
+Long commands show what they are doing by name: :func:`stages` for a fixed
+list of steps (``render: trace+shade``), :func:`progress` for counted work
+(``reference: light 2/4 'key'``). :func:`write` prints a line *above* the
+active bars, so messages never end up inside a bar.
+"""
 
 from __future__ import annotations
 
 import sys
 from contextlib import contextmanager
 
-__all__ = ["progress", "stages"]
+__all__ = ["progress", "stages", "write", "enabled"]
 
 
-def _enabled() -> bool:
+def enabled() -> bool:
+    """Bars are drawn only when stderr is a terminal."""
     return sys.stderr.isatty()
 
 
-def progress(iterable=None, total=None, desc: str = ""):
-    """``tqdm`` over ``iterable`` on a terminal, the iterable itself otherwise."""
+def progress(iterable=None, total=None, desc: str = "", unit: str = "it"):
+    """``tqdm`` over ``iterable`` on a terminal, a disabled (silent) one otherwise."""
     from tqdm import tqdm
 
     return tqdm(
         iterable,
         total=total,
         desc=desc,
-        disable=not _enabled(),
+        unit=unit,
+        disable=not enabled(),
         leave=False,
         file=sys.stderr,
         dynamic_ncols=True,
@@ -29,14 +37,28 @@ def progress(iterable=None, total=None, desc: str = ""):
 
 @contextmanager
 def stages(names: list[str], desc: str = ""):
-    """A bar that advances through named stages: ``with stages([...]) as step: step("x")``."""
-    bar = progress(total=len(names), desc=desc)
+    """A bar over named stages: ``with stages(["load", "render"], "render") as stage:``
+    then ``stage("load")`` when loading *starts*. The bar reads ``render: load``
+    while that stage runs and counts the stages finished."""
+    bar = progress(total=len(names), desc=desc, unit="stage")
+    started = []
 
-    def step(name: str):
-        bar.set_postfix_str(name)
-        bar.update(1)
+    def stage(name: str):
+        if started:
+            bar.update(1)
+        started.append(name)
+        bar.set_description_str(f"{desc}: {name}" if desc else name)
 
     try:
-        yield step
+        yield stage
+        if started:
+            bar.update(1)
     finally:
         bar.close()
+
+
+def write(message: str) -> None:
+    """Print ``message`` on stderr, above any active bar (``tqdm.write``)."""
+    from tqdm import tqdm
+
+    tqdm.write(message, file=sys.stderr)

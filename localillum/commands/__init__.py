@@ -13,7 +13,7 @@ import sys
 import traceback
 from collections.abc import Sequence
 
-from . import batch, bench, demo, reference, render, scenes, validate
+from . import batch, bench, demo, diff, mitsuba, reference, render, scenes, validate
 from ._common import Parser
 
 __all__ = ["main", "build_parser", "COMMANDS"]
@@ -23,10 +23,12 @@ COMMANDS = {
     "render": render,
     "reference": reference,
     "validate": validate,
+    "diff": diff,
     "scenes": scenes,
     "batch": batch,
     "bench": bench,
     "demo": demo,
+    "mitsuba": mitsuba,
 }
 
 
@@ -46,7 +48,9 @@ def build_parser() -> Parser:
 def main(argv: Sequence[str] | None = None) -> int:
     from ..errors import BadInputError, LLVMNotFoundError
 
+    argv = list(sys.argv[1:] if argv is None else argv)
     args = build_parser().parse_args(argv)
+    args.argv = argv
     try:
         return COMMANDS[args.command].run(args)
     except (BadInputError, LLVMNotFoundError) as e:

@@ -16,6 +16,7 @@ __all__ = [
     "nonneg_int",
     "add_scene_args",
     "check_output_path",
+    "command_line",
     "load",
 ]
 
@@ -52,7 +53,9 @@ def add_scene_args(p, *, resolution=True, area_samples=True):
     """``-D``, ``--resolution``, ``-m/--variant`` and ``--area-samples``."""
     add_define_arg(p)
     if resolution:
-        p.add_argument("--resolution", metavar="WxH", help="override the film size")
+        p.add_argument(
+            "--resolution", metavar="WxH", help="override the film size [the scene's film]"
+        )
     add_variant_arg(p)
     if area_samples:
         p.add_argument(
@@ -71,7 +74,7 @@ def add_define_arg(p):
         action="append",
         default=[],
         metavar="KEY=VALUE",
-        help="fill $KEY in an XML scene, as Mitsuba's -D (repeatable)",
+        help="fill $KEY in an XML scene, as Mitsuba's -D (repeatable) [none]",
     )
 
 
@@ -82,6 +85,13 @@ def add_variant_arg(p):
         default=None,
         help="Mitsuba variant [llvm_ad_rgb]; cuda_ad_rgb on an NVIDIA GPU",
     )
+
+
+def command_line(args) -> str:
+    """The command line that ran (``main`` stores its argv on ``args``)."""
+    import shlex
+
+    return shlex.join(["localillum", *getattr(args, "argv", [])])
 
 
 def defines_of(args) -> dict[str, str]:

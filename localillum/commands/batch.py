@@ -11,10 +11,14 @@ __all__ = ["add_parser", "run"]
 def add_parser(subparsers) -> argparse.ArgumentParser:
     """Add the ``batch`` command to the CLI's subparsers."""
     p = subparsers.add_parser(
-        "batch", help="render / validate scenes × configurations from a TOML manifest"
+        "batch",
+        help="render / validate scenes × configurations from a TOML manifest",
+        description="Run every job of a TOML manifest (scenes × configurations), in this "
+        "process or on a Dask cluster; complete, valid outputs are kept (resume). Exit 0 "
+        "when every job is done, 1 when one failed, 2 on bad input.",
     )
     p.add_argument("manifest", metavar="MANIFEST.toml", help="the batch manifest")
-    p.add_argument("-o", "--output", required=True, metavar="DIR", help="output folder")
+    p.add_argument("-o", "--output", required=True, metavar="DIR", help="output folder (created)")
     p.add_argument(
         "--scheduler",
         metavar="ADDRESS",
@@ -30,10 +34,20 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
 def run(args) -> int:
     """The ``batch`` command: 0 all jobs done, 2 bad input, 1 a job failed."""
     from ..batch import check_output_dir, load_manifest, run_batch
+    from ..progress import enabled, write
 
     manifest = load_manifest(args.manifest, variant=args.variant)
     check_output_dir(args.output)
-    result = run_batch(manifest, args.output, scheduler=args.scheduler)
+    n, finished = len(manifest.jobs), []
+
+    def named(result: dict) -> None:  # one line per job above the bar, on a terminal
+        finished.append(result["id"])
+        if enabled():
+            t = result.get("time_s")
+            took = f" in {t:.2f} s" if isinstance(t, (int, float)) else ""
+            write(f"batch [{len(finished)}/{n}] {result['id']}: {result['status']}{took}")
+
+    result = run_batch(manifest, args.output, scheduler=args.scheduler, on_progress=named)
     c = result.counts
     for f in result.failures:
         print(f"job {f['id']} failed: {f['error']}", file=sys.stderr)

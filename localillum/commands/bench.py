@@ -21,8 +21,10 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
 
 
 def _add_args(b) -> None:
-    b.add_argument("--quick", action="store_true", help="small sizes, under a minute")
-    b.add_argument("-o", "--output", metavar="BENCH.json", default=None, help="write the JSON")
+    b.add_argument("--quick", action="store_true", help="small sizes, under a minute [off]")
+    b.add_argument(
+        "-o", "--output", metavar="BENCH.json", default=None, help="write the JSON [print only]"
+    )
     b.add_argument(
         "--variant", default=None, help="Mitsuba variant [llvm_ad_rgb]; cuda_ad_rgb on a GPU"
     )

@@ -83,37 +83,25 @@ def kernel_table(width: int = 1024, height: int = 1024, n_lights: int = 8, runs:
 
 def _render_and_validate(scene: str, out: Path) -> bool:
     """Render ``scene`` (default configuration) and validate it (--quick)."""
-    import mitsuba as mi
+    from .. import api
 
-    from .. import __version__
-    from ..outputs.exr import write_exr
-    from ..outputs.png import write_png_preview
-    from ..render import RenderConfig, render
-    from ..scene.loader import load_scene
-    from ..validation.report import write_reports
-    from ..validation.runner import validate_scene
-
-    loaded = load_scene(scene)
+    s = api.load(scene)
     stem = scene.split(":", 1)[-1].replace("/", "_")
-    render(loaded, RenderConfig())  # compile
-    res = render(loaded, RenderConfig())
-    write_exr(out / f"{stem}.exr", res.layers, res.attributes)
-    write_png_preview(out / f"{stem}.png", res.beauty)
-    w, h = loaded.film_resolution
+    api.render(s)  # compile
+    img = api.render(s)
+    img.save(out / f"{stem}.exr")
+    img.save(out / f"{stem}.png")
+    w, h = s.resolution
     print(
-        f"{scene}: {w}x{h}, {len(loaded.lights())} lights, {len(loaded.shapes)} shapes; "
-        f"rendered {RenderConfig().label()} in {res.timings['total_s'] * 1e3:.1f} ms "
+        f"{scene}: {w}x{h}, {len(s.loaded.lights())} lights, {len(s.loaded.shapes)} shapes; "
+        f"rendered {img.config.label()} in {img.timings['total_s'] * 1e3:.1f} ms "
         f"-> {out / (stem + '.exr')}, {stem}.png"
     )
-    entry = validate_scene(loaded, out / "report", quick=True)
-    report = {
-        "localillum_version": __version__,
-        "mitsuba_version": mi.__version__,
-        "variant": mi.variant(),
-        "quick": True,
-        "scenes": [entry],
-    }
-    paths = write_reports(report, out / "report")
+    rep = api.validate(
+        scene, out=out / "report", quick=True, command=f"localillum demo --scene {scene}"
+    )
+    entry = rep.scenes[0]
+    paths = rep.save(out / "report")
     print(
         f"\nvalidation against Mitsuba direct ({entry['resolution'][0]}x"
         f"{entry['resolution'][1]}, --quick):"
@@ -181,9 +169,18 @@ def run_demo(
 
 
 def add_parser(sub):
-    d = sub.add_parser("demo", help="the embedded default job (make demo)")
-    d.add_argument("-o", "--output", default="out", help="output folder [out]")
-    d.add_argument("--scene", default="builtin:spheres")
+    d = sub.add_parser(
+        "demo",
+        help="the embedded default job (make demo)",
+        description="Render a scene, validate it (--quick) and time the shading kernel "
+        "against the NumPy oracle; exit 1 if the implementation check fails.",
+    )
+    d.add_argument("-o", "--output", default="out", metavar="DIR", help="output folder [out]")
+    d.add_argument(
+        "--scene",
+        default="builtin:spheres",
+        help="the scene to render and validate [builtin:spheres]",
+    )
     from ._common import add_variant_arg
 
     add_variant_arg(d)

@@ -11,57 +11,70 @@ __all__ = ["add_parser", "run"]
 
 def add_parser(sub):
     f = sub.add_parser(
-        "reference", help="render Mitsuba's direct integrator, one emitter at a time"
+        "reference",
+        help="render Mitsuba's direct integrator, one emitter at a time",
+        description="Mitsuba's direct integrator (emitter_samples=1, bsdf_samples=1, "
+        "hide_emitters) rendered with each emitter alone and summed, with the per-pixel "
+        "variance of the mean as a `variance` layer; cached in $LOCALILLUM_CACHE.",
     )
-    f.add_argument("scene")
-    f.add_argument("-o", "--output", required=True, help="output .exr")
-    f.add_argument("--spp", type=positive_int("--spp"), default=1)
-    f.add_argument("--seed", type=nonneg_int("--seed"), default=0)
+    f.add_argument("scene", help="Mitsuba XML file or builtin:NAME")
+    f.add_argument("-o", "--output", required=True, metavar="OUT.exr", help="output .exr")
+    f.add_argument(
+        "--spp", type=positive_int("--spp"), default=1, metavar="N", help="samples per pixel [1]"
+    )
+    f.add_argument(
+        "--seed", type=nonneg_int("--seed"), default=0, metavar="S", help="random seed [0]"
+    )
     f.add_argument(
         "--pixel-centres",
         action="store_true",
-        help="every sample through the pixel centre (what validate compares with); "
-        "default: box filter over the pixel",
+        help="every sample through the pixel centre (what validate compares with) "
+        "[off: box filter over the pixel]",
     )
-    f.add_argument("--no-cache", action="store_true", help="re-render even if cached")
+    f.add_argument(
+        "--no-cache", action="store_true", help="re-render even if cached [off: use the cache]"
+    )
     add_scene_args(f, area_samples=False)
     return f
 
 
 def run(args) -> int:
-    import mitsuba as mi
-
-    from .. import __version__
     from ..outputs.exr import write_exr
     from ..progress import progress
-    from ..validation.references import get_reference
+    from ..validation.references import get_reference, reference_attributes
     from ._common import resolution_of
 
     out = check_output_path(args.output)
     loaded = load(args)
-    bar = progress(total=len(loaded.emitter_keys), desc="reference")
+    keys = loaded.emitter_keys
+    bar = progress(total=len(keys), desc="reference", unit="light")
+    done = []
+
+    def advance(key):
+        done.append(key)
+        bar.update(1)
+        if len(done) < len(keys):  # name the emitter being rendered next
+            bar.set_description_str(f"reference: emitter {keys[len(done)]!r}")
+
+    if keys:
+        bar.set_description_str(f"reference: emitter {keys[0]!r}")
     try:
+        res = resolution_of(args)
         ref = get_reference(
             loaded,
             args.spp,
             args.seed,
-            resolution=resolution_of(args),
+            resolution=res,
             use_cache=not args.no_cache,
-            progress=lambda key: bar.update(1),
+            progress=advance,
             pixel_centres=args.pixel_centres,
         )
     finally:
         bar.close()
-    attrs = {
-        "localillum.version": __version__,
-        "localillum.model": "mitsuba-direct",
-        "localillum.scene": loaded.label,
-        "localillum.spp": str(args.spp),
-        "localillum.seed": str(args.seed),
-        "mitsuba.version": mi.__version__,
-        "localillum.reference": "pixel-centres" if args.pixel_centres else "box-filter",
-        "localillum.cached": "true" if ref.cached else "false",
-    }
+    attrs = reference_attributes(
+        loaded, args.spp, args.seed, res, args.pixel_centres, render_time_s=ref.render_time_s
+    )
+    attrs["localillum.cached"] = "true" if ref.cached else "false"
     write_exr(out, {"beauty": ref.image, "variance": ref.variance}, attrs)
     print(
         f"{out}: Mitsuba direct, one emitter at a time, {args.spp} spp"

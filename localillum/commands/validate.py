@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import argparse
 import sys
 from pathlib import Path
 
@@ -10,6 +11,7 @@ from ._common import (
     add_define_arg,
     add_variant_arg,
     check_output_path,
+    command_line,
     defines_of,
     nonneg_int,
     positive_int,
@@ -19,28 +21,64 @@ __all__ = ["add_parser", "run"]
 
 
 def add_parser(sub):
-    v = sub.add_parser("validate", help="compare local configurations with Mitsuba; write reports")
-    v.add_argument("scenes", nargs="*", metavar="SCENE")
-    v.add_argument("--suite", metavar="TOML", help="run a validation suite (validation/suite.toml)")
+    v = sub.add_parser(
+        "validate",
+        help="compare local configurations with Mitsuba; write reports",
+        description="Render every local configuration of a pruned grid, Mitsuba's reference "
+        "(direct, one emitter at a time) and its spp ladder; write DIR/report.{html,md,json} "
+        "and the EXRs compared. Exit 1 when an implementation check or a baseline fails.",
+    )
+    v.add_argument(
+        "scenes", nargs="*", metavar="SCENE", help="Mitsuba XML files or builtin:NAME scenes"
+    )
+    v.add_argument(
+        "--suite",
+        metavar="TOML",
+        help="also run the scenes of a validation suite (validation/suite.toml) and check "
+        "its expectations [none]",
+    )
     v.add_argument(
         "--max-side",
         type=positive_int("--max-side"),
         default=None,
-        help="render at most this many pixels on the long side",
+        metavar="PIXELS",
+        help="render at most this many pixels on the long side [the film's size; 160 with --quick]",
     )
-    v.add_argument("-o", "--output", required=True, help="output folder")
-    v.add_argument("--reference-spp", type=positive_int("--reference-spp"), default=None)
-    v.add_argument("--quick", action="store_true", help="small resolution and grid (< 1 min)")
+    v.add_argument("-o", "--output", required=True, metavar="DIR", help="output folder (created)")
+    v.add_argument(
+        "--reference-spp",
+        type=positive_int("--reference-spp"),
+        default=None,
+        metavar="N",
+        help="samples per pixel of the Mitsuba reference [1 for delta lights only, else 1024; "
+        "128 with --quick]",
+    )
+    v.add_argument("--quick", action="store_true", help="small resolution and grid (< 1 min) [off]")
     v.add_argument(
         "--runs",
         type=positive_int("--runs"),
         default=None,
-        help="warm timing runs per configuration [3 quick, 5 full]",
+        metavar="N",
+        help="warm timing runs per configuration [3 with --quick, else 5]",
     )
-    v.add_argument("--seed", type=nonneg_int("--seed"), default=0)
-    v.add_argument("--baselines", metavar="FILE", help="fail (exit 1) on a metric regression")
-    v.add_argument("--write-baselines", metavar="FILE", help="record this run as baselines")
-    v.add_argument("--no-cache", action="store_true", help="re-render references")
+    v.add_argument(
+        "--seed", type=nonneg_int("--seed"), default=0, metavar="S", help="random seed [0]"
+    )
+    v.add_argument(
+        "--baselines", metavar="FILE", help="fail (exit 1) on a metric regression [none]"
+    )
+    v.add_argument(
+        "--write-baselines", metavar="FILE", help="record this run as baselines (.json) [none]"
+    )
+    v.add_argument(
+        "--no-cache", action="store_true", help="re-render references (ignore the cache) [off]"
+    )
+    v.add_argument(
+        "--per-light",
+        action=argparse.BooleanOptionalAction,
+        default=True,
+        help="add each light's share of the error of the most accurate configuration [on]",
+    )
     add_define_arg(v)
     add_variant_arg(v)
     return v
@@ -49,13 +87,8 @@ def add_parser(sub):
 def run(args) -> int:
     import json
 
-    import mitsuba as mi
-
-    from .. import __version__
-    from ..progress import progress
+    from ..progress import write
     from ..validation.baselines import check_baselines, load_baselines, make_baselines
-    from ..validation.report import write_reports
-    from ..validation.runner import validate_scene
     from ..validation.suite import check_expectations, load_suite
     from ..variant import set_variant
 
@@ -68,53 +101,31 @@ def run(args) -> int:
     ref_spp = args.reference_spp or (suite.reference_spp if suite else None)
     variant = set_variant(args.variant)
     out = Path(args.output)
-    if out.exists() and not out.is_dir():
-        raise BadInputError(f"{args.output}: exists and is not a folder")
     baselines = load_baselines(args.baselines) if args.baselines else None
     if args.write_baselines:
         check_output_path(args.write_baselines, ".json")
-    from ..scene.loader import load_scene
+    from ..api import validate
 
-    defines = defines_of(args)
-    # every scene is loaded once, up front: bad scenes fail before anything is written
-    loaded = {spec: load_scene(spec, defines if _is_xml(spec) else None) for spec in specs}
-    try:
-        out.mkdir(parents=True, exist_ok=True)
-    except OSError as e:
-        raise BadInputError(f"{args.output}: cannot create output folder ({e.strerror})") from None
-    scenes = []
-    bar = progress(specs, desc="validate")
-    for spec in bar:
-        scenes.append(
-            validate_scene(
-                loaded[spec],
-                out,
-                quick=args.quick,
-                reference_spp=ref_spp,
-                runs=runs,
-                seed=args.seed,
-                use_cache=not args.no_cache,
-                max_side=max_side,
-                log=lambda m: print(m, file=sys.stderr),
-            )
-        )
-    report = {
-        "localillum_version": __version__,
-        "mitsuba_version": mi.__version__,
-        "variant": variant,
-        "quick": bool(args.quick),
-        "scenes": scenes,
-    }
-    paths = write_reports(report, out)
+    rep = validate(
+        specs,
+        out=out,
+        defines=defines_of(args),
+        variant=variant,
+        command=command_line(args),
+        breakdown=args.per_light,
+        quick=args.quick,
+        reference_spp=ref_spp,
+        runs=runs,
+        seed=args.seed,
+        use_cache=not args.no_cache,
+        max_side=max_side,
+        log=write,
+    )
+    report = rep.to_dict()
+    paths = rep.save(out)
     print(f"wrote {paths['json']}, {paths['md']}, {paths['html']}", file=sys.stderr)
     status = 0
-    bad = [
-        (s["scene"], r["label"])
-        for s in scenes
-        for r in s["results"]
-        if r.get("kind") == "implementation" and not r.get("passed")
-    ]
-    for scene, label in bad:
+    for scene, label in rep.failed_checks():
         print(f"implementation check FAILED: {scene} {label}", file=sys.stderr)
         status = 1
     if suite is not None:
@@ -132,7 +143,3 @@ def run(args) -> int:
         if failures:
             status = 1
     return status
-
-
-def _is_xml(spec: str) -> bool:
-    return not str(spec).startswith("builtin:")

@@ -5,7 +5,16 @@ OpenEXR file. Each layer is a group of channels named ``<layer>.<suffix>``
 (:data:`LAYER_CHANNELS`); the beauty image uses the top-level channels
 ``R, G, B`` so that any viewer shows it by default. Row 0 of every array is
 the top of the image, as in Mitsuba's film (``lineOrder`` is
-``INCREASING_Y`` and the data window starts at the origin).
+``INCREASING_Y`` and the data window starts at the origin). The ``coverage``
+layer is the top-level ``A`` channel (1 where a primary ray hit a surface), so
+viewers show an RGBA image.
+
+Header attributes are typed as OpenEXR types them (:func:`write_exr`):
+``int``, ``float``, ``string``, ``m44f`` (4×4 matrices such as
+``worldToCamera`` / ``worldToNDC``), ``v2i`` / ``v2f`` and
+``chromaticities``. Every file states its colour space: the pixels are linear
+Rec. 709 / sRGB primaries with a D65 white (:data:`REC709_CHROMATICITIES`),
+written unless the caller gives other chromaticities.
 
 Files are written atomically (:func:`atomic_output`): the data goes to a
 hidden temporary file in the destination directory, is flushed to disk and
@@ -30,9 +39,12 @@ from localillum.errors import BadInputError
 
 __all__ = [
     "BEAUTY",
+    "COVERAGE",
     "LAYER_CHANNELS",
+    "REC709_CHROMATICITIES",
     "atomic_output",
     "channel_names",
+    "exr_attributes",
     "is_complete_exr",
     "read_exr",
     "write_exr",
@@ -40,6 +52,18 @@ __all__ = [
 
 BEAUTY = "beauty"
 """Name of the layer stored in the top-level ``R, G, B`` channels."""
+
+COVERAGE = "coverage"
+"""Name of the layer stored in the top-level ``A`` channel (alpha)."""
+
+#: layers whose channels carry no ``<layer>.`` prefix
+_TOP_LEVEL = {"R": BEAUTY, "G": BEAUTY, "B": BEAUTY, "A": COVERAGE}
+
+REC709_CHROMATICITIES = (0.64, 0.33, 0.30, 0.60, 0.15, 0.06, 0.3127, 0.3290)
+"""CIE xy of the red, green and blue primaries and of the white point of
+linear Rec. 709 / sRGB with a D65 white (ITU-R BT.709-6, table 1; IEC
+61966-2-1), in OpenEXR's ``chromaticities`` order (red x, y, green x, y,
+blue x, y, white x, y). Mitsuba's RGB variants render in these primaries."""
 
 _RGB = ("R", "G", "B")
 _XYZ = ("X", "Y", "Z")
@@ -54,12 +78,31 @@ LAYER_CHANNELS: Mapping[str, tuple[str, ...]] = {
     "position": _XYZ,  # world space
     "normal": _XYZ,  # shading normal, world space
     "depth": ("Z",),  # distance along the primary ray
+    COVERAGE: ("A",),  # top-level A: 1 where a primary ray hit a surface
 }
 """Channel suffixes of the layers named in the design contract.
 
 Any other layer is stored as ``.R, .G, .B`` when it has three channels and
 as ``.Y`` when it has one (e.g. ``variance.R``, ``delta_e.Y``, ``flip.Y``).
 """
+
+# Attributes that describe the file's structure: not returned by read_exr.
+_STRUCTURAL_ATTRIBUTES = frozenset(
+    {
+        "channels",
+        "chunkCount",
+        "compression",
+        "dataWindow",
+        "displayWindow",
+        "lineOrder",
+        "pixelAspectRatio",
+        "screenWindowCenter",
+        "screenWindowWidth",
+        "tiles",
+        "type",
+        "version",
+    }
+)
 
 # Attributes that OpenEXR itself defines; user attributes must not shadow them.
 _RESERVED_ATTRIBUTES = frozenset(
@@ -123,7 +166,7 @@ def _channel_names(layer: str, n_channels: int) -> tuple[str, ...] | None:
     suffixes = LAYER_CHANNELS.get(layer) or {3: _RGB, 1: _SCALAR}.get(n_channels)
     if suffixes is None or len(suffixes) != n_channels:
         return None
-    if layer == BEAUTY:
+    if layer in (BEAUTY, COVERAGE):
         return suffixes
     return tuple(f"{layer}.{suffix}" for suffix in suffixes)
 
@@ -247,9 +290,9 @@ def _layer_channels(
 def write_exr(
     path: str | os.PathLike[str],
     layers: Mapping[str, np.ndarray],
-    attributes: Mapping[str, str] | None = None,
+    attributes: Mapping[str, object] | None = None,
 ) -> Path:
-    """Write layers and string attributes to a float32 OpenEXR file.
+    """Write layers and typed header attributes to a float32 OpenEXR file.
 
     Parameters
     ----------
@@ -262,8 +305,11 @@ def write_exr(
         Row 0 is the top of the image. All layers share H and W. Channel
         names follow :data:`LAYER_CHANNELS`.
     attributes
-        Header attributes stored as strings under their exact names, e.g.
-        ``{"localillum.version": "0.1.0", "mitsuba.version": "3.6.0"}``.
+        Header attributes under their exact names, typed as in
+        :func:`exr_attributes` (``str`` → string, ``int`` → int, ``float`` →
+        float, a 4×4 array → m44f, …), e.g. ``{"localillum.version": "0.1.0",
+        "localillum.spp": 16}``. ``chromaticities`` defaults to
+        :data:`REC709_CHROMATICITIES`.
 
     Returns
     -------
@@ -278,7 +324,7 @@ def write_exr(
         differ in size, an image is empty, or an attribute name is empty or
         reserved by OpenEXR.
     TypeError
-        If a layer is not numeric or an attribute value is not a string.
+        If a layer is not numeric or an attribute value has no OpenEXR type.
     ValueError
         If a layer contains NaN or infinite values (a programming error).
 
@@ -312,21 +358,88 @@ def write_exr(
         "type": OpenEXR.scanlineimage,
         "lineOrder": OpenEXR.INCREASING_Y,
     }
-    for key, value in (attributes or {}).items():
-        if not isinstance(key, str) or not key or key in _RESERVED_ATTRIBUTES:
-            raise BadInputError(
-                f"Cannot write {path}: the attribute name {key!r} is empty or reserved."
-            )
-        if not isinstance(value, str):
-            raise TypeError(
-                f"Attribute {key!r} of {path} is a {type(value).__name__}, expected str."
-            )
-        header[key] = value
+    header.update(exr_attributes(path, attributes))
 
     image = OpenEXR.File(header, channels)
     with atomic_output(path) as file:
         image.write(file)
     return path
+
+
+_INT32 = (-(2**31), 2**31 - 1)
+
+
+def exr_attributes(
+    path: str | os.PathLike[str], attributes: Mapping[str, object] | None
+) -> dict[str, object]:
+    """Header values for the OpenEXR bindings, typed as OpenEXR types them.
+
+    ==========================  ======================  =========================
+    Python value                OpenEXR type            example
+    ==========================  ======================  =========================
+    ``str``                     ``string``              ``localillum.model``
+    ``bool``                    ``string`` true/false   ``localillum.shadows``
+    ``int`` (int32 range)       ``int``                 ``localillum.spp``
+    ``float`` (finite)          ``float``               ``localillum.exponent``
+    4×4 / 3×3 array             ``m44f`` / ``m33f``     ``worldToCamera``
+    2 or 3 integers (array)     ``v2i`` / ``v3i``       ``localillum.resolution``
+    2 or 3 reals (array)        ``v2f`` / ``v3f``
+    8 reals, ``chromaticities`` ``chromaticities``      :data:`REC709_CHROMATICITIES`
+    ==========================  ======================  =========================
+
+    OpenEXR has no boolean type, so booleans are the strings ``"true"`` and
+    ``"false"``. ``chromaticities`` is added (Rec. 709) when absent.
+
+    Raises
+    ------
+    BadInputError
+        An attribute name is empty or reserved by OpenEXR.
+    TypeError
+        A value has no OpenEXR type (e.g. ``None``, a dict).
+    ValueError
+        A number is NaN, infinite or out of the int32 range.
+    """
+    out: dict[str, object] = {"chromaticities": REC709_CHROMATICITIES}
+    for key, value in (attributes or {}).items():
+        if not isinstance(key, str) or not key or key in _RESERVED_ATTRIBUTES:
+            raise BadInputError(
+                f"Cannot write {path}: the attribute name {key!r} is empty or reserved."
+            )
+        out[key] = _attribute_value(path, key, value)
+    return out
+
+
+def _attribute_value(path, key: str, value: object) -> object:
+    if isinstance(value, str):
+        return value
+    if isinstance(value, (bool, np.bool_)):
+        return "true" if value else "false"
+    if key == "chromaticities":
+        xy = tuple(float(v) for v in np.asarray(value, np.float64).reshape(-1))
+        if len(xy) != 8 or not all(np.isfinite(xy)):
+            raise ValueError(f"Attribute {key!r} of {path} must be 8 finite CIE xy values.")
+        return xy
+    if isinstance(value, (int, np.integer)):
+        if not _INT32[0] <= int(value) <= _INT32[1]:
+            raise ValueError(f"Attribute {key!r} of {path} = {value} is outside the int32 range.")
+        return int(value)
+    if isinstance(value, (float, np.floating)):
+        if not np.isfinite(value):
+            raise ValueError(f"Attribute {key!r} of {path} = {value} is not finite.")
+        return float(value)
+    if isinstance(value, (np.ndarray, tuple, list)):
+        a = np.asarray(value)
+        if a.dtype.kind in "iu" and a.shape in ((2,), (3,)):
+            return a.astype(np.int32)
+        if a.dtype.kind in "iuf" and a.shape in ((2,), (3,), (3, 3), (4, 4)):
+            a = a.astype(np.float32)
+            if not np.isfinite(a).all():
+                raise ValueError(f"Attribute {key!r} of {path} has NaN or infinite values.")
+            return a
+    raise TypeError(
+        f"Attribute {key!r} of {path} is a {type(value).__name__}, which has no OpenEXR "
+        "type (use str, int, float, a 2/3-vector or a 3x3/4x4 matrix)."
+    )
 
 
 def _group_channels(path: Path, names: list[str]) -> dict[str, list[tuple[str, str]]]:
@@ -335,8 +448,8 @@ def _group_channels(path: Path, names: list[str]) -> dict[str, list[tuple[str, s
     for channel in names:
         layer, _, suffix = channel.rpartition(".")
         if not layer:
-            layer = BEAUTY
-        if layer == BEAUTY and channel != suffix:
+            layer = _TOP_LEVEL.get(channel, BEAUTY)
+        if layer in (BEAUTY, COVERAGE) and channel != suffix:
             raise BadInputError(
                 f"EXR file {path} has a channel {channel!r} that clashes with"
                 " the top-level beauty channels."
@@ -377,8 +490,11 @@ def read_exr(
         ``R, G, B`` or ``X, Y, Z`` order) and HxW for one-channel layers;
         the top-level ``R, G, B`` channels are returned as ``"beauty"``.
         Row 0 is the top of the image.
-    attributes : dict of str to str
-        All string-valued header attributes.
+    attributes : dict of str to object
+        Every header attribute except the structural ones (channels,
+        compression, windows, line order, …), typed as stored: ``str``,
+        ``int``, ``float``, a NumPy array (``m44f``, ``v2i``, …) or a tuple
+        (``chromaticities``).
 
     Raises
     ------
@@ -414,7 +530,7 @@ def read_exr(
                 f"EXR file {path} has subsampled or mis-shaped channels in layer {layer!r}."
             )
         layers[layer] = arrays[0] if len(arrays) == 1 else np.stack(arrays, axis=-1)
-    attributes = {k: v for k, v in header.items() if isinstance(v, str)}
+    attributes = {k: v for k, v in header.items() if k not in _STRUCTURAL_ATTRIBUTES}
     return layers, attributes
 
 

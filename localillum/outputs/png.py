@@ -17,7 +17,15 @@ from PIL import Image
 from localillum.errors import BadInputError
 from localillum.outputs.exr import atomic_output
 
-__all__ = ["false_colour_png", "srgb_oetf", "write_png_preview"]
+__all__ = [
+    "colour_bar_png",
+    "encode_png",
+    "false_colour",
+    "false_colour_png",
+    "preview_pixels",
+    "srgb_oetf",
+    "write_png_preview",
+]
 
 _SRGB_LINEAR_CUTOFF = 0.0031308
 """Linear value where the sRGB OETF switches from linear to power law."""
@@ -112,17 +120,29 @@ def write_png_preview(
     """
     path = Path(path)
     _check_png_suffix(path)
+    return _save_png(path, preview_pixels(rgb_linear, exposure, what=f"Cannot write {path}: "))
+
+
+def preview_pixels(rgb_linear: np.ndarray, exposure: float = 0.0, *, what: str = "") -> np.ndarray:
+    """The HxWx3 uint8 sRGB pixels of :func:`write_png_preview` (same rules)."""
     rgb = np.asarray(rgb_linear, dtype=np.float64)
     if rgb.ndim != 3 or rgb.shape[2] != 3 or rgb.shape[0] == 0 or rgb.shape[1] == 0:
-        raise BadInputError(
-            f"Cannot write {path}: the image has shape {rgb.shape}, expected HxWx3."
-        )
+        raise BadInputError(f"{what}the image has shape {rgb.shape}, expected HxWx3.")
     if not math.isfinite(exposure):
-        raise BadInputError(f"Cannot write {path}: the exposure {exposure!r} is not finite.")
+        raise BadInputError(f"{what}the exposure {exposure!r} is not finite.")
     with np.errstate(over="ignore", invalid="ignore"):
         encoded = srgb_oetf(rgb * 2.0**exposure)
     encoded = np.clip(np.nan_to_num(encoded, nan=0.0, posinf=1.0, neginf=0.0), 0, 1)
-    return _save_png(path, np.rint(encoded * 255.0).astype(np.uint8))
+    return np.rint(encoded * 255.0).astype(np.uint8)
+
+
+def encode_png(pixels: np.ndarray) -> bytes:
+    """PNG bytes of an HxWx3 (or HxW) uint8 array (for data URIs)."""
+    import io
+
+    buf = io.BytesIO()
+    Image.fromarray(np.ascontiguousarray(pixels)).save(buf, format="PNG")
+    return buf.getvalue()
 
 
 def false_colour_png(
@@ -164,25 +184,35 @@ def false_colour_png(
         writable, ``values`` is not HxW or empty, ``vmin``/``vmax`` is not
         finite, or ``cmap`` is not a Matplotlib colour map.
     """
-    from matplotlib import colormaps  # deferred: slow to import
-
     path = Path(path)
     _check_png_suffix(path)
+    return _save_png(path, false_colour(values, vmin, vmax, cmap, what=f"Cannot write {path}: "))
+
+
+def false_colour(
+    values: np.ndarray,
+    vmin: float = 0.0,
+    vmax: float | None = None,
+    cmap: str = "magma",
+    *,
+    what: str = "",
+) -> np.ndarray:
+    """The HxWx3 uint8 pixels of :func:`false_colour_png` (same rules)."""
+    from matplotlib import colormaps  # deferred: slow to import
+
     values = np.asarray(values, dtype=np.float64)
     if values.ndim != 2 or values.size == 0:
-        raise BadInputError(f"Cannot write {path}: the map has shape {values.shape}, expected HxW.")
+        raise BadInputError(f"{what}the map has shape {values.shape}, expected HxW.")
     finite = np.isfinite(values)
     if vmax is None:
         vmax = float(values[finite].max()) if finite.any() else vmin
     for name, bound in (("vmin", vmin), ("vmax", vmax)):
         if not math.isfinite(bound):
-            raise BadInputError(f"Cannot write {path}: {name} = {bound!r} is not finite.")
+            raise BadInputError(f"{what}{name} = {bound!r} is not finite.")
     try:
         colour_map = colormaps[cmap]
     except KeyError:
-        raise BadInputError(
-            f"Cannot write {path}: {cmap!r} is not a Matplotlib colour map."
-        ) from None
+        raise BadInputError(f"{what}{cmap!r} is not a Matplotlib colour map.") from None
 
     span = vmax - vmin
     t = np.zeros_like(values)
@@ -190,4 +220,43 @@ def false_colour_png(
         t[finite] = np.clip((values[finite] - vmin) / span, 0.0, 1.0)
     rgb = colour_map(t, bytes=True)[..., :3]
     rgb[~finite] = 0
-    return _save_png(path, np.ascontiguousarray(rgb))
+    return np.ascontiguousarray(rgb)
+
+
+def colour_bar_png(
+    path: str | os.PathLike[str],
+    vmin: float,
+    vmax: float,
+    label: str,
+    cmap: str = "magma",
+    *,
+    width_px: int = 360,
+) -> Path:
+    """Write a horizontal colour bar from ``vmin`` to ``vmax`` with ticks and a
+    ``label`` (the metric and its unit), matching :func:`false_colour_png`'s
+    mapping (values beyond the ends are clipped to the end colours)."""
+    import io
+
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    from matplotlib.colors import Normalize
+
+    path = Path(path)
+    _check_png_suffix(path)
+    dpi = 100
+    fig = plt.figure(figsize=(width_px / dpi, 0.62), dpi=dpi)
+    ax = fig.add_axes((0.04, 0.55, 0.92, 0.3))
+    fig.colorbar(
+        matplotlib.cm.ScalarMappable(norm=Normalize(vmin, vmax), cmap=cmap),
+        cax=ax,
+        orientation="horizontal",
+    )
+    ax.tick_params(labelsize=7, length=2, pad=1)
+    ax.set_xlabel(label, fontsize=7, labelpad=1)
+    buf = io.BytesIO()
+    fig.savefig(buf, format="png", dpi=dpi)
+    plt.close(fig)
+    pixels = np.asarray(Image.open(io.BytesIO(buf.getvalue())).convert("RGB"))
+    return _save_png(path, pixels)

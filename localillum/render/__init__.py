@@ -159,7 +159,7 @@ class RenderOutput:
 
     layers: dict[str, np.ndarray]
     config: RenderConfig
-    attributes: dict[str, str]
+    attributes: dict[str, object]
     timings: dict[str, float] = field(default_factory=dict)
     #: (H, W, 3) variance of the per-pixel estimate from the Monte Carlo
     #: ambient occlusion, None when the render is deterministic
@@ -170,29 +170,38 @@ class RenderOutput:
         return self.layers["beauty"]
 
 
-def header_attributes(loaded: LoadedScene, cfg: RenderConfig, variant: str) -> dict[str, str]:
-    """EXR header attributes (design.md §6)."""
+def header_attributes(loaded: LoadedScene, cfg: RenderConfig, variant: str) -> dict[str, object]:
+    """EXR header attributes (design.md §6), typed as OpenEXR types them.
+
+    Every :class:`RenderConfig` field is recorded as ``localillum.<field>``
+    (ints as ``int``, reals as ``float``, booleans as ``"true"``/``"false"``,
+    the resolution as a ``v2i``; ``exponent`` only when set), next to
+    ``localillum.version``, ``localillum.scene``, ``localillum.variant``,
+    ``mitsuba.version`` and the camera (``worldToCamera``, ``worldToNDC``:
+    :func:`localillum.gbuffer.camera_matrices`).
+    """
+    from dataclasses import fields
+
     from .. import __version__
+    from ..gbuffer import camera_matrices
 
     w, h = loaded.resolution(cfg.resolution)
-    a = {
+    a: dict[str, object] = {
         "localillum.version": __version__,
-        "localillum.model": cfg.model,
-        "localillum.normalization": cfg.normalization,
-        "localillum.shading": cfg.shading,
-        "localillum.shadows": "true" if cfg.shadows else "false",
-        "localillum.spp": str(cfg.spp),
         "localillum.scene": loaded.label,
-        "localillum.ao_samples": str(cfg.ao_samples),
-        "localillum.seed": str(cfg.seed),
-        "localillum.area_samples": str(cfg.area_samples),
-        "localillum.vertex_normals": cfg.vertex_normals,
-        "localillum.resolution": f"{w}x{h}",
         "localillum.variant": variant,
         "mitsuba.version": mi.__version__,
     }
-    if cfg.exponent is not None:
-        a["localillum.exponent"] = repr(float(cfg.exponent))
+    for f in fields(cfg):
+        value = getattr(cfg, f.name)
+        if f.name == "resolution":
+            value = np.array([w, h], np.int32)
+        elif value is None:
+            continue
+        elif isinstance(value, bool):
+            value = "true" if value else "false"
+        a[f"localillum.{f.name}"] = value
+    a.update(camera_matrices(loaded.sensor, (w, h)))
     return a
 
 

@@ -24,7 +24,14 @@ from ..outputs.exr import is_complete_exr, read_exr, write_exr
 from ..scene.loader import LoadedScene
 from .direct import render_direct_centres
 
-__all__ = ["Reference", "cache_dir", "reference_key", "get_reference", "is_delta_only"]
+__all__ = [
+    "Reference",
+    "cache_dir",
+    "reference_key",
+    "get_reference",
+    "is_delta_only",
+    "reference_attributes",
+]
 
 
 def cache_dir() -> Path:
@@ -95,7 +102,7 @@ def get_reference(
     path = cache_dir() / f"{key}.exr"
     if use_cache and is_complete_exr(path, ("beauty", "variance")):
         layers, attrs = read_exr(path)
-        t = float(attrs.get("localillum.render_time_s", "0"))
+        t = float(attrs.get("localillum.render_time_s", 0.0))
         return Reference(layers["beauty"], layers["variance"], spp, seed, 0.0, t, True, path)
     t0 = time.perf_counter()
     ref = render_direct_centres(
@@ -107,12 +114,44 @@ def get_reference(
         write_exr(
             path,
             {"beauty": ref.image, "variance": ref.variance},
-            {
-                "localillum.scene": loaded.label,
-                "localillum.spp": str(spp),
-                "localillum.seed": str(seed),
-                "localillum.render_time_s": repr(t),
-                "mitsuba.version": mi.__version__,
-            },
+            reference_attributes(loaded, spp, seed, resolution, pixel_centres, render_time_s=t),
         )
     return Reference(ref.image, ref.variance, spp, seed, t, t, False, path)
+
+
+def reference_attributes(
+    loaded: LoadedScene,
+    spp: int,
+    seed: int,
+    resolution: tuple[int, int] | None = None,
+    pixel_centres: bool = True,
+    *,
+    render_time_s: float | None = None,
+) -> dict[str, object]:
+    """EXR header attributes of a reference (typed, as a render's): what was
+    rendered, how, and with which camera (``worldToCamera`` / ``worldToNDC``)."""
+    import numpy as np
+
+    from .. import __version__
+    from ..gbuffer import camera_matrices
+
+    w, h = loaded.resolution(resolution)
+    a: dict[str, object] = {
+        "localillum.version": __version__,
+        "localillum.model": "mitsuba-direct",
+        "localillum.integrator": "direct, one emitter at a time (emitter_samples=1, "
+        "bsdf_samples=1, hide_emitters=true), summed",
+        "localillum.scene": loaded.label,
+        "localillum.content_hash": loaded.content_hash(),
+        "localillum.spp": int(spp),
+        "localillum.seed": int(seed),
+        "localillum.resolution": np.array([w, h], np.int32),
+        "localillum.reference": "pixel-centres" if pixel_centres else "box-filter",
+        "localillum.emitters": len(loaded.emitter_keys),
+        "localillum.variant": mi.variant(),
+        "mitsuba.version": mi.__version__,
+    }
+    if render_time_s is not None:
+        a["localillum.render_time_s"] = float(render_time_s)
+    a.update(camera_matrices(loaded.sensor, (w, h)))
+    return a

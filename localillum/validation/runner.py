@@ -19,7 +19,6 @@ from dataclasses import replace
 from pathlib import Path
 from typing import Any
 
-import mitsuba as mi
 import numpy as np
 
 from ..outputs.exr import write_exr
@@ -28,7 +27,7 @@ from ..scene.loader import LoadedScene, load_scene
 from .direct import render_direct_centres
 from .grid import Candidate, config_grid, scene_traits
 from .metrics import EXACT_RTOL, compute_metrics, metrics_and_maps, noise_floor
-from .references import get_reference
+from .references import get_reference, reference_attributes
 
 __all__ = ["validate_scene", "QUICK_MAX_SIDE", "ZTEST_PASS", "pareto_front", "exact_tolerance"]
 
@@ -137,11 +136,7 @@ def validate_scene(
     write_exr(
         scene_dir / "reference.exr",
         {"beauty": ref.image, "variance": ref.variance},
-        {
-            "localillum.scene": spec,
-            "localillum.spp": str(reference_spp),
-            "mitsuba.version": mi.__version__,
-        },
+        reference_attributes(base, reference_spp, seed, res, render_time_s=ref.render_time_s),
     )
     results = []
     for cand in candidates:

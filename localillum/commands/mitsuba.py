@@ -1,0 +1,153 @@
+"""``localillum mitsuba``: Mitsuba's own renderer with localillum's plugins.
+
+Mitsuba's ``mitsuba`` executable is C++: it cannot see plugins defined in
+Python, so ``mitsuba scene.xml`` fails on a scene that uses ``phong``,
+``blinnphong``, ``attenuated_point`` or ``attenuated_spot`` (``Plugin "phong"
+not found``). This command does what that executable does — parse the XML
+with Mitsuba's parser (``mi.load_file``, ``-D`` as ``$key`` values), render it
+with the scene's own integrator, sampler and film (``mi.render``), write the
+film with Mitsuba's bitmap writer — in a Python process where the plugins are
+registered. Nothing of the local model is involved.
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import secrets
+import sys
+import time
+from pathlib import Path
+
+from ..errors import BadInputError
+from ._common import add_define_arg, add_variant_arg, defines_of, nonneg_int, positive_int
+
+__all__ = ["add_parser", "run", "render_with_mitsuba"]
+
+
+def add_parser(sub):
+    m = sub.add_parser(
+        "mitsuba",
+        help="render XML scenes with Mitsuba's own integrators, localillum's plugins registered",
+        description="Mitsuba 3's renderer (the scene's integrator, sampler and film) with the "
+        "phong, blinnphong, attenuated_point and attenuated_spot plugins registered: what "
+        "`mitsuba SCENE.xml` does, for scenes that use them.",
+    )
+    m.add_argument("scenes", nargs="+", metavar="SCENE.xml", help="Mitsuba XML scene files")
+    m.add_argument(
+        "-o",
+        "--output",
+        metavar="OUT",
+        default=None,
+        help="output file, .exr (the film as Mitsuba writes it) or .png (sRGB); only with "
+        "one scene [SCENE.exr beside each scene, as Mitsuba]",
+    )
+    m.add_argument(
+        "--spp",
+        type=positive_int("--spp"),
+        default=None,
+        metavar="N",
+        help="samples per pixel [the scene's sampler]",
+    )
+    m.add_argument(
+        "--seed", type=nonneg_int("--seed"), default=0, metavar="S", help="sampler seed [0]"
+    )
+    m.add_argument(
+        "--sensor",
+        type=nonneg_int("--sensor"),
+        default=0,
+        metavar="INDEX",
+        help="which sensor of the scene renders [0]",
+    )
+    m.add_argument(
+        "-a",
+        dest="paths",
+        action="append",
+        default=[],
+        metavar="PATH",
+        help="add a folder to Mitsuba's file search path (repeatable) [the scene's folder]",
+    )
+    add_define_arg(m)
+    add_variant_arg(m)
+    return m
+
+
+def _output_path(scene: Path, output: str | None) -> Path:
+    out = Path(output) if output else scene.with_suffix(".exr")
+    if out.suffix.lower() not in (".exr", ".png"):
+        raise BadInputError(f"{out}: output must end in .exr or .png")
+    if not out.parent.is_dir():
+        raise BadInputError(f"{out}: output folder {str(out.parent)!r} does not exist")
+    return out
+
+
+def render_with_mitsuba(
+    scene: str | os.PathLike,
+    output: str | os.PathLike,
+    *,
+    defines: dict[str, str] | None = None,
+    spp: int | None = None,
+    seed: int = 0,
+    sensor: int = 0,
+    paths: list[str] | None = None,
+) -> float:
+    """Render ``scene`` with Mitsuba (``mi.load_file`` + ``mi.render``) and write the
+    film to ``output`` atomically; returns the render time [s]. The variant must
+    be set (:func:`localillum.api.use_variant`)."""
+    import mitsuba as mi
+
+    from ..scene.plugins import unwrap_plugin_error
+
+    path = Path(scene)
+    if not path.is_file():
+        raise BadInputError(f"{scene}: scene file not found")
+    resolver = mi.Thread.thread().file_resolver()
+    for p in [str(path.resolve().parent), *(paths or [])]:
+        resolver.prepend(p)
+    try:
+        mi_scene = mi.load_file(str(path), **(defines or {}))
+    except Exception as e:  # Mitsuba's parser: one line naming the file and object
+        inner = unwrap_plugin_error(e)
+        msg = str(inner) if inner is not None else " ".join(str(e).split())[:400]
+        raise BadInputError(f"{scene}: {msg}") from None
+    sensors = mi_scene.sensors()
+    if sensor >= len(sensors):
+        raise BadInputError(f"{scene}: --sensor {sensor}: the scene has {len(sensors)} sensor(s)")
+    t0 = time.perf_counter()
+    mi.render(mi_scene, sensor=sensor, spp=spp or 0, seed=seed)
+    bitmap = sensors[sensor].film().bitmap()
+    elapsed = time.perf_counter() - t0
+    out = Path(output)
+    if out.suffix.lower() == ".png":
+        bitmap = bitmap.convert(mi.Bitmap.PixelFormat.RGB, mi.Struct.Type.UInt8, srgb_gamma=True)
+    # atomic: a hidden temporary name with the same suffix (Mitsuba picks the format by it)
+    tmp = out.parent / f".{out.stem}.{secrets.token_hex(6)}.tmp{out.suffix}"
+    try:
+        bitmap.write(str(tmp))
+        os.replace(tmp, out)
+    except BaseException:
+        tmp.unlink(missing_ok=True)
+        raise
+    return elapsed
+
+
+def run(args: argparse.Namespace) -> int:
+    from ..api import use_variant
+
+    if args.output and len(args.scenes) > 1:
+        raise BadInputError("-o names one output: give one scene, or leave -o out")
+    outs = [_output_path(Path(s), args.output) for s in args.scenes]
+    variant = use_variant(args.variant)
+    defines = defines_of(args)
+    for scene, out in zip(args.scenes, outs):
+        t = render_with_mitsuba(
+            scene,
+            out,
+            defines=defines,
+            spp=args.spp,
+            seed=args.seed,
+            sensor=args.sensor,
+            paths=args.paths,
+        )
+        print(f"{out}: Mitsuba {variant}, {t:.2f} s", file=sys.stderr)
+    return 0
