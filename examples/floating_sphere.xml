@@ -34,9 +34,14 @@
     </bsdf>
   </shape>
 
-  <shape type="sphere" id="ball">
-    <point name="center" x="0" y="0" z="$height"/>
-    <float name="radius" value="$radius"/>
+  <!-- sphere.ply: a unit UV sphere (24 rings x 48 segments, vertex normals),
+       a triangle mesh so that flat and Gouraud shading apply too -->
+  <shape type="ply" id="ball">
+    <string name="filename" value="sphere.ply"/>
+    <transform name="to_world">
+      <scale value="$radius"/>
+      <translate x="0" y="0" z="$height"/>
+    </transform>
     <bsdf type="roughplastic" id="ball_material">
       <rgb name="diffuse_reflectance" value="0.7, 0.15, 0.1"/>
       <float name="alpha" value="0.15"/>

@@ -63,18 +63,24 @@
       <float name="exponent" value="10"/>
     </bsdf>
   </shape>
-  <shape type="sphere" id="red">
-    <point name="center" x="-1.3" y="0" z="0.9"/>
-    <float name="radius" value="0.9"/>
+  <shape type="ply" id="red">
+    <string name="filename" value="sphere.ply"/>
+    <transform name="to_world">
+      <scale value="0.9"/>
+      <translate x="-1.3" y="0" z="0.9"/>
+    </transform>
     <bsdf type="phong" id="red_material">
       <rgb name="diffuse_reflectance" value="0.7, 0.15, 0.12"/>
       <rgb name="specular_reflectance" value="0.3, 0.3, 0.3"/>
       <float name="exponent" value="$exponent"/>
     </bsdf>
   </shape>
-  <shape type="sphere" id="blue">
-    <point name="center" x="1.3" y="0.3" z="0.9"/>
-    <float name="radius" value="0.9"/>
+  <shape type="ply" id="blue">
+    <string name="filename" value="sphere.ply"/>
+    <transform name="to_world">
+      <scale value="0.9"/>
+      <translate x="1.3" y="0.3" z="0.9"/>
+    </transform>
     <bsdf type="blinnphong" id="blue_material">
       <rgb name="diffuse_reflectance" value="0.15, 0.25, 0.7"/>
       <rgb name="specular_reflectance" value="0.4, 0.4, 0.4"/>

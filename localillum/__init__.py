@@ -44,7 +44,9 @@ def __getattr__(name: str):
     if name in _API:
         from . import api
 
-        return getattr(api, name)
+        # ``render``: the stage's package, made callable by the API (the import
+        # system binds the package over any function of that name)
+        return globals()[name] if name == "render" else getattr(api, name)
     raise AttributeError(f"module 'localillum' has no attribute {name!r}")
 
 

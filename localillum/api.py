@@ -28,6 +28,7 @@ import io
 import os
 import shutil
 import tempfile
+import types
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field, fields, replace
 from pathlib import Path
@@ -558,6 +559,31 @@ def _per_emitter_reference(loaded, spp: int, seed: int, res, use_cache: bool) ->
         attrs["localillum.emitter_keys"] = " ".join(loaded.emitter_keys)
         write_exr(path, dict(zip(names, images)), attrs)
     return images
+
+
+# ----------------------------------------------------------------- li.render
+
+
+class _RenderPackage(types.ModuleType):
+    """``localillum.render`` is the render stage's package *and*, called, the
+    API's :func:`render`: ``import localillum as li; li.render(scene, …)``
+    works whether or not the package was imported first (Python sets a
+    package attribute to its submodule on import, which would shadow a
+    function of the same name)."""
+
+    def __call__(self, scene, config=None, **settings) -> Image:
+        return render(scene, config, **settings)
+
+
+def _make_render_callable() -> None:
+    import importlib
+
+    module = importlib.import_module(".render", __package__)
+    if not isinstance(module, _RenderPackage):
+        module.__class__ = _RenderPackage
+
+
+_make_render_callable()
 
 
 # ----------------------------------------------------------------- diff

@@ -103,6 +103,7 @@ def test_layer_channels_cover_contract() -> None:
         "position",
         "normal",
         "depth",
+        "coverage",
     }
 
 
@@ -314,9 +315,17 @@ def test_reserved_attribute(tmp_path: Path, key: str) -> None:
         write_exr(tmp_path / "a.exr", {"depth": np.zeros((2, 2))}, {key: "x"})
 
 
-def test_non_string_attribute(tmp_path: Path) -> None:
-    with pytest.raises(TypeError, match=r"localillum\.spp"):
-        write_exr(tmp_path / "a.exr", {"depth": np.zeros((2, 2))}, {"localillum.spp": 16})  # type: ignore[dict-item]
+@pytest.mark.parametrize("value", [None, {"a": 1}, object(), np.zeros((2, 5))])
+def test_attribute_without_an_openexr_type(tmp_path: Path, value: object) -> None:
+    with pytest.raises(TypeError, match=r"localillum\.x"):
+        write_exr(tmp_path / "a.exr", {"depth": np.zeros((2, 2))}, {"localillum.x": value})
+    assert list(tmp_path.iterdir()) == []
+
+
+@pytest.mark.parametrize("value", [float("nan"), float("inf"), 2**31, -(2**31) - 1])
+def test_attribute_number_out_of_range(tmp_path: Path, value: float) -> None:
+    with pytest.raises(ValueError, match=r"localillum\.x"):
+        write_exr(tmp_path / "a.exr", {"depth": np.zeros((2, 2))}, {"localillum.x": value})
 
 
 # --- reading damaged files --------------------------------------------------
@@ -381,11 +390,175 @@ def test_is_complete_rejects_nonfinite(tmp_path: Path) -> None:
 
 
 def test_read_rejects_unknown_channel_layout(tmp_path: Path) -> None:
-    path = tmp_path / "rgba.exr"
+    path = tmp_path / "rgbz.exr"
     plane = np.zeros((2, 2), dtype=np.float32)
     OpenEXR.File(
         {"compression": OpenEXR.ZIP_COMPRESSION, "type": OpenEXR.scanlineimage},
-        {"R": plane, "G": plane, "B": plane, "A": plane},
+        {"R": plane, "G": plane, "B": plane, "Z": plane},
     ).write(str(path))
-    with pytest.raises(BadInputError, match=r"rgba\.exr.*'beauty'"):
+    with pytest.raises(BadInputError, match=r"rgbz\.exr.*'beauty'"):
         read_exr(path)
+
+
+# --- typed attributes, chromaticities, coverage as alpha --------------------
+
+
+def _raw_attribute_types(path: Path) -> dict[str, str]:
+    """Attribute name → OpenEXR type name, read from the header bytes.
+
+    OpenEXR file layout (openexr.com, "OpenEXR File Layout"): magic number and
+    version (8 bytes), then per attribute a 0-terminated name, a 0-terminated
+    type name and a little-endian int32 size followed by the value; an empty
+    name ends the header.
+    """
+    import struct
+
+    data = path.read_bytes()
+    types, i = {}, 8
+    while data[i] != 0:
+        j = data.index(b"\0", i)
+        k = data.index(b"\0", j + 1)
+        (size,) = struct.unpack("<i", data[k + 1 : k + 5])
+        types[data[i:j].decode()] = data[j + 1 : k].decode()
+        i = k + 5 + size
+    return types
+
+
+TYPED = {
+    "localillum.spp": (16, "int"),
+    "localillum.exponent": (30.5, "float"),
+    "localillum.model": ("blinn-phong", "string"),
+    "localillum.shadows": (True, "string"),  # OpenEXR has no boolean type
+    "localillum.resolution": (np.array([7, 5], np.int32), "v2i"),
+    "worldToCamera": (np.arange(16, dtype=np.float64).reshape(4, 4), "m44f"),
+    # a transposed view (Fortran order) must be stored as the matrix it shows
+    "worldToNDC": (np.arange(16, dtype=np.float64).reshape(4, 4).T, "m44f"),
+}
+
+
+def test_typed_attributes_round_trip(tmp_path: Path) -> None:
+    path = write_exr(
+        tmp_path / "typed.exr",
+        {"depth": np.zeros((HEIGHT, WIDTH))},
+        {k: v for k, (v, _) in TYPED.items()},
+    )
+    raw = _raw_attribute_types(path)
+    _, attributes = read_exr(path)
+    for key, (_, exr_type) in TYPED.items():
+        assert raw[key] == exr_type, key
+    assert attributes["localillum.spp"] == 16 and isinstance(attributes["localillum.spp"], int)
+    assert attributes["localillum.exponent"] == 30.5
+    assert attributes["localillum.shadows"] == "true"
+    np.testing.assert_array_equal(attributes["localillum.resolution"], [7, 5])
+    np.testing.assert_array_equal(attributes["worldToCamera"], np.arange(16).reshape(4, 4))
+    np.testing.assert_array_equal(attributes["worldToNDC"], np.arange(16).reshape(4, 4).T)
+
+
+def test_every_file_states_linear_rec709(tmp_path: Path) -> None:
+    path = write_exr(tmp_path / "a.exr", {"beauty": np.zeros((HEIGHT, WIDTH, 3))})
+    assert _raw_attribute_types(path)["chromaticities"] == "chromaticities"
+    xy = read_exr(path)[1]["chromaticities"]
+    # ITU-R BT.709-6 primaries and the D65 white point, CIE xy
+    expected = (0.64, 0.33, 0.30, 0.60, 0.15, 0.06, 0.3127, 0.3290)
+    np.testing.assert_allclose(xy, expected, atol=1e-7)  # stored as float32
+
+
+def test_coverage_is_the_alpha_channel(tmp_path: Path) -> None:
+    cov = (np.arange(HEIGHT * WIDTH).reshape(HEIGHT, WIDTH) % 2).astype(np.float32)
+    path = write_exr(
+        tmp_path / "rgba.exr", {"beauty": np.ones((HEIGHT, WIDTH, 3)), "coverage": cov}
+    )
+    channels = OpenEXR.File(str(path), separate_channels=True).channels()
+    assert sorted(channels) == ["A", "B", "G", "R"]  # any viewer shows RGBA
+    np.testing.assert_array_equal(channels["A"].pixels, cov)
+    layers, _ = read_exr(path)
+    assert set(layers) == {"beauty", "coverage"}
+    np.testing.assert_array_equal(layers["coverage"], cov)
+
+
+# --- what a render and a reference record -----------------------------------
+
+#: float32 positions (|p| ~ 10) projected through a float32 matrix [NDC units]
+NDC_ATOL = 1e-5
+
+
+@pytest.fixture(scope="module")
+def rendered(tmp_path_factory):
+    """``localillum render`` of the plugin example at 40x30, 2 spp (film filter on)."""
+    from localillum.commands import main
+
+    out = tmp_path_factory.mktemp("render") / "r.exr"
+    scene = Path(__file__).resolve().parents[1] / "examples" / "phong_spheres.xml"
+    argv = ["render", str(scene), "-o", str(out), "--resolution", "40x30", "--spp", "2"]
+    assert main(argv + ["--no-shadows", "--seed", "3"]) == 0
+    return out
+
+
+def test_render_records_every_option_typed(rendered: Path) -> None:
+    from dataclasses import fields
+
+    from localillum.render import RenderConfig
+
+    _, attrs = read_exr(rendered)
+    raw = _raw_attribute_types(rendered)
+    for f in fields(RenderConfig):
+        if f.name != "exponent":  # recorded only when set
+            assert f"localillum.{f.name}" in attrs, f.name
+    assert attrs["localillum.spp"] == 2 and raw["localillum.spp"] == "int"
+    assert attrs["localillum.seed"] == 3 and raw["localillum.seed"] == "int"
+    assert attrs["localillum.shadows"] == "false"
+    assert attrs["localillum.vertex_normals"] == "uniform"
+    assert raw["localillum.resolution"] == "v2i"
+    np.testing.assert_array_equal(attrs["localillum.resolution"], [40, 30])
+    assert raw["worldToCamera"] == raw["worldToNDC"] == "m44f"
+    assert raw["chromaticities"] == "chromaticities"
+
+
+def test_render_writes_coverage_as_alpha(rendered: Path) -> None:
+    channels = OpenEXR.File(str(rendered), separate_channels=True).channels()
+    assert {"R", "G", "B", "A"} <= set(channels)
+    a = channels["A"].pixels
+    assert a.min() >= 0 and a.max() <= 1 and 0 < a.mean() < 1  # the sky is not covered
+
+
+def test_world_to_ndc_projects_each_hit_onto_its_pixel(tmp_path: Path) -> None:
+    """At 1 spp every primary ray goes through its pixel centre, so the
+    ``position`` layer projected by ``worldToNDC`` (OpenEXR: row vectors,
+    (0, 0) upper-left, (1, 1) lower-right) must land on the pixel centres,
+    and ``worldToCamera`` must put hits in front (+z), right pixels at +x and
+    top pixels at +y."""
+    from localillum.commands import main
+
+    out = tmp_path / "c.exr"
+    scene = Path(__file__).resolve().parents[1] / "examples" / "phong_spheres.xml"
+    assert main(["render", str(scene), "-o", str(out), "--resolution", "40x30"]) == 0
+    layers, attrs = read_exr(out)
+    hit = layers["coverage"] > 0.5
+    i, j = np.nonzero(hit)
+    p = np.c_[layers["position"][i, j], np.ones(len(i))]
+    q = p @ attrs["worldToNDC"].astype(np.float64)
+    np.testing.assert_allclose(q[:, 0] / q[:, 3], (j + 0.5) / 40, atol=NDC_ATOL)
+    np.testing.assert_allclose(q[:, 1] / q[:, 3], (i + 0.5) / 30, atol=NDC_ATOL)
+    c = (p @ attrs["worldToCamera"].astype(np.float64))[:, :3]
+    assert (c[:, 2] > 0).all()
+    right, top = j > 20, i < 14
+    assert (c[right, 0] > 0).all() and (c[j < 19, 0] < 0).all()
+    assert (c[top, 1] > 0).all() and (c[i > 15, 1] < 0).all()
+
+
+def test_reference_exr_records_how_it_was_made(tmp_path: Path) -> None:
+    from localillum.commands import main
+
+    out = tmp_path / "ref.exr"
+    scene = Path(__file__).resolve().parents[1] / "examples" / "phong_spheres.xml"
+    argv = ["reference", str(scene), "-o", str(out), "--resolution", "24x18", "--no-cache"]
+    assert main(argv + ["--pixel-centres", "--seed", "5"]) == 0
+    _, attrs = read_exr(out)
+    raw = _raw_attribute_types(out)
+    assert attrs["localillum.model"] == "mitsuba-direct"
+    assert attrs["localillum.spp"] == 1 and raw["localillum.spp"] == "int"
+    assert attrs["localillum.seed"] == 5 and attrs["localillum.emitters"] == 4
+    assert attrs["localillum.reference"] == "pixel-centres"
+    assert len(attrs["localillum.content_hash"]) == 64
+    assert raw["worldToNDC"] == "m44f" and raw["chromaticities"] == "chromaticities"
+    assert isinstance(attrs["localillum.render_time_s"], float)

@@ -11,6 +11,7 @@ from ..errors import BadInputError
 
 __all__ = [
     "Parser",
+    "ExclusiveBooleanAction",
     "int_at_least",
     "positive_int",
     "nonneg_int",
@@ -24,6 +25,22 @@ __all__ = [
 class Parser(argparse.ArgumentParser):
     def error(self, message: str):  # usage errors are bad input: exit 2, one line
         self.exit(2, f"{self.prog}: error: {message}\n")
+
+
+class ExclusiveBooleanAction(argparse.BooleanOptionalAction):
+    """``--flag`` / ``--no-flag`` (argparse's ``BooleanOptionalAction``), but
+    giving both on one command line is an error instead of "last one wins"."""
+
+    def __call__(self, parser, namespace, values, option_string=None):
+        seen = getattr(namespace, "_seen_flags", None)
+        if seen is None:
+            seen = {}
+            namespace._seen_flags = seen
+        earlier = seen.get(self.dest)
+        if earlier is not None and earlier != option_string:
+            parser.error(f"{earlier} and {option_string} contradict each other: give one")
+        seen[self.dest] = option_string
+        super().__call__(parser, namespace, values, option_string)
 
 
 def int_at_least(name: str, minimum: int):

@@ -23,7 +23,7 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
         "--scheduler",
         metavar="ADDRESS",
         default=None,
-        help="Dask scheduler (tcp://HOST:PORT); default: run in this process",
+        help="Dask scheduler (tcp://HOST:PORT) [none: run in this process]",
     )
     from ._common import add_variant_arg
 

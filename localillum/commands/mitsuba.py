@@ -101,7 +101,7 @@ def render_with_mitsuba(
     path = Path(scene)
     if not path.is_file():
         raise BadInputError(f"{scene}: scene file not found")
-    resolver = mi.Thread.thread().file_resolver()
+    resolver = mi.file_resolver()
     for p in [str(path.resolve().parent), *(paths or [])]:
         resolver.prepend(p)
     try:

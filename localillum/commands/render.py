@@ -2,11 +2,11 @@
 
 from __future__ import annotations
 
-import argparse
 import sys
 from pathlib import Path
 
 from ._common import (
+    ExclusiveBooleanAction,
     add_scene_args,
     area_samples_of,
     check_output_path,
@@ -45,7 +45,8 @@ def add_parser(sub):
         "--tolerance",
         metavar="METRIC=VALUE",
         default=None,
-        help="for --model auto: delta_e2000_mean=1.0 (default) or flip_mean=VALUE",
+        help="for --model auto: the error the choice must meet, e.g. flip_mean=0.05 "
+        "[delta_e2000_mean=1.0]",
     )
     r.add_argument(
         "--explain", action="store_true", help="--model auto: print the candidates [off]"
@@ -72,7 +73,7 @@ def add_parser(sub):
     )
     r.add_argument(
         "--shadows",
-        action=argparse.BooleanOptionalAction,
+        action=ExclusiveBooleanAction,
         default=d.shadows,
         help=f"shadow rays toward every light [{'on' if d.shadows else 'off'}]",
     )

@@ -2,12 +2,12 @@
 
 from __future__ import annotations
 
-import argparse
 import sys
 from pathlib import Path
 
 from ..errors import BadInputError
 from ._common import (
+    ExclusiveBooleanAction,
     add_define_arg,
     add_variant_arg,
     check_output_path,
@@ -75,7 +75,7 @@ def add_parser(sub):
     )
     v.add_argument(
         "--per-light",
-        action=argparse.BooleanOptionalAction,
+        action=ExclusiveBooleanAction,
         default=True,
         help="add each light's share of the error of the most accurate configuration [on]",
     )

@@ -429,10 +429,12 @@ def _attribute_value(path, key: str, value: object) -> object:
         return float(value)
     if isinstance(value, (np.ndarray, tuple, list)):
         a = np.asarray(value)
+        # C order: the bindings read the buffer row by row (a transposed view
+        # would otherwise be stored transposed)
         if a.dtype.kind in "iu" and a.shape in ((2,), (3,)):
-            return a.astype(np.int32)
+            return np.ascontiguousarray(a, dtype=np.int32)
         if a.dtype.kind in "iuf" and a.shape in ((2,), (3,), (3, 3), (4, 4)):
-            a = a.astype(np.float32)
+            a = np.ascontiguousarray(a, dtype=np.float32)
             if not np.isfinite(a).all():
                 raise ValueError(f"Attribute {key!r} of {path} has NaN or infinite values.")
             return a

@@ -1,0 +1,111 @@
+"""``localillum mitsuba``: Mitsuba's own renderer on localillum's plugin scenes."""
+
+from __future__ import annotations
+
+import shutil
+import subprocess
+import xml.etree.ElementTree as ET
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from localillum.commands import main
+from localillum.outputs.exr import read_exr
+from localillum.validation.metrics import EXACT_RTOL
+
+ROOT = Path(__file__).resolve().parents[1]
+EXAMPLE = ROOT / "examples" / "phong_spheres.xml"
+W, H = 40, 30
+#: absolute floor of the equality test, relative to the image's maximum
+#: (float32 sums of four emitters; black pixels compare absolutely)
+EXACT_FLOOR = 1e-6
+
+
+def _one_emitter_copy(tmp: Path, key: str) -> Path:
+    """The example with only emitter ``key`` and one pixel-centre sample per pixel."""
+    root = ET.parse(EXAMPLE).getroot()
+    for el in list(root.findall("emitter")):
+        if el.get("id") != key:
+            root.remove(el)
+    sensor = root.find("sensor")
+    sensor.remove(sensor.find("sampler"))
+    sampler = ET.SubElement(sensor, "sampler", type="stratified")
+    ET.SubElement(sampler, "integer", name="sample_count", value="1")
+    ET.SubElement(sampler, "boolean", name="jitter", value="false")
+    path = tmp / f"only_{key}.xml"
+    path.write_text(ET.tostring(root, encoding="unicode"))
+    shutil.copy(EXAMPLE.parent / "sphere.ply", tmp / "sphere.ply")
+    return path
+
+
+def test_mitsuba_renders_the_plugin_scene_as_the_local_model(tmp_path):
+    """Mitsuba's ``direct`` integrator (via ``localillum mitsuba``), one emitter at
+    a time with pixel-centre rays, summed, equals ``localillum render`` of the
+    same file: the plugins are the same BRDFs and lights in both renderers."""
+    size = ["-D", f"width={W}", "-D", f"height={H}"]
+    local = tmp_path / "local.exr"
+    assert main(["render", str(EXAMPLE), "-o", str(local), *size]) == 0
+    total = np.zeros((H, W, 3))
+    for key in ("key", "spot", "fill", "sun"):
+        out = tmp_path / f"{key}.exr"
+        assert main(["mitsuba", str(_one_emitter_copy(tmp_path, key)), "-o", str(out), *size]) == 0
+        layers, attrs = read_exr(out)
+        assert attrs["generatedBy"].startswith("Mitsuba")
+        total += layers["beauty"]
+    got = read_exr(local)[0]["beauty"].astype(np.float64)
+    floor = EXACT_FLOOR * np.abs(total).max()
+    rel = np.abs(got - total) / np.maximum(np.abs(total), floor)
+    assert rel.max() <= EXACT_RTOL, rel.max()
+    assert (total > 0).any(axis=-1).mean() > 0.5
+
+
+def test_mitsuba_writes_png_and_default_output(tmp_path, capsys):
+    shutil.copy(EXAMPLE, tmp_path / "s.xml")
+    shutil.copy(EXAMPLE.parent / "sphere.ply", tmp_path / "sphere.ply")
+    args = ["-D", "width=16", "-D", "height=12", "--spp", "2"]
+    assert main(["mitsuba", str(tmp_path / "s.xml"), *args]) == 0
+    assert (tmp_path / "s.exr").is_file()  # beside the scene, as Mitsuba's CLI
+    assert main(["mitsuba", str(tmp_path / "s.xml"), "-o", str(tmp_path / "s.png"), *args]) == 0
+    assert (tmp_path / "s.png").read_bytes()[:4] == b"\x89PNG"
+    assert not list(tmp_path.glob(".*.tmp*"))  # no temporary file left
+
+
+@pytest.mark.parametrize(
+    ("argv", "needle"),
+    [
+        (["missing.xml"], "scene file not found"),
+        ([str(EXAMPLE), str(EXAMPLE), "-o", "x.exr"], "give one scene"),
+        ([str(EXAMPLE), "-o", "x.tif"], "must end in .exr or .png"),
+        ([str(EXAMPLE), "--sensor", "3", "-o", "OUT"], "has 1 sensor"),
+    ],
+)
+def test_bad_input(tmp_path, capsys, argv, needle):
+    argv = [str(tmp_path / "x.exr") if a == "OUT" else a for a in argv]
+    assert main(["mitsuba", *argv]) == 2
+    err = capsys.readouterr().err
+    assert needle in err and len(err.strip().splitlines()) == 1
+
+
+def test_bad_scene_is_one_line(tmp_path, capsys):
+    bad = tmp_path / "bad.xml"
+    bad.write_text('<scene version="3.0.0"><bsdf type="nosuchplugin"/></scene>')
+    assert main(["mitsuba", str(bad), "-o", str(tmp_path / "b.exr")]) == 2
+    err = capsys.readouterr().err
+    assert "bad.xml" in err and "nosuchplugin" in err and len(err.strip().splitlines()) == 1
+
+
+def test_mitsubas_own_executable_cannot_see_python_plugins(tmp_path):
+    """Why the command exists: the C++ ``mitsuba`` executable fails on the
+    plugin scene (scalar_rgb: no libLLVM needed to show it)."""
+    exe = shutil.which("mitsuba") or str(Path(__import__("sys").executable).parent / "mitsuba")
+    if not Path(exe).exists():
+        pytest.skip("no mitsuba executable")
+    r = subprocess.run(
+        [exe, "-m", "scalar_rgb", str(EXAMPLE), "-o", str(tmp_path / "x.exr")],
+        capture_output=True,
+        text=True,
+        timeout=120,
+    )
+    assert 'Plugin "attenuated_point" not found' in r.stdout + r.stderr
+    assert not (tmp_path / "x.exr").exists()
