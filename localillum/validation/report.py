@@ -165,16 +165,25 @@ def _timing(r: dict) -> tuple[float, float, float, int | None]:
     return med, float(t.get("min_s", med)), float(t.get("max_s", med)), t.get("runs")
 
 
-def _box_overlap(a, b) -> float:
-    """Overlap area of two boxes (x0, y0, x1, y1) in pixels."""
-    w = min(a[2], b[2]) - max(a[0], b[0])
-    h = min(a[3], b[3]) - max(a[1], b[1])
-    return w * h if w > 0 and h > 0 else 0.0
-
-
 #: candidate label offsets [px]: 12 directions at growing distances
-_RADII = (9, 14, 21, 30, 42, 58)
-_ANGLES = tuple(math.radians(a) for a in (45, 135, 315, 225, 0, 180, 90, 270, 20, 160, 340, 200))
+_RADII = (9, 14, 21, 30, 42, 58, 80, 110, 150)
+_ANGLES = np.radians((45, 135, 315, 225, 0, 180, 90, 270, 20, 160, 340, 200))
+#: cost per px² of overlap: another label (never acceptable), a marker or
+#: a curve (avoid), outside the axes (never)
+_COST_LABEL, _COST_OBSTACLE, _COST_OUTSIDE = 1e4, 10.0, 1e6
+
+
+def _overlaps(boxes: np.ndarray, others: np.ndarray) -> np.ndarray:
+    """Total overlap area [px²] of each of ``boxes`` (K, 4) with ``others`` (M, 4)."""
+    if len(others) == 0:
+        return np.zeros(len(boxes))
+    w = np.minimum(boxes[:, None, 2], others[None, :, 2]) - np.maximum(
+        boxes[:, None, 0], others[None, :, 0]
+    )
+    h = np.minimum(boxes[:, None, 3], others[None, :, 3]) - np.maximum(
+        boxes[:, None, 1], others[None, :, 1]
+    )
+    return (np.clip(w, 0, None) * np.clip(h, 0, None)).sum(axis=1)
 
 
 def place_labels(
@@ -183,36 +192,39 @@ def place_labels(
     obstacles: list[tuple[float, float, float, float]],
     bounds: tuple[float, float, float, float],
 ) -> list[tuple[float, float, float, float]]:
-    """Greedy label placement in display pixels: one box per anchor, placed at
-    the first candidate offset (:data:`_RADII` × :data:`_ANGLES`) that stays
-    inside ``bounds`` and overlaps no box already placed and no obstacle (the
-    markers, the curves); if none is free, the one with the least overlap.
+    """Greedy label placement in display pixels: one box per anchor, at the
+    nearest candidate offset (:data:`_RADII` × :data:`_ANGLES`) that stays
+    inside ``bounds`` and overlaps no label already placed and no obstacle
+    (markers, curves, notes); where none is free, the least-overlapping one
+    (other labels weigh :data:`_COST_LABEL` per px², obstacles
+    :data:`_COST_OBSTACLE`).
 
     Returns the boxes (x0, y0, x1, y1), centred on their chosen positions.
     """
-    placed: list[tuple[float, float, float, float]] = []
+    obst = np.asarray(obstacles, np.float64).reshape(-1, 4)
+    placed = np.zeros((0, 4))
+    r = np.repeat(np.asarray(_RADII, np.float64), len(_ANGLES))
+    a = np.tile(_ANGLES, len(_RADII))
+    out = []
     for (x, y), (w, h) in zip(anchors, sizes):
-        best, best_cost = None, math.inf
-        for r in _RADII:
-            for a in _ANGLES:
-                cx, cy = x + r * math.cos(a), y + r * math.sin(a)
-                box = (cx - w / 2, cy - h / 2, cx + w / 2, cy + h / 2)
-                outside = (
-                    max(0.0, bounds[0] - box[0])
-                    + max(0.0, box[2] - bounds[2])
-                    + max(0.0, bounds[1] - box[1])
-                    + max(0.0, box[3] - bounds[3])
-                )
-                cost = 1e6 * outside
-                cost += 1e3 * sum(_box_overlap(box, p) for p in placed)
-                cost += sum(_box_overlap(box, o) for o in obstacles)
-                cost += r * 1e-3  # among free spots, the nearest
-                if cost < best_cost:
-                    best, best_cost = box, cost
-            if best_cost < 1.0:  # a free spot at this distance
-                break
-        placed.append(best)
-    return placed
+        cx, cy = x + r * np.cos(a), y + r * np.sin(a)
+        boxes = np.stack([cx - w / 2, cy - h / 2, cx + w / 2, cy + h / 2], axis=1)
+        outside = (
+            np.clip(bounds[0] - boxes[:, 0], 0, None)
+            + np.clip(boxes[:, 2] - bounds[2], 0, None)
+            + np.clip(bounds[1] - boxes[:, 1], 0, None)
+            + np.clip(boxes[:, 3] - bounds[3], 0, None)
+        )
+        cost = (
+            _COST_OUTSIDE * outside
+            + _COST_LABEL * _overlaps(boxes, placed)
+            + _COST_OBSTACLE * _overlaps(boxes, obst)
+            + r * 1e-3  # among free spots, the nearest
+        )
+        best = boxes[int(np.argmin(cost))]
+        placed = np.vstack([placed, best])
+        out.append(tuple(float(v) for v in best))
+    return out
 
 
 def _segment_boxes(xs, ys, step: float = 4.0, half: float = 1.5):
@@ -409,8 +421,7 @@ def chart_layout(scene: dict, metric: str = REPORT_METRIC, size: str = "wide") -
     ax.set_title(f"{scene['scene']} — speed vs accuracy ({w}×{h})", fontsize=9.5)
 
     # labels: numbers for the local configurations, "N spp" for the ladder
-    fig.canvas.draw()
-    renderer = fig.canvas.get_renderer()
+    renderer = fig.canvas.get_renderer()  # text sizes need no full draw
     to_px = ax.transData.transform
     bbox = ax.get_window_extent(renderer)
     bounds = (bbox.x0 + 2, bbox.y0 + 2, bbox.x1 - 2, bbox.y1 - 2)
@@ -443,6 +454,10 @@ def chart_layout(scene: dict, metric: str = REPORT_METRIC, size: str = "wide") -
     if lad:
         lpx = [to_px((t, max(e, floor))) for _, t, e, _ in lad]
         obstacles += _segment_boxes([p[0] for p in lpx], [p[1] for p in lpx])
+    for _, (_med, tmin, tmax, _), e, _r in res:  # the timing bars
+        if tmax > tmin:
+            (x0, y0), (x1, _) = to_px((tmin, max(e, floor))), to_px((tmax, max(e, floor)))
+            obstacles += _segment_boxes([x0, x1], [y0, y0], step=5, half=2.5)
     if floor_drawn is not None:
         y = to_px((1.0, floor_drawn))[1]
         obstacles += _segment_boxes([bounds[0], bounds[2]], [y, y], step=6)
