@@ -10,6 +10,11 @@
   <default name="width" value="320"/>
   <default name="height_px" value="240"/>
 
+  <!-- used by `localillum mitsuba` (Mitsuba's renderer); the local model ignores it -->
+  <integrator type="direct">
+    <boolean name="hide_emitters" value="true"/>
+  </integrator>
+
   <sensor type="perspective" id="camera">
     <float name="fov" value="40"/>
     <transform name="to_world">

@@ -109,3 +109,30 @@ def test_mitsubas_own_executable_cannot_see_python_plugins(tmp_path):
     )
     assert 'Plugin "attenuated_point" not found' in r.stdout + r.stderr
     assert not (tmp_path / "x.exr").exists()
+
+
+def test_integrator_override_and_missing_integrator(tmp_path, capsys):
+    root = ET.parse(EXAMPLE).getroot()
+    root.remove(root.find("integrator"))
+    bare = tmp_path / "bare.xml"
+    bare.write_text(ET.tostring(root, encoding="unicode"))
+    shutil.copy(EXAMPLE.parent / "sphere.ply", tmp_path / "sphere.ply")
+    size = ["-D", "width=16", "-D", "height=12", "--spp", "2"]
+    assert main(["mitsuba", str(bare), "-o", str(tmp_path / "a.exr"), *size]) == 2
+    assert "has no <integrator>" in capsys.readouterr().err
+    out = tmp_path / "b.exr"
+    assert main(["mitsuba", str(bare), "-o", str(out), "--integrator", "path", *size]) == 0
+    assert main(["mitsuba", str(bare), "-o", str(out), "--integrator", "nosuch", *size]) == 2
+
+
+def test_an_integrator_a_plugin_cannot_serve_is_bad_input_not_a_crash(tmp_path, capsys):
+    """``ptracer`` traces from the lights and needs ``Emitter.sample_wavelengths``:
+    either the plugins provide it (exit 0) or the user gets one line naming
+    what is missing (exit 2) — never an internal error."""
+    size = ["-D", "width=16", "-D", "height=12", "--spp", "2"]
+    argv = ["mitsuba", str(EXAMPLE), "-o", str(tmp_path / "p.exr"), "--integrator", "ptracer"]
+    status = main(argv + size)
+    err = capsys.readouterr().err
+    assert status in (0, 2), err
+    if status == 2:
+        assert "does not implement" in err and len(err.strip().splitlines()) == 1

@@ -164,7 +164,7 @@ def _write_render(job: dict, result, out_dir: Path) -> dict:
 def _run_validate(job: dict, out_dir: Path) -> dict:
     import mitsuba as mi
 
-    from ..validation.report import write_reports
+    from ..validation.report import provenance, scene_provenance, write_reports
     from ..validation.runner import validate_scene
 
     o = job["options"]
@@ -172,8 +172,9 @@ def _run_validate(job: dict, out_dir: Path) -> dict:
     if job_dir.is_dir():  # an interrupted or outdated run: start clean
         shutil.rmtree(job_dir)
     job_dir.mkdir()
+    loaded = load_for_job(job)
     entry = validate_scene(
-        load_for_job(job),
+        loaded,
         job_dir,
         quick=o["quick"],
         reference_spp=o["reference_spp"],
@@ -188,7 +189,8 @@ def _run_validate(job: dict, out_dir: Path) -> dict:
         "variant": mi.variant(),
         "quick": bool(o["quick"]),
         "job": {"id": job["id"], "hash": job["hash"]},
-        "scenes": [entry],
+        "provenance": provenance(f"localillum batch (job {job['id']})", mi.variant()),
+        "scenes": [{**entry, **scene_provenance(loaded, o["seed"])}],
     }
     write_reports(report, job_dir)
     atomic_text(job_dir / _MARKER, job["hash"] + "\n")

@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import argparse
 import os
+import re
 import secrets
 import sys
 import time
@@ -53,6 +54,13 @@ def add_parser(sub):
         "--seed", type=nonneg_int("--seed"), default=0, metavar="S", help="sampler seed [0]"
     )
     m.add_argument(
+        "--integrator",
+        metavar="TYPE",
+        default=None,
+        help="render with this Mitsuba integrator (direct, path, ...) instead of the "
+        "scene's [the scene's <integrator>]",
+    )
+    m.add_argument(
         "--sensor",
         type=nonneg_int("--sensor"),
         default=0,
@@ -90,6 +98,7 @@ def render_with_mitsuba(
     seed: int = 0,
     sensor: int = 0,
     paths: list[str] | None = None,
+    integrator: str | None = None,
 ) -> float:
     """Render ``scene`` with Mitsuba (``mi.load_file`` + ``mi.render``) and write the
     film to ``output`` atomically; returns the render time [s]. The variant must
@@ -113,8 +122,28 @@ def render_with_mitsuba(
     sensors = mi_scene.sensors()
     if sensor >= len(sensors):
         raise BadInputError(f"{scene}: --sensor {sensor}: the scene has {len(sensors)} sensor(s)")
+    if integrator is not None:
+        try:
+            chosen = mi.load_dict({"type": integrator})
+        except Exception:
+            raise BadInputError(f"--integrator {integrator!r}: not a Mitsuba integrator") from None
+    elif mi_scene.integrator() is None:
+        raise BadInputError(
+            f"{scene}: the scene has no <integrator>; add one or pass --integrator direct"
+        )
+    else:
+        chosen = mi_scene.integrator()
     t0 = time.perf_counter()
-    mi.render(mi_scene, sensor=sensor, spp=spp or 0, seed=seed)
+    try:
+        mi.render(mi_scene, sensor=sensor, spp=spp or 0, seed=seed, integrator=chosen)
+    except RuntimeError as e:  # a plugin method this integrator needs is missing
+        missing = re.search(r"get_trampoline\('([^']+)'\): tried to call a pure virtual", _chain(e))
+        if missing is None:
+            raise
+        raise BadInputError(
+            f"{scene}: integrator {chosen.class_name()} needs {missing.group(1)}, which "
+            "localillum's plugin does not implement (use direct or path)"
+        ) from None
     bitmap = sensors[sensor].film().bitmap()
     elapsed = time.perf_counter() - t0
     out = Path(output)
@@ -129,6 +158,15 @@ def render_with_mitsuba(
         tmp.unlink(missing_ok=True)
         raise
     return elapsed
+
+
+def _chain(e: BaseException) -> str:
+    """The messages of an exception and its causes (Mitsuba wraps the plugin's)."""
+    parts = []
+    while e is not None:
+        parts.append(str(e))
+        e = e.__cause__ or e.__context__
+    return " ".join(parts)
 
 
 def run(args: argparse.Namespace) -> int:
@@ -148,6 +186,7 @@ def run(args: argparse.Namespace) -> int:
             seed=args.seed,
             sensor=args.sensor,
             paths=args.paths,
+            integrator=args.integrator,
         )
         print(f"{out}: Mitsuba {variant}, {t:.2f} s", file=sys.stderr)
     return 0
