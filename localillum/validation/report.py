@@ -254,7 +254,7 @@ def _points(scene: dict, metric: str):
 #: chart sizes [inches at 110 dpi]: (figure, axes rectangle, legend columns)
 CHART_SIZES = {
     "wide": ((9.0, 5.6), (0.085, 0.24, 0.895, 0.69), 4),
-    "narrow": ((4.6, 4.9), (0.17, 0.27, 0.79, 0.65), 2),
+    "narrow": ((4.6, 4.8), (0.17, 0.33, 0.79, 0.6), 2),
 }
 
 
@@ -412,7 +412,7 @@ def chart_layout(scene: dict, metric: str = REPORT_METRIC, size: str = "wide") -
         handles=handles,
         fontsize=7.5,
         loc="upper center",
-        bbox_to_anchor=(0.5, -0.13 if size == "wide" else -0.12),
+        bbox_to_anchor=(0.5, -0.13 if size == "wide" else -0.19),
         ncol=legend_cols,
         frameon=False,
     )
