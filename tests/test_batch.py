@@ -221,7 +221,7 @@ def test_batch_writes_every_output_and_the_summary(reference_run):
         assert is_complete_exr(path, REQUIRED_LAYERS)
         attrs = read_exr(path)[1]
         assert attrs["localillum.job"] == j.hash and attrs["localillum.job_id"] == j.id
-    assert read_exr(out / "ball__exponent=8.exr")[1]["localillum.exponent"] == "8.0"
+    assert read_exr(out / "ball__exponent=8.exr")[1]["localillum.exponent"] == 8.0  # typed float
     summary = json.loads((out / "summary.json").read_text())
     assert summary["counts"] == {"total": 5, "done": 5, "skipped": 0, "failed": 0, "pending": 0}
     rows = {r["id"]: r for r in summary["jobs"]}

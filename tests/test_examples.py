@@ -56,13 +56,14 @@ def test_floating_sphere_has_a_small_shadow(tmp_path):
 
 
 def _readme_commands() -> list[str]:
-    """``localillum …`` lines of the README's sh blocks that use examples/."""
+    """``localillum …`` lines of the sh blocks of the README's "Examples" section."""
     text = (ROOT / "README.md").read_text()
+    section = re.search(r"\n#+ Examples\n(.*?)(?=\n#+ )", text + "\n# end", re.S)
     cmds = []
-    for block in re.findall(r"```sh\n(.*?)```", text, re.S):
+    for block in re.findall(r"```sh\n(.*?)```", section.group(1) if section else "", re.S):
         for line in block.splitlines():
             line = line.split("  #", 1)[0].strip()
-            if line.startswith("localillum ") and "examples/" in line:
+            if line.startswith("localillum "):
                 cmds.append(line)
     return cmds
 
