@@ -537,27 +537,33 @@ def light_breakdown(
 
 
 def _per_emitter_reference(loaded, spp: int, seed: int, res, use_cache: bool) -> list[np.ndarray]:
-    """R_j of every emitter (the reference's own per-emitter images: same
-    seeds), cached beside the references."""
-    from .outputs.exr import is_complete_exr, read_exr, write_exr
+    """R_j of every emitter: the reference's own per-emitter images (same seeds),
+    kept by :func:`~localillum.validation.references.get_reference` in this
+    process and in the cache; rendered only when neither has them."""
+    from .outputs.exr import is_complete_exr, read_exr
     from .validation.direct import render_direct_centres
-    from .validation.references import cache_dir, get_reference, reference_attributes, reference_key
+    from .validation.references import (
+        PER_EMITTER_CACHE,
+        get_reference,
+        per_emitter_path,
+        write_per_emitter,
+    )
 
     n = len(loaded.emitter_keys)
     if n == 1:  # the reference itself (cached by validate)
         return [get_reference(loaded, spp, seed, resolution=res, use_cache=use_cache).image]
-    names = [f"emitter{j}" for j in range(n)]
-    path = cache_dir() / f"{reference_key(loaded, spp, seed, True, res)}-per-emitter.exr"
-    if use_cache and is_complete_exr(path, tuple(names)):
+    memo = loaded.caches.get(PER_EMITTER_CACHE, {}).get((spp, seed, tuple(res)))
+    if memo is not None:
+        return memo
+    names = tuple(f"emitter{j}" for j in range(n))
+    path = per_emitter_path(loaded, spp, seed, res)
+    if use_cache and is_complete_exr(path, names):
         layers, _ = read_exr(path)
         return [layers[k] for k in names]
     d = render_direct_centres(loaded, spp, seed, resolution=res, per_emitter=True)
     images = [d.per_emitter[k] for k in loaded.emitter_keys]
     if use_cache:
-        path.parent.mkdir(parents=True, exist_ok=True)
-        attrs = reference_attributes(loaded, spp, seed, res)
-        attrs["localillum.emitter_keys"] = " ".join(loaded.emitter_keys)
-        write_exr(path, dict(zip(names, images)), attrs)
+        write_per_emitter(loaded, spp, seed, res, images)
     return images
 
 

@@ -31,6 +31,9 @@ __all__ = [
     "get_reference",
     "is_delta_only",
     "reference_attributes",
+    "per_emitter_path",
+    "write_per_emitter",
+    "PER_EMITTER_CACHE",
 ]
 
 
@@ -109,6 +112,9 @@ def get_reference(
         loaded, spp, seed, resolution=resolution, progress=progress, pixel_centres=pixel_centres
     )
     t = time.perf_counter() - t0
+    if pixel_centres and ref.per_emitter:  # the per-light breakdown reuses them
+        per = [ref.per_emitter[k] for k in loaded.emitter_keys]
+        loaded.caches.setdefault(PER_EMITTER_CACHE, {})[(spp, seed, resolution)] = per
     if use_cache:
         path.parent.mkdir(parents=True, exist_ok=True)
         write_exr(
@@ -116,7 +122,28 @@ def get_reference(
             {"beauty": ref.image, "variance": ref.variance},
             reference_attributes(loaded, spp, seed, resolution, pixel_centres, render_time_s=t),
         )
+        if pixel_centres and ref.per_emitter:
+            write_per_emitter(loaded, spp, seed, resolution, per)
     return Reference(ref.image, ref.variance, spp, seed, t, t, False, path)
+
+
+#: ``loaded.caches`` key of the per-emitter reference images of this process
+PER_EMITTER_CACHE = "per_emitter_reference"
+
+
+def per_emitter_path(loaded: LoadedScene, spp: int, seed: int, resolution=None) -> Path:
+    """Cache file of a pixel-centre reference's per-emitter images (one layer
+    ``emitter<j>`` per emitter, in ``loaded.emitter_keys`` order)."""
+    return cache_dir() / f"{reference_key(loaded, spp, seed, True, resolution)}-per-emitter.exr"
+
+
+def write_per_emitter(loaded: LoadedScene, spp: int, seed: int, resolution, images) -> Path:
+    path = per_emitter_path(loaded, spp, seed, resolution)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    attrs = reference_attributes(loaded, spp, seed, resolution)
+    attrs["localillum.emitter_keys"] = " ".join(loaded.emitter_keys)
+    write_exr(path, {f"emitter{j}": im for j, im in enumerate(images)}, attrs)
+    return path
 
 
 def reference_attributes(
