@@ -262,6 +262,7 @@ def textured_delta_light_scene(tmp: Path, w: int = 64, h: int = 48) -> Path:
     path.write_text(TEXTURED_DELTA_LIGHTS.format(w=w, h=h, tex=tex))
     return path
 
+
 FLOATING_SPHERE = """<scene version="3.0.0">
   <sensor type="perspective">
     <float name="fov" value="45"/>

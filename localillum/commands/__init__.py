@@ -52,7 +52,7 @@ import traceback
 from collections.abc import Iterator, Sequence
 
 from ..errors import RECEIVED_SIGNALS
-from . import batch, bench, demo, reference, render, scenes, validate
+from . import batch, bench, demo, diff, mitsuba, reference, render, scenes, validate
 from ._common import Parser
 
 __all__ = ["main", "build_parser", "interruptible", "COMMANDS", "GRACE_S", "SIGNALS"]
@@ -62,10 +62,12 @@ COMMANDS = {
     "render": render,
     "reference": reference,
     "validate": validate,
+    "diff": diff,
     "scenes": scenes,
     "batch": batch,
     "bench": bench,
     "demo": demo,
+    "mitsuba": mitsuba,
 }
 
 #: signals that interrupt a command (exit status 128 + the number)
@@ -216,11 +218,13 @@ def main(argv: Sequence[str] | None = None) -> int:
     from ..errors import check_interrupt
 
     own_process = argv is None
-    command = "".join(a for a in (argv if argv is not None else sys.argv[1:])[:1]) or "?"
+    argv = list(sys.argv[1:] if argv is None else argv)
+    command = "".join(argv[:1]) or "?"
     del _RECEIVED[:]
     try:
         with interruptible(command, own_process=own_process):
             args = build_parser().parse_args(argv)
+            args.argv = argv  # the command line, for report provenance
             command = args.command
             status = COMMANDS[args.command].run(args)
             check_interrupt()  # an Interrupted that code below caught and went on

@@ -12,11 +12,13 @@ from ..outputs.exr import check_output_name
 
 __all__ = [
     "Parser",
+    "ExclusiveBooleanAction",
     "int_at_least",
     "positive_int",
     "nonneg_int",
     "add_scene_args",
     "check_output_path",
+    "command_line",
     "load",
     "add_memory_arg",
     "apply_memory_arg",
@@ -26,6 +28,22 @@ __all__ = [
 class Parser(argparse.ArgumentParser):
     def error(self, message: str):  # usage errors are bad input: exit 2, one line
         self.exit(2, f"{self.prog}: error: {message}\n")
+
+
+class ExclusiveBooleanAction(argparse.BooleanOptionalAction):
+    """``--flag`` / ``--no-flag`` (argparse's ``BooleanOptionalAction``), but
+    giving both on one command line is an error instead of "last one wins"."""
+
+    def __call__(self, parser, namespace, values, option_string=None):
+        seen = getattr(namespace, "_seen_flags", None)
+        if seen is None:
+            seen = {}
+            namespace._seen_flags = seen
+        earlier = seen.get(self.dest)
+        if earlier is not None and earlier != option_string:
+            parser.error(f"{earlier} and {option_string} contradict each other: give one")
+        seen[self.dest] = option_string
+        super().__call__(parser, namespace, values, option_string)
 
 
 def int_at_least(name: str, minimum: int):
@@ -55,7 +73,9 @@ def add_scene_args(p, *, resolution=True, area_samples=True):
     """``-D``, ``--resolution``, ``-m/--variant`` and ``--area-samples``."""
     add_define_arg(p)
     if resolution:
-        p.add_argument("--resolution", metavar="WxH", help="override the film size")
+        p.add_argument(
+            "--resolution", metavar="WxH", help="override the film size [the scene's film]"
+        )
     add_variant_arg(p)
     if area_samples:
         p.add_argument(
@@ -74,7 +94,7 @@ def add_define_arg(p):
         action="append",
         default=[],
         metavar="KEY=VALUE",
-        help="fill $KEY in an XML scene, as Mitsuba's -D (repeatable)",
+        help="fill $KEY in an XML scene, as Mitsuba's -D (repeatable) [none]",
     )
 
 
@@ -85,6 +105,13 @@ def add_variant_arg(p):
         default=None,
         help="Mitsuba variant [llvm_ad_rgb]; cuda_ad_rgb on an NVIDIA GPU",
     )
+
+
+def command_line(args) -> str:
+    """The command line that ran (``main`` stores its argv on ``args``)."""
+    import shlex
+
+    return shlex.join(["localillum", *getattr(args, "argv", [])])
 
 
 def defines_of(args) -> dict[str, str]:

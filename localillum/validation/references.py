@@ -27,7 +27,17 @@ from .. import cache
 from ..scene.loader import LoadedScene
 from .direct import render_direct_centres
 
-__all__ = ["Reference", "cache_dir", "reference_key", "get_reference", "is_delta_only"]
+__all__ = [
+    "Reference",
+    "cache_dir",
+    "reference_key",
+    "get_reference",
+    "is_delta_only",
+    "reference_attributes",
+    "per_emitter_path",
+    "write_per_emitter",
+    "PER_EMITTER_CACHE",
+]
 
 
 def cache_dir() -> Path:
@@ -104,24 +114,98 @@ def get_reference(
         entry = None  # a variance below 0 is no reference's: render again
     if entry is not None:
         layers, attrs = entry
-        t = float(attrs.get("localillum.render_time_s", "0"))
+        t = float(attrs.get("localillum.render_time_s", 0.0))
         return Reference(layers["beauty"], layers["variance"], spp, seed, 0.0, t, True, path)
     t0 = time.perf_counter()
     ref = render_direct_centres(
         loaded, spp, seed, resolution=resolution, progress=progress, pixel_centres=pixel_centres
     )
     t = time.perf_counter() - t0
+    if pixel_centres and ref.per_emitter:  # the per-light breakdown reuses them
+        per = [ref.per_emitter[k] for k in loaded.emitter_keys]
+        loaded.caches.setdefault(PER_EMITTER_CACHE, {})[(spp, seed, resolution)] = per
     if use_cache:
         cache.write_exr(
             "references",
             key,
             {"beauty": ref.image, "variance": ref.variance},
-            {
-                "localillum.scene": loaded.label,
-                "localillum.spp": str(spp),
-                "localillum.seed": str(seed),
-                "localillum.render_time_s": repr(t),
-                "mitsuba.version": mi.__version__,
-            },
+            reference_attributes(loaded, spp, seed, resolution, pixel_centres, render_time_s=t),
         )
+        if pixel_centres and ref.per_emitter:
+            write_per_emitter(loaded, spp, seed, resolution, per)
     return Reference(ref.image, ref.variance, spp, seed, t, t, False, path)
+
+
+#: ``loaded.caches`` key of the per-emitter reference images of this process
+PER_EMITTER_CACHE = "per_emitter_reference"
+
+
+def _per_emitter_key(loaded: LoadedScene, spp: int, seed: int, resolution=None) -> str:
+    return f"{reference_key(loaded, spp, seed, True, resolution)}-per-emitter"
+
+
+def per_emitter_path(loaded: LoadedScene, spp: int, seed: int, resolution=None) -> Path:
+    """Cache file of a pixel-centre reference's per-emitter images (one layer
+    ``emitter<j>`` per emitter, in ``loaded.emitter_keys`` order)."""
+    return cache.entry_path("references", _per_emitter_key(loaded, spp, seed, resolution), ".exr")
+
+
+def read_per_emitter(loaded: LoadedScene, spp: int, seed: int, resolution=None):
+    """The cached per-emitter images (verified by :mod:`localillum.cache`), or None."""
+    w, h = loaded.resolution(resolution)
+    names = [f"emitter{j}" for j in range(len(loaded.emitter_keys))]
+    entry = cache.read_exr(
+        "references",
+        _per_emitter_key(loaded, spp, seed, resolution),
+        {k: (h, w, 3) for k in names},
+    )
+    return None if entry is None else [entry[0][k] for k in names]
+
+
+def write_per_emitter(loaded: LoadedScene, spp: int, seed: int, resolution, images) -> None:
+    attrs = reference_attributes(loaded, spp, seed, resolution)
+    attrs["localillum.emitter_keys"] = " ".join(loaded.emitter_keys)
+    cache.write_exr(
+        "references",
+        _per_emitter_key(loaded, spp, seed, resolution),
+        {f"emitter{j}": im for j, im in enumerate(images)},
+        attrs,
+    )
+
+
+def reference_attributes(
+    loaded: LoadedScene,
+    spp: int,
+    seed: int,
+    resolution: tuple[int, int] | None = None,
+    pixel_centres: bool = True,
+    *,
+    render_time_s: float | None = None,
+) -> dict[str, object]:
+    """EXR header attributes of a reference (typed, as a render's): what was
+    rendered, how, and with which camera (``worldToCamera`` / ``worldToNDC``)."""
+    import numpy as np
+
+    from .. import __version__
+    from ..gbuffer import camera_matrices
+
+    w, h = loaded.resolution(resolution)
+    a: dict[str, object] = {
+        "localillum.version": __version__,
+        "localillum.model": "mitsuba-direct",
+        "localillum.integrator": "direct, one emitter at a time (emitter_samples=1, "
+        f"bsdf_samples=1, hide_emitters={str(bool(loaded.hide_emitters)).lower()}), summed",
+        "localillum.scene": loaded.label,
+        "localillum.content_hash": loaded.content_hash(),
+        "localillum.spp": int(spp),
+        "localillum.seed": int(seed),
+        "localillum.resolution": np.array([w, h], np.int32),
+        "localillum.reference": "pixel-centres" if pixel_centres else "box-filter",
+        "localillum.emitters": len(loaded.emitter_keys),
+        "localillum.variant": mi.variant(),
+        "mitsuba.version": mi.__version__,
+    }
+    if render_time_s is not None:
+        a["localillum.render_time_s"] = float(render_time_s)
+    a.update(camera_matrices(loaded.sensor, (w, h)))
+    return a

@@ -26,15 +26,13 @@ from __future__ import annotations
 from pathlib import Path
 from typing import Any
 
-import mitsuba as mi
-
 from ..outputs.exr import write_exr
 from ..scene.loader import LoadedScene, load_scene
 from ..timing import Timing
 from . import sweep
 from .direct import ladder_spps, render_direct_centres, user_render
 from .metrics import ZTEST_REQUIRED_PASS_FRACTION
-from .references import get_reference
+from .references import get_reference, reference_attributes
 
 __all__ = ["validate_scene", "ZTEST_PASS", "LADDER_MAX_DELTA", "timing_entry"]
 
@@ -124,12 +122,7 @@ def validate_scene(
     write_exr(
         scene_dir / "reference.exr",
         {"beauty": ref.image, "variance": ref.variance},
-        {
-            "localillum.scene": label,
-            "localillum.spp": str(ref_spp),
-            "localillum.seed": str(seed),
-            "mitsuba.version": mi.__version__,
-        },
+        reference_attributes(loaded, ref_spp, seed, res, render_time_s=ref.render_time_s),
     )
 
     # 2. timing: local configurations and Mitsuba's ladder, interleaved
