@@ -115,6 +115,10 @@ def config_for_job(job: dict):
         area_samples=o["area_samples"],
         exponent=o.get("exponent"),
         materials=o.get("materials", "auto"),
+        environment=o.get("environment", "sh9"),
+        env_samples=o.get("env_samples", 16),
+        cutouts=o.get("cutouts", "direct"),
+        visibility=o.get("visibility", "fragment"),
     )
 
 

@@ -108,12 +108,23 @@ SCHEDULER_TIMEOUT_S = 10.0
 
 
 def _choices(name: str) -> tuple[str, ...]:
-    from ..render import MATERIAL_MODES, MODELS, NORMALIZATIONS, SHADING_MODES
+    from ..render import (
+        CUTOUT_MODES,
+        ENVIRONMENT_MODES,
+        MATERIAL_MODES,
+        MODELS,
+        NORMALIZATIONS,
+        SHADING_MODES,
+        VISIBILITY_SAMPLING,
+    )
     from ..shading.normals import VERTEX_NORMAL_WEIGHTS
 
     return {
         "model": MODELS,
         "materials": MATERIAL_MODES,
+        "environment": ENVIRONMENT_MODES,
+        "cutouts": CUTOUT_MODES,
+        "visibility": VISIBILITY_SAMPLING,
         "normalization": NORMALIZATIONS,
         "shading": SHADING_MODES,
         "vertex_normals": tuple(VERTEX_NORMAL_WEIGHTS),
@@ -144,6 +155,10 @@ RENDER_KEYS: dict[str, _Key] = {
     "vertex_normals": _Key("choice", "uniform"),
     "exponent": _Key("float", None, 0.0),
     "materials": _Key("choice", "auto"),
+    "environment": _Key("choice", "sh9"),
+    "env_samples": _Key("int", 16, 1, _MAX_SAMPLES),
+    "cutouts": _Key("choice", "direct"),
+    "visibility": _Key("choice", "fragment"),
     "defines": _Key("defines", {}),
 }
 #: keys of a ``[[validate]]`` table (the ``validate`` command's flags)
