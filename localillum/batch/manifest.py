@@ -25,45 +25,7 @@ an unknown key, a wrong type or a bad value is a
 the key. Every scene is loaded once on the client before any output is
 written, so bad scenes fail the batch up front (exit 2, nothing written).
 
-Outputs in ``DIR``:
-
-- a render job writes ``DIR/<job>.exr`` (the ``render`` layers and header,
-  plus ``localillum.job`` = the job's hash and ``localillum.job_id``);
-- a validate job writes ``DIR/<job>/report.{json,md,html}`` and its EXRs,
-  then ``DIR/<job>/.complete`` (the job's hash) last;
-- ``DIR/summary.json`` and ``DIR/summary.csv`` list every job with its
-  status (``done``, ``skipped``, ``failed``, ``pending``), time and metrics;
-  they are rewritten (atomically) each time a job finishes.
-
-Resume: a job is skipped when its outputs are complete *and valid* — the EXR
-decodes, has every layer, is finite and carries the job's hash; the report
-parses, names the scene and the marker holds the hash. The hash covers the
-job's settings (``defines`` included), the scene's identity — the content of
-every file it reads (includes, meshes, textures, …, see
-:meth:`localillum.scene.source.SceneSource.content_hash`) —, the variant and
-the localillum version, so editing the manifest, the scene or any file it
-reads redoes the affected jobs.
-Hidden temporary files (``.*.tmp``) left by a killed run are removed first.
-
-Job ids are readable and filesystem-safe: the scene's name (``builtin:NAME``
-→ ``NAME``, a file → its stem, or the table's ``name``) and the swept values,
-e.g. ``spheres__shading=flat``. Ids that would clash get the table's other
-explicit settings, then the job kind, then a short hash.
-
-Material override ``exponent``: after loading, the ``exponent`` of every
-``phong`` / ``blinnphong`` plugin BSDF is set through ``mi.traverse`` (XML,
-dict and builtin scenes alike) and the local model's α with it. Mapped
-standard BSDFs (``roughplastic`` …) keep their α; a scene without a plugin
-BSDF is bad input. Render jobs only (the validation runner re-loads scenes
-from their source). ``materials`` (``auto`` / ``mapped`` / ``fitted``, as
-``render --materials``) chooses how standard BSDFs become local materials.
-
-Distributed: with ``--scheduler ADDRESS`` every pending job is one task on a
-Dask distributed cluster (:func:`run_job`, plain data in and out); each
-worker sets the Mitsuba variant once (:class:`VariantPlugin`, and a
-per-process cache in :func:`run_job`). Workers write into ``DIR`` directly,
-so ``DIR`` must be on storage that the workers share with the client; the
-client checks, resumes and writes the summary.
+What the jobs write and how they resume: :mod:`localillum.batch`.
 """
 
 from __future__ import annotations

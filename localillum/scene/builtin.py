@@ -11,20 +11,9 @@ Every scene is a Mitsuba 3 scene dict for ``mi.load_dict`` (load it with
   the object id, so ``shape.id()``, ``bsdf.id()`` and ``emitter.id()`` name
   them in error messages and per-shape tables).
 
-Geometry is generated in NumPy (float64): UV spheres, hemispherical bowls,
-height fields, quads and boxes. A model matrix ``M`` is applied in NumPy, not
-through Mitsuba's ``to_world``: positions by ``M``, vertex normals by the
-normal matrix
-
-.. math:: G = (M_{3\times3}^{-1})^T, \qquad \mathbf n' = G\mathbf n / |G\mathbf n|
-
-so the mesh data carries the normal matrix explicitly. Vertex normals are the
-lecture's average of the adjacent unit face normals (``uniform`` weights,
-:func:`localillum.oracle.vertex_normals`), computed in object space and then
-carried by ``G``; a vertex whose faces are all degenerate gets the zero
-normal. Face winding is counter-clockwise seen from the front, so the face
-normal :math:`(\mathbf p_1-\mathbf p_0)\times(\mathbf p_2-\mathbf p_0)` points
-out of the surface.
+Geometry (UV spheres, bowls, height fields, quads, boxes, model matrices with
+the normal matrix G = (M⁻¹)ᵀ applied in NumPy) comes from
+:mod:`localillum.scene.geometry`.
 
 How a generated mesh gets its BSDF: it becomes an ``mi.Mesh`` built in Python
 (``mi.Mesh(key, V, F, props, has_vertex_normals=True)``, buffers filled
