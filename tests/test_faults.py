@@ -21,6 +21,7 @@ import json
 import logging
 import os
 import random
+import re
 import shutil
 import signal
 import subprocess
@@ -515,7 +516,13 @@ def test_disk_full_is_one_line_with_the_path_and_no_output(full_disk, tmp_path, 
     argv = ["render", SCENE, "-o", out, "--resolution", "64x48"]
     r = _run_on_full_disk(argv, full_disk, tmp_path, monkeypatch, capfd, tmp_path / "cache")
     assert r.rc == 1, r.stderr
-    assert r.lines == [f"localillum render: error: {out}: No space left on device (ENOSPC)"]
+    # the write's own error, or the same line found before rendering with the estimate after it
+    (line,) = r.lines
+    assert re.fullmatch(
+        rf"localillum render: error: {re.escape(str(out))}: No space left on device \(ENOSPC\)"
+        r"(: the EXR of 64x48 .* needs about .* free)?",
+        line,
+    ), line
     assert not out.exists() and not temporaries(folder)
 
 

@@ -209,6 +209,8 @@ def _os_error_message(e: OSError) -> str:
         reason += f" ({errno.errorcode[e.errno]})"
     paths = [p for p in (e.filename, e.filename2) if p is not None]
     where = " -> ".join(os.fsdecode(p) if isinstance(p, bytes) else str(p) for p in paths)
+    if getattr(e, "detail", None):  # render.tiles.DiskSpaceError: the estimate
+        reason += f": {e.detail}"
     return f"{where}: {reason}" if where else reason
 
 

@@ -31,6 +31,7 @@ exit status 2) with the estimate.
 
 from __future__ import annotations
 
+import errno
 import os
 import re
 import resource
@@ -57,6 +58,7 @@ __all__ = [
     "format_bytes",
     "plan_frame",
     "check_disk",
+    "DiskSpaceError",
 ]
 
 #: share of the available memory a render may use by default
@@ -314,8 +316,13 @@ def plan_frame(
 
 
 def check_disk(path: str | os.PathLike, plan: FramePlan, compression: str = "zip") -> None:
-    """Refuse (bad input) an output that cannot fit in its folder's free space:
-    free space below :data:`_EXR_MIN_RATIO` of the uncompressed size."""
+    """Refuse, before rendering, an output that cannot fit in its folder's free
+    space (free space below :data:`_EXR_MIN_RATIO` of the uncompressed size).
+
+    A full disk is the machine's state, not bad input: this raises the
+    ``ENOSPC`` :class:`OSError` the write itself would raise (exit 1, the same
+    ``PATH: No space left on device (ENOSPC)`` line), with the estimate after it.
+    """
     folder = Path(path).parent if str(Path(path).parent) else Path(".")
     try:
         st = os.statvfs(folder)
@@ -324,11 +331,20 @@ def check_disk(path: str | os.PathLike, plan: FramePlan, compression: str = "zip
     free = st.f_bavail * st.f_frsize
     least = plan.exr_bytes * _EXR_MIN_RATIO.get(compression.lower(), 1.0)
     if free < least:
-        raise BadInputError(
-            f"{path}: the EXR of {plan.width}x{plan.height} ({plan.exr_channels} channels, "
-            f"{format_bytes(plan.exr_bytes)} uncompressed) needs at least {format_bytes(least)} "
-            f"with {compression} compression; {folder} has {format_bytes(free)} free"
+        raise DiskSpaceError(
+            path,
+            f"the EXR of {plan.width}x{plan.height} ({plan.exr_channels} channels, "
+            f"{format_bytes(plan.exr_bytes)} uncompressed) needs about {format_bytes(least)} "
+            f"with {compression} compression; {folder} has {format_bytes(free)} free",
         )
+
+
+class DiskSpaceError(OSError):
+    """``ENOSPC`` found before writing; :attr:`detail` says how much was needed."""
+
+    def __init__(self, path: str | os.PathLike, detail: str):
+        super().__init__(errno.ENOSPC, os.strerror(errno.ENOSPC), str(path))
+        self.detail = detail
 
 
 class Schedule:
