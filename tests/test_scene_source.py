@@ -16,6 +16,7 @@ import numpy as np
 import pytest
 from scenes import uv_sphere, write_ply
 
+from localillum import cache
 from localillum.batch import parse_manifest
 from localillum.batch.jobs import run_jobs
 from localillum.commands import main
@@ -259,7 +260,7 @@ def test_unusable_reference_entries_are_recomputed(tmp_path, monkeypatch, damage
     if damage == "wrong-shape":
         beauty, variance = beauty[:-1], variance[:-1]
     elif damage == "foreign":
-        attrs["localillum.reference_key"] = reference_key(loaded, 2, 0, resolution=RES)
+        attrs[cache.KEY_ATTRIBUTE] = reference_key(loaded, 2, 0, resolution=RES)
         beauty = beauty * 2
     else:
         variance[0, 0, 0] = -1.0
