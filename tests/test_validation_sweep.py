@@ -8,6 +8,7 @@ from __future__ import annotations
 import json
 from dataclasses import replace
 
+import drjit as dr
 import mitsuba as mi
 import pytest
 
@@ -166,11 +167,14 @@ def test_candidates_of_one_camera_share_one_trace(monkeypatch):
     an = sweep.analyze(loaded, res, probe=False)
     cands = [c.at(res) for c in sweep.validate_candidates(an)]
     ref = get_reference(loaded, 1, 0, resolution=res)
-    traces = []
+    lanes = []  # lanes of every trace: the frame's, and the driver's few-lane type probes
     real = render_mod.trace
-    monkeypatch.setattr(render_mod, "trace", lambda *a, **k: traces.append(1) or real(*a, **k))
+    monkeypatch.setattr(
+        render_mod, "trace", lambda *a, **k: lanes.append(dr.width(a[2])) or real(*a, **k)
+    )
     evs = list(sweep.evaluate(loaded, cands, ref, deterministic=True))
-    assert len(evs) == len(cands) > 5 and len(traces) == 1
+    frames = [n for n in lanes if n > 16]
+    assert len(evs) == len(cands) > 5 and frames == [res[0] * res[1]], lanes
 
 
 @pytest.mark.slow
