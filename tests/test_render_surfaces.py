@@ -433,5 +433,5 @@ def test_instanced_geometry_is_refused_not_rendered_wrong():
         "shapegroup": {"type": "ref", "id": "group"},
         "to_world": T().translate([0.5, 0, 0.5]),
     }
-    with pytest.raises(BadInputError, match=r"'copy' \(instance\).*shapegroup"):
+    with pytest.raises(BadInputError, match=r"shape 'copy': an 'instance' of a 'shapegroup'"):
         load_scene(d)

@@ -147,9 +147,9 @@ def load_scene(spec: str | os.PathLike | dict, defines: dict | None = None) -> L
     for sh in shapes:
         if sh.class_name() == "Instance":  # its hits report the group's shapes, unlisted
             raise BadInputError(
-                f"{label}: shape '{sh.id()}' (instance): instanced geometry (shapegroup / "
-                "instance) has no local-model support (its shapes' materials are not "
-                "visible to the local model); expand the instances into shapes"
+                f"{label}: {object_name('shape', sh)}: an 'instance' of a 'shapegroup' has no "
+                "local-model support (the group's shapes and materials are not visible to "
+                "the local model); expand the instances into shapes"
             )
         b = sh.bsdf()
         if b is None:
