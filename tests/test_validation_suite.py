@@ -22,7 +22,9 @@ BASELINES = ROOT / "validation" / "baselines.json"
 @pytest.fixture(scope="module")
 def suite_report(tmp_path_factory):
     out = tmp_path_factory.mktemp("suite")
-    rc = main(["validate", "--suite", str(SUITE), "-o", str(out), "--baselines", str(BASELINES)])
+    # one warm timing run: the gate checks error metrics only, which timing runs do not change
+    argv = ["validate", "--suite", str(SUITE), "-o", str(out), "--baselines", str(BASELINES)]
+    rc = main([*argv, "--runs", "1"])
     report = json.loads((out / "report.json").read_text())
     return rc, report
 
