@@ -85,3 +85,79 @@ def test_support_table_lists_every_scene_and_the_counts():
         "local-model meaning \\| (supported: point) |"
     )
     assert "3 scenes: 1 rendered, 1 refused, 1 mitsuba, 0 failed" in table
+
+
+def _docs_scene_copy(folder: Path, rfilter: str | None) -> Path:
+    """``emitter_spot_no_texture.xml`` and its include, copied and edited to a
+    scene the local model is exact for (a diffuse, delta-light scene): the
+    constant emitter removed, the smooth plastic made diffuse, a 96×72 film
+    with ``rfilter`` (None: Mitsuba's default, the Gaussian)."""
+    common = (CORPUS / ".." / ".." / "common").resolve()
+    folder.mkdir(parents=True, exist_ok=True)
+    (folder / "include").mkdir(exist_ok=True)
+    top = (CORPUS / "emitter_spot_no_texture.xml").read_text()
+    top = re.sub(r'<emitter type="constant">.*?</emitter>', "", top, flags=re.S)
+    inc = (CORPUS / "include" / "emitter_scene.xml").read_text()
+    inc = re.sub(
+        r'<bsdf type="plastic" id="bsdf-matpreview">.*?</bsdf>',
+        '<bsdf type="diffuse" id="bsdf-matpreview"><rgb name="reflectance" '
+        'value="0.940, 0.271, 0.361"/></bsdf>',
+        inc,
+        flags=re.S,
+    )
+    inc = inc.replace('value="683"', 'value="96"').replace('value="512"', 'value="72"')
+    film = "" if rfilter is None else f'<rfilter type="{rfilter}"/>'
+    inc = re.sub(r'<rfilter type="box"\s*/>', film, inc)
+    for name, text in (("scene.xml", top), ("include/emitter_scene.xml", inc)):
+        text = text.replace('<path value="../../common"/>', f'<path value="{common}"/>')
+        (folder / name).write_text(text)
+    assert "constant" not in top and "plastic" not in inc and 'value="683"' not in inc
+    return folder / "scene.xml"
+
+
+@pytest.mark.slow
+@pytest.mark.skipif(CORPUS is None, reason="shared/scenes/mitsuba-data is not beside the repo")
+def test_gaussian_film_render_of_a_docs_scene_agrees_with_mitsuba(tmp_path):
+    """Issue 10, must show: Mitsuba's Gaussian-filtered render of a docs scene
+    and ``localillum render --spp 64`` of it agree within Monte Carlo noise:
+    the RMSE to a Mitsuba render is within 1.25× that of two Mitsuba renders
+    with different seeds at the same spp, the mean within 0.5 %. At 1024 spp
+    the same holds, and the scene with a box film rendered by localillum is
+    off by more than 1.5× the Gaussian render's error (measured: 1.8×): the
+    filter is what is compared."""
+    import mitsuba as mi
+    import numpy as np
+
+    from localillum.commands import main
+    from localillum.outputs.exr import read_exr
+
+    scene_xml = _docs_scene_copy(tmp_path / "gauss", None)
+    scene = mi.load_file(str(scene_xml), spp=64)
+    assert scene.sensors()[0].film().rfilter().class_name() == "GaussianFilter"
+    direct = mi.load_dict({"type": "direct"})
+
+    def mitsuba(spp: int) -> list[np.ndarray]:
+        return [
+            np.asarray(mi.render(scene, integrator=direct, spp=spp, seed=s), np.float64)[..., :3]
+            for s in (1, 2)
+        ]
+
+    def local(xml: Path, spp: int) -> np.ndarray:
+        out = tmp_path / f"{xml.parent.name}-{spp}.exr"
+        assert main(["render", str(xml), "-o", str(out), "--spp", str(spp), "--seed", "3"]) == 0
+        return read_exr(out)[0]["beauty"].astype(np.float64)
+
+    def rmse(a, b):
+        return float(np.sqrt(np.mean((a - b) ** 2)))
+
+    m64, m1024 = mitsuba(64), mitsuba(1024)
+    noise64, noise1024 = rmse(*m64), rmse(*m1024)
+    gauss = local(scene_xml, 64)
+    assert gauss.shape == m64[0].shape and noise64 > 0
+    assert rmse(gauss, m64[0]) < 1.25 * noise64, (rmse(gauss, m64[0]), noise64)
+    assert abs(gauss.mean() / m64[0].mean() - 1) < 5e-3, (gauss.mean(), m64[0].mean())
+    gauss = local(scene_xml, 1024)
+    assert rmse(gauss, m1024[0]) < 1.25 * noise1024, (rmse(gauss, m1024[0]), noise1024)
+    box = local(_docs_scene_copy(tmp_path / "box", "box"), 1024)
+    for m in m1024:  # same spp and seed: only the filter differs
+        assert rmse(box, m) > 1.5 * rmse(gauss, m), (rmse(box, m), rmse(gauss, m))
