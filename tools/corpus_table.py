@@ -14,9 +14,15 @@ scene ends up as one of:
 - ``failed``: anything else (an internal error, a non-finite image, a refusal
   on several lines) — the corpus test fails on these.
 
+With ``--validate``, every rendered scene is also run through
+``localillum validate --quick --max-side 16 --reference-spp 16 --runs 1``
+(the whole pipeline: references, the grid, the ladder, the reports); the
+table gains a ``validate`` column (``ok``: exit 0 and a report.json; else
+the exit status and the message's last line).
+
 Usage::
 
-    python tools/corpus_table.py [FOLDER] [--resolution 16x12] [--json OUT]
+    python tools/corpus_table.py [FOLDER] [--resolution 16x12] [--json OUT] [--validate]
 
 prints a Markdown table (scene → outcome: reason) and the counts, for the
 README's support table.
@@ -53,6 +59,7 @@ class Outcome:
     exit_code: int
     message: str = ""
     defines: dict = field(default_factory=dict)
+    validated: str = ""  # with --validate: "ok", or "exit N: last line"
 
 
 def find_corpus() -> Path | None:
@@ -75,6 +82,24 @@ def _render(scene: Path, out: Path, resolution: str, defines: dict) -> tuple[int
         code = main(argv)
     lines = [ln for ln in err.getvalue().splitlines() if ln.strip()]
     return code, "\n".join(lines)
+
+
+def _validate(scene: Path, out: Path, defines: dict) -> str:
+    """``localillum validate`` of a rendered scene at a tiny size: ``ok`` or
+    ``exit N: <last line of stderr>``."""
+    from localillum.commands import main
+
+    argv = ["validate", str(scene), "-o", str(out), "--quick", "--max-side", "16"]
+    argv += ["--reference-spp", "16", "--runs", "1", "--no-per-light"]
+    for k, v in defines.items():
+        argv += ["-D", f"{k}={v}"]
+    err = io.StringIO()
+    with contextlib.redirect_stderr(err), contextlib.redirect_stdout(io.StringIO()):
+        code = main(argv)
+    if code == 0 and (out / "report.json").is_file():
+        return "ok"
+    lines = [ln for ln in err.getvalue().splitlines() if ln.strip()]
+    return f"exit {code}: {lines[-1] if lines else ''}"
 
 
 def _finite_exr(path: Path) -> bool:
@@ -100,8 +125,9 @@ def mitsuba_loads(scene: Path, defines: dict) -> bool:
     return True
 
 
-def walk_scene(scene: Path, resolution: str = "16x12") -> Outcome:
-    """Render one scene (see module docs), filling undefined ``$parameters``."""
+def walk_scene(scene: Path, resolution: str = "16x12", validate: bool = False) -> Outcome:
+    """Render one scene (see module docs), filling undefined ``$parameters``;
+    ``validate``: also validate it when it renders."""
     defines: dict[str, str] = {}
     with tempfile.TemporaryDirectory() as tmp:
         out = Path(tmp) / "out.exr"
@@ -119,15 +145,17 @@ def walk_scene(scene: Path, resolution: str = "16x12") -> Outcome:
             status = "refused" if mitsuba_loads(scene, defines) else "mitsuba"
         else:
             status = "failed"
-    return Outcome(scene.name, status, code, msg, defines)
+        checked = _validate(scene, Path(tmp) / "v", defines) if validate and code == 0 else ""
+    return Outcome(scene.name, status, code, msg, defines, checked)
 
 
-def walk(folder: Path, resolution: str = "16x12") -> list[Outcome]:
+def walk(folder: Path, resolution: str = "16x12", validate: bool = False) -> list[Outcome]:
     """:func:`walk_scene` for every ``*.xml`` directly inside ``folder``."""
     from localillum.variant import set_variant
 
     set_variant(None)
-    return [walk_scene(p, resolution) for p in sorted(Path(folder).glob("*.xml"))]
+    scenes = sorted(Path(folder).glob("*.xml"))
+    return [walk_scene(p, resolution, validate) for p in scenes]
 
 
 def short_reason(outcome: Outcome, folder: Path | None = None) -> str:
@@ -141,14 +169,21 @@ def short_reason(outcome: Outcome, folder: Path | None = None) -> str:
 
 def markdown(outcomes: list[Outcome], folder: Path | None = None) -> str:
     """The support table and the counts, as Markdown."""
+    validated = any(o.validated for o in outcomes)
     rows = ["| scene | outcome | reason |", "|---|---|---|"]
+    if validated:
+        rows = ["| scene | outcome | validate | reason |", "|---|---|---|---|"]
     for o in outcomes:
         reason = short_reason(o, folder).replace("|", "\\|") if o.status != "rendered" else ""
         defines = " ".join(f"-D {k}={v}" for k, v in o.defines.items())
         name = f"`{o.scene}`" + (f" ({defines})" if defines else "")
-        rows.append(f"| {name} | {o.status} | {reason} |")
+        check = f" {o.validated.replace('|', chr(92) + '|')} |" if validated else ""
+        rows.append(f"| {name} | {o.status} |{check} {reason} |")
     counts = Counter(o.status for o in outcomes)
     summary = ", ".join(f"{counts[s]} {s}" for s in ("rendered", "refused", "mitsuba", "failed"))
+    if validated:
+        ok = sum(o.validated == "ok" for o in outcomes)
+        summary += f"; {ok} of {counts['rendered']} rendered validate"
     return "\n".join(rows) + f"\n\n{len(outcomes)} scenes: {summary}\n"
 
 
@@ -157,16 +192,18 @@ def main(argv=None) -> int:
     p.add_argument("folder", nargs="?", default=None, help="default: shared/" + str(CORPUS))
     p.add_argument("--resolution", default="16x12")
     p.add_argument("--json", help="also write the outcomes as JSON")
+    p.add_argument("--validate", action="store_true", help="also validate every rendered scene")
     args = p.parse_args(argv)
     folder = Path(args.folder) if args.folder else find_corpus()
     if folder is None or not folder.is_dir():
         print(f"corpus folder not found ({args.folder or CORPUS})", file=sys.stderr)
         return 2
-    outcomes = walk(folder, args.resolution)
+    outcomes = walk(folder, args.resolution, args.validate)
     print(markdown(outcomes, folder.resolve()))
     if args.json:
         Path(args.json).write_text(json.dumps([asdict(o) for o in outcomes], indent=1))
-    return 1 if any(o.status == "failed" for o in outcomes) else 0
+    bad = any(o.status == "failed" or o.validated not in ("", "ok") for o in outcomes)
+    return 1 if bad else 0
 
 
 if __name__ == "__main__":
