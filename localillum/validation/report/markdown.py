@@ -1,0 +1,115 @@
+"""report.md: the tables, with the chart, images, maps and colour bars as
+PNG files under ``<scene>/png/``."""
+
+from __future__ import annotations
+
+import html
+import re
+
+from ._common import (
+    _KIND_TEXT,
+    _PER_LIGHT_HEAD,
+    COLUMNS,
+    MAP_SCALES,
+    _fmt,
+    _ms,
+    _msec,
+    _noise_text,
+    _per_light_rows,
+    _verdict,
+)
+
+# ----------------------------------------------------------------- markdown
+
+
+def _md_table(head, rows) -> list[str]:
+    out = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
+    out += ["| " + " | ".join(str(c).replace("|", "\\|") for c in r) + " |" for r in rows]
+    return out
+
+
+def _md_scene(s: dict, imgs: dict, bars: dict) -> str:
+    r = s["reference"]
+    out = [f"## {s['scene']}", ""]
+    out.append(
+        f"{s['resolution'][0]}×{s['resolution'][1]} · reference: Mitsuba `direct`, one emitter "
+        f"at a time, pixel-centre rays, {r['spp']} spp ({r['time_s']:.2f} s) · "
+        + _noise_text(s)
+        + f" · seed {s.get('seed', '–')} · content hash `{str(s.get('content_hash', '–'))[:16]}`"
+    )
+    if s.get("failure_case"):
+        out.append(f"\nFailure case: **{s['failure_case']}** — expected: {s.get('expectation')}")
+    if s.get("materials"):
+        out.append(
+            "\nMaterial mapping: "
+            + "; ".join(f"`{m['shape']}`: {m['mapping']}" for m in s["materials"])
+        )
+    out += ["", f"![speed–accuracy chart]({imgs['chart']})", ""]
+    head = ["#", "configuration", "kind", "Pareto", "time [ms] (min–max)"]
+    head += [h for _, h in COLUMNS] + ["check"]
+    rows = []
+    for i, x in enumerate(s["results"], 1):
+        rows.append(
+            [
+                i,
+                f"`{x['label']}`",
+                _KIND_TEXT.get(x.get("kind"), x.get("kind")),
+                "★" if x.get("pareto") else "",
+                _ms(x),
+            ]
+            + [_fmt(x["metrics"].get(k)) for k, _ in COLUMNS]
+            + [_verdict(x)]
+        )
+    out += ["### Configurations (numbers as on the chart)", ""] + _md_table(head, rows)
+    out += ["", "### Mitsuba `direct` spp ladder (all emitters, one pass)", ""]
+    out += _md_table(
+        ["spp", "Pareto", "time [ms]", "ΔE2000 mean", "ꟻLIP mean", "RMSE"],
+        [
+            [
+                x["spp"],
+                "★" if x.get("pareto") else "",
+                _msec(x["time_s"]),
+                _fmt(x["metrics"]["delta_e2000_mean"]),
+                _fmt(x["metrics"]["flip_mean"]),
+                _fmt(x["metrics"]["rmse"]),
+            ]
+            for x in s.get("mitsuba_ladder", [])
+        ],
+    )
+    if s.get("notes"):  # what the local model approximates or ignores in this scene
+        out.append("\nApproximations: " + "; ".join(s["notes"]))
+    pl = _per_light_rows(s)
+    if pl:
+        note, prow = pl
+        out += ["", "### Per-light breakdown", "", _strip_tags(note), ""]
+        out += _md_table(_PER_LIGHT_HEAD, prow)
+    out += [
+        "",
+        "### Images",
+        "",
+        f"Reference ([EXR]({imgs['reference_exr']})): ![reference]({imgs['reference']})",
+        "",
+        f"Error maps on one fixed scale for every configuration — ΔE2000 colour bar "
+        f"0–{_fmt(MAP_SCALES['delta_e'][1])} (ΔE units): ![ΔE2000 colour bar]({bars['delta_e']}) "
+        f"· ꟻLIP colour bar 0–{_fmt(MAP_SCALES['flip'][1])}: ![ꟻLIP colour bar]({bars['flip']})",
+        "",
+    ]
+    out += _md_table(
+        ["#", "configuration", "local", "ΔE2000 map", "ꟻLIP map"],
+        [
+            [
+                i,
+                f"`{x['label']}` ([EXR]({x['exr']}))",
+                f"![local]({imgs['rows'][i - 1]['local']})",
+                f"![ΔE2000]({imgs['rows'][i - 1]['delta_e']})",
+                f"![ꟻLIP]({imgs['rows'][i - 1]['flip']})",
+            ]
+            for i, x in enumerate(s["results"], 1)
+        ],
+    )
+    return "\n".join(out)
+
+
+def _strip_tags(text: str) -> str:
+
+    return html.unescape(re.sub(r"<code>(.*?)</code>", r"`\1`", re.sub(r"</?i>", "*", text)))

@@ -1,0 +1,238 @@
+"""report.html: one self-contained, responsive page (images as data URIs,
+click to enlarge)."""
+
+from __future__ import annotations
+
+import html
+import re
+
+from ._common import (
+    _KIND_TEXT,
+    _PER_LIGHT_HEAD,
+    COLUMNS,
+    MAP_SCALES,
+    _colour_bar_html,
+    _fmt,
+    _ms,
+    _msec,
+    _noise_text,
+    _per_light_rows,
+    _timing,
+    _verdict,
+)
+
+# ----------------------------------------------------------------- html
+
+
+def _zoom(uri: str, full: str, alt: str, caption: str) -> str:
+    return (
+        f"<a class=zoom href='{html.escape(full)}' data-caption='{html.escape(caption)}'>"
+        f"<img src='{uri}' alt='{html.escape(alt)}' loading=lazy></a>"
+    )
+
+
+_NUMERIC = re.compile(r"^[\s★]*([-+]?[\d.]+(e[-+]?\d+)?\s*%?(\s*\(.*\))?|–|PASS|FAIL)?\s*$")
+
+
+def _is_numeric_column(rows, j: int) -> bool:
+    cells = [re.sub(r"<[^>]+>", "", str(r[j])) for r in rows]
+    return any(c.strip() for c in cells) and all(_NUMERIC.match(c) for c in cells)
+
+
+def _html_table(head, rows, cls="") -> str:
+    """A table in a sideways-scrolling box; text columns left-, numbers right-aligned."""
+    left = [not _is_numeric_column(rows, j) for j in range(len(head))]
+    a = [" class=t" if x else "" for x in left]
+    h = "".join(f"<th{a[j]}>{c}</th>" for j, c in enumerate(head))
+    body = "".join(
+        "<tr>" + "".join(f"<td{a[j]}>{c}</td>" for j, c in enumerate(r)) + "</tr>" for r in rows
+    )
+    return (
+        f"<div class=scroll><table{cls}><thead><tr>{h}</tr></thead>"
+        f"<tbody>{body}</tbody></table></div>"
+    )
+
+
+def _html_scene(s: dict, sid: str, chart_uri: str, imgs: dict, data_uris: dict) -> str:
+    r = s["reference"]
+    w, h = s["resolution"]
+    parts = [f"<section id='{sid}'><h2>{html.escape(s['scene'])}</h2>"]
+    facts = [
+        f"{w}×{h} pixels",
+        f"reference: Mitsuba <code>direct</code>, one emitter at a time, pixel-centre rays, "
+        f"{r['spp']} spp ({r['time_s']:.2f} s)",
+        html.escape(_noise_text(s)),
+        f"seed {s.get('seed', '–')}",
+        f"content hash <code>{html.escape(str(s.get('content_hash', '–'))[:16])}</code>",
+    ]
+    if s.get("path"):
+        facts.append(f"file <code>{html.escape(s['path'])}</code>")
+    parts.append("<p class=facts>" + " · ".join(facts) + "</p>")
+    if s.get("failure_case"):
+        parts.append(
+            f"<p class=fc>Failure case: <b>{html.escape(s['failure_case'])}</b> — "
+            f"expected: {html.escape(str(s.get('expectation')))}</p>"
+        )
+    if s.get("notes"):  # what the local model approximates or ignores in this scene
+        parts.append("<p>Approximations: " + "; ".join(html.escape(n) for n in s["notes"]) + "</p>")
+    if s.get("materials"):
+        parts.append(
+            "<p class=facts>Material mapping: "
+            + "; ".join(
+                f"<code>{html.escape(m['shape'])}</code>: {html.escape(str(m['mapping']))}"
+                for m in s["materials"]
+            )
+            + "</p>"
+        )
+    layout_note = (
+        "Numbers are the configurations of the table below; bars are the min–max "
+        "time over the timing runs"
+        if any(_timing(x)[2] > _timing(x)[1] for x in s["results"])
+        else "Numbers are the configurations of the table below (no timing spread recorded)"
+    )
+    parts.append(
+        "<figure class=chart>"
+        + f"<a class=zoom href='{html.escape(imgs['chart'])}' data-caption='speed–accuracy "
+        "chart'><picture><source media='(max-width: 700px)' "
+        f"srcset='{data_uris['chart_narrow']}'><img src='{chart_uri}' "
+        "alt='speed–accuracy chart'></picture></a>"
+        + f"<figcaption>Speed vs accuracy (log–log). {layout_note}; orange: Mitsuba "
+        "<code>direct</code> with all emitters at N spp; dashed: Pareto front; dotted: "
+        "the reference's noise floor.</figcaption></figure>"
+    )
+    head = ["#", "configuration", "kind", "Pareto", "time [ms]<br><small>median (min–max)</small>"]
+    head += [h_ for _, h_ in COLUMNS] + ["check"]
+    rows = []
+    for i, x in enumerate(s["results"], 1):
+        v = _verdict(x)
+        rows.append(
+            [
+                f"<b>{i}</b>",
+                f"<code>{html.escape(x['label'])}</code>",
+                _KIND_TEXT.get(x.get("kind"), html.escape(str(x.get("kind")))),
+                "★" if x.get("pareto") else "",
+                _ms(x),
+            ]
+            + [_fmt(x["metrics"].get(k)) for k, _ in COLUMNS]
+            + [f"<span class={v.lower()}>{v}</span>" if v else ""]
+        )
+    parts.append("<h3>Configurations (numbers as on the chart)</h3>")
+    parts.append(_html_table(head, rows, " class=results"))
+    lad = s.get("mitsuba_ladder", [])
+    if lad:
+        parts.append("<h3>Mitsuba <code>direct</code> spp ladder (all emitters, one pass)</h3>")
+        parts.append(
+            _html_table(
+                ["spp", "Pareto", "time [ms]", "ΔE2000 mean", "ꟻLIP mean", "RMSE"],
+                [
+                    [
+                        x["spp"],
+                        "★" if x.get("pareto") else "",
+                        _msec(x["time_s"]),
+                        _fmt(x["metrics"]["delta_e2000_mean"]),
+                        _fmt(x["metrics"]["flip_mean"]),
+                        _fmt(x["metrics"]["rmse"]),
+                    ]
+                    for x in lad
+                ],
+            )
+        )
+    pl = _per_light_rows(s)
+    if pl:
+        note, prow = pl
+        for row, x in zip(prow, sorted(s["per_light"]["lights"], key=lambda x: -x["error_share"])):
+            row[0] = f"<code>{html.escape(row[0])}</code>"
+            row[5] = f"<span class=share style='--w:{100 * x['error_share']:.1f}%'>{row[5]}</span>"
+        parts.append("<h3>Per-light breakdown</h3><p class=note>" + note + "</p>")
+        parts.append(_html_table(_PER_LIGHT_HEAD, prow))
+    # images: the reference once, then per configuration local | ΔE | ꟻLIP
+    de_max, fl_max = MAP_SCALES["delta_e"][1], MAP_SCALES["flip"][1]
+    parts.append(
+        "<h3>Images</h3><p class=note>Click an image to enlarge it (pixels kept sharp; Esc "
+        "closes). Error maps share one fixed scale across all configurations: "
+        f"ΔE2000 0–{_fmt(de_max)}, ꟻLIP 0–{_fmt(fl_max)}; larger values show the top colour.</p>"
+    )
+    parts.append(
+        "<div class=refrow><figure class=ref>"
+        + _zoom(
+            data_uris["reference"], imgs["reference"], "reference", "reference (Mitsuba direct)"
+        )
+        + f"<figcaption>Reference: Mitsuba <code>direct</code>, {r['spp']} spp · "
+        f"<a href='{html.escape(imgs['reference_exr'])}'>EXR</a></figcaption></figure>"
+        "<figure class=bars><figcaption>Colour bars of every map below</figcaption>"
+        + _colour_bar_html("delta_e")
+        + _colour_bar_html("flip")
+        + "</figure></div>"
+    )
+    de_cap = f"ΔE2000 map, colour bar 0–{_fmt(de_max)} (ΔE units)"
+    fl_cap = f"ꟻLIP map, colour bar 0–{_fmt(fl_max)} (unitless)"
+    parts.append("<div class=grid>")
+    for i, x in enumerate(s["results"], 1):
+        row, uris = imgs["rows"][i - 1], data_uris["rows"][i - 1]
+        m = x["metrics"]
+        label = html.escape(x["label"])
+        parts.append(
+            f"<article class=card><h4><b>{i}</b> <code>{label}</code></h4>"
+            f"<p class=meta>ΔE2000 mean {_fmt(m['delta_e2000_mean'])} "
+            f"(max {_fmt(row['de_max'])}) · "
+            f"ꟻLIP {_fmt(m['flip_mean'])} · {_ms(x)} ms · "
+            f"<a href='{html.escape(x['exr'])}'>EXR</a></p><div class=trio>"
+            f"<figure>{_zoom(uris['local'], row['local'], 'local', f'{i} {label}: local')}"
+            "<figcaption>local</figcaption></figure>"
+            "<figure>"
+            + _zoom(uris["delta_e"], row["delta_e"], "ΔE2000 map", f"{i} {label}: {de_cap}")
+            + f"<figcaption>ΔE2000 map, colour bar 0–{_fmt(de_max)} (ΔE units)</figcaption>"
+            f"{_colour_bar_html('delta_e').split('<small')[0]}</figure>"
+            "<figure>"
+            + _zoom(uris["flip"], row["flip"], "ꟻLIP map", f"{i} {label}: {fl_cap}")
+            + f"<figcaption>ꟻLIP map, colour bar 0–{_fmt(fl_max)} (unitless)</figcaption>"
+            f"{_colour_bar_html('flip').split('<small')[0]}</figure>"
+            "</div></article>"
+        )
+    parts.append("</div></section>")
+    return "\n".join(parts)
+
+
+_CSS = """*{box-sizing:border-box}
+body{font:15px/1.5 system-ui,sans-serif;margin:0 auto;padding:12px 16px;max-width:1400px;color:#222}
+h1{font-size:1.5em;margin:.3em 0}h2{font-size:1.3em;margin:.6em 0 .2em}
+h3{font-size:1.05em;margin:1.2em 0 .3em}
+h4{font-size:.95em;margin:0 0 .2em;overflow-wrap:anywhere}
+nav{margin-bottom:8px}code{font-size:.92em;overflow-wrap:anywhere}
+.facts,.note,.meta,figcaption{font-size:13px;color:#444}
+.scroll{overflow-x:auto;max-width:100%;-webkit-overflow-scrolling:touch}
+table{border-collapse:collapse;margin:6px 0 12px;font-size:12.5px}
+td,th{border:1px solid #ccc;padding:3px 7px;text-align:right;white-space:nowrap}
+th{background:#f4f4f4}td.t,th.t,.prov td{text-align:left}
+.pass{color:#1a7f37;font-weight:bold}.fail{color:#c00;font-weight:bold}
+figure{margin:0}figure.chart img{width:100%;height:auto;border:1px solid #ddd}
+.fc{background:#fff6e0;padding:4px 8px}section{border-top:2px solid #444;margin-top:24px}
+img{image-rendering:pixelated;max-width:100%}a.zoom{cursor:zoom-in;display:block}
+.refrow{display:flex;flex-wrap:wrap;gap:16px;align-items:flex-start}
+.refrow figure.ref{flex:0 1 420px}
+.refrow figure.ref img{width:100%;height:auto;border:1px solid #ddd}
+.refrow figure.bars{flex:1 1 260px;max-width:420px}
+.grid{display:grid;grid-template-columns:repeat(auto-fill,minmax(min(100%,520px),1fr));gap:14px}
+.card{border:1px solid #ddd;border-radius:4px;padding:8px}
+.trio{display:grid;grid-template-columns:repeat(3,1fr);gap:6px}
+.trio img{width:100%;height:auto;border:1px solid #ddd}
+.trio figcaption{font-size:11.5px;line-height:1.25}
+.cbar{margin:4px 0}.cbar .grad{height:10px;border:1px solid #999;background:GRADIENT}
+.cbar .ticks{display:flex;justify-content:space-between;font-size:11px;color:#333}
+.unit{display:block;font-size:11.5px;color:#555;margin-bottom:6px}
+.share{display:inline-block;min-width:5em;
+background:linear-gradient(to right,#f4a582 var(--w),transparent var(--w))}
+#zoom{position:fixed;inset:0;background:rgba(0,0,0,.94);display:flex;flex-direction:column;
+align-items:center;justify-content:center;z-index:9;cursor:zoom-out;padding:10px}
+#zoom[hidden]{display:none}
+#zoom img{width:auto;height:auto;max-width:96vw;max-height:88vh;min-width:min(96vw,70vh)}
+#zoom p{color:#eee;font-size:14px;margin:6px}.zbar{width:min(96vw,480px)}.zbar .ticks{color:#eee}
+@media (max-width:600px){body{padding:8px}.trio{grid-template-columns:repeat(3,1fr)}}"""
+
+_JS = """document.addEventListener('click',function(e){var a=e.target.closest('a.zoom');
+var z=document.getElementById('zoom');if(a){e.preventDefault();z.querySelector('img').src=
+a.querySelector('img').currentSrc||a.querySelector('img').src;z.querySelector('p').textContent=
+a.dataset.caption||'';var b=a.parentElement.querySelector('.cbar');
+z.querySelector('.zbar').innerHTML=b?b.outerHTML:'';z.hidden=false;}
+else if(e.target.closest('#zoom')){z.hidden=true;}});document.addEventListener('keydown',
+function(e){if(e.key==='Escape')document.getElementById('zoom').hidden=true;});"""
