@@ -17,7 +17,7 @@ import mitsuba as mi
 import numpy as np
 import pytest
 from helpers import np3, vec
-from scenes import envmap_scene, every_delta_light_scene
+from scenes import envmap_scene, every_delta_light_scene, uv_sphere, write_ply
 
 from localillum.commands import main
 from localillum.outputs.exr import read_exr
@@ -301,6 +301,47 @@ def test_constant_map_on_a_lone_diffuse_sphere_is_exact(tmp_path, mode):
     got = out.beauty - out.layers["emission"]
     assert np.allclose(got[hit], np.array([0.6, 0.4, 0.2]) * 1.5, rtol=1e-4)
     assert np.all(out.layers["emission"][~hit] == pytest.approx(1.5))
+
+
+@pytest.mark.parametrize("visibility", ["fragment", "vertex"])
+@pytest.mark.parametrize("shading", ["gouraud", "flat"])
+def test_sh9_reaches_gouraud_and_flat_with_shadows_and_ao(tmp_path, shading, visibility):
+    """Found: Gouraud and flat with shadows (or AO) at the fragment dropped the
+    SH9 term (a black image, exit 0; validate's gouraud/shadows/env-sh9 had ΔE
+    58). A lone tessellated Lambertian ball under a constant map reflects
+    k_d·L everywhere (SH9 is exact for it, nothing is shadowed): the same for
+    shadows on or off; with AO within a few per cent (AO is 1 on the convex
+    surface, and below 1 only where a facet's rays graze its neighbours)."""
+    look = mi.ScalarTransform4f().look_at(origin=[0, -4, 0], target=[0, 0, 0], up=[0, 0, 1])
+    V, F, N = uv_sphere(12, 24)
+    k_d = [0.6, 0.4, 0.2]
+    scene = {
+        "type": "scene",
+        "cam": {"type": "perspective", "to_world": look,
+                "film": {"type": "hdrfilm", "width": 24, "height": 24}},
+        "ball": {"type": "ply", "filename": str(write_ply(tmp_path / "ball.ply", V, F, N)),
+                 "bsdf": {"type": "diffuse", "reflectance": {"type": "rgb", "value": k_d}}},
+    }  # fmt: skip
+    exr = tmp_path / "flat.exr"
+    mi.Bitmap(np.full((8, 16, 3), 0.75, np.float32)).write(str(exr))
+    scene["sky"] = {"type": "envmap", "filename": str(exr), "scale": 2.0}
+    loaded = load_scene(scene)
+    for shadows in (False, True):
+        for ao in (0, 4):
+            cfg = RenderConfig(
+                environment="sh9", shading=shading, shadows=shadows, ao_samples=ao,
+                visibility=visibility,
+            )  # fmt: skip
+            out = render(loaded, cfg)
+            hit = out.layers["coverage"] > 0
+            got = (out.beauty - out.layers["emission"])[hit]
+            assert hit.sum() > 100
+            want = np.array(k_d) * 1.5
+            if ao == 0:
+                assert np.allclose(got, want, rtol=1e-4), (shadows, got.min())
+            else:  # AO rays from a facet around the interpolated normal may graze the mesh
+                assert np.all(got <= want * (1 + 1e-4)), (shadows, got.max())
+                assert got.mean(axis=0) == pytest.approx(want, rel=0.05), (shadows, got.mean(0))
 
 
 def test_sh9_specularity_and_ao_specialize_the_terms(tmp_path):

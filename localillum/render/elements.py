@@ -55,6 +55,7 @@ Both modes need triangle meshes: an analytic shape is bad input.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 from typing import Any
 
@@ -64,7 +65,14 @@ import numpy as np
 
 from ..errors import BadInputError
 from ..shading import kernels as K
-from ..shading.model import UNROLL_MAX, PackedLights, ShadingPoints, light_sample, shade
+from ..shading.model import (
+    UNROLL_MAX,
+    PackedLights,
+    ShadingPoints,
+    light_sample,
+    sh_irradiance,
+    shade,
+)
 from ..shading.normals import unit_face_normal, vertex_normals
 from .materials import MaterialTable, point_materials
 from .occlusion import ambient_occlusion, ao_variance, lane_rng, visibility
@@ -219,6 +227,10 @@ class ElementShade:
     specular: Any
     per_light: dict | None  # kind -> (diffuse, specular), width count·W (fragment shadows)
     variance: Any  # Color3f W: AO variance of the ambient (vertex AO), else None
+    #: Color3f W: k_d·E_sh(n)/π, the SH9 environment's diffuse term before
+    #: occlusion, kept apart where the fragment decides (fragment shadows: it
+    #: is in no light's colour; fragment AO: it waits for A); else None
+    sh_diffuse: Any
     scene: Any
     lights: PackedLights
     table: MaterialTable
@@ -294,8 +306,14 @@ def shade_elements(loaded, prep, frame) -> ElementShade:
         occlusion=A,
         orient=False,
     )
+    sh_diffuse = None
+    if lights.has_sh and (fragment_shadows or fragment_ao):
+        # shade() put it in out.diffuse (A = 1), which fragment shadows do not use,
+        # or multiplied it by A = 0 (fragment AO): the fragment adds it instead
+        E = sh_irradiance(lights.sh, K.safe_normalize(n))
+        sh_diffuse = dr.select(lit, K.finite_or_zero(mat["k_d"] * (E * (1.0 / math.pi))), 0)
     keep = [out.ambient, mat["k_d"], n]
-    keep += [x for x in (unoccluded, variance) if x is not None]
+    keep += [x for x in (unoccluded, variance, sh_diffuse) if x is not None]
     diffuse = specular = per_light = None
     if fragment_shadows:
         per_light = {
@@ -319,6 +337,7 @@ def shade_elements(loaded, prep, frame) -> ElementShade:
         specular=specular,
         per_light=per_light,
         variance=variance,
+        sh_diffuse=sh_diffuse,
         scene=scene,
         lights=lights,
         table=table,
@@ -428,15 +447,20 @@ def element_lookup(es: ElementShade, hit, rng):
     n_used = K.safe_normalize(interp(es.n, mi.Vector3f, active=valid))
     ambient = interp(es.ambient)
     variance = None if es.variance is None else z(interp(es.variance))
+    c_sh = None if es.sh_diffuse is None else interp(es.sh_diffuse)
     if es.unoccluded is not None:
         c = interp(es.unoccluded)
         A, rng = ambient_occlusion(es.scene, si, n_used, es.ao_samples, rng, lit)
         ambient = ambient + c * A
+        if c_sh is not None:  # the AO-weighted terms: k_a L_a (ambient) + k_d E_sh / π
+            c, c_sh = c + c_sh, c_sh * A
         variance = z(ao_variance(c, 1.0, A, es.ao_samples))
     if es.per_light is None:
         diffuse, specular = interp(es.diffuse), interp(es.specular)
     else:
         diffuse, specular = _shadowed_lights(es, si, lit, interp, corners)
+    if c_sh is not None:
+        diffuse = diffuse + c_sh
     parts = [z(ambient), z(diffuse), z(specular)]
     return parts, interp(es.albedo, active=valid), n_used, variance, rng
 
