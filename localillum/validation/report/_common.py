@@ -113,6 +113,25 @@ COLUMNS = (
     ("smape", "SMAPE"),
     ("ztest_pass_fraction", "z-test pass"),
 )
+#: the columns of the Mitsuba spp ladder's table (report.md and report.html)
+LADDER_HEAD = ("spp", "Pareto", "time [ms]", "ΔE2000 mean", "ꟻLIP mean", "RMSE")
+
+
+def _ladder_rows(s: dict) -> list[list]:
+    """The rows of a scene's Mitsuba spp ladder, as :data:`LADDER_HEAD`."""
+    return [
+        [
+            x["spp"],
+            "★" if x.get("pareto") else "",
+            _msec(x["time_s"]),
+            _fmt(x["metrics"]["delta_e2000_mean"]),
+            _fmt(x["metrics"]["flip_mean"]),
+            _fmt(x["metrics"]["rmse"]),
+        ]
+        for x in s.get("mitsuba_ladder", [])
+    ]
+
+
 _KIND_TEXT = {"implementation": "implementation check", "model": "model"}
 
 

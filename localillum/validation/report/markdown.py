@@ -10,10 +10,11 @@ from ._common import (
     _KIND_TEXT,
     _PER_LIGHT_HEAD,
     COLUMNS,
+    LADDER_HEAD,
     MAP_SCALES,
     _fmt,
+    _ladder_rows,
     _ms,
-    _msec,
     _noise_text,
     _per_light_rows,
     _verdict,
@@ -62,20 +63,7 @@ def _md_scene(s: dict, imgs: dict, bars: dict) -> str:
         )
     out += ["### Configurations (numbers as on the chart)", ""] + _md_table(head, rows)
     out += ["", "### Mitsuba `direct` spp ladder (all emitters, one pass)", ""]
-    out += _md_table(
-        ["spp", "Pareto", "time [ms]", "ΔE2000 mean", "ꟻLIP mean", "RMSE"],
-        [
-            [
-                x["spp"],
-                "★" if x.get("pareto") else "",
-                _msec(x["time_s"]),
-                _fmt(x["metrics"]["delta_e2000_mean"]),
-                _fmt(x["metrics"]["flip_mean"]),
-                _fmt(x["metrics"]["rmse"]),
-            ]
-            for x in s.get("mitsuba_ladder", [])
-        ],
-    )
+    out += _md_table(LADDER_HEAD, _ladder_rows(s))
     if s.get("notes"):  # what the local model approximates or ignores in this scene
         out.append("\nApproximations: " + "; ".join(s["notes"]))
     pl = _per_light_rows(s)

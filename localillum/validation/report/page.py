@@ -10,11 +10,12 @@ from ._common import (
     _KIND_TEXT,
     _PER_LIGHT_HEAD,
     COLUMNS,
+    LADDER_HEAD,
     MAP_SCALES,
     _colour_bar_html,
     _fmt,
+    _ladder_rows,
     _ms,
-    _msec,
     _noise_text,
     _per_light_rows,
     _timing,
@@ -121,22 +122,7 @@ def _html_scene(s: dict, sid: str, chart_uri: str, imgs: dict, data_uris: dict) 
     lad = s.get("mitsuba_ladder", [])
     if lad:
         parts.append("<h3>Mitsuba <code>direct</code> spp ladder (all emitters, one pass)</h3>")
-        parts.append(
-            _html_table(
-                ["spp", "Pareto", "time [ms]", "ΔE2000 mean", "ꟻLIP mean", "RMSE"],
-                [
-                    [
-                        x["spp"],
-                        "★" if x.get("pareto") else "",
-                        _msec(x["time_s"]),
-                        _fmt(x["metrics"]["delta_e2000_mean"]),
-                        _fmt(x["metrics"]["flip_mean"]),
-                        _fmt(x["metrics"]["rmse"]),
-                    ]
-                    for x in lad
-                ],
-            )
-        )
+        parts.append(_html_table(LADDER_HEAD, _ladder_rows(s)))
     pl = _per_light_rows(s)
     if pl:
         note, prow = pl
