@@ -357,7 +357,7 @@ class Report:
 
 
 def validate(
-    scenes: str | os.PathLike | Sequence[str | os.PathLike],
+    scenes: str | os.PathLike | Scene | Sequence[str | os.PathLike | Scene],
     *,
     out: str | os.PathLike | None = None,
     defines: Mapping[str, object] | None = None,
@@ -372,7 +372,8 @@ def validate(
     Parameters
     ----------
     scenes
-        One scene or several (paths, ``builtin:NAME``).
+        One scene or several (paths, ``builtin:NAME``, or :class:`Scene` objects
+        already loaded, which are not loaded again).
     out
         Folder for the EXRs compared (default: a temporary folder kept with
         the :class:`Report`; :meth:`Report.save` copies them).
@@ -398,13 +399,16 @@ def validate(
     from .validation.report import provenance, scene_provenance
     from .validation.runner import validate_scene
 
-    specs = [scenes] if isinstance(scenes, (str, os.PathLike)) else list(scenes)
+    specs = [scenes] if isinstance(scenes, (str, os.PathLike, Scene)) else list(scenes)
     if not specs:
         raise BadInputError("validate: name at least one scene")
     chosen = use_variant(variant)
     defs = {k: _define_value(v) for k, v in (defines or {}).items()}
     # every scene is loaded once, up front: bad scenes fail before anything is written
-    loaded = {str(s): load(s, **(defs if _is_xml(s) else {})).loaded for s in specs}
+    loaded = [
+        s.loaded if isinstance(s, Scene) else load(s, **(defs if _is_xml(s) else {})).loaded
+        for s in specs
+    ]
     tmp = None
     if out is None:
         tmp = tempfile.TemporaryDirectory(prefix="localillum-validate-")
@@ -419,7 +423,7 @@ def validate(
             raise BadInputError(f"{out}: cannot create output folder ({e.strerror})") from None
     seed = int(options.get("seed", 0))
     entries = []
-    for scene in loaded.values():
+    for scene in loaded:
         entry = validate_scene(scene, directory, **options)
         entry.update(scene_provenance(scene, seed))
         if breakdown:
@@ -428,7 +432,7 @@ def validate(
             )
         entries.append(entry)
     if command is None:
-        shown = [repr([str(s) for s in specs])]
+        shown = [repr([s.label if isinstance(s, Scene) else str(s) for s in specs])]
         shown += [f"{k}={v!r}" for k, v in options.items() if k != "log"]
         command = f"localillum.validate({', '.join(shown)})"
     import mitsuba as mi

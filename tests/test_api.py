@@ -109,6 +109,18 @@ def test_diff_api(scene):
 
 
 @pytest.mark.slow
+def test_validate_of_a_loaded_scene_does_not_load_it_again(tmp_path):
+    """Found by bench's load counts: ``localillum demo`` loaded its scene twice
+    (api.validate took only specs)."""
+    from localillum import counters
+
+    loaded = li.load("builtin:spheres")
+    counters.reset()
+    rep = li.validate(loaded, quick=True, max_side=24, runs=1, breakdown=False)
+    assert counters.counts().get("load_scene", 0) == 0
+    assert rep.scenes[0]["scene"] == "builtin:spheres" and rep.scenes[0]["results"]
+
+
 def test_notebook_example_runs_as_written(tmp_path, monkeypatch, capsys):
     """examples/notebook.py — the README's notebook example — from a copy of the
     repository root; then the report it saved is checked."""

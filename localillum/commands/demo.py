@@ -97,8 +97,8 @@ def _render_and_validate(scene: str, out: Path) -> bool:
         f"rendered {img.config.label()} in {img.timings['total_s'] * 1e3:.1f} ms "
         f"-> {out / (stem + '.exr')}, {stem}.png"
     )
-    rep = api.validate(
-        scene, out=out / "report", quick=True, command=f"localillum demo --scene {scene}"
+    rep = api.validate(  # the scene loaded above: one load per process
+        s, out=out / "report", quick=True, command=f"localillum demo --scene {scene}"
     )
     entry = rep.scenes[0]
     paths = rep.save(out / "report")
