@@ -614,3 +614,15 @@ def test_reference_exr_records_how_it_was_made(tmp_path: Path) -> None:
     assert len(attrs["localillum.content_hash"]) == 64
     assert raw["worldToNDC"] == "m44f" and raw["chromaticities"] == "chromaticities"
     assert isinstance(attrs["localillum.render_time_s"], float)
+
+
+def test_threaded_writes_are_byte_identical(tmp_path, monkeypatch):
+    """OpenEXR's thread pool (EXR_THREADS) changes the speed, never the file."""
+    rng = np.random.default_rng(3)
+    layers = {"beauty": rng.random((67, 45, 3), dtype=np.float32)}
+    files = []
+    for threads in (1, 2):
+        monkeypatch.setattr(exr, "EXR_THREADS", threads)
+        files.append(write_exr(tmp_path / f"t{threads}.exr", layers, {"x": 1}).read_bytes())
+        assert OpenEXR.global_thread_count() == threads
+    assert files[0] == files[1]

@@ -22,6 +22,13 @@ makes, :data:`TEMPORARY_NAME`), is flushed to disk and then renamed over the
 final path, so that a crash, an error or an interrupt leaves either the
 previous file or no file, never a partial one. :func:`is_complete_exr`
 tells a batch driver whether an existing output can be kept.
+
+OpenEXR compresses and decompresses blocks on its global thread pool, which
+the Python binding leaves at 0 threads (serial): :func:`write_exr` and
+:func:`read_exr` give it one thread per CPU this process may use
+(:data:`EXR_THREADS`), which halves a ZIP write on 2 cores (``localillum
+bench``, EXR table). The bytes are the same: blocks are compressed
+independently.
 """
 
 from __future__ import annotations
@@ -71,6 +78,16 @@ COMPRESSIONS: Mapping[str, object] = {
     "none": OpenEXR.NO_COMPRESSION,
 }
 """EXR compressions :func:`write_exr` offers, by name (all lossless but ``dwaa``)."""
+
+#: threads of OpenEXR's global pool (the CPUs this process may run on)
+EXR_THREADS = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count()
+
+
+def _use_threads() -> None:
+    """Give OpenEXR's global thread pool :data:`EXR_THREADS` threads (once)."""
+    if OpenEXR.global_thread_count() != EXR_THREADS:
+        OpenEXR.set_global_thread_count(int(EXR_THREADS or 1))
+
 
 DEFAULT_COMPRESSION = "zip"
 """Chosen from ``localillum bench``'s read-back / EXR write table (23 float32
@@ -513,6 +530,7 @@ def write_exr(
     header.update(exr_attributes(path, attributes))
 
     image = OpenEXR.File(header, channels)
+    _use_threads()
     with atomic_output(path) as file:
         image.write(file)
     return path
@@ -664,6 +682,7 @@ def read_exr(
     path = Path(path)
     if not path.is_file():
         raise BadInputError(f"Cannot read {path}: the file does not exist.")
+    _use_threads()
     try:
         # Copy out inside the block: leaving it clears the header and channels.
         with OpenEXR.File(str(path), separate_channels=True) as image:
