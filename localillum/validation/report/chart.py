@@ -265,7 +265,10 @@ def chart_layout(scene: dict, metric: str = REPORT_METRIC, size: str = "wide") -
     )
     ax.set_ylabel(_METRIC_LABEL.get(metric, metric) + " (log)", fontsize=8.5)
     w, h = scene["resolution"]
-    ax.set_title(f"{scene['scene']} — speed vs accuracy ({w}×{h})", fontsize=9.5)
+    name = scene["scene"]
+    if len(name) > 48:  # a long path: its file name (the page's heading has it whole)
+        name = "…/" + name.replace("\\", "/").rsplit("/", 1)[-1]
+    ax.set_title(f"{name} — speed vs accuracy ({w}×{h})", fontsize=9.5)
 
     # labels: numbers for the local configurations, "N spp" for the ladder
     renderer = fig.canvas.get_renderer()  # text sizes need no full draw

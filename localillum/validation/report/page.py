@@ -181,7 +181,7 @@ def _html_scene(s: dict, sid: str, chart_uri: str, imgs: dict, data_uris: dict) 
 
 _CSS = """*{box-sizing:border-box}
 body{font:15px/1.5 system-ui,sans-serif;margin:0 auto;padding:12px 16px;max-width:1400px;color:#222}
-h1{font-size:1.5em;margin:.3em 0}h2{font-size:1.3em;margin:.6em 0 .2em}
+h1{font-size:1.5em;margin:.3em 0}h2{font-size:1.3em;margin:.6em 0 .2em;overflow-wrap:anywhere}
 h3{font-size:1.05em;margin:1.2em 0 .3em}
 h4{font-size:.95em;margin:0 0 .2em;overflow-wrap:anywhere}
 nav{margin-bottom:8px}code{font-size:.92em;overflow-wrap:anywhere}
