@@ -224,3 +224,15 @@ def test_noise_floor_ztest_uses_both_references_variances(ambient_entry):
     assert not entry["reference"]["exact"]
     assert floor["ztest_pass_fraction"] >= NOISE_FLOOR_ZTEST_MIN
     assert floor["delta_e2000_mean"] > 0  # the references do differ
+
+
+def test_candidate_labels_name_each_setting_once():
+    """Found: materials were named twice (``…/fitted/1spp/fitted``), once by
+    RenderConfig.label() and once by the sweep."""
+    loaded = load_scene("builtin:physically-based")
+    an = sweep.analyze(loaded, (24, 12), probe=False)
+    labels = [c.label for c in sweep.validate_candidates(an)]
+    assert len(set(labels)) == len(labels)
+    for mode in ("mapped", "fitted"):
+        assert any(lb.endswith(f"/{mode}/1spp") for lb in labels), labels
+    assert all(lb.count("fitted") + lb.count("mapped") <= 1 for lb in labels), labels

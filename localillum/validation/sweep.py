@@ -445,9 +445,7 @@ def _label(an: SceneAnalysis, c: RenderConfig) -> str:
             if c.environment == "directional"
             else f"/env-{c.environment}"
         )
-    if an.approximated_materials and c.materials != "auto":
-        s += f"/{c.materials}"
-    return s
+    return s  # (RenderConfig.label() names --materials already where it is not auto)
 
 
 def is_implementation(an: SceneAnalysis, c: RenderConfig) -> bool:
