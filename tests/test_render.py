@@ -15,6 +15,7 @@ from scenes import every_delta_light_scene, mesh_scene, uv_sphere, write_ply
 
 from localillum import oracle as O
 from localillum.commands import main
+from localillum.errors import BadInputError
 from localillum.gbuffer import make_sensor, trace_frame
 from localillum.outputs.exr import read_exr
 from localillum.render import RenderConfig, render
@@ -184,6 +185,24 @@ def test_analytic_shapes_are_rejected_for_flat_and_gouraud(tmp_path):
     for mode in ("flat", "gouraud"):
         with pytest.raises(Exception, match="ball2.*analytic.*--shading phong"):
             render(loaded, RenderConfig(shading=mode))
+
+
+def test_unnamed_shapes_are_named_by_file_and_line(tmp_path):
+    """Found: unnamed shapes were ``shape ''`` (flat/gouraud refusal, C++ class
+    name) and ``shape`` (materials in reports)."""
+    xml = tmp_path / "s.xml"
+    xml.write_text(
+        '<scene version="3.0.0">\n'
+        '  <sensor type="perspective"><film type="hdrfilm"><integer name="width" value="8"/>'
+        '<integer name="height" value="8"/></film></sensor>\n'
+        '  <emitter type="point"><point name="position" value="0,0,2"/></emitter>\n'
+        '  <shape type="sphere"><bsdf type="diffuse"/></shape>\n'
+        "</scene>\n"
+    )
+    loaded = load_scene(str(xml))
+    assert [m.shape_id for m in loaded.materials] == ["at s.xml:4"]
+    with pytest.raises(BadInputError, match=r"shape at \S*/s\.xml:4 is an analytic 'sphere'; flat"):
+        render(loaded, RenderConfig(shading="flat"))
 
 
 # ------------------------------------------ gouraud / flat: facing and visibility per fragment

@@ -64,6 +64,7 @@ import mitsuba as mi
 import numpy as np
 
 from ..errors import BadInputError
+from ..scene.names import object_name, plugin_name
 from ..shading import kernels as K
 from ..shading.model import (
     UNROLL_MAX,
@@ -95,7 +96,8 @@ def mesh_check(loaded, mode: str):
     for sh in loaded.shapes:
         if not sh.is_mesh():
             raise BadInputError(
-                f"{loaded.label}: shape '{sh.id()}' is an analytic {sh.class_name()}; "
+                f"{loaded.label}: {object_name('shape', sh)} is an analytic "
+                f"'{plugin_name(sh) or sh.class_name().lower()}'; "
                 f"{mode} shading needs triangle meshes (use --shading phong)"
             )
 

@@ -68,6 +68,7 @@ import dataclasses
 import math
 import re
 from dataclasses import dataclass, field
+from pathlib import Path
 from typing import Any
 
 import numpy as np
@@ -75,6 +76,7 @@ import numpy as np
 from ..checks import check_rgb, check_scalar
 from ..errors import BadInputError
 from . import fit as _fit
+from .names import location_of
 from .source import object_name
 from .surfaces import Surface, surface_of
 
@@ -201,7 +203,7 @@ class ShapeMaterial:
     surface: Surface = field(repr=False, default_factory=Surface)
 
     def __post_init__(self) -> None:
-        owner = f"shape '{self.shape_id}', BSDF '{self.bsdf_id}'"
+        owner = f"{shape_ref(self.shape_id)}, BSDF '{self.bsdf_id}'"
         self.k_s = check_rgb(owner, "specular_reflectance", self.k_s)
         self.kd_scale = check_rgb(owner, "diffuse scale", self.kd_scale)
         self.kd_offset = check_rgb(owner, "diffuse offset", self.kd_offset)
@@ -461,13 +463,27 @@ def _glossy(bsdf) -> bool:
     return bool(int(bsdf.flags()) & int(mi.BSDFFlags.Glossy))
 
 
+def shape_key(shape) -> str:
+    """How materials name their shape: its id, else where it is written
+    (``at scene.xml:12``: the file's name and the line), else ``shape``."""
+    if shape.id():
+        return shape.id()
+    file, _, line = location_of(shape).rpartition(":")
+    return f"at {Path(file).name}:{line}" if file else "shape"
+
+
+def shape_ref(key: str) -> str:
+    """A :func:`shape_key` in a sentence: ``shape 'ball'`` or ``shape at scene.xml:12``."""
+    return f"shape {key}" if key.startswith("at ") else f"shape '{key}'"
+
+
 def shape_material(label: str, shape, bsdf, two_sided: bool = False) -> ShapeMaterial:
     """The ``mapped`` material of ``shape`` whose BSDF is ``bsdf`` (module docs).
 
     BSDFs without a hand rule get a placeholder (``needs_fit``) that
     :func:`scene_materials` replaces by the fit.
     """
-    sid = shape.id() or "shape"
+    sid = shape_key(shape)
     surface = surface_of(bsdf, f"{label}: {object_name('BSDF', bsdf)}")
     if surface.null:
         return ShapeMaterial(
@@ -483,7 +499,7 @@ def shape_material(label: str, shape, bsdf, two_sided: bool = False) -> ShapeMat
 
 
 def _wrapped_material(label: str, shape, bsdf, two_sided: bool = False) -> ShapeMaterial:
-    sid = shape.id() or "shape"
+    sid = shape_key(shape)
     inner, wrapped_two, notes = _unwrap(label, bsdf)
     two_sided = two_sided or wrapped_two
     bid = inner.id() or bsdf.id() or "bsdf"
