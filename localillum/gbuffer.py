@@ -260,11 +260,13 @@ def make_frame(loaded, resolution=None, spp: int = 1, seed: int = 0) -> Frame:
     )
 
 
-def shape_index_table(scene):
-    """``lookup(shape_ptr) -> UInt32``: index in ``scene.shapes()`` of each lane's
+def shape_index_table(scene, shapes=None):
+    """``lookup(shape_ptr) -> UInt32``: index in ``shapes`` (default
+    ``scene.shapes()``; a loaded scene's ``shapes`` also lists the shapes
+    inside shape groups, which hits on an instance report) of each lane's
     ``ShapePtr`` (0 where null). The table is evaluated once, so the lookup
     can run inside symbolic loops."""
-    ptrs = scene.shapes_dr()
+    ptrs = scene.shapes_dr() if shapes is None else mi.ShapePtr(list(shapes))
     ids = dr.reinterpret_array(mi.UInt32, ptrs)
     size = int(dr.max(ids)[0]) + 1 if dr.width(ids) else 1
     lut = dr.zeros(mi.UInt32, size)
@@ -339,7 +341,7 @@ def trace_frame(loaded, resolution=None) -> tuple[Frame, Hit]:
     tests; renders fuse tracing with shading)."""
     frame = make_frame(loaded, resolution)
     pixel = dr.arange(mi.UInt32, frame.pixels)
-    hit = trace(loaded.mi_scene, frame, pixel, shape_index_table(loaded.mi_scene))
+    hit = trace(loaded.mi_scene, frame, pixel, shape_index_table(loaded.mi_scene, loaded.shapes))
     dr.eval(hit.ray, hit.si, hit.pi, hit.valid, hit.shape_index)
     return frame, hit
 

@@ -421,17 +421,42 @@ def test_cutouts_direct_is_mitsuba_direct_and_continue_changes_only_cutouts():
         RenderConfig(cutouts="through")
 
 
-def test_instanced_geometry_is_refused_not_rendered_wrong():
-    """Hits on an instance report the group's shapes, which the scene does not
-    list: their materials would be read from the wrong shape (it rendered with
-    exit 0 and errors of 0.3 before)."""
+def _instanced_scene():
+    """The one-shape scene plus two instances of a group of a blinnphong ball
+    and a diffuse cube (one rotated), over the lit rectangle."""
     T = mi.ScalarTransform4f
-    d = _scene(_inner())
-    d["group"] = {"type": "shapegroup", "ball": {"type": "sphere", "radius": 0.3, "bsdf": _inner()}}
-    d["copy"] = {
-        "type": "instance",
-        "shapegroup": {"type": "ref", "id": "group"},
-        "to_world": T().translate([0.5, 0, 0.5]),
+    d = _scene({"type": "diffuse", "reflectance": {"type": "rgb", "value": [0.5, 0.5, 0.5]}})
+    green = {"type": "diffuse", "reflectance": {"type": "rgb", "value": [0.1, 0.7, 0.2]}}
+    d["group"] = {
+        "type": "shapegroup",
+        "ball": {"type": "sphere", "radius": 0.25, "bsdf": _inner()},
+        "cube": {"type": "cube", "to_world": T().translate([0.5, 0, 0]).scale(0.12), "bsdf": green},
     }
-    with pytest.raises(BadInputError, match=r"shape 'copy': an 'instance' of a 'shapegroup'"):
-        load_scene(d)
+    d["copy"] = {"type": "instance", "shapegroup": {"type": "ref", "id": "group"},
+                 "to_world": T().translate([-0.4, 0, 0.3])}  # fmt: skip
+    d["turned"] = {"type": "instance", "shapegroup": {"type": "ref", "id": "group"},
+                   "to_world": T().translate([0.3, 0.4, 0.35]).rotate([0, 0, 1], 50)}  # fmt: skip
+    return d
+
+
+def test_instanced_geometry_equals_mitsuba_direct():
+    """Hits on an instance report the group's shapes, which the scene does not
+    list (round 1 read their materials from the wrong shape: exit 0, errors of
+    0.3; then refused): the loaded scene lists them after the scene's shapes,
+    each with its own material, and the render equals Mitsuba's direct."""
+    loaded = load_scene(_instanced_scene())
+    assert [(m.shape_id, m.bsdf_type) for m in loaded.materials] == [
+        ("object", "diffuse"), ("copy", "instance"), ("turned", "instance"),
+        ("ball", "blinnphong"), ("cube", "diffuse"),
+    ]  # fmt: skip
+    got, ref, rel = _compare(loaded)
+    assert rel.max() <= EXACT, rel.max()
+    colours = got.reshape(-1, 3)
+    assert np.any((colours[:, 1] > 2 * colours[:, 0]) & (colours[:, 1] > 0.05))  # the green cube
+    assert np.any((colours[:, 0] > 1.2 * colours[:, 2]) & (colours[:, 0] > 0.05))  # the ball
+
+
+@pytest.mark.parametrize("shading", ["gouraud", "flat"])
+def test_instanced_geometry_needs_phong_shading(shading):
+    with pytest.raises(BadInputError, match=r"shape 'copy' is an 'instance' of a 'shapegroup'"):
+        render(load_scene(_instanced_scene()), RenderConfig(shading=shading))

@@ -125,12 +125,14 @@ def config_for_job(job: dict):
 def check_shading(loaded, shading: str) -> None:
     if shading == "phong":
         return
-    for sh in loaded.shapes:
-        if not sh.is_mesh():
-            raise BadInputError(
-                f"{loaded.label}: shape '{sh.id()}' is an analytic {sh.class_name()}; "
-                f'shading = {shading!r} needs triangle meshes (use shading = "phong")'
-            )
+    from ..render.elements import non_mesh
+
+    why = non_mesh(loaded)
+    if why is not None:
+        raise BadInputError(
+            f"{loaded.label}: {why}; "
+            f'shading = {shading!r} needs triangle meshes (use shading = "phong")'
+        )
 
 
 def _render_metrics(layers: dict) -> dict:

@@ -316,7 +316,7 @@ def _prepare(loaded: LoadedScene, cfg: RenderConfig, frame: Frame) -> _Prepared:
 
 def _lookup(loaded: LoadedScene):
     if "shape_lookup" not in loaded.caches:
-        loaded.caches["shape_lookup"] = shape_index_table(loaded.mi_scene)
+        loaded.caches["shape_lookup"] = shape_index_table(loaded.mi_scene, loaded.shapes)
     return loaded.caches["shape_lookup"]
 
 

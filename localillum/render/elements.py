@@ -83,6 +83,7 @@ __all__ = [
     "Elements",
     "ElementShade",
     "mesh_check",
+    "non_mesh",
     "elements",
     "shade_elements",
     "element_lookup",
@@ -92,14 +93,27 @@ __all__ = [
 VISIBILITY_SAMPLING = ("fragment", "vertex")
 
 
-def mesh_check(loaded, mode: str):
+def non_mesh(loaded) -> str | None:
+    """Why flat / Gouraud shading cannot run on ``loaded`` (the first shape
+    that is not a world-space triangle mesh), or None."""
     for sh in loaded.shapes:
-        if not sh.is_mesh():
-            raise BadInputError(
-                f"{loaded.label}: {object_name('shape', sh)} is an analytic "
-                f"'{plugin_name(sh) or sh.class_name().lower()}'; "
-                f"{mode} shading needs triangle meshes (use --shading phong)"
+        if sh.class_name() == "Instance":
+            return (
+                f"{object_name('shape', sh)} is an 'instance' of a 'shapegroup' (its "
+                "meshes' vertices are in the group's space)"
             )
+        if not sh.is_mesh():
+            kind = plugin_name(sh) or sh.class_name().lower()
+            return f"{object_name('shape', sh)} is an analytic '{kind}'"
+    return None
+
+
+def mesh_check(loaded, mode: str):
+    why = non_mesh(loaded)
+    if why is not None:
+        raise BadInputError(
+            f"{loaded.label}: {why}; {mode} shading needs triangle meshes (use --shading phong)"
+        )
 
 
 def _np3(x) -> np.ndarray:

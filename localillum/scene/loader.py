@@ -28,7 +28,7 @@ import numpy as np
 from ..counters import count
 from ..errors import BadInputError
 from .lights import DEFAULT_AREA_SAMPLES, SceneEmitter, scene_emitter
-from .materials import ShapeMaterial, shape_material
+from .materials import ShapeMaterial, instance_material, shape_material
 from .names import object_key_name, object_name
 from .source import SceneSource, instantiate, read_source
 
@@ -37,11 +37,14 @@ __all__ = ["LoadedScene", "load_scene", "DEFAULT_AREA_SAMPLES", "scene_copy_with
 
 @dataclass
 class LoadedScene:
-    """A loaded Mitsuba scene and what the local model reads from it.
+    r"""A loaded Mitsuba scene and what the local model reads from it.
 
     ``film_resolution`` is the scene's own film size (the default render
     resolution); ``emitters`` are in ``mi_scene.emitters()`` order;
-    ``materials[i]`` belongs to ``shapes[i]`` (= ``mi_scene.shapes()[i]``).
+    ``materials[i]`` belongs to ``shapes[i]``: ``mi_scene.shapes()`` first,
+    then the shapes inside ``shapegroup``\ s, which hits on an ``instance``
+    report (:func:`~localillum.gbuffer.shape_index_table` maps them; the
+    instances' own entries are never hit).
     """
 
     source: SceneSource
@@ -142,15 +145,14 @@ def load_scene(spec: str | os.PathLike | dict, defines: dict | None = None) -> L
     shapes = list(scene.shapes())
     if not shapes:
         raise BadInputError(f"{label}: the scene has no shapes")
+    if any(is_instance(sh) for sh in shapes):  # hits report the group's shapes: list them
+        shapes += [sh for sh in source.parse.group_shapes if not is_instance(sh)]
     _check_meshes(source, shapes)
     materials = []
     for sh in shapes:
-        if sh.class_name() == "Instance":  # its hits report the group's shapes, unlisted
-            raise BadInputError(
-                f"{label}: {object_name('shape', sh)}: an 'instance' of a 'shapegroup' has no "
-                "local-model support (the group's shapes and materials are not visible to "
-                "the local model); expand the instances into shapes"
-            )
+        if is_instance(sh):
+            materials.append(instance_material(sh))
+            continue
         b = sh.bsdf()
         if b is None:
             raise BadInputError(f"{label}: {object_name('shape', sh)} has no BSDF")
@@ -170,6 +172,11 @@ def load_scene(spec: str | os.PathLike | dict, defines: dict | None = None) -> L
         notes=notes,
         hide_emitters=hide,
     )
+
+
+def is_instance(shape) -> bool:
+    """An ``instance`` of a ``shapegroup`` (its hits report the group's shapes)."""
+    return shape.class_name() == "Instance"
 
 
 def _media_notes(shapes) -> list[str]:

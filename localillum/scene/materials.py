@@ -477,6 +477,16 @@ def shape_ref(key: str) -> str:
     return f"shape {key}" if key.startswith("at ") else f"shape '{key}'"
 
 
+def instance_material(shape) -> ShapeMaterial:
+    """The entry of an ``instance`` itself: never hit (hits report the shapes
+    of its ``shapegroup``, which have their own materials), black."""
+    return ShapeMaterial(
+        shape_key(shape), "none", "instance", "blinn-phong", np.zeros(3), 1.0, False,
+        "instance → its shapegroup's shapes and materials (the instance itself is never hit)",
+        None, mode="exact", kd_scale=0.0,
+    )  # fmt: skip
+
+
 def shape_material(label: str, shape, bsdf, two_sided: bool = False) -> ShapeMaterial:
     """The ``mapped`` material of ``shape`` whose BSDF is ``bsdf`` (module docs).
 

@@ -141,6 +141,9 @@ class _Parse:
     filenames: dict[int, str] = field(default_factory=dict)  # node → shown file it reads
     #: ``obj.ptr`` → node index, for the objects of the last full instantiation
     objects: dict[int, int] = field(default_factory=dict)
+    #: the shapes inside ``shapegroup`` nodes (what hits on an ``instance``
+    #: report), of the last full instantiation, in parse order
+    group_shapes: list = field(default_factory=list)
 
 
 @functools.cache
@@ -572,8 +575,8 @@ def instantiate(source: SceneSource, variant_data=None):
         raise BadInputError(_prefixed(source.label, mitsuba_message(e, shown))) from None
     if not isinstance(scene, mi.Scene):
         raise BadInputError(f"{source.label}: describes a {type(scene).__name__}, not a scene")
-    objects, emitters = {}, set()
-    for j, (p, name) in parents.items():
+    objects, emitters, grouped = {}, set(), []
+    for j, (p, name) in sorted(parents.items()):
         props = state.nodes[p].props
         names = [name] if name in props else []
         names += [k for k in props.keys() if re.fullmatch(re.escape(name) + r"_\d+", k)]
@@ -587,8 +590,11 @@ def instantiate(source: SceneSource, variant_data=None):
                 register_object(obj, parse.plugins[j], parse.locations[j])
                 if isinstance(obj, mi.Emitter):
                     emitters.add(j)
+                if isinstance(obj, mi.Shape) and parse.plugins[p] == "shapegroup":
+                    grouped.append(obj)
     if keep is ...:
         parse.objects = objects
+        parse.group_shapes = grouped
         # plugins registered from Python (attenuated_point, ...) have no
         # object type in a dict's parse: they are known as emitters from now on
         if not emitters <= {j for _, j in parse.emitters}:

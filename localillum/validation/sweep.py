@@ -271,7 +271,7 @@ def analyze(
     without shadows (does anything occlude a light?) and measure how far the
     visible surfaces are from area lights [area-light sizes]."""
     kinds = tuple(sorted(loaded.light_kinds))
-    bsdfs = tuple(m.bsdf_type for m in loaded.materials)
+    bsdfs = tuple(m.bsdf_type for m in loaded.materials if m.bsdf_type != "instance")
     all_meshes = all(s.is_mesh() for s in loaded.shapes)
     spec = [m for m in loaded.materials if m.has_specular]
     lobe = min((_lobe_halfwidth_deg(m.alpha) for m in spec), default=180.0)
