@@ -36,20 +36,10 @@ from typing import Any
 
 import numpy as np
 
+from . import _API
 from .errors import BadInputError
 
-__all__ = [
-    "Scene",
-    "Image",
-    "Report",
-    "DiffResult",
-    "use_variant",
-    "load",
-    "render",
-    "validate",
-    "diff",
-    "light_breakdown",
-]
+__all__ = list(_API)  # one list: localillum exports these lazily by name
 
 
 # ----------------------------------------------------------------- variant

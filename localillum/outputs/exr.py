@@ -150,23 +150,7 @@ _STRUCTURAL_ATTRIBUTES = frozenset(
 )
 
 # Attributes that OpenEXR itself defines; user attributes must not shadow them.
-_RESERVED_ATTRIBUTES = frozenset(
-    {
-        "channels",
-        "chunkCount",
-        "compression",
-        "dataWindow",
-        "displayWindow",
-        "lineOrder",
-        "name",
-        "pixelAspectRatio",
-        "screenWindowCenter",
-        "screenWindowWidth",
-        "tiles",
-        "type",
-        "version",
-    }
-)
+_RESERVED_ATTRIBUTES = _STRUCTURAL_ATTRIBUTES | {"name"}
 
 
 def channel_names(layer: str, n_channels: int) -> tuple[str, ...]:
