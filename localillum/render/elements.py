@@ -71,6 +71,7 @@ from ..shading.model import (
     PackedLights,
     ShadingPoints,
     light_sample,
+    light_terms,
     sh_irradiance,
     shade,
 )
@@ -366,7 +367,7 @@ def _per_light_colours(pts: ShadingPoints, lights, kind, count, normalization, s
     """``(L_d, L_s)`` of every light of a group at every side-element, without
     visibility, element-major (light ``i`` of element ``e`` at ``e·count + i``).
 
-    The terms are :func:`~localillum.shading.kernels.shade_light` of
+    The terms are :func:`~localillum.shading.model.light_terms` of
     :func:`~localillum.shading.model.light_sample`, as
     :func:`~localillum.shading.model.shade` adds them (``orient=False``), so
     their sum over the lights is the unshadowed colour. One lane per element
@@ -383,18 +384,8 @@ def _per_light_colours(pts: ShadingPoints, lights, kind, count, normalization, s
 
     def one(i):
         l, _, E, _ = light_sample(lights, kind, i, pts.p)
-        d_i, s_i = K.shade_light(
-            n,
-            pts.v,
-            l,
-            E,
-            pts.k_d,
-            pts.k_s,
-            pts.alpha,
-            is_phong=pts.is_phong,
-            normalization=normalization,
-            specular=specular,
-            active=pts.valid,
+        d_i, s_i = light_terms(
+            pts, n, l, E, normalization=normalization, specular=specular, active=pts.valid
         )
         dr.scatter(L_d, d_i, row + i)
         if specular:

@@ -49,6 +49,7 @@ __all__ = [
     "PackedLights",
     "pack_lights",
     "light_sample",
+    "light_terms",
     "sh_irradiance",
     "shade",
     "LIGHT_LOOPS",
@@ -328,6 +329,25 @@ _SH_C22 = math.sqrt(15.0 / (16.0 * math.pi))
 _SH_A = (math.pi, 2.0 * math.pi / 3.0, math.pi / 4.0)
 
 
+def light_terms(pts: ShadingPoints, n, l, E, *, normalization: str, specular: bool, active):
+    """``(L_d, L_s)`` of one light (unit direction ``l``, light term ``E``) at
+    ``pts`` lit with normal ``n``: :func:`~localillum.shading.kernels.shade_light`
+    with the points' material, as :func:`shade` adds every light."""
+    return K.shade_light(
+        n,
+        pts.v,
+        l,
+        E,
+        pts.k_d,
+        pts.k_s,
+        pts.alpha,
+        is_phong=pts.is_phong,
+        normalization=normalization,
+        specular=specular,
+        active=active,
+    )
+
+
 def sh_irradiance(L_lm, n):
     """Irradiance E(n) [W/m²] of 9 SH radiance coefficients at unit normals ``n``.
 
@@ -485,18 +505,8 @@ def shade(
                 lit = lit & visibility(kind, i, l, d, lit)
             else:
                 lit = lit & visibility(kind, i, l, d)
-        d_i, s_i = K.shade_light(
-            n,
-            pts.v,
-            l,
-            E,
-            pts.k_d,
-            pts.k_s,
-            pts.alpha,
-            is_phong=pts.is_phong,
-            normalization=normalization,
-            specular=specular,
-            active=lit,
+        d_i, s_i = light_terms(
+            pts, n, l, E, normalization=normalization, specular=specular, active=lit
         )
         L_d = L_d + d_i
         if specular:
