@@ -70,27 +70,9 @@ SCHEDULER_TIMEOUT_S = 10.0
 
 
 def _choices(name: str) -> tuple[str, ...]:
-    from ..render import (
-        CUTOUT_MODES,
-        ENVIRONMENT_MODES,
-        MATERIAL_MODES,
-        MODELS,
-        NORMALIZATIONS,
-        SHADING_MODES,
-        VISIBILITY_SAMPLING,
-    )
-    from ..shading.normals import VERTEX_NORMAL_WEIGHTS
+    from ..render import FIELD_CHOICES
 
-    return {
-        "model": MODELS,
-        "materials": MATERIAL_MODES,
-        "environment": ENVIRONMENT_MODES,
-        "cutouts": CUTOUT_MODES,
-        "visibility": VISIBILITY_SAMPLING,
-        "normalization": NORMALIZATIONS,
-        "shading": SHADING_MODES,
-        "vertex_normals": tuple(VERTEX_NORMAL_WEIGHTS),
-    }[name]
+    return FIELD_CHOICES[name]
 
 
 @dataclass(frozen=True)

@@ -23,19 +23,10 @@ __all__ = ["add_parser", "run", "config_of"]
 
 
 def add_parser(sub):
-    from ..render import (
-        CUTOUT_MODES,
-        ENVIRONMENT_MODES,
-        MATERIAL_MODES,
-        MODELS,
-        NORMALIZATIONS,
-        SHADING_MODES,
-        VISIBILITY_SAMPLING,
-        RenderConfig,
-    )
-    from ..shading.normals import VERTEX_NORMAL_WEIGHTS
+    from ..render import FIELD_CHOICES, RenderConfig
 
     d = RenderConfig()
+    choices = FIELD_CHOICES
     r = sub.add_parser(
         "render",
         help="render a scene with the local model to a layered EXR",
@@ -47,7 +38,7 @@ def add_parser(sub):
     r.add_argument("-o", "--output", required=True, metavar="OUT.exr", help="output .exr")
     r.add_argument(
         "--model",
-        choices=MODELS + ("auto",),
+        choices=choices["model"] + ("auto",),
         default=d.model,
         help="scene: each material's own lobe; phong / blinn-phong: one lobe everywhere; "
         f"auto: the cheapest configuration meeting --tolerance on this scene [{d.model}]",
@@ -72,14 +63,14 @@ def add_parser(sub):
     )
     r.add_argument(
         "--normalization",
-        choices=NORMALIZATIONS,
+        choices=choices["normalization"],
         default=d.normalization,
         help="energy: normalized BRDF × cosine (physical); classic: the lecture's formula "
         f"[{d.normalization}]",
     )
     r.add_argument(
         "--shading",
-        choices=SHADING_MODES,
+        choices=choices["shading"],
         default=d.shading,
         help="phong: per fragment; gouraud: per vertex, interpolated; flat: per triangle "
         f"[{d.shading}]",
@@ -92,7 +83,7 @@ def add_parser(sub):
     )
     r.add_argument(
         "--visibility",
-        choices=VISIBILITY_SAMPLING,
+        choices=choices["visibility"],
         default=d.visibility,
         help="gouraud/flat: shadow and AO rays per pixel (fragment, as multipass shadow "
         f"mapping) or per vertex/face (vertex) [{d.visibility}]",
@@ -120,21 +111,21 @@ def add_parser(sub):
     )
     r.add_argument(
         "--vertex-normals",
-        choices=VERTEX_NORMAL_WEIGHTS,
+        choices=choices["vertex_normals"],
         default=d.vertex_normals,
         help="weights of face normals averaged into vertex normals (meshes without "
         f"normals) [{d.vertex_normals}]",
     )
     r.add_argument(
         "--materials",
-        choices=MATERIAL_MODES,
+        choices=choices["materials"],
         default=d.materials,
         help="standard BSDFs: mapped (hand rules), fitted (least squares to Mitsuba's "
         f"bsdf.eval) or auto (per material, the smaller fit residual) [{d.materials}]",
     )
     r.add_argument(
         "--environment",
-        choices=ENVIRONMENT_MODES,
+        choices=choices["environment"],
         default=d.environment,
         help="how an envmap lights the scene: its mean radiance × k_a, 9 SH irradiance "
         "coefficients (diffuse), or --env-samples shadowed directional lights "
@@ -150,7 +141,7 @@ def add_parser(sub):
     )
     r.add_argument(
         "--cutouts",
-        choices=CUTOUT_MODES,
+        choices=choices["cutouts"],
         default=d.cutouts,
         help="at mask/null cut-outs: stop as Mitsuba's direct integrator, or continue "
         f"once through them and blend by opacity [{d.cutouts}]",

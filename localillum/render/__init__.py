@@ -72,6 +72,7 @@ __all__ = [
     "NORMALIZATIONS",
     "SHADING_MODES",
     "VISIBILITY_SAMPLING",
+    "FIELD_CHOICES",
     "LAYERS",
     "RenderConfig",
     "RenderOutput",
@@ -93,6 +94,18 @@ ENVIRONMENT_MODES = ("ambient", "sh9", "directional")
 CUTOUT_MODES = ("direct", "continue")
 NORMALIZATIONS = ("energy", "classic")
 SHADING_MODES = ("phong", "gouraud", "flat")
+#: the values of each choice field of :class:`RenderConfig` (the field checks
+#: them; the CLI's and batch manifests' choices are these)
+FIELD_CHOICES = {
+    "model": MODELS,
+    "materials": MATERIAL_MODES,
+    "environment": ENVIRONMENT_MODES,
+    "cutouts": CUTOUT_MODES,
+    "normalization": NORMALIZATIONS,
+    "shading": SHADING_MODES,
+    "vertex_normals": tuple(VERTEX_NORMAL_WEIGHTS),
+    "visibility": VISIBILITY_SAMPLING,
+}
 #: colour layers reconstructed per pixel, in EXR order (beauty is the sum of
 #: ambient, diffuse, specular and emission)
 _RGB_LAYERS = ("ambient", "diffuse", "specular", "emission", "position", "normal", "albedo")
@@ -136,18 +149,11 @@ class RenderConfig:
     visibility: str = "fragment"
 
     def __post_init__(self):
-        for name, value, allowed in (
-            ("--model", self.model, MODELS),
-            ("--materials", self.materials, MATERIAL_MODES),
-            ("--environment", self.environment, ENVIRONMENT_MODES),
-            ("--cutouts", self.cutouts, CUTOUT_MODES),
-            ("--normalization", self.normalization, NORMALIZATIONS),
-            ("--shading", self.shading, SHADING_MODES),
-            ("--vertex-normals", self.vertex_normals, VERTEX_NORMAL_WEIGHTS),
-            ("visibility", self.visibility, VISIBILITY_SAMPLING),
-        ):
+        for field_name, allowed in FIELD_CHOICES.items():
+            value = getattr(self, field_name)
             if value not in allowed:
-                raise BadInputError(f"{name} {value!r}: choose one of {', '.join(allowed)}")
+                flag = "--" + field_name.replace("_", "-")
+                raise BadInputError(f"{flag} {value!r}: choose one of {', '.join(allowed)}")
         if int(self.spp) < 1:
             raise BadInputError(f"--spp {self.spp}: must be >= 1")
         if int(self.spp) > MAX_SPP:
