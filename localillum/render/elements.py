@@ -64,6 +64,7 @@ import mitsuba as mi
 import numpy as np
 
 from ..errors import BadInputError
+from ..scene.loader import is_instance
 from ..scene.names import object_name, plugin_name
 from ..shading import kernels as K
 from ..shading.model import (
@@ -98,7 +99,7 @@ def non_mesh(loaded) -> str | None:
     """Why flat / Gouraud shading cannot run on ``loaded`` (the first shape
     that is not a world-space triangle mesh), or None."""
     for sh in loaded.shapes:
-        if sh.class_name() == "Instance":
+        if is_instance(sh):
             return (
                 f"{object_name('shape', sh)} is an 'instance' of a 'shapegroup' (its "
                 "meshes' vertices are in the group's space)"
