@@ -26,7 +26,6 @@ primary rays once and shade N times.
 
 from __future__ import annotations
 
-import math
 import time
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
@@ -42,7 +41,7 @@ from ..scene.lights import DEFAULT_AREA_SAMPLES
 from ..scene.loader import LoadedScene
 from ..scene.materials import MATERIAL_MODES  # auto | mapped | fitted (module docs there)
 from ..shading import kernels as K
-from ..shading.model import PackedLights, ShadingPoints, pack_lights, sh_irradiance, shade
+from ..shading.model import PackedLights, ShadingPoints, pack_lights, sh_diffuse, shade
 from ..shading.normals import VERTEX_NORMAL_WEIGHTS
 from .elements import (
     VISIBILITY_SAMPLING,
@@ -394,7 +393,7 @@ def _surface_values(loaded: LoadedScene, prep: _Prepared, hit: Hit, rng):
         if A is not None:  # the AO-weighted terms: k_a L_a (ambient) + k_d E_sh / π
             c = mat["k_a"] * lights.ambient_radiance
             if lights.has_sh:
-                c = c + mat["k_d"] * sh_irradiance(lights.sh, n_used) * (1.0 / math.pi)
+                c = c + sh_diffuse(mat["k_d"], lights.sh, n_used)
             variance = ao_variance(1.0, c, A, cfg.ao_samples)
         opacity = sp.opacity
         if opacity is not None:  # mask / null: the surface's share of the radiance

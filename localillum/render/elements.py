@@ -55,7 +55,6 @@ Both modes need triangle meshes: an analytic shape is bad input.
 
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass
 from typing import Any
 
@@ -73,7 +72,7 @@ from ..shading.model import (
     ShadingPoints,
     light_sample,
     light_terms,
-    sh_irradiance,
+    sh_diffuse,
     shade,
 )
 from ..shading.normals import unit_face_normal, vertex_normals
@@ -324,14 +323,14 @@ def shade_elements(loaded, prep, frame) -> ElementShade:
         occlusion=A,
         orient=False,
     )
-    sh_diffuse = None
+    sh_term = None
     if lights.has_sh and (fragment_shadows or fragment_ao):
         # shade() put it in out.diffuse (A = 1), which fragment shadows do not use,
         # or multiplied it by A = 0 (fragment AO): the fragment adds it instead
-        E = sh_irradiance(lights.sh, K.safe_normalize(n))
-        sh_diffuse = dr.select(lit, K.finite_or_zero(mat["k_d"] * (E * (1.0 / math.pi))), 0)
+        term = sh_diffuse(mat["k_d"], lights.sh, K.safe_normalize(n))
+        sh_term = dr.select(lit, K.finite_or_zero(term), 0)
     keep = [out.ambient, mat["k_d"], n]
-    keep += [x for x in (unoccluded, variance, sh_diffuse) if x is not None]
+    keep += [x for x in (unoccluded, variance, sh_term) if x is not None]
     diffuse = specular = per_light = None
     if fragment_shadows:
         per_light = {
@@ -355,7 +354,7 @@ def shade_elements(loaded, prep, frame) -> ElementShade:
         specular=specular,
         per_light=per_light,
         variance=variance,
-        sh_diffuse=sh_diffuse,
+        sh_diffuse=sh_term,
         scene=scene,
         lights=lights,
         table=table,

@@ -51,6 +51,7 @@ __all__ = [
     "light_sample",
     "light_terms",
     "sh_irradiance",
+    "sh_diffuse",
     "shade",
     "LIGHT_LOOPS",
     "UNROLL_MAX",
@@ -329,6 +330,12 @@ _SH_C22 = math.sqrt(15.0 / (16.0 * math.pi))
 _SH_A = (math.pi, 2.0 * math.pi / 3.0, math.pi / 4.0)
 
 
+def sh_diffuse(k_d, L_lm, n, occlusion=1.0):
+    """Lambert under the SH environment: k_d·E(n)/π times the ambient
+    occlusion (:func:`sh_irradiance` of the unit normals ``n``)."""
+    return k_d * (sh_irradiance(L_lm, n) * (occlusion * (1.0 / math.pi)))
+
+
 def light_terms(pts: ShadingPoints, n, l, E, *, normalization: str, specular: bool, active):
     """``(L_d, L_s)`` of one light (unit direction ``l``, light term ``E``) at
     ``pts`` lit with normal ``n``: :func:`~localillum.shading.kernels.shade_light`
@@ -527,8 +534,7 @@ def shade(
     L_d, L_s, L_amb = acc
     if lights.has_sh:  # Lambert under the SH environment: k_d E(n) / π, times A
         A = 1.0 if occlusion is None else occlusion
-        E = sh_irradiance(lights.sh, n)
-        L_d = L_d + K.finite_or_zero(dr.select(active, pts.k_d * (E * (A * (1.0 / math.pi))), 0))
+        L_d = L_d + K.finite_or_zero(dr.select(active, sh_diffuse(pts.k_d, lights.sh, n, A), 0))
     if lights.has_ambient:
         A = 1.0 if occlusion is None else occlusion
         L_amb = L_amb + K.ambient_term(pts.k_a, lights.ambient_radiance, A, active)
