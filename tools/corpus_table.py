@@ -71,34 +71,33 @@ def find_corpus() -> Path | None:
     return None
 
 
-def _render(scene: Path, out: Path, resolution: str, defines: dict) -> tuple[int, str]:
+def _command(argv: list[str], defines: dict) -> tuple[int, list[str]]:
+    """Run ``localillum ARGV -D k=v …`` in this process: (exit status, the
+    non-blank lines it wrote on stderr); its stdout is dropped."""
     from localillum.commands import main
 
-    argv = ["render", str(scene), "-o", str(out), "--resolution", resolution]
     for k, v in defines.items():
-        argv += ["-D", f"{k}={v}"]
+        argv = [*argv, "-D", f"{k}={v}"]
     err = io.StringIO()
-    with contextlib.redirect_stderr(err):
+    with contextlib.redirect_stderr(err), contextlib.redirect_stdout(io.StringIO()):
         code = main(argv)
-    lines = [ln for ln in err.getvalue().splitlines() if ln.strip()]
+    return code, [ln for ln in err.getvalue().splitlines() if ln.strip()]
+
+
+def _render(scene: Path, out: Path, resolution: str, defines: dict) -> tuple[int, str]:
+    argv = ["render", str(scene), "-o", str(out), "--resolution", resolution]
+    code, lines = _command(argv, defines)
     return code, "\n".join(lines)
 
 
 def _validate(scene: Path, out: Path, defines: dict) -> str:
     """``localillum validate`` of a rendered scene at a tiny size: ``ok`` or
     ``exit N: <last line of stderr>``."""
-    from localillum.commands import main
-
     argv = ["validate", str(scene), "-o", str(out), "--quick", "--max-side", "16"]
     argv += ["--reference-spp", "16", "--runs", "1", "--no-per-light"]
-    for k, v in defines.items():
-        argv += ["-D", f"{k}={v}"]
-    err = io.StringIO()
-    with contextlib.redirect_stderr(err), contextlib.redirect_stdout(io.StringIO()):
-        code = main(argv)
+    code, lines = _command(argv, defines)
     if code == 0 and (out / "report.json").is_file():
         return "ok"
-    lines = [ln for ln in err.getvalue().splitlines() if ln.strip()]
     return f"exit {code}: {lines[-1] if lines else ''}"
 
 
