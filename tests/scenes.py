@@ -8,9 +8,12 @@ import mitsuba as mi
 import numpy as np
 
 
-def uv_sphere(rings: int = 12, segments: int = 24, radius: float = 1.0):
-    """A UV sphere: positions, faces (counter-clockwise from outside), normals."""
-    th = np.linspace(0, np.pi, rings + 1)
+def uv_sphere(rings: int = 12, segments: int = 24, radius: float = 1.0, theta=(0.0, np.pi)):
+    """A UV sphere: positions, faces (counter-clockwise from outside), normals.
+
+    ``theta``: the polar range [rad]; e.g. (π/2, π) is the lower half, a bowl
+    open at the top (a ring at a pole has one triangle per segment)."""
+    th = np.linspace(theta[0], theta[1], rings + 1)
     ph = np.linspace(0, 2 * np.pi, segments, endpoint=False)
     T, P = np.meshgrid(th, ph, indexing="ij")
     n = np.stack([np.sin(T) * np.cos(P), np.sin(T) * np.sin(P), np.cos(T)], -1).reshape(-1, 3)
@@ -19,9 +22,9 @@ def uv_sphere(rings: int = 12, segments: int = 24, radius: float = 1.0):
         for j in range(segments):
             a, b = i * segments + j, i * segments + (j + 1) % segments
             c, d = a + segments, b + segments
-            if i > 0:
+            if i > 0 or theta[0] > 0:  # the first row is the north pole
                 faces.append((a, c, b))
-            if i < rings - 1:
+            if i < rings - 1 or theta[1] < np.pi:  # the last row is the south pole
                 faces.append((b, c, d))
     return (radius * n).astype(np.float32), np.array(faces, np.uint32), n.astype(np.float32)
 

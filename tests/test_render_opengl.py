@@ -125,24 +125,6 @@ MATERIALS = {
 }
 
 
-def _bowl(rings: int, segments: int, radius: float):
-    """The lower half of a UV sphere, open at the top: positions, faces
-    (counter-clockwise seen from outside), outward normals."""
-    th = np.linspace(np.pi / 2, np.pi, rings + 1)
-    ph = np.linspace(0, 2 * np.pi, segments, endpoint=False)
-    T, P = np.meshgrid(th, ph, indexing="ij")
-    n = np.stack([np.sin(T) * np.cos(P), np.sin(T) * np.sin(P), np.cos(T)], -1).reshape(-1, 3)
-    faces = []
-    for i in range(rings):
-        for j in range(segments):
-            a, b = i * segments + j, i * segments + (j + 1) % segments
-            c, d = a + segments, b + segments
-            faces.append((a, c, b))
-            if i < rings - 1:  # the last row is the pole
-                faces.append((b, c, d))
-    return (radius * n).astype(np.float32), np.array(faces, np.uint32), n.astype(np.float32)
-
-
 def _grid(x0, x1, y0, y1, z, nx, ny):
     xs, ys = np.linspace(x0, x1, nx + 1), np.linspace(y0, y1, ny + 1)
     X, Y = np.meshgrid(xs, ys, indexing="ij")
@@ -158,7 +140,7 @@ def _grid(x0, x1, y0, y1, z, nx, ny):
 
 def _meshes():
     V, F, N = uv_sphere(6, 12, 0.9)
-    B, FB, NB = _bowl(3, 10, 0.8)
+    B, FB, NB = uv_sphere(3, 10, 0.8, theta=(np.pi / 2, np.pi))  # a bowl, open at the top
     return {
         "sphere": (V + np.float32([0.0, 0.2, 0.0]), F, N),
         "bowl2": (B + np.float32([1.9, 0.8, -0.2]), FB, NB),
