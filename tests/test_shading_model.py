@@ -84,18 +84,25 @@ def test_shade_matches_oracle_with_every_light_type(rng, normalization):
     assert np.mean(ref[2] > 0) > 0.2
 
 
-def test_packed_kernel_is_reused_across_light_values():
-    """Light parameters are gathered, not baked in: a new scene with the same
-    light counts gives new numbers without a structurally different kernel."""
-    pts = M.ShadingPoints(
+def _point(n=(0, 0, 1), k_s=0.0, alpha=1.0, **extra) -> M.ShadingPoints:
+    """Shading points at the origin seen from +z, k_a = k_d = 0.5 (``n``: one
+    normal, or a tuple of per-lane component lists)."""
+    return M.ShadingPoints(
         p=mi.Point3f(0, 0, 0),
-        n=mi.Vector3f(0, 0, 1),
+        n=mi.Vector3f(*n),
         v=mi.Vector3f(0, 0, 1),
         k_a=mi.Color3f(0.5),
         k_d=mi.Color3f(0.5),
-        k_s=mi.Color3f(0),
-        alpha=mi.Float(1),
+        k_s=mi.Color3f(k_s),
+        alpha=mi.Float(alpha),
+        **extra,
     )
+
+
+def test_packed_kernel_is_reused_across_light_values():
+    """Light parameters are gathered, not baked in: a new scene with the same
+    light counts gives new numbers without a structurally different kernel."""
+    pts = _point()
     a = M.shade(pts, M.pack_lights([PointLight([0, 0, 1], [1, 1, 1])]), specular=False)
     b = M.shade(pts, M.pack_lights([PointLight([0, 0, 2], [1, 1, 1])]), specular=False)
     # 0.5/pi * I/d^2 at d = 1 and d = 2
@@ -105,15 +112,7 @@ def test_packed_kernel_is_reused_across_light_values():
 
 def test_per_light_ambient_only_in_classic():
     light = PointLight([0, 0, 2], [1, 1, 1], ambient=[0.4, 0.4, 0.4])
-    pts = M.ShadingPoints(
-        p=mi.Point3f(0, 0, 0),
-        n=mi.Vector3f(0, 0, 1),
-        v=mi.Vector3f(0, 0, 1),
-        k_a=mi.Color3f(0.5),
-        k_d=mi.Color3f(0.5),
-        k_s=mi.Color3f(0),
-        alpha=mi.Float(1),
-    )
+    pts = _point()
     lights = M.pack_lights([light])
     classic = M.shade(pts, lights, normalization="classic")
     energy = M.shade(pts, lights, normalization="energy")
@@ -123,16 +122,7 @@ def test_per_light_ambient_only_in_classic():
 
 
 def test_back_face_and_missed_pixels_are_black():
-    pts = M.ShadingPoints(
-        p=mi.Point3f(0, 0, 0),
-        n=mi.Vector3f([0, 0], [0, 0], [1, -1]),
-        v=mi.Vector3f(0, 0, 1),
-        k_a=mi.Color3f(0.5),
-        k_d=mi.Color3f(0.5),
-        k_s=mi.Color3f(0.5),
-        alpha=mi.Float(10),
-        valid=mi.Bool([False, True]),
-    )
+    pts = _point(n=([0, 0], [0, 0], [1, -1]), k_s=0.5, alpha=10, valid=mi.Bool([False, True]))
     out = M.shade(pts, M.pack_lights([PointLight([0, 0, 2], [1, 1, 1]), AmbientLight([1, 1, 1])]))
     assert np.all(np3(out.total) == 0)
 
@@ -182,15 +172,7 @@ def test_unoriented_shading_lights_every_point_with_its_normal(rng, light_loop):
     flipped = M.shade(pts, lights, normalization="classic")
     assert not np.allclose(np3(flipped.diffuse)[away], ref[1][away], rtol=RTOL, atol=ATOL)
     # a zero normal is lit by nothing, not even the ambient
-    zero = M.ShadingPoints(
-        p=mi.Point3f(0, 0, 0),
-        n=mi.Vector3f(0, 0, 0),
-        v=mi.Vector3f(0, 0, 1),
-        k_a=mi.Color3f(0.5),
-        k_d=mi.Color3f(0.5),
-        k_s=mi.Color3f(0.5),
-        alpha=mi.Float(10),
-    )
+    zero = _point(n=(0, 0, 0), k_s=0.5, alpha=10)
     assert np.all(np3(M.shade(zero, lights, orient=False).total) == 0)
 
 
@@ -326,16 +308,8 @@ def test_shadow_mask_changes_nothing(rng, light_loop):
 
 
 def test_visibility_gets_the_lanes_that_need_a_ray():
-    pts = M.ShadingPoints(
-        p=mi.Point3f(0, 0, 0),
-        n=mi.Vector3f([0, 0, 0], [0, 0, 0], [1, 1, -1]),
-        v=mi.Vector3f(0, 0, 1),
-        k_a=mi.Color3f(0.5),
-        k_d=mi.Color3f(0.5),
-        k_s=mi.Color3f(0),
-        alpha=mi.Float(1),
-        two_sided=False,
-        valid=mi.Bool([True, False, True]),
+    pts = _point(
+        n=([0, 0, 0], [0, 0, 0], [1, 1, -1]), two_sided=False, valid=mi.Bool([True, False, True])
     )
     seen = []
 
