@@ -31,17 +31,12 @@ ENV_SAMPLES, ENV_REFERENCE_SPP = 64, 256
 
 def shape_masks(loaded, res):
     """``(H, W)`` boolean mask of each shape (first hit at the pixel centre)."""
-    import drjit as dr
-    import mitsuba as mi
     import numpy as np
 
-    from localillum.gbuffer import make_frame, shape_index_table, trace
+    from localillum.gbuffer import trace_frame
 
-    frame = make_frame(loaded, res)
+    frame, hit = trace_frame(loaded, res)
     w, h = frame.resolution
-    hit = trace(
-        loaded.mi_scene, frame, dr.arange(mi.UInt32, w * h), shape_index_table(loaded.mi_scene)
-    )
     index = np.asarray(hit.shape_index.numpy()).reshape(h, w)
     valid = np.asarray(hit.valid.numpy()).reshape(h, w)
     return [valid & (index == j) for j in range(len(loaded.materials))]
