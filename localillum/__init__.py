@@ -16,6 +16,7 @@ otherwise: :func:`localillum.api.use_variant`).
 from __future__ import annotations
 
 from ._llvm import configure_libllvm as _configure_libllvm
+from .errors import BadInputError, Interrupted, LLVMNotFoundError
 
 __version__ = "0.1.0"
 
@@ -33,7 +34,15 @@ _API = (
     "light_breakdown",
 )
 
-__all__ = ["__version__", "LIBLLVM_PATH", *_API]
+# the public error types are importable without Mitsuba (to catch them)
+__all__ = [
+    "__version__",
+    "LIBLLVM_PATH",
+    "BadInputError",
+    "LLVMNotFoundError",
+    "Interrupted",
+    *_API,
+]
 
 #: The libLLVM Dr.Jit uses (None when only CUDA variants can run).
 LIBLLVM_PATH = _configure_libllvm()
@@ -44,9 +53,7 @@ def __getattr__(name: str):
     if name in _API:
         from . import api
 
-        # ``render``: the stage's package, made callable by the API (the import
-        # system binds the package over any function of that name)
-        return globals()[name] if name == "render" else getattr(api, name)
+        return getattr(api, name)
     raise AttributeError(f"module 'localillum' has no attribute {name!r}")
 
 

@@ -28,9 +28,8 @@ import io
 import os
 import shutil
 import tempfile
-import types
 from collections.abc import Callable, Mapping, Sequence
-from dataclasses import dataclass, field, fields, replace
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any
 
@@ -207,6 +206,17 @@ class Image:
             return write_png_preview(path, self.beauty, exposure)
         raise BadInputError(f"{path}: save as .exr (every layer) or .png (a preview)")
 
+    @classmethod
+    def of(cls, output) -> Image:
+        """The :class:`Image` of a :class:`~localillum.renderer.RenderOutput`."""
+        return cls(
+            dict(output.layers),
+            dict(output.attributes),
+            output.config,
+            dict(output.timings),
+            output.variance,
+        )
+
     def _repr_png_(self) -> bytes:
         from PIL import Image as PILImage
 
@@ -223,31 +233,27 @@ class Image:
         )
 
 
-def _config_fields() -> tuple[str, ...]:
-    from .render import RenderConfig
+def make_config(config=None, *, function: str = "render()", **settings):
+    """A :class:`~localillum.renderer.RenderConfig` from ``config`` and/or
+    settings named as its fields (:data:`localillum.settings.RENDER_SETTINGS`;
+    ``resolution`` also as ``"WxH"``). An unknown name is bad input naming
+    ``function`` and listing the valid keywords."""
+    from .renderer import RenderConfig
+    from .settings import RENDER_SETTINGS, unknown_keyword
 
-    return tuple(f.name for f in fields(RenderConfig))
-
-
-def make_config(config=None, **settings):
-    """A :class:`~localillum.render.RenderConfig` from ``config`` and/or settings
-    named as its fields (``resolution`` also as ``"WxH"``). Unknown names are
-    bad input."""
-    from .render import RenderConfig
-    from .scene.source import parse_resolution
-
-    known = _config_fields()
-    unknown = sorted(set(settings) - set(known))
+    unknown = [k for k in settings if k not in RENDER_SETTINGS]
     if unknown:
-        raise BadInputError(
-            f"render: unknown setting(s) {', '.join(unknown)} (known: {', '.join(known)})"
-        )
-    if isinstance(settings.get("resolution"), str):
-        settings["resolution"] = parse_resolution(settings["resolution"])
+        raise unknown_keyword(function, unknown, [*RENDER_SETTINGS, "config", "max_memory"])
     return replace(config or RenderConfig(), **settings)
 
 
-def render(scene, config=None, *, max_memory: int | None = None, **settings) -> Image:
+def render(
+    scene: Scene | str | os.PathLike | dict,
+    config=None,
+    *,
+    max_memory: int | None = None,
+    **settings,
+) -> Image:
     """Render ``scene`` with the local model.
 
     Parameters
@@ -255,34 +261,37 @@ def render(scene, config=None, *, max_memory: int | None = None, **settings) -> 
     scene
         A :class:`Scene` from :func:`load` (or anything :func:`load` takes).
     config
-        A :class:`~localillum.render.RenderConfig` to start from (default:
+        A :class:`~localillum.renderer.RenderConfig` to start from (default:
         the defaults of ``localillum render``).
-    **settings
-        Any :class:`~localillum.render.RenderConfig` field: ``model``
-        (``scene`` | ``blinn-phong`` | ``phong``), ``normalization`` (``energy``
-        | ``classic``), ``shading`` (``phong`` | ``gouraud`` | ``flat``),
-        ``shadows`` (bool), ``ao_samples``, ``spp``, ``seed``,
-        ``vertex_normals`` (``uniform`` | ``area`` | ``angle``), ``resolution``
-        ((w, h) or ``"WxH"``), ``area_samples``, ``exponent``, ``materials``,
-        ``environment``, ``env_samples``, ``cutouts``, ``visibility``.
     max_memory
         Memory budget of the frame [bytes] (default: 80 % of what the
         process may use); larger frames render in tiles, bit-identically.
+    **settings
+        Any render setting (:data:`localillum.settings.RENDER_SETTINGS`, the
+        flags of ``localillum render``): ``model`` (``scene`` | ``blinn-phong``
+        | ``phong``), ``normalization`` (``energy`` | ``classic``),
+        ``shading`` (``phong`` | ``gouraud`` | ``flat``), ``shadows`` (bool),
+        ``ao_samples``, ``spp``, ``seed`` (int), ``vertex_normals``
+        (``uniform`` | ``area`` | ``angle``), ``resolution`` ((w, h) or
+        ``"WxH"``), ``area_samples``, ``exponent`` (float), ``materials``,
+        ``environment``, ``env_samples``, ``cutouts``, ``visibility``.
+        Integer settings take integers only (2.5, ``"4"`` and ``True`` are
+        bad input).
 
     Returns
     -------
     Image
+
+    Raises
+    ------
+    BadInputError
+        A setting's name, type or value is bad, or the scene is.
     """
-    from .render import render as render_layers
+    from .renderer import render as render_layers
 
     s = _scene_of(scene)
     cfg = make_config(config, **settings)
-    if cfg.model == "auto":  # pragma: no cover - RenderConfig rejects it today
-        raise BadInputError("render: model='auto' is the command line's `--model auto`")
-    out = render_layers(s.loaded, cfg, max_memory=max_memory)
-    return Image(
-        dict(out.layers), dict(out.attributes), out.config, dict(out.timings), out.variance
-    )
+    return Image.of(render_layers(s.loaded, cfg, max_memory=max_memory))
 
 
 # ----------------------------------------------------------------- validate
@@ -353,11 +362,12 @@ def validate(
     defines: Mapping[str, object] | None = None,
     variant: str | None = None,
     command: str | None = None,
-    breakdown: bool = True,
-    **options,
+    log: Callable[[str], None] | None = None,
+    **settings,
 ) -> Report:
     """Validate scenes against Mitsuba: every local configuration of the grid,
-    the reference's noise floor and Mitsuba's spp ladder (design.md §8).
+    the reference's noise floor, Mitsuba's spp ladder and the per-light
+    breakdown (docs/design.md §8).
 
     Parameters
     ----------
@@ -374,24 +384,37 @@ def validate(
     command
         What report.json's ``provenance.command`` records (the CLI passes its
         command line; default: this call).
-    breakdown
-        Add the per-light error breakdown (``per_light``) of the most accurate
-        configuration of each scene with several emitters.
-    **options
-        Passed to :func:`localillum.validation.runner.validate_scene`:
-        ``quick`` (False), ``reference_spp``, ``runs``, ``seed`` (0),
-        ``use_cache`` (True), ``max_side``, ``log``.
+    log
+        Called with one line per stage (the CLI prints them).
+    **settings
+        The validate settings (:data:`localillum.settings.VALIDATE_SETTINGS`,
+        the flags of ``localillum validate``): ``quick`` (False),
+        ``reference_spp`` (None: 1 for delta lights only, else 1024; 128
+        quick), ``runs`` (None: 5, 3 quick), ``seed`` (0), ``max_side``
+        (None: the film; 160 quick), ``cache`` (True: use cached references),
+        ``per_light`` (True: the per-light breakdown of the most accurate
+        configuration).
 
     Returns
     -------
     Report
-    """
-    from .validation.report import provenance, scene_provenance
-    from .validation.runner import validate_scene
 
+    Raises
+    ------
+    BadInputError
+        A scene or a setting is bad (an unknown keyword lists the valid ones).
+    """
+    from .settings import PYTHON, VALIDATE_SETTINGS, checked, unknown_keyword
+    from .validation.report.build import build_report
+
+    unknown = [k for k in settings if k not in VALIDATE_SETTINGS]
+    if unknown:
+        known = [*VALIDATE_SETTINGS, "out", "defines", "variant", "command", "log"]
+        raise unknown_keyword("validate()", unknown, known)
+    settings = checked(settings, VALIDATE_SETTINGS, PYTHON)
     specs = [scenes] if isinstance(scenes, (str, os.PathLike, Scene)) else list(scenes)
     if not specs:
-        raise BadInputError("validate: name at least one scene")
+        raise BadInputError("validate(): name at least one scene")
     chosen = use_variant(variant)
     defs = {k: _define_value(v) for k, v in (defines or {}).items()}
     # every scene is loaded once, up front: bad scenes fail before anything is written
@@ -411,179 +434,16 @@ def validate(
             directory.mkdir(parents=True, exist_ok=True)
         except OSError as e:
             raise BadInputError(f"{out}: cannot create output folder ({e.strerror})") from None
-    seed = int(options.get("seed", 0))
-    entries = []
-    for scene in loaded:
-        entry = validate_scene(scene, directory, **options)
-        entry.update(scene_provenance(scene, seed))
-        if breakdown:
-            entry["per_light"] = light_breakdown(
-                scene, entry, seed=seed, use_cache=options.get("use_cache", True)
-            )
-        entries.append(entry)
     if command is None:
         shown = [repr([s.label if isinstance(s, Scene) else str(s) for s in specs])]
-        shown += [f"{k}={v!r}" for k, v in options.items() if k != "log"]
+        shown += [f"{k}={v!r}" for k, v in settings.items()]
         command = f"localillum.validate({', '.join(shown)})"
-    import mitsuba as mi
-
-    from . import __version__
-
-    data = {
-        "localillum_version": __version__,
-        "mitsuba_version": mi.__version__,
-        "variant": chosen,
-        "quick": bool(options.get("quick", False)),
-        "provenance": provenance(command, chosen),
-        "scenes": entries,
-    }
+    data = build_report(loaded, directory, settings, command=command, variant=chosen, log=log)
     return Report(data, directory, tmp)
 
 
 def _is_xml(spec) -> bool:
     return not str(spec).startswith("builtin:")
-
-
-def _single_emitter(loaded, index: int):
-    """A copy of ``loaded`` whose local lights are emitter ``index``'s alone,
-    sampled exactly as in the full scene (area emitter ``j`` uses ``seed + j``)."""
-    emitter = loaded.emitters[index]
-    one = replace(loaded, emitters=[emitter], caches={})
-    one.lights = lambda area_samples=16, seed=0: emitter.lights(area_samples, seed + index)
-    return one
-
-
-#: the per-light local renders must add up to the full render (light
-#: transport is linear) within float32 rounding of a sum of a few terms
-BREAKDOWN_SUM_RTOL = 1e-4
-
-
-def light_breakdown(
-    scene, entry: dict, *, seed: int = 0, use_cache: bool = True, config: dict | None = None
-) -> dict | None:
-    """Each light's share of the error of one configuration (report.json
-    ``per_light``).
-
-    The reference is rendered one emitter at a time (design.md §8), so for
-    each emitter j there is a reference image R_j (Mitsuba ``direct`` with
-    emitter j alone, the same seeds as the reference, so Σ_j R_j is the
-    reference) and a local image L_j (the configuration with light j alone).
-    Per light: ``radiance_share`` = Σ Y(R_j) / Σ Y(R) (Y the Rec. 709
-    luminance), ``bias`` = Σ Y(L_j) / Σ Y(R_j) − 1 (the local model's over-
-    (+) or under-estimate of that light), ``rmse`` of L_j against R_j, and
-    ``error_share`` = SSE_j / Σ_k SSE_k with SSE_j = Σ (L_j − R_j)². A light
-    with a large ``error_share`` is where the model's error comes from.
-
-    ``config``: the report ``config`` to break down (default: the most
-    accurate result by mean ΔE2000). Returns None for a scene with no results.
-    """
-    from .render import RenderConfig
-    from .render import render as render_layers
-    from .validation.metrics import LUMINANCE_WEIGHTS, rmse
-
-    loaded = _scene_of(scene).loaded
-    results = entry.get("results") or []
-    if config is None:
-        if not results:
-            return None
-        best = min(results, key=lambda r: r["metrics"]["delta_e2000_mean"])
-        config, label = best["config"], best.get("label", "")
-    else:
-        label = ""
-    known = set(_config_fields())
-    res = tuple(entry["resolution"])
-    cfg = RenderConfig(**{k: v for k, v in config.items() if k in known}, resolution=res, seed=seed)
-    spp = int(entry["reference"]["spp"])
-    refs = _per_emitter_reference(loaded, spp, seed, res, use_cache)
-    full = render_layers(loaded, cfg).beauty.astype(np.float64)
-    Y = np.asarray(LUMINANCE_WEIGHTS, np.float64)
-    lights, total = [], np.zeros_like(full)
-    for j, key in enumerate(loaded.emitter_keys):
-        local = render_layers(_single_emitter(loaded, j), cfg).beauty.astype(np.float64)
-        total += local
-        ref = refs[j].astype(np.float64)
-        lights.append(
-            {
-                "emitter": key,
-                "kind": loaded.emitters[j].kind,
-                "reference_luminance": float((ref @ Y).sum()),
-                "local_luminance": float((local @ Y).sum()),
-                "sse": float(((local - ref) ** 2).sum()),
-                "rmse": rmse(local, ref),
-            }
-        )
-    ref_lum = sum(x["reference_luminance"] for x in lights)
-    sse = sum(x["sse"] for x in lights)
-    for x in lights:
-        x["radiance_share"] = x["reference_luminance"] / ref_lum if ref_lum > 0 else 0.0
-        x["error_share"] = x["sse"] / sse if sse > 0 else 0.0
-        x["bias"] = (
-            x["local_luminance"] / x["reference_luminance"] - 1.0
-            if x["reference_luminance"] > 0
-            else 0.0
-        )
-    residual = float(np.abs(total - full).max() / max(np.abs(full).max(), 1e-30))
-    return {
-        "label": label or cfg.label(),
-        "config": dict(config),
-        "reference_spp": spp,
-        "sum_residual": residual,
-        "additive": residual <= BREAKDOWN_SUM_RTOL,
-        "lights": lights,
-    }
-
-
-def _per_emitter_reference(loaded, spp: int, seed: int, res, use_cache: bool) -> list[np.ndarray]:
-    """R_j of every emitter: the reference's own per-emitter images (same seeds),
-    kept by :func:`~localillum.validation.references.get_reference` in this
-    process and in the cache; rendered only when neither has them."""
-    from .validation.direct import render_direct_centres
-    from .validation.references import (
-        PER_EMITTER_CACHE,
-        get_reference,
-        read_per_emitter,
-        write_per_emitter,
-    )
-
-    n = len(loaded.emitter_keys)
-    if n == 1:  # the reference itself (cached by validate)
-        return [get_reference(loaded, spp, seed, resolution=res, use_cache=use_cache).image]
-    memo = loaded.caches.get(PER_EMITTER_CACHE, {}).get((spp, seed, tuple(res)))
-    if memo is not None:
-        return memo
-    cached = read_per_emitter(loaded, spp, seed, res) if use_cache else None
-    if cached is not None:
-        return cached
-    d = render_direct_centres(loaded, spp, seed, resolution=res, per_emitter=True)
-    images = [d.per_emitter[k] for k in loaded.emitter_keys]
-    if use_cache:
-        write_per_emitter(loaded, spp, seed, res, images)
-    return images
-
-
-# ----------------------------------------------------------------- li.render
-
-
-class _RenderPackage(types.ModuleType):
-    """``localillum.render`` is the render stage's package *and*, called, the
-    API's :func:`render`: ``import localillum as li; li.render(scene, …)``
-    works whether or not the package was imported first (Python sets a
-    package attribute to its submodule on import, which would shadow a
-    function of the same name)."""
-
-    def __call__(self, scene, config=None, **settings) -> Image:
-        return render(scene, config, **settings)
-
-
-def _make_render_callable() -> None:
-    import importlib
-
-    module = importlib.import_module(".render", __package__)
-    if not isinstance(module, _RenderPackage):
-        module.__class__ = _RenderPackage
-
-
-_make_render_callable()
 
 
 # ----------------------------------------------------------------- diff

@@ -6,7 +6,7 @@ scene per process). Counted events:
 - ``"load_scene"``: :func:`localillum.scene.loader.load_scene` (a scene
   instantiated and read);
 - ``"trace"``: a frame's primary rays traced by the render driver
-  (:mod:`localillum.render`): once per rendered configuration, or once per
+  (:mod:`localillum.renderer`): once per rendered configuration, or once per
   group of configurations that share a traced G-buffer; a frame rendered in
   several tiles counts once.
 """

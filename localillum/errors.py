@@ -42,11 +42,6 @@ class Interrupted(KeyboardInterrupt):
         self.signum = int(signum)
         super().__init__(signal.Signals(self.signum).name)
 
-    @property
-    def exit_status(self) -> int:
-        """128 + the signal number, as a shell reports a process it ended."""
-        return 128 + self.signum
-
 
 #: SIGINT / SIGTERM received while a command runs (recorded by the command
 #: line's handler, :func:`localillum.commands.interruptible`)

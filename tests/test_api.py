@@ -63,9 +63,10 @@ def test_render_layers(scene):
 
 
 def test_render_settings_are_checked(scene):
-    with pytest.raises(BadInputError, match="unknown setting.*shadow\\b"):
+    unknown = r"render\(\): unknown keyword 'shadow' \(did you mean 'shadows'\?\)"
+    with pytest.raises(BadInputError, match=unknown):
         li.render(scene, shadow=False)
-    with pytest.raises(BadInputError, match="--shading 'smooth'"):
+    with pytest.raises(BadInputError, match=r"shading='smooth': choose one of phong"):
         li.render(scene, shading="smooth")
     assert li.render(scene, resolution="24x18").resolution == (24, 18)
 
@@ -116,7 +117,7 @@ def test_validate_of_a_loaded_scene_does_not_load_it_again(tmp_path):
 
     loaded = li.load("builtin:spheres")
     counters.reset()
-    rep = li.validate(loaded, quick=True, max_side=24, runs=1, breakdown=False)
+    rep = li.validate(loaded, quick=True, max_side=24, runs=1, per_light=False)
     assert counters.counts().get("load_scene", 0) == 0
     assert rep.scenes[0]["scene"] == "builtin:spheres" and rep.scenes[0]["results"]
 

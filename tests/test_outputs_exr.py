@@ -549,7 +549,7 @@ def rendered(tmp_path_factory):
 def test_render_records_every_option_typed(rendered: Path) -> None:
     from dataclasses import fields
 
-    from localillum.render import RenderConfig
+    from localillum.renderer import RenderConfig
 
     _, attrs = read_exr(rendered)
     raw = _raw_attribute_types(rendered)

@@ -13,7 +13,7 @@ import localillum.scene.loader as loader_mod
 from localillum.commands import main
 from localillum.errors import BadInputError
 from localillum.outputs.exr import read_exr
-from localillum.render import RenderConfig, render
+from localillum.renderer import RenderConfig, render
 from localillum.scene.loader import load_scene
 from localillum.validation.direct import render_direct_centres
 from localillum.validation.metrics import delta_e2000_mean

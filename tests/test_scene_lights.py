@@ -20,7 +20,7 @@ from helpers import np3, vec
 from scenes import checker_texture, envmap_scene, textured_delta_light_scene
 
 from localillum.errors import BadInputError
-from localillum.render import RenderConfig, render
+from localillum.renderer import RenderConfig, render
 from localillum.scene.lights import SUPPORTED_EMITTERS, stratified_unit_square
 from localillum.scene.loader import load_scene
 from localillum.shading import model as M

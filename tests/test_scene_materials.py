@@ -469,7 +469,7 @@ def small_fits(tmp_path, monkeypatch):
 def test_rendered_albedo_is_the_fitted_scale_of_the_texture_plus_offset(small_fits):
     # NumPy oracle of the per-point k_d = scale ⊙ eval_diffuse_reflectance + offset
     from localillum.gbuffer import trace_frame
-    from localillum.render import RenderConfig, render
+    from localillum.renderer import RenderConfig, render
     from localillum.scene.loader import load_scene
 
     res = (48, 24)
@@ -496,7 +496,7 @@ def _texture_rgb_of(bsdf) -> np.ndarray:
 
 
 def test_exact_materials_render_identically_under_every_mode(small_fits):
-    from localillum.render import RenderConfig, render
+    from localillum.renderer import RenderConfig, render
     from localillum.scene.loader import load_scene
 
     for name in ("builtin:diffuse-only-pb", "builtin:spheres"):
@@ -542,7 +542,7 @@ def test_batch_materials_key(tmp_path):
 @pytest.mark.slow
 def test_fitted_materials_meet_the_physically_based_target(tmp_path, monkeypatch):
     # issue 12: builtin:physically-based's best ΔE2000 from 2.9 (mapped) to ≤ 1.5
-    from localillum.render import RenderConfig, render
+    from localillum.renderer import RenderConfig, render
     from localillum.scene.loader import load_scene
     from localillum.validation.metrics.colour import delta_e2000_mean
     from localillum.validation.references import get_reference

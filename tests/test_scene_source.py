@@ -23,7 +23,7 @@ from localillum.commands import main
 from localillum.errors import BadInputError
 from localillum.gbuffer import make_sensor
 from localillum.outputs.exr import read_exr, write_exr
-from localillum.render import RenderConfig, render
+from localillum.renderer import RenderConfig, render
 from localillum.scene.loader import load_scene, scene_copy_with_emitter
 from localillum.scene.source import object_name, read_source
 from localillum.validation.direct import render_direct_centres

@@ -467,7 +467,7 @@ def _many_light_scene(w=48, h=36):
 def test_shadowed_symbolic_loop_equals_unrolled_and_mitsuba(monkeypatch):
     """Shadow rays (``scene.ray_test``) inside the symbolic loop: the same image
     as the unrolled loop, and Mitsuba ``direct`` (one emitter at a time)."""
-    from localillum.render import RenderConfig, render
+    from localillum.renderer import RenderConfig, render
     from localillum.scene.loader import load_scene
     from localillum.validation.direct import render_direct
 
@@ -492,7 +492,7 @@ def test_shadowed_symbolic_loop_equals_unrolled_and_mitsuba(monkeypatch):
 
 def _sh_oracle(L_lm, n):
     """E(n) = Σ Â_l L_lm Y_lm(n) in float64 (R&H 2001, eq. 12), clamped at 0."""
-    from localillum.render.environment import sh_basis
+    from localillum.renderer.environment import sh_basis
     from localillum.shading.lights import SH9_BAND
 
     A = np.array([(math.pi, 2 * math.pi / 3, math.pi / 4)[b] for b in SH9_BAND])

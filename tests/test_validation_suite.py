@@ -87,7 +87,7 @@ def test_failure_cases_fail_in_the_expected_direction(suite_report):
 def test_M_transformed_normals_are_worse_than_G_against_the_true_geometry():
     """Both scenes hold the same sheared ellipsoid; only the normals differ.
     Mitsuba rendering the G-normal mesh is the truth for that geometry."""
-    from localillum.render import RenderConfig, render
+    from localillum.renderer import RenderConfig, render
     from localillum.scene.loader import load_scene
     from localillum.validation.direct import render_direct
     from localillum.validation.metrics import delta_e2000_mean

@@ -12,8 +12,8 @@ import drjit as dr
 import mitsuba as mi
 import pytest
 
-import localillum.render as render_mod
-from localillum.render import RenderConfig
+import localillum.renderer as render_mod
+from localillum.renderer import RenderConfig
 from localillum.scene.loader import load_scene
 from localillum.timing import Timing, time_interleaved
 from localillum.validation import sweep

@@ -40,7 +40,7 @@ have_osmesa() {
   return 1
 }
 
-# tests/test_render_opengl.py renders with Mesa's OSMesa (skipped without it)
+# tests/test_renderer_opengl.py renders with Mesa's OSMesa (skipped without it)
 if ! have_osmesa; then
   if command -v apt-get >/dev/null 2>&1; then
     echo "bootstrap: no libOSMesa found; installing libosmesa6 with apt-get" >&2

@@ -49,7 +49,7 @@ def _fmt(x) -> str:
 def scene_rows(spec: str, max_side: int, defines: dict) -> list[list[str]]:
     import numpy as np
 
-    from localillum.render import RenderConfig, render
+    from localillum.renderer import RenderConfig, render
     from localillum.scene.loader import load_scene
     from localillum.scene.materials import scene_materials
     from localillum.validation.metrics import delta_e2000_map, flip_map

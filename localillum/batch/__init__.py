@@ -162,7 +162,7 @@ def _precheck(manifest: Manifest) -> None:
     """Load every distinct scene once (kept for the run: each scene is loaded
     once per process) and check every job's configuration against it: bad
     scenes and settings fail before any output."""
-    from ..render.materials import material_table
+    from ..renderer.materials import material_table
 
     ensure_variant(manifest.variant)
     for job in manifest.jobs:
@@ -205,7 +205,7 @@ def run_batch(
         Called with each finished job's result.
     max_memory
         Memory budget of each render job [B] (default: the process's,
-        :func:`localillum.render.tiles.memory_budget`); a job over it fails
+        :func:`localillum.renderer.tiles.memory_budget`); a job over it fails
         alone, before rendering. Dask workers use their own default.
     """
     from ..progress import progress

@@ -12,7 +12,6 @@ import traceback
 from pathlib import Path
 from typing import Any
 
-from .. import __version__
 from ..errors import BadInputError, LLVMNotFoundError, check_interrupt
 from .manifest import Job
 
@@ -94,38 +93,18 @@ def load_for_job(job: dict):
 
 
 def config_for_job(job: dict):
-    """The :class:`~localillum.render.RenderConfig` of a render job."""
-    from ..render import RenderConfig
+    """The :class:`~localillum.renderer.RenderConfig` of a render job (its
+    options were checked against the schema when the manifest was read)."""
+    from ..renderer import RenderConfig
+    from ..settings import RENDER_SETTINGS
 
-    o = job["options"]
-    res = None
-    if o.get("resolution"):
-        w, h = (int(x) for x in o["resolution"].split("x"))
-        res = (w, h)
-    return RenderConfig(
-        model=o["model"],
-        normalization=o["normalization"],
-        shading=o["shading"],
-        shadows=o["shadows"],
-        ao_samples=o["ao_samples"],
-        spp=o["spp"],
-        seed=o["seed"],
-        vertex_normals=o["vertex_normals"],
-        resolution=res,
-        area_samples=o["area_samples"],
-        exponent=o.get("exponent"),
-        materials=o.get("materials", "auto"),
-        environment=o.get("environment", "sh9"),
-        env_samples=o.get("env_samples", 16),
-        cutouts=o.get("cutouts", "direct"),
-        visibility=o.get("visibility", "fragment"),
-    )
+    return RenderConfig(**{k: v for k, v in job["options"].items() if k in RENDER_SETTINGS})
 
 
 def check_shading(loaded, shading: str) -> None:
     if shading == "phong":
         return
-    from ..render.elements import non_mesh
+    from ..renderer.elements import non_mesh
 
     why = non_mesh(loaded)
     if why is not None:
@@ -180,34 +159,24 @@ def _write_render(job: dict, result, out_dir: Path) -> dict:
 def _run_validate(job: dict, out_dir: Path) -> dict:
     import mitsuba as mi
 
-    from ..validation.report import provenance, scene_provenance, write_reports
-    from ..validation.runner import validate_scene
+    from ..settings import VALIDATE_SETTINGS
+    from ..validation.report import write_reports
+    from ..validation.report.build import build_report
 
-    o = job["options"]
     job_dir = out_dir / job["id"]
     if job_dir.is_dir():  # an interrupted or outdated run: start clean
         shutil.rmtree(job_dir)
     job_dir.mkdir()
     loaded = load_for_job(job)
-    entry = validate_scene(
-        loaded,
+    settings = {k: v for k, v in job["options"].items() if k in VALIDATE_SETTINGS}
+    report = build_report(
+        [loaded],
         job_dir,
-        quick=o["quick"],
-        reference_spp=o["reference_spp"],
-        runs=o["runs"],
-        seed=o["seed"],
-        use_cache=o["cache"],
-        max_side=o["max_side"],
+        settings,
+        command=f"localillum batch (job {job['id']})",
+        variant=mi.variant(),
+        job={"id": job["id"], "hash": job["hash"]},
     )
-    report = {
-        "localillum_version": __version__,
-        "mitsuba_version": mi.__version__,
-        "variant": mi.variant(),
-        "quick": bool(o["quick"]),
-        "job": {"id": job["id"], "hash": job["hash"]},
-        "provenance": provenance(f"localillum batch (job {job['id']})", mi.variant()),
-        "scenes": [{**entry, **scene_provenance(loaded, o["seed"])}],
-    }
     write_reports(report, job_dir)
     atomic_text(job_dir / _MARKER, job["hash"] + "\n")
     return _validate_metrics(report)
@@ -249,7 +218,7 @@ def run_jobs(
 ) -> list[dict]:
     """Run jobs, sharing work: render jobs are grouped by scene (loaded once
     per process) and, inside a scene, by camera (resolution, spp, seed):
-    :func:`localillum.render.render_iter` traces a group's primary rays once
+    :func:`localillum.renderer.render_iter` traces a group's primary rays once
     at 1 spp and shades every configuration from that G-buffer. Results in job
     order; ``on_result(result)`` is called as each job finishes.
 
@@ -290,7 +259,7 @@ def run_jobs(
 def _run_render_group(jobs: list[dict], idx: list[int], out: Path, done, max_memory) -> None:
     """The render jobs ``idx`` of one scene: one load, :func:`render_iter`
     (trace once per camera), one EXR per job; ``done(i, result)`` per job."""
-    from ..render import render_iter
+    from ..renderer import render_iter
 
     t0 = time.perf_counter()
     pending = {i: _new_result(jobs[i]) for i in idx}

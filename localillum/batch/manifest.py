@@ -45,6 +45,7 @@ import tomllib
 
 from .. import __version__
 from ..errors import BadInputError
+from ..settings import RENDER_SETTINGS, VALIDATE_SETTINGS, Caller, Setting, manifest_caller
 
 __all__ = [
     "RENDER_KEYS",
@@ -59,9 +60,6 @@ __all__ = [
 
 #: the most jobs one manifest may expand to
 MAX_JOBS = 10_000
-#: upper bounds of the integer settings (a typo must not allocate the machine)
-_MAX_SAMPLES = 1 << 16
-_MAX_SIDE = 1 << 14
 #: seconds to wait for a Dask scheduler
 SCHEDULER_TIMEOUT_S = 10.0
 
@@ -69,54 +67,30 @@ SCHEDULER_TIMEOUT_S = 10.0
 # --------------------------------------------------------------------------- schema
 
 
-def _choices(name: str) -> tuple[str, ...]:
-    from ..render import FIELD_CHOICES
-
-    return FIELD_CHOICES[name]
-
-
 @dataclass(frozen=True)
 class _Key:
-    kind: str  # "choice" | "bool" | "int" | "float" | "resolution" | "scene" | "name" | "defines"
+    """A manifest key: a setting of the schema (:mod:`localillum.settings`),
+    or one of the manifest's own (``scene``, ``name``, ``defines``)."""
+
+    kind: str  # "setting" | "scene" | "name" | "defines"
     default: Any = None
-    minimum: int | float = 0
-    maximum: int | float | None = None
+    setting: Setting | None = None
 
 
-#: keys of a ``[[render]]`` table (the ``render`` command's flags) and their defaults
-RENDER_KEYS: dict[str, _Key] = {
-    "scene": _Key("scene"),
-    "name": _Key("name"),
-    "model": _Key("choice", "scene"),
-    "normalization": _Key("choice", "energy"),
-    "shading": _Key("choice", "phong"),
-    "shadows": _Key("bool", True),
-    "ao_samples": _Key("int", 0, 0, _MAX_SAMPLES),
-    "spp": _Key("int", 1, 1, _MAX_SAMPLES),
-    "seed": _Key("int", 0, 0, (1 << 32) - 1),
-    "resolution": _Key("resolution"),
-    "area_samples": _Key("int", 16, 1, _MAX_SAMPLES),
-    "vertex_normals": _Key("choice", "uniform"),
-    "exponent": _Key("float", None, 0.0),
-    "materials": _Key("choice", "auto"),
-    "environment": _Key("choice", "sh9"),
-    "env_samples": _Key("int", 16, 1, _MAX_SAMPLES),
-    "cutouts": _Key("choice", "direct"),
-    "visibility": _Key("choice", "fragment"),
-    "defines": _Key("defines", {}),
-}
+def _keys(settings: dict[str, Setting]) -> dict[str, _Key]:
+    return {
+        "scene": _Key("scene"),
+        "name": _Key("name"),
+        **{k: _Key("setting", s.default, s) for k, s in settings.items()},
+        "defines": _Key("defines", {}),
+    }
+
+
+#: keys of a ``[[render]]`` table: the render settings (the ``render``
+#: command's flags) and their defaults
+RENDER_KEYS: dict[str, _Key] = _keys(RENDER_SETTINGS)
 #: keys of a ``[[validate]]`` table (the ``validate`` command's flags)
-VALIDATE_KEYS: dict[str, _Key] = {
-    "scene": _Key("scene"),
-    "name": _Key("name"),
-    "quick": _Key("bool", False),
-    "reference_spp": _Key("int", None, 1, _MAX_SAMPLES),
-    "runs": _Key("int", None, 1, 100),
-    "seed": _Key("int", 0, 0, (1 << 32) - 1),
-    "max_side": _Key("int", None, 1, _MAX_SIDE),
-    "cache": _Key("bool", True),
-    "defines": _Key("defines", {}),
-}
+VALIDATE_KEYS: dict[str, _Key] = _keys(VALIDATE_SETTINGS)
 #: keys of ``[defaults]``
 DEFAULTS_KEYS = (
     {k for k in RENDER_KEYS if k not in ("scene", "name")}
@@ -170,49 +144,20 @@ def _show(value: Any) -> str:
     return text if len(text) <= 80 else text[:77] + "..."
 
 
-def _check_value(where: str, key: str, spec: _Key, value: Any, base_dir: Path) -> Any:
-    """One (non-list) value of ``key``, checked and normalized."""
-    if spec.kind == "choice":
-        allowed = _choices(key)
-        if not isinstance(value, str) or value not in allowed:
-            raise _bad(where, key, value, f"is not one of {', '.join(allowed)}")
-        return value
-    if spec.kind == "bool":
-        if not isinstance(value, bool):
-            raise _bad(where, key, value, "must be true or false")
-        return value
-    if spec.kind == "int":
-        if isinstance(value, bool) or not isinstance(value, int):
-            raise _bad(where, key, value, "must be an integer")
-        if value < spec.minimum or (spec.maximum is not None and value > spec.maximum):
-            hi = "" if spec.maximum is None else f" and <= {spec.maximum}"
-            raise _bad(where, key, value, f"must be >= {spec.minimum}{hi}")
-        return value
-    if spec.kind == "float":
-        if isinstance(value, bool) or not isinstance(value, (int, float)):
-            raise _bad(where, key, value, "must be a number")
-        x = float(value)
-        if not math.isfinite(x):
-            raise _bad(where, key, value, "is not finite")
-        if x < spec.minimum:
-            raise _bad(where, key, value, f"is negative (must be >= {spec.minimum})")
-        return x
-    if spec.kind == "resolution":
-        m = isinstance(value, str) and re.fullmatch(r"\s*(\d+)\s*[xX×]\s*(\d+)\s*", value)
-        if not m:
-            raise _bad(where, key, value, 'must be a string "WIDTHxHEIGHT", e.g. "128x96"')
-        w, h = int(m.group(1)), int(m.group(2))
-        if not (0 < w <= _MAX_SIDE and 0 < h <= _MAX_SIDE):
-            raise _bad(where, key, value, f"needs a width and height in 1..{_MAX_SIDE}")
-        return f"{w}x{h}"
+def _check_value(where: Caller, key: str, spec: _Key, value: Any, base_dir: Path) -> Any:
+    """One (non-list) value of ``key``, checked and normalized (a resolution
+    as ``"WxH"``, the form job ids and hashes use)."""
+    if spec.kind == "setting":
+        v = spec.setting.check(value, where)
+        return f"{v[0]}x{v[1]}" if spec.setting.kind == "resolution" and v is not None else v
     if spec.kind == "name":
         if not isinstance(value, str) or not value.strip():
-            raise _bad(where, key, value, "must be a non-empty string")
+            raise _bad(where.where, key, value, "must be a non-empty string")
         return value
     if spec.kind == "scene":
-        return _check_scene(where, value, base_dir)
+        return _check_scene(where.where, value, base_dir)
     if spec.kind == "defines":
-        return _check_defines(where, value)
+        return _check_defines(where.where, value)
     raise AssertionError(spec.kind)  # pragma: no cover
 
 
@@ -272,18 +217,39 @@ def _check_table(where: str, table: Any, allowed: set[str]) -> dict:
     return table
 
 
-def _values(where: str, key: str, spec: _Key, raw: Any, base_dir: Path) -> list:
+def _values(where: Caller, key: str, spec: _Key, raw: Any, base_dir: Path) -> list:
     """The checked values of one key: a list sweeps, anything else is one value."""
     if isinstance(raw, list):
         if not raw:
-            raise _bad(where, key, raw, "is an empty list (a sweep needs at least one value)")
+            raise _bad(where.where, key, raw, "is an empty list (a sweep needs at least one value)")
         if key == "name":
-            raise _bad(where, key, raw, "cannot be swept (give one name)")
+            raise _bad(where.where, key, raw, "cannot be swept (give one name)")
         values = [_check_value(where, key, spec, v, base_dir) for v in raw]
         if len(set(map(repr, values))) != len(values):
-            raise _bad(where, key, raw, "repeats a value (each job would run twice)")
+            raise _bad(where.where, key, raw, "repeats a value (each job would run twice)")
         return values
     return [_check_value(where, key, spec, raw, base_dir)]
+
+
+def _line_of(lines: list[str], header: str | None, index: int, key: str) -> int | None:
+    """The 1-based line of ``key = ...`` in table ``index`` of ``[[header]]``
+    (``header`` None: ``[defaults]``), for messages; None when not found."""
+    start, n = None, -1
+    for i, line in enumerate(lines):
+        t = line.strip()
+        if t.startswith("["):
+            if start is not None:
+                break
+            if (header is None and t.startswith("[defaults]")) or (
+                header is not None and re.match(rf"\[\[\s*{header}\s*\]\]", t)
+            ):
+                n += 1
+                if header is None or n == index:
+                    start = i
+            continue
+        if start is not None and re.match(rf"\s*{re.escape(key)}\s*=", line):
+            return i + 1
+    return None
 
 
 def parse_manifest(
@@ -333,11 +299,15 @@ def parse_manifest(
             f"is not one of {', '.join(SUPPORTED_VARIANTS)}",
         )
     chosen = variant or manifest_variant or os.environ.get("LOCALILLUM_VARIANT") or DEFAULT_VARIANT
+    lines = text.splitlines()
+
+    def caller(table: str, header: str | None, index: int, key: str) -> Caller:
+        return manifest_caller(path, table, _line_of(lines, header, index, key))
+
     for key, raw in defaults.items():  # check once, with the [defaults] name in messages
-        spec = RENDER_KEYS.get(key) or VALIDATE_KEYS[key]
-        _values(f"{path}: [defaults]", key, spec, raw, base)
-        if key in RENDER_KEYS and key in VALIDATE_KEYS and RENDER_KEYS[key] != VALIDATE_KEYS[key]:
-            _values(f"{path}: [defaults]", key, VALIDATE_KEYS[key], raw, base)
+        for keys in (RENDER_KEYS, VALIDATE_KEYS):
+            if key in keys:
+                _values(caller("[defaults]", None, 0, key), key, keys[key], raw, base)
 
     jobs: list[Job] = []
     total = 0
@@ -350,14 +320,19 @@ def parse_manifest(
                 f"got {_show(tables)}"
             )
         for i, table in enumerate(tables):
-            where = f"{path}: [[{kind}]] #{i + 1}"
+            label = f"[[{kind}]] #{i + 1}"
+            where = f"{path}: {label}"
             _check_table(where, table, set(keys))
             if "scene" not in table:
                 raise BadInputError(f"{where}: missing key 'scene'")
             merged = {k: v for k, v in defaults.items() if k in keys}
             merged.update(table)
             swept = [k for k, v in merged.items() if isinstance(v, list)]
-            axes = {k: _values(where, k, keys[k], v, base) for k, v in merged.items()}
+            axes = {}
+            for k, v in merged.items():
+                c = caller(label, kind, i, k) if k in table else caller("[defaults]", None, 0, k)
+                axes[k] = _values(c, k, keys[k], v, base)
+            _check_applicable(kind, table, axes, caller(label, kind, i, "visibility"))
             count = math.prod(len(v) for v in axes.values())
             total += count
             if total > MAX_JOBS:
@@ -406,6 +381,23 @@ def _scene_digest(scene: str, defines: dict[str, str], where: str, digests: dict
         except BadInputError as e:
             raise BadInputError(f"{where}: {' '.join(str(e).split())}") from None
     return digests[key]
+
+
+def _check_applicable(kind: str, table: dict, axes: dict, where: Caller) -> None:
+    """A setting the table gives that applies in none of its jobs is bad
+    input (``visibility`` where every job has Phong shading)."""
+    if kind != "render":
+        return
+    for name in table:
+        s = RENDER_SETTINGS.get(name)
+        if s is None or not s.applies:
+            continue
+        need, _, allowed = s.applies.partition("=")
+        if not set(axes.get(need, [RENDER_SETTINGS[need].default])) & set(allowed.split("|")):
+            raise BadInputError(
+                f"{where.where}: {name} applies only with {need} = "
+                f"{' or '.join(repr(a) for a in allowed.split('|'))} (it would be ignored here)"
+            )
 
 
 def _make_job(kind, keys, values, swept, explicit, where, variant, digests) -> Job:

@@ -48,7 +48,7 @@ def _spp_ladder_section(cfg: BenchConfig, step) -> dict:
     import mitsuba as mi
     import numpy as np
 
-    from .. import render as R
+    from .. import renderer as R
     from ..scene.loader import load_scene
     from ..scene.source import instantiate
 
@@ -239,9 +239,9 @@ def _trace_share(cfg: BenchConfig, step) -> dict:
     import drjit as dr
     import mitsuba as mi
 
-    from .. import render as R
+    from .. import renderer as R
     from ..gbuffer import make_frame, trace
-    from ..render.occlusion import lane_rng
+    from ..renderer.occlusion import lane_rng
     from ..scene.loader import load_scene
 
     spp = 16 if 16 in cfg.ladder_spp else max(cfg.ladder_spp)
@@ -340,7 +340,7 @@ def _exr_section(cfg: BenchConfig, step) -> dict:
     """Read-back and EXR write per megapixel, per compression (time, size)."""
     import numpy as np
 
-    from .. import render as R
+    from .. import renderer as R
     from ..outputs.exr import COMPRESSIONS, DEFAULT_COMPRESSION, read_exr, write_exr
     from ..scene.loader import load_scene
 

@@ -50,7 +50,7 @@ def _probe_compile(spec: dict) -> dict:
     """Compile times from scratch (caches flushed, disk cache off) per light count."""
     import drjit as dr
 
-    from ..render import RenderConfig, render
+    from ..renderer import RenderConfig, render
     from ..scene.loader import load_scene
     from ..shading.model import pack_lights, shade
     from .synthetic import synthetic_lights
@@ -95,7 +95,7 @@ def _probe_memory(spec: dict) -> dict:
     """One render of :func:`bench_scene` at ``spec["size"]`` (this process only)."""
     import resource
 
-    from ..render import RenderConfig, render
+    from ..renderer import RenderConfig, render
     from ..scene.loader import load_scene
 
     w, h = spec["size"]

@@ -235,7 +235,7 @@ def _frame_section(cfg: BenchConfig, step) -> dict:
     import mitsuba as mi
     import numpy as np
 
-    from .. import render as R
+    from .. import renderer as R
     from ..gbuffer import make_frame, make_sensor, trace
     from ..scene.loader import load_scene
     from ..scene.source import instantiate
@@ -418,7 +418,7 @@ def _refusal(cfg: BenchConfig, variant: str, step) -> dict:
     its time, peak RSS and the memory plan."""
     import tempfile
 
-    from ..render import RenderConfig, plan_render
+    from ..renderer import RenderConfig, plan_render
     from ..scene.loader import load_scene
 
     w, h = cfg.refusal_size

@@ -12,9 +12,7 @@ from ..outputs.exr import check_output_name
 
 __all__ = [
     "Parser",
-    "ExclusiveBooleanAction",
     "int_at_least",
-    "positive_int",
     "nonneg_int",
     "add_scene_args",
     "check_output_path",
@@ -28,22 +26,6 @@ __all__ = [
 class Parser(argparse.ArgumentParser):
     def error(self, message: str):  # usage errors are bad input: exit 2, one line
         self.exit(2, f"{self.prog}: error: {message}\n")
-
-
-class ExclusiveBooleanAction(argparse.BooleanOptionalAction):
-    """``--flag`` / ``--no-flag`` (argparse's ``BooleanOptionalAction``), but
-    giving both on one command line is an error instead of "last one wins"."""
-
-    def __call__(self, parser, namespace, values, option_string=None):
-        seen = getattr(namespace, "_seen_flags", None)
-        if seen is None:
-            seen = {}
-            namespace._seen_flags = seen
-        earlier = seen.get(self.dest)
-        if earlier is not None and earlier != option_string:
-            parser.error(f"{earlier} and {option_string} contradict each other: give one")
-        seen[self.dest] = option_string
-        super().__call__(parser, namespace, values, option_string)
 
 
 def int_at_least(name: str, minimum: int):
@@ -61,30 +43,23 @@ def int_at_least(name: str, minimum: int):
     return parse
 
 
-def positive_int(name):
-    return int_at_least(name, 1)
-
-
 def nonneg_int(name):
     return int_at_least(name, 0)
 
 
-def add_scene_args(p, *, resolution=True, area_samples=True):
-    """``-D``, ``--resolution``, ``-m/--variant`` and ``--area-samples``."""
+def add_scene_args(p, *, resolution=True):
+    """``-D``, ``--resolution`` and ``-m/--variant``."""
+    from ..settings import RENDER_SETTINGS, cli_type
+
     add_define_arg(p)
     if resolution:
         p.add_argument(
-            "--resolution", metavar="WxH", help="override the film size [the scene's film]"
+            "--resolution",
+            type=cli_type(RENDER_SETTINGS["resolution"]),
+            metavar="WxH",
+            help="override the film size [the scene's film]",
         )
     add_variant_arg(p)
-    if area_samples:
-        p.add_argument(
-            "--area-samples",
-            type=positive_int("--area-samples"),
-            default=None,
-            metavar="K",
-            help="point lights per area emitter [16]",
-        )
 
 
 def add_define_arg(p):
@@ -147,15 +122,7 @@ def load(args):
 
 def resolution_of(args):
     """``--resolution`` parsed (None: the scene's film)."""
-    from ..scene.source import parse_resolution
-
-    return parse_resolution(getattr(args, "resolution", None))
-
-
-def area_samples_of(args) -> int:
-    from ..scene.lights import DEFAULT_AREA_SAMPLES
-
-    return getattr(args, "area_samples", None) or DEFAULT_AREA_SAMPLES
+    return getattr(args, "resolution", None)
 
 
 def add_memory_arg(p):
@@ -172,8 +139,8 @@ def add_memory_arg(p):
 
 def apply_memory_arg(args) -> int | None:
     """``--max-memory`` parsed [B] and set as this process's render budget
-    (:func:`localillum.render.tiles.set_memory_limit`); None when not given."""
-    from ..render.tiles import parse_memory, set_memory_limit
+    (:func:`localillum.renderer.tiles.set_memory_limit`); None when not given."""
+    from ..renderer.tiles import parse_memory, set_memory_limit
 
     text = getattr(args, "max_memory", None)
     limit = None if text is None else parse_memory(text)

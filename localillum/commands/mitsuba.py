@@ -21,7 +21,8 @@ import time
 from pathlib import Path
 
 from ..errors import BadInputError
-from ._common import add_define_arg, add_variant_arg, defines_of, nonneg_int, positive_int
+from ..settings import RENDER_SETTINGS, cli_type
+from ._common import add_define_arg, add_variant_arg, defines_of, nonneg_int
 
 __all__ = ["add_parser", "run", "render_with_mitsuba"]
 
@@ -45,13 +46,17 @@ def add_parser(sub):
     )
     m.add_argument(
         "--spp",
-        type=positive_int("--spp"),
+        type=cli_type(RENDER_SETTINGS["spp"]),
         default=None,
         metavar="N",
         help="samples per pixel [the scene's sampler]",
     )
     m.add_argument(
-        "--seed", type=nonneg_int("--seed"), default=0, metavar="S", help="sampler seed [0]"
+        "--seed",
+        type=cli_type(RENDER_SETTINGS["seed"]),
+        default=0,
+        metavar="S",
+        help="sampler seed [0]",
     )
     m.add_argument(
         "--integrator",

@@ -4,7 +4,8 @@ from __future__ import annotations
 
 import sys
 
-from ._common import add_scene_args, check_output_path, load, nonneg_int, positive_int
+from ..settings import RENDER_SETTINGS, cli_type
+from ._common import add_scene_args, check_output_path, load
 
 __all__ = ["add_parser", "run"]
 
@@ -20,10 +21,18 @@ def add_parser(sub):
     f.add_argument("scene", help="Mitsuba XML file or builtin:NAME")
     f.add_argument("-o", "--output", required=True, metavar="OUT.exr", help="output .exr")
     f.add_argument(
-        "--spp", type=positive_int("--spp"), default=1, metavar="N", help="samples per pixel [1]"
+        "--spp",
+        type=cli_type(RENDER_SETTINGS["spp"]),
+        default=1,
+        metavar="N",
+        help="samples per pixel [1]",
     )
     f.add_argument(
-        "--seed", type=nonneg_int("--seed"), default=0, metavar="S", help="random seed [0]"
+        "--seed",
+        type=cli_type(RENDER_SETTINGS["seed"]),
+        default=0,
+        metavar="S",
+        help="random seed [0]",
     )
     f.add_argument(
         "--pixel-centres",
@@ -34,7 +43,7 @@ def add_parser(sub):
     f.add_argument(
         "--no-cache", action="store_true", help="re-render even if cached [off: use the cache]"
     )
-    add_scene_args(f, area_samples=False)
+    add_scene_args(f)
     return f
 
 

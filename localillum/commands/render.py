@@ -5,28 +5,23 @@ from __future__ import annotations
 import sys
 from pathlib import Path
 
+from ..errors import BadInputError
 from ._common import (
-    ExclusiveBooleanAction,
+    add_define_arg,
     add_memory_arg,
-    add_scene_args,
+    add_variant_arg,
     apply_memory_arg,
-    area_samples_of,
     check_output_path,
     defines_of,
     load,
-    nonneg_int,
-    positive_int,
-    resolution_of,
 )
 
 __all__ = ["add_parser", "run", "config_of"]
 
 
 def add_parser(sub):
-    from ..render import FIELD_CHOICES, RenderConfig
+    from ..settings import AUTO_SETTINGS, RENDER_SETTINGS, add_arguments
 
-    d = RenderConfig()
-    choices = FIELD_CHOICES
     r = sub.add_parser(
         "render",
         help="render a scene with the local model to a layered EXR",
@@ -36,13 +31,8 @@ def add_parser(sub):
     )
     r.add_argument("scene", help="Mitsuba XML file or builtin:NAME (see `localillum scenes`)")
     r.add_argument("-o", "--output", required=True, metavar="OUT.exr", help="output .exr")
-    r.add_argument(
-        "--model",
-        choices=choices["model"] + ("auto",),
-        default=d.model,
-        help="scene: each material's own lobe; phong / blinn-phong: one lobe everywhere; "
-        f"auto: the cheapest configuration meeting --tolerance on this scene [{d.model}]",
-    )
+    # every render setting, from the one schema; --model also takes auto
+    add_arguments(r, RENDER_SETTINGS, extra_choices={"model": ("auto",)})
     r.add_argument(
         "--tolerance",
         metavar="METRIC=VALUE",
@@ -52,151 +42,73 @@ def add_parser(sub):
         "(repeatable; given bounds replace the default pair) "
         "[delta_e2000_mean=1.0 and delta_e2000_worst_2x2=10]",
     )
-    r.add_argument(
-        "--explain", action="store_true", help="--model auto: print the candidates [off]"
-    )
-    r.add_argument(
-        "--best-effort",
-        action="store_true",
-        help="--model auto: render the closest configuration when none meets the "
-        "tolerance (exit 0) [off]",
-    )
-    r.add_argument(
-        "--normalization",
-        choices=choices["normalization"],
-        default=d.normalization,
-        help="energy: normalized BRDF × cosine (physical); classic: the lecture's formula "
-        f"[{d.normalization}]",
-    )
-    r.add_argument(
-        "--shading",
-        choices=choices["shading"],
-        default=d.shading,
-        help="phong: per fragment; gouraud: per vertex, interpolated; flat: per triangle "
-        f"[{d.shading}]",
-    )
-    r.add_argument(
-        "--shadows",
-        action=ExclusiveBooleanAction,
-        default=d.shadows,
-        help=f"shadow rays toward every light [{'on' if d.shadows else 'off'}]",
-    )
-    r.add_argument(
-        "--visibility",
-        choices=choices["visibility"],
-        default=d.visibility,
-        help="gouraud/flat: shadow and AO rays per pixel (fragment, as multipass shadow "
-        f"mapping) or per vertex/face (vertex) [{d.visibility}]",
-    )
-    r.add_argument(
-        "--ao",
-        type=nonneg_int("--ao"),
-        default=d.ao_samples,
-        metavar="SAMPLES",
-        help=f"ambient-occlusion rays per sample for the ambient term; 0 = off [{d.ao_samples}]",
-    )
-    r.add_argument(
-        "--spp",
-        type=positive_int("--spp"),
-        default=d.spp,
-        metavar="N",
-        help=f"samples per pixel (the film's filter at N > 1) [{d.spp}]",
-    )
-    r.add_argument(
-        "--seed",
-        type=nonneg_int("--seed"),
-        default=d.seed,
-        metavar="S",
-        help=f"random seed (samples, area-light points, AO, envmap lights) [{d.seed}]",
-    )
-    r.add_argument(
-        "--vertex-normals",
-        choices=choices["vertex_normals"],
-        default=d.vertex_normals,
-        help="weights of face normals averaged into vertex normals (meshes without "
-        f"normals) [{d.vertex_normals}]",
-    )
-    r.add_argument(
-        "--materials",
-        choices=choices["materials"],
-        default=d.materials,
-        help="standard BSDFs: mapped (hand rules), fitted (least squares to Mitsuba's "
-        f"bsdf.eval) or auto (per material, the smaller fit residual) [{d.materials}]",
-    )
-    r.add_argument(
-        "--environment",
-        choices=choices["environment"],
-        default=d.environment,
-        help="how an envmap lights the scene: its mean radiance × k_a, 9 SH irradiance "
-        "coefficients (diffuse), or --env-samples shadowed directional lights "
-        f"[{d.environment}]",
-    )
-    r.add_argument(
-        "--env-samples",
-        type=positive_int("--env-samples"),
-        default=d.env_samples,
-        metavar="K",
-        help="directional lights drawn from an envmap (--environment directional) "
-        f"[{d.env_samples}]",
-    )
-    r.add_argument(
-        "--cutouts",
-        choices=choices["cutouts"],
-        default=d.cutouts,
-        help="at mask/null cut-outs: stop as Mitsuba's direct integrator, or continue "
-        f"once through them and blend by opacity [{d.cutouts}]",
-    )
+    add_arguments(r, AUTO_SETTINGS)
     r.add_argument(
         "--preview", metavar="PNG", help="also write an sRGB PNG preview of the beauty [none]"
     )
-    add_scene_args(r)
+    add_define_arg(r)
+    add_variant_arg(r)
     add_memory_arg(r)
     return r
 
 
-def config_of(args):
-    """The :class:`~localillum.render.RenderConfig` of the render flags."""
-    from ..api import make_config
+def given_of(args) -> dict:
+    """The render settings the command line gave, checked (defaults left out)."""
+    from ..settings import RENDER_SETTINGS, given_settings
 
-    return make_config(
-        model=args.model,
-        normalization=args.normalization,
-        shading=args.shading,
-        shadows=args.shadows,
-        visibility=args.visibility,
-        ao_samples=args.ao,
-        spp=args.spp,
-        seed=args.seed,
-        vertex_normals=args.vertex_normals,
-        resolution=resolution_of(args),
-        area_samples=area_samples_of(args),
-        materials=args.materials,
-        environment=args.environment,
-        env_samples=args.env_samples,
-        cutouts=args.cutouts,
-    )
+    return given_settings(args, RENDER_SETTINGS)
+
+
+def check_modes(args) -> dict:
+    """The given render settings, after refusing those that cannot apply in
+    the chosen mode (``--visibility`` with Phong shading, ``--tolerance`` /
+    ``--explain`` / ``--best-effort`` without ``--model auto``): exit 2."""
+    from ..settings import AUTO_SETTINGS, CLI, RENDER_SETTINGS, check_applicable, given_settings
+
+    given = given_of(args)
+    auto = given_settings(args, AUTO_SETTINGS)
+    values = {name: s.default for name, s in RENDER_SETTINGS.items()} | given
+    if args.tolerance is not None and values["model"] != "auto":
+        raise BadInputError(
+            f"--tolerance {args.tolerance[0]} applies only with --model auto "
+            "(it would be ignored here)"
+        )
+    check_applicable([*given, *auto], values | auto, CLI)
+    return given
+
+
+def config_of(args):
+    """The :class:`~localillum.renderer.RenderConfig` of the render flags."""
+    from ..renderer import RenderConfig
+
+    return RenderConfig(**given_of(args))
 
 
 def run(args) -> int:
     from .. import api
     from ..progress import stages
-    from ..render import plan_render
-    from ..render.tiles import check_disk
+    from ..renderer import render
+    from ..renderer.tiles import check_disk
 
+    given = check_modes(args)
     out = check_output_path(args.output)
     if args.preview:
         check_output_path(args.preview, ".png")
     max_memory = apply_memory_arg(args)
-    if args.model == "auto":
-        return _render_auto(args, out)
+    if given.get("model") == "auto":
+        return _render_auto(args, out, given)
+    cfg = config_of(args)
     with stages(["load", "trace + shade", "write"], desc="render") as stage:
         stage("load")
         scene = api.load(args.scene, variant=args.variant, **defines_of(args))
-        cfg = config_of(args)
-        # memory and disk space are checked before any kernel runs (exit 2)
-        check_disk(out, plan_render(scene.loaded, cfg, max_memory=max_memory))
+        _warn_scene(scene.loaded, given, cfg)
         stage("trace + shade")
-        img = api.render(scene, cfg, max_memory=max_memory)
+        # memory and disk space are checked on the render's own plan, before
+        # any kernel runs (exit 2 / the ENOSPC line)
+        result = render(
+            scene.loaded, cfg, max_memory=max_memory, on_plan=lambda plan: check_disk(out, plan)
+        )
+        img = api.Image.of(result)
         stage("write")
         img.save(out)
         if args.preview:
@@ -208,15 +120,43 @@ def run(args) -> int:
     return 0
 
 
-def _render_auto(args, out: Path) -> int:
+def _warn_scene(loaded, given: dict, cfg) -> None:
+    """One warning line per given setting that does nothing on this scene."""
+    from dataclasses import asdict
+
+    from ..settings import scene_warnings
+
+    for line in scene_warnings(loaded, given, asdict(cfg)):
+        print(f"localillum render: warning: {line}", file=sys.stderr)
+
+
+#: what ``--model auto`` takes besides its own options: the camera (the
+#: planner chooses every other setting)
+_AUTO_TAKES = ("model", "resolution", "seed")
+
+
+def _render_auto(args, out: Path, given: dict) -> int:
     from ..outputs.exr import write_exr
     from ..outputs.png import write_png_preview
-    from ..render import render
+    from ..renderer import render
+    from ..settings import RENDER_SETTINGS
     from ..validation.planner import format_table, parse_tolerances, plan
 
+    chosen_by_auto = [k for k in given if k not in _AUTO_TAKES]
+    if chosen_by_auto:
+        flags = ", ".join(f"--{RENDER_SETTINGS[k].flag}" for k in chosen_by_auto)
+        raise BadInputError(
+            f"{flags}: --model auto chooses this itself (give --model scene, phong or "
+            "blinn-phong to set it)"
+        )
     tol = parse_tolerances(args.tolerance)
     loaded = load(args)
-    p = plan(loaded, resolution=resolution_of(args), tolerances=tol, seed=args.seed)
+    p = plan(
+        loaded,
+        resolution=given.get("resolution"),
+        tolerances=tol,
+        seed=given.get("seed", RENDER_SETTINGS["seed"].default),
+    )
     if args.explain:
         print(format_table(p), file=sys.stderr)
     print(p.summary(), file=sys.stderr)

@@ -7,7 +7,6 @@ from pathlib import Path
 
 from ..errors import BadInputError
 from ._common import (
-    ExclusiveBooleanAction,
     add_define_arg,
     add_memory_arg,
     add_variant_arg,
@@ -15,14 +14,14 @@ from ._common import (
     check_output_path,
     command_line,
     defines_of,
-    nonneg_int,
-    positive_int,
 )
 
 __all__ = ["add_parser", "run"]
 
 
 def add_parser(sub):
+    from ..settings import VALIDATE_SETTINGS, add_arguments
+
     v = sub.add_parser(
         "validate",
         help="compare local configurations with Mitsuba; write reports",
@@ -39,47 +38,14 @@ def add_parser(sub):
         help="also run the scenes of a validation suite (validation/suite.toml) and check "
         "its expectations [none]",
     )
-    v.add_argument(
-        "--max-side",
-        type=positive_int("--max-side"),
-        default=None,
-        metavar="PIXELS",
-        help="render at most this many pixels on the long side [the film's size; 160 with --quick]",
-    )
     v.add_argument("-o", "--output", required=True, metavar="DIR", help="output folder (created)")
-    v.add_argument(
-        "--reference-spp",
-        type=positive_int("--reference-spp"),
-        default=None,
-        metavar="N",
-        help="samples per pixel of the Mitsuba reference [1 for delta lights only, else 1024; "
-        "128 with --quick]",
-    )
-    v.add_argument("--quick", action="store_true", help="small resolution and grid (< 1 min) [off]")
-    v.add_argument(
-        "--runs",
-        type=positive_int("--runs"),
-        default=None,
-        metavar="N",
-        help="warm timing runs per configuration [3 with --quick, else 5]",
-    )
-    v.add_argument(
-        "--seed", type=nonneg_int("--seed"), default=0, metavar="S", help="random seed [0]"
-    )
+    # every validate setting, from the one schema
+    add_arguments(v, VALIDATE_SETTINGS)
     v.add_argument(
         "--baselines", metavar="FILE", help="fail (exit 1) on a metric regression [none]"
     )
     v.add_argument(
         "--write-baselines", metavar="FILE", help="record this run as baselines (.json) [none]"
-    )
-    v.add_argument(
-        "--no-cache", action="store_true", help="re-render references (ignore the cache) [off]"
-    )
-    v.add_argument(
-        "--per-light",
-        action=ExclusiveBooleanAction,
-        default=True,
-        help="add each light's share of the error of the most accurate configuration [on]",
     )
     add_define_arg(v)
     add_variant_arg(v)
@@ -89,6 +55,7 @@ def add_parser(sub):
 
 def run(args) -> int:
     from ..progress import write
+    from ..settings import VALIDATE_SETTINGS, given_settings
     from ..validation.baselines import (
         check_baselines,
         load_baselines,
@@ -99,13 +66,15 @@ def run(args) -> int:
     from ..variant import set_variant
 
     apply_memory_arg(args)
+    given = given_settings(args, VALIDATE_SETTINGS)
     suite = load_suite(args.suite) if args.suite else None
     specs = list(args.scenes) + ([s.name for s in suite.scenes] if suite else [])
     if not specs:
         raise BadInputError("validate: name at least one SCENE or a --suite file")
-    max_side = args.max_side or (suite.max_side if suite else None)
-    runs = args.runs or (suite.runs if suite else None)
-    ref_spp = args.reference_spp or (suite.reference_spp if suite else None)
+    if suite is not None:  # the suite's [settings] fill what the command line left out
+        for name in ("max_side", "runs", "reference_spp"):
+            if name not in given and getattr(suite, name, None) is not None:
+                given[name] = getattr(suite, name)
     variant = set_variant(args.variant)
     out = Path(args.output)
     baselines = load_baselines(args.baselines) if args.baselines else None
@@ -119,14 +88,8 @@ def run(args) -> int:
         defines=defines_of(args),
         variant=variant,
         command=command_line(args),
-        breakdown=args.per_light,
-        quick=args.quick,
-        reference_spp=ref_spp,
-        runs=runs,
-        seed=args.seed,
-        use_cache=not args.no_cache,
-        max_side=max_side,
         log=write,
+        **given,
     )
     report = rep.to_dict()
     paths = rep.save(out)

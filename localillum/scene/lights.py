@@ -15,7 +15,7 @@ spectrum Mitsuba keeps as a texture (e.g. ``blackbody``) — become an
 
 An ``envmap`` is an ``environment`` emitter with no fixed lights: its local
 representation (mean radiance, SH9 or K directional lights) is a render
-setting, built by :mod:`localillum.render.environment`. A
+setting, built by :mod:`localillum.renderer.environment`. A
 ``directionalarea`` emitter emits only along its surface normal, which
 Mitsuba's ``direct`` integrator never connects to (its ``sample_direction``
 returns zero): it contributes nothing, there and here, and says so in
@@ -31,6 +31,7 @@ from typing import Any
 import numpy as np
 
 from ..errors import BadInputError
+from ..settings import RENDER_SETTINGS
 from ..shading.lights import (
     AmbientLight,
     AreaSampleLight,
@@ -50,7 +51,7 @@ __all__ = [
     "stratified_unit_square",
 ]
 
-DEFAULT_AREA_SAMPLES = 16
+DEFAULT_AREA_SAMPLES = RENDER_SETTINGS["area_samples"].default
 
 SUPPORTED_EMITTERS = (
     "point",
@@ -87,7 +88,7 @@ class SceneEmitter:
     ``directional``, ``ambient``, ``area``, ``environment``, ``projector`` or
     ``directionalarea``); ``emitter`` is the ``mi.Emitter``. Area emitters are
     sampled into K point lights by :meth:`lights`; environment emitters have
-    no fixed lights (:mod:`localillum.render.environment`). ``note`` says
+    no fixed lights (:mod:`localillum.renderer.environment`). ``note`` says
     what the local model approximates or leaves out for this emitter ("" when
     it is exact).
     """
@@ -98,6 +99,9 @@ class SceneEmitter:
     fixed: list = field(default_factory=list)
     area_where: str = ""
     note: str = ""
+    #: the emitter's position in ``mi_scene.emitters()``: its samples use
+    #: ``seed + index``, also in a copy of the scene that keeps it alone
+    index: int = 0
     _cache: dict = field(default_factory=dict, repr=False)
 
     @property
@@ -108,7 +112,7 @@ class SceneEmitter:
         """The local lights; for an area emitter K = ``area_samples`` stratified
         samples drawn with ``seed`` (cached per (K, seed)); none for an
         ``environment`` emitter (its representation is a render setting:
-        :func:`localillum.render.environment.environment_lights`)."""
+        :func:`localillum.renderer.environment.environment_lights`)."""
         if self.kind != "area":
             return self.fixed
         k = (int(area_samples), int(seed))

@@ -11,7 +11,7 @@ so meshes keep their identity) and reads what the local model needs:
 
 Everything that a render may vary — resolution, samples per pixel, seed, area
 samples, material overrides — is a render-time setting
-(:class:`localillum.render.RenderConfig`), so one :class:`LoadedScene` serves
+(:class:`localillum.renderer.RenderConfig`), so one :class:`LoadedScene` serves
 every configuration of a sweep. Every problem is a
 :class:`~localillum.errors.BadInputError` naming the scene, the object and the
 value.
@@ -19,6 +19,7 @@ value.
 
 from __future__ import annotations
 
+import dataclasses
 import os
 from dataclasses import dataclass, field
 from typing import Any
@@ -88,9 +89,15 @@ class LoadedScene:
     def lights(self, area_samples: int = DEFAULT_AREA_SAMPLES, seed: int = 0) -> list:
         """Every local light; area emitter ``j`` sampled with ``seed + j``."""
         out: list = []
-        for j, e in enumerate(self.emitters):
-            out += e.lights(area_samples, seed + j)
+        for e in self.emitters:
+            out += e.lights(area_samples, seed + e.index)
         return out
+
+    def with_emitters(self, indices) -> LoadedScene:
+        """The same scene lit by the emitters ``indices`` alone, each sampled
+        exactly as in the full scene (its own seed offset); the Mitsuba scene
+        (geometry, visible emitters) is shared, per-process caches are not."""
+        return dataclasses.replace(self, emitters=[self.emitters[i] for i in indices], caches={})
 
     def resolution(self, override: tuple[int, int] | None = None) -> tuple[int, int]:
         """``override`` (checked) or the film's size."""
@@ -142,6 +149,7 @@ def load_scene(spec: str | os.PathLike | dict, defines: dict | None = None) -> L
         if node not in key_of:  # every emitter comes from a node of the parse
             raise RuntimeError(f"{label}: {object_name('emitter', e)} is not in the parse")
         infos.append(scene_emitter(label, e, key_of[node]))
+        infos[-1].index = len(infos) - 1
     shapes = list(scene.shapes())
     if not shapes:
         raise BadInputError(f"{label}: the scene has no shapes")

@@ -75,6 +75,7 @@ import numpy as np
 
 from ..checks import check_rgb, check_scalar
 from ..errors import BadInputError
+from ..settings import CHOICES
 from . import fit as _fit
 from .names import location_of
 from .source import object_name
@@ -94,7 +95,7 @@ __all__ = [
 
 LOBES = ("phong", "blinn-phong")
 #: how standard BSDFs become local materials (module docs)
-MATERIAL_MODES = ("auto", "mapped", "fitted")
+MATERIAL_MODES = CHOICES["materials"]
 #: Beckmann roughness below which the Walter mapping is clamped (α_phong ≈ 2·10⁴).
 MIN_ROUGHNESS = 0.01
 

@@ -49,7 +49,6 @@ __all__ = [
     "EmitterSelection",
     "read_source",
     "instantiate",
-    "parse_resolution",
     "parse_defines",
     "mitsuba_message",
     "object_name",
@@ -668,19 +667,6 @@ def mitsuba_message(e: Exception, shown=None) -> str:
         msg,
     )
     return msg.strip()
-
-
-def parse_resolution(text: str | None) -> tuple[int, int] | None:
-    """``"WxH"`` → ``(W, H)``; bad or non-positive values are bad input."""
-    if text is None:
-        return None
-    m = re.fullmatch(r"\s*(\d+)\s*[xX×]\s*(\d+)\s*", str(text))
-    if not m:
-        raise BadInputError(f"--resolution {text!r}: expected WIDTHxHEIGHT, e.g. 640x480")
-    w, h = int(m.group(1)), int(m.group(2))
-    if w <= 0 or h <= 0:
-        raise BadInputError(f"--resolution {text!r}: width and height must be > 0")
-    return w, h
 
 
 def parse_defines(items) -> dict[str, str]:

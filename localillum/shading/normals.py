@@ -23,6 +23,7 @@ from typing import Literal
 
 import drjit as dr
 
+from ..settings import CHOICES
 from .kernels import safe_normalize
 
 __all__ = [
@@ -35,7 +36,7 @@ __all__ = [
     "transform_normal",
 ]
 
-VERTEX_NORMAL_WEIGHTS = ("uniform", "area", "angle")
+VERTEX_NORMAL_WEIGHTS = CHOICES["vertex_normals"]
 
 
 def face_normal(p0, p1, p2):

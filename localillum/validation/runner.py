@@ -213,7 +213,7 @@ def validate_scene(
             "statistic": "median",
             "interleaved": True,
             "description": TIMING_METHOD,
-            "local": "localillum.render.render(scene, config): trace, shade, read back",
+            "local": "localillum.renderer.render(scene, config): trace, shade, read back",
             "mitsuba_ladder": (
                 "mi.render(scene, integrator=direct, spp=N) (time); the same estimator "
                 "with pixel-centre primary rays (error)"

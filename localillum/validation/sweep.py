@@ -8,7 +8,7 @@ with the pieces of this module, so they cannot disagree:
   whether anything casts a shadow, how coarse the meshes are for their
   highlights, how far surfaces are from area lights;
 - **one candidate type** (:class:`Candidate`): a
-  :class:`~localillum.render.RenderConfig`, its label and whether the local
+  :class:`~localillum.renderer.RenderConfig`, its label and whether the local
   model is exact for it (an *implementation* check) or an approximation (a
   *model* error);
 - **one set of ladders** (:func:`ladders`): AO samples (with a ``constant``
@@ -21,7 +21,7 @@ with the pieces of this module, so they cannot disagree:
 - **one reference-spp rule** (:func:`reference_spp`) and **one downscaling
   rule** (:func:`downscale`);
 - **one evaluation** (:func:`evaluate`): every candidate rendered with
-  :func:`localillum.render.render_iter` (configurations sharing a 1-spp
+  :func:`localillum.renderer.render_iter` (configurations sharing a 1-spp
   camera trace the G-buffer once) and compared with the same cached
   reference, the metrics of report.json plus tail statistics;
 - **one timing** (:func:`time_candidates`): every candidate and every
@@ -39,7 +39,7 @@ from functools import partial
 import numpy as np
 
 from ..progress import progress
-from ..render import RenderConfig, RenderOutput, render, render_iter
+from ..renderer import RenderConfig, RenderOutput, render, render_iter
 from ..scene.lights import DELTA_KINDS
 from ..scene.loader import DEFAULT_AREA_SAMPLES, LoadedScene
 from ..timing import Timing, time_interleaved
@@ -285,7 +285,7 @@ def analyze(
     )
     occluders, area_d = None, None
     if probe:
-        from ..render import render_many
+        from ..renderer import render_many
 
         lit, unshadowed = render_many(
             loaded,

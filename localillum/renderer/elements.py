@@ -38,7 +38,7 @@ eq. 3.9) at the sample position; ``flat`` takes the face's colour. OpenGL's
 ``GL_FLAT`` takes the colour of the triangle's *provoking vertex* (the last
 one, §2.14.7), lit at that vertex's position: it equals ``flat`` where the
 model does not vary over the triangle (directional lights, no specular) and
-differs by that variation otherwise (tests/test_render_opengl.py draws each
+differs by that variation otherwise (tests/test_renderer_opengl.py draws each
 triangle as three with the centroid as the provoking vertex to compare).
 
 Memory: with ``visibility="fragment"`` and shadows on, every light keeps a
@@ -65,6 +65,7 @@ import numpy as np
 from ..errors import BadInputError
 from ..scene.loader import is_instance
 from ..scene.names import object_name, plugin_name
+from ..settings import CHOICES
 from ..shading import kernels as K
 from ..shading.model import (
     UNROLL_MAX,
@@ -91,7 +92,7 @@ __all__ = [
 ]
 
 #: where gouraud / flat sample shadow and ambient-occlusion visibility
-VISIBILITY_SAMPLING = ("fragment", "vertex")
+VISIBILITY_SAMPLING = CHOICES["visibility"]
 
 
 def non_mesh(loaded) -> str | None:

@@ -6,7 +6,7 @@ loop over the pixel's samples traces, shades and accumulates every output
 layer in registers (film-filter importance sampling,
 :mod:`localillum.gbuffer`), so the time is linear in spp and memory does not
 grow with it. The frame is launched as pixel tiles and sample batches under a
-memory budget, each launch short (:mod:`localillum.render.tiles`); the split
+memory budget, each launch short (:mod:`localillum.renderer.tiles`); the split
 never changes a value. The layers are read back into planar NumPy buffers
 tile by tile (one pass, no copy left for the EXR writer).
 
@@ -16,7 +16,7 @@ Shading modes (design.md §5):
   what Mitsuba's ``direct`` integrator evaluates with the ``phong`` /
   ``blinnphong`` BSDFs);
 - ``gouraud`` / ``flat``: the model at every mesh vertex / face centroid,
-  evaluated once before the frame kernel (:mod:`localillum.render.elements`)
+  evaluated once before the frame kernel (:mod:`localillum.renderer.elements`)
   and looked up per sample.
 
 :func:`render_many` renders several configurations of one loaded scene:
@@ -35,14 +35,12 @@ import mitsuba as mi
 import numpy as np
 
 from ..counters import count
-from ..errors import BadInputError
 from ..gbuffer import Frame, Hit, make_frame, shape_index_table, trace, trace_ray
-from ..scene.lights import DEFAULT_AREA_SAMPLES
 from ..scene.loader import LoadedScene
 from ..scene.materials import MATERIAL_MODES  # auto | mapped | fitted (module docs there)
+from ..settings import CHOICES, RENDER_SETTINGS, Caller
 from ..shading import kernels as K
 from ..shading.model import PackedLights, ShadingPoints, pack_lights, sh_diffuse, shade
-from ..shading.normals import VERTEX_NORMAL_WEIGHTS
 from .elements import (
     VISIBILITY_SAMPLING,
     ElementShade,
@@ -71,7 +69,6 @@ __all__ = [
     "NORMALIZATIONS",
     "SHADING_MODES",
     "VISIBILITY_SAMPLING",
-    "FIELD_CHOICES",
     "LAYERS",
     "RenderConfig",
     "RenderOutput",
@@ -82,29 +79,11 @@ __all__ = [
     "header_attributes",
 ]
 
-MODELS = ("scene", "blinn-phong", "phong")
-#: local representations of an ``envmap`` emitter: ``ambient`` (mean
-#: radiance × k_a), ``sh9`` (9 spherical-harmonic irradiance coefficients),
-#: ``directional`` (``env_samples`` directional lights drawn from the map)
-ENVIRONMENT_MODES = ("ambient", "sh9", "directional")
-#: what a primary ray does at a partly transparent surface (``mask``,
-#: ``null``): ``direct`` stops there (Mitsuba's ``direct`` integrator),
-#: ``continue`` goes through once and blends by opacity (alpha blending)
-CUTOUT_MODES = ("direct", "continue")
-NORMALIZATIONS = ("energy", "classic")
-SHADING_MODES = ("phong", "gouraud", "flat")
-#: the values of each choice field of :class:`RenderConfig` (the field checks
-#: them; the CLI's and batch manifests' choices are these)
-FIELD_CHOICES = {
-    "model": MODELS,
-    "materials": MATERIAL_MODES,
-    "environment": ENVIRONMENT_MODES,
-    "cutouts": CUTOUT_MODES,
-    "normalization": NORMALIZATIONS,
-    "shading": SHADING_MODES,
-    "vertex_normals": tuple(VERTEX_NORMAL_WEIGHTS),
-    "visibility": VISIBILITY_SAMPLING,
-}
+MODELS = CHOICES["model"]
+ENVIRONMENT_MODES = CHOICES["environment"]
+CUTOUT_MODES = CHOICES["cutouts"]
+NORMALIZATIONS = CHOICES["normalization"]
+SHADING_MODES = CHOICES["shading"]
 #: colour layers reconstructed per pixel, in EXR order (beauty is the sum of
 #: ambient, diffuse, specular and emission)
 _RGB_LAYERS = ("ambient", "diffuse", "specular", "emission", "position", "normal", "albedo")
@@ -112,14 +91,22 @@ _RGB_LAYERS = ("ambient", "diffuse", "specular", "emission", "position", "normal
 VISIBLE_KINDS = ("area", "environment", "ambient")
 #: every layer of a render
 LAYERS = ("beauty", *_RGB_LAYERS, "depth", "coverage")
-#: samples per pixel are counted in UInt32 (launches are tiles of pixels, so
-#: pixels × spp is not bounded; render time is)
-MAX_SPP = (1 << 32) - 1
+
+
+#: RenderConfig's own checks are worded for Python callers (``spp=0``); the
+#: CLI and manifests check first, worded for theirs
+_CALLER = Caller("python")
+
+
+def _default(name: str):
+    return RENDER_SETTINGS[name].default
 
 
 @dataclass(frozen=True)
 class RenderConfig:
-    """One local-model configuration: the render flags of the CLI.
+    """One local-model configuration: the render settings of
+    :data:`localillum.settings.RENDER_SETTINGS` (types, defaults, bounds and
+    help are there; the fields here are those settings, in that order).
 
     Everything a render may vary is here, so one
     :class:`~localillum.scene.loader.LoadedScene` serves every configuration:
@@ -127,56 +114,39 @@ class RenderConfig:
     ``area_samples`` (K point lights per area emitter), ``exponent`` (α of
     every ``phong`` / ``blinnphong`` BSDF; ``None``: the scene's) and
     ``visibility`` (gouraud / flat: shadow and AO rays per ``fragment``, or
-    per ``vertex`` with the lighting, :mod:`localillum.render.elements`).
+    per ``vertex`` with the lighting, :mod:`localillum.renderer.elements`).
+
+    Every value is checked with its exact type when the config is made (an
+    integer setting given ``2.5``, ``"4"`` or ``True`` is a
+    :class:`~localillum.errors.BadInputError`, worded for Python callers);
+    ``resolution`` may be given as ``"WxH"``.
     """
 
-    model: str = "scene"
-    normalization: str = "energy"
-    shading: str = "phong"
-    shadows: bool = True
-    ao_samples: int = 0
-    spp: int = 1
-    seed: int = 0
-    vertex_normals: str = "uniform"
-    resolution: tuple[int, int] | None = None
-    area_samples: int = DEFAULT_AREA_SAMPLES
-    exponent: float | None = None
-    materials: str = "auto"
-    environment: str = "sh9"
-    env_samples: int = 16
-    cutouts: str = "direct"
-    visibility: str = "fragment"
+    model: str = _default("model")
+    normalization: str = _default("normalization")
+    shading: str = _default("shading")
+    shadows: bool = _default("shadows")
+    ao_samples: int = _default("ao_samples")
+    spp: int = _default("spp")
+    seed: int = _default("seed")
+    vertex_normals: str = _default("vertex_normals")
+    resolution: tuple[int, int] | None = _default("resolution")
+    area_samples: int = _default("area_samples")
+    exponent: float | None = _default("exponent")
+    materials: str = _default("materials")
+    environment: str = _default("environment")
+    env_samples: int = _default("env_samples")
+    cutouts: str = _default("cutouts")
+    visibility: str = _default("visibility")
 
     def __post_init__(self):
-        for field_name, allowed in FIELD_CHOICES.items():
-            value = getattr(self, field_name)
-            if value not in allowed:
-                flag = "--" + field_name.replace("_", "-")
-                raise BadInputError(f"{flag} {value!r}: choose one of {', '.join(allowed)}")
-        if int(self.spp) < 1:
-            raise BadInputError(f"--spp {self.spp}: must be >= 1")
-        if int(self.spp) > MAX_SPP:
-            raise BadInputError(f"--spp {self.spp}: at most {MAX_SPP} (2^32 - 1) samples per pixel")
-        if int(self.ao_samples) < 0:
-            raise BadInputError(f"--ao {self.ao_samples}: must be >= 0")
-        if int(self.env_samples) < 1:
-            raise BadInputError(f"--env-samples {self.env_samples}: must be >= 1")
-        if int(self.area_samples) < 1:
-            raise BadInputError(f"--area-samples {self.area_samples}: must be >= 1")
-        if self.exponent is not None and not (
-            float(self.exponent) >= 0 and np.isfinite(self.exponent)
-        ):
-            raise BadInputError(f"exponent = {self.exponent}: must be finite and >= 0")
-        if self.resolution is not None:
-            w, h = self.resolution
-            if int(w) <= 0 or int(h) <= 0:
-                raise BadInputError(f"--resolution {w}x{h}: width and height must be > 0")
-            object.__setattr__(self, "resolution", (int(w), int(h)))
+        for name, setting in RENDER_SETTINGS.items():
+            object.__setattr__(self, name, setting.check(getattr(self, name), _CALLER))
 
     def camera_key(self) -> tuple:
         """What the primary rays depend on (configurations that share it
         can share one traced G-buffer)."""
-        return (self.resolution, int(self.spp), int(self.seed))
+        return (self.resolution, self.spp, self.seed)
 
     def report_dict(self) -> dict:
         """The ``config`` object of report.json (design.md §7)."""
@@ -184,9 +154,9 @@ class RenderConfig:
             "model": self.model,
             "normalization": self.normalization,
             "shading": self.shading,
-            "shadows": bool(self.shadows),
-            "ao_samples": int(self.ao_samples),
-            "spp": int(self.spp),
+            "shadows": self.shadows,
+            "ao_samples": self.ao_samples,
+            "spp": self.spp,
             "materials": self.materials,
         }
 
@@ -214,7 +184,7 @@ class RenderOutput:
     #: ambient occlusion, None when the render is deterministic
     variance: np.ndarray | None = None
     #: how the frame was split: tiles, tile lanes, launches, memory budget
-    #: (:meth:`localillum.render.tiles.Schedule.summary`)
+    #: (:meth:`localillum.renderer.tiles.Schedule.summary`)
     tiling: dict = field(default_factory=dict)
 
     @property
@@ -287,18 +257,18 @@ def _packed_lights(loaded: LoadedScene, cfg: RenderConfig) -> PackedLights:
     if key not in cache:
         env_cache = loaded.caches.setdefault("environment", {})
         lights: list = []
-        for j, e in enumerate(loaded.emitters):
+        for e in loaded.emitters:
             if e.kind == "environment":
                 lights += environment_lights(
                     e.emitter,
                     cfg.environment,
                     cfg.env_samples,
-                    cfg.seed + j,
+                    cfg.seed + e.index,
                     e.area_where,
                     env_cache.setdefault(e.key, {}),
                 )
             else:
-                lights += e.lights(cfg.area_samples, cfg.seed + j)
+                lights += e.lights(cfg.area_samples, cfg.seed + e.index)
         cache[key] = pack_lights(lights)
     return cache[key]
 
@@ -497,7 +467,7 @@ def _pixels(start: int, lanes: int):
 
 
 def _wide(frame: Frame) -> bool:
-    """Sums in float64 across blocks of :data:`~localillum.render.tiles.SAMPLE_BLOCK`
+    """Sums in float64 across blocks of :data:`~localillum.renderer.tiles.SAMPLE_BLOCK`
     samples (float32 alone stops growing past 2²⁴ terms)."""
     return frame.spp > SAMPLE_BLOCK
 
@@ -621,7 +591,7 @@ def _render_frame(
     limits: LaunchLimits | None = None,
 ):
     """Every layer of the frame in planar NumPy arrays ``{name: (C, P)}``,
-    rendered tile by tile (:class:`~localillum.render.tiles.Schedule`); the
+    rendered tile by tile (:class:`~localillum.renderer.tiles.Schedule`); the
     schedule and the kernel / read-back times."""
     from ..progress import progress
 
@@ -719,7 +689,7 @@ def plan_render(
     loaded: LoadedScene, cfg: RenderConfig = RenderConfig(), *, max_memory: int | None = None
 ) -> FramePlan:
     """The memory plan of ``render(loaded, cfg)`` (raises
-    :class:`~localillum.render.tiles.MemoryBudgetError` when it cannot fit),
+    :class:`~localillum.renderer.tiles.MemoryBudgetError` when it cannot fit),
     without rendering: for checks before any work (disk space, budget)."""
     frame = make_frame(loaded, cfg.resolution, cfg.spp, cfg.seed)
     prep = _prepare(loaded, cfg, frame)
@@ -734,15 +704,17 @@ def render(
     *,
     max_memory: int | None = None,
     limits: LaunchLimits | None = None,
+    on_plan: Callable[[FramePlan], None] | None = None,
 ) -> RenderOutput:
     """Render ``loaded`` with the local model; returns the EXR layers.
 
     The frame is rendered in tiles and sample batches that fit ``max_memory``
-    [B] (default: :func:`~localillum.render.tiles.memory_budget`) and keep each
+    [B] (default: :func:`~localillum.renderer.tiles.memory_budget`) and keep each
     launch short; the result does not depend on the split
-    (:mod:`localillum.render.tiles`). A frame that cannot fit is refused
-    before any kernel runs (:class:`~localillum.render.tiles.MemoryBudgetError`).
-    ``limits`` caps launches (tests).
+    (:mod:`localillum.renderer.tiles`). A frame that cannot fit is refused
+    before any kernel runs (:class:`~localillum.renderer.tiles.MemoryBudgetError`).
+    ``limits`` caps launches (tests). ``on_plan(plan)`` is called with the
+    frame's plan before any kernel runs (the CLI's disk-space check).
     """
     t0 = time.perf_counter()
     frame = make_frame(loaded, cfg.resolution, cfg.spp, cfg.seed)
@@ -750,6 +722,8 @@ def render(
     types = _layer_types(loaded, prep, frame)
     plan = _plan(loaded, prep, frame, types, 0, max_memory)
     plan.check(loaded.label)
+    if on_plan is not None:
+        on_plan(plan)
     count("trace")
     t_prep = time.perf_counter()
     return _finish(loaded, prep, frame, plan, types, t0, t_prep, None, limits)
@@ -784,7 +758,7 @@ def render_iter(
     primary rays are about a quarter of a 16-spp frame with shadows
     (``localillum bench``, sweep section: the most sharing could save) while a
     G-buffer of P × spp samples costs ~200 B per sample to write and read. The
-    values are bit-identical to :func:`render`'s (tests/test_render_sweep.py).
+    values are bit-identical to :func:`render`'s (tests/test_renderer_sweep.py).
 
     ``on_error(index, exception)``: when given, a configuration that fails
     (bad input such as a frame over the memory budget, or an internal error)

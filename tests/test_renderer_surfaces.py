@@ -15,7 +15,7 @@ import pytest
 from helpers import flt, np1, np3, unit, vec
 
 from localillum.errors import BadInputError
-from localillum.render import RenderConfig, render
+from localillum.renderer import RenderConfig, render
 from localillum.scene.loader import load_scene
 from localillum.scene.surfaces import probe_perturbation_flags, surface_of
 from localillum.shading import perturb as P

@@ -1,4 +1,4 @@
-"""Tiled rendering under a memory budget (localillum.render.tiles).
+"""Tiled rendering under a memory budget (localillum.renderer.tiles).
 
 A frame rendered in pixel tiles and sample batches is bit-identical to the
 same frame in one launch; a frame that cannot fit the budget is refused
@@ -15,11 +15,11 @@ import numpy as np
 import pytest
 from scenes import every_delta_light_scene
 
-import localillum.render as R
+import localillum.renderer as R
 from localillum import counters
 from localillum.commands import main
-from localillum.render import RenderConfig, plan_render, render
-from localillum.render.tiles import (
+from localillum.renderer import RenderConfig, plan_render, render
+from localillum.renderer.tiles import (
     MIN_LAUNCH_LANE_SAMPLES,
     LaunchLimits,
     MemoryBudgetError,
@@ -177,7 +177,7 @@ def test_default_budget_honours_ulimit_v():
     code = (
         "import resource, json;"
         f"resource.setrlimit(resource.RLIMIT_AS, ({limit}, {limit}));"
-        "from localillum.render.tiles import memory_budget, available_memory;"
+        "from localillum.renderer.tiles import memory_budget, available_memory;"
         "print(json.dumps([available_memory(), memory_budget()]))"
     )
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)

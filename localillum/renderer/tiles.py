@@ -7,14 +7,14 @@ within a tile, **sample batches** (samples ``[s0, s1)`` of every pixel of the
 tile, the loop state carried from one launch to the next). Both are exact:
 
 - a pixel's random numbers are a ``PCG32`` seeded by ``(seed, pixel index)``
-  (:func:`localillum.render.occlusion.lane_rng`) and its samples are summed in
+  (:func:`localillum.renderer.occlusion.lane_rng`) and its samples are summed in
   sample order, so neither depends on the tile a pixel falls in;
 - a sample batch resumes the summation where the previous one stopped (the
   running sums and the generator's state are the loop state), so batches do
   not change the order of the additions.
 
 A tiled render is therefore bit-identical to the same render in one launch
-(tests/test_render_tiles.py). Tiles also keep every launch short (about
+(tests/test_renderer_tiles.py). Tiles also keep every launch short (about
 :data:`TARGET_LAUNCH_S`, so Ctrl-C is handled between launches) and lift the
 2³² lane limit of one launch: lanes are pixels of a tile, never pixels × spp.
 

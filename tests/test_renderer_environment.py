@@ -1,4 +1,4 @@
-"""Tests of localillum.render.environment and of environment-lit renders.
+"""Tests of localillum.renderer.environment and of environment-lit renders.
 
 The SH basis against its published constants and orthonormality, the
 irradiance kernel against Ramamoorthi & Hanrahan's quadratic form (eq. 13,
@@ -21,8 +21,8 @@ from scenes import envmap_scene, every_delta_light_scene, uv_sphere, write_ply
 
 from localillum.commands import main
 from localillum.outputs.exr import read_exr
-from localillum.render import RenderConfig, render
-from localillum.render import environment as env
+from localillum.renderer import RenderConfig, render
+from localillum.renderer import environment as env
 from localillum.scene.loader import load_scene
 from localillum.shading import model as M
 from localillum.shading.lights import SHEnvironmentLight

@@ -18,7 +18,7 @@ from localillum.commands import main
 from localillum.errors import BadInputError
 from localillum.gbuffer import make_sensor, trace_frame
 from localillum.outputs.exr import read_exr
-from localillum.render import RenderConfig, render
+from localillum.renderer import RenderConfig, render
 from localillum.scene.loader import load_scene
 
 #: design.md §5 "Consequence": local = Mitsuba direct to float precision
@@ -288,7 +288,7 @@ def test_shadows_belong_to_the_fragment(shadow_case, shading, unroll_max, monkey
     visibility of that light, Σ_i V_i(p)·interp(c_i) (multipass shadow
     mapping). Vertex-sampled shadows lose a shadow that falls inside a
     large triangle: the floor's four corners all see the lights."""
-    import localillum.render.elements as E
+    import localillum.renderer.elements as E
 
     monkeypatch.setattr(E, "UNROLL_MAX", unroll_max, raising=False)  # the symbolic loop too
     tmp, loaded, gb, single = shadow_case

@@ -1,7 +1,7 @@
 """A sweep renders like the same jobs one at a time, pixel for pixel.
 
 A batch groups its render jobs by scene (one load) and camera (one traced
-G-buffer at 1 spp, shaded N times: :func:`localillum.render.render_iter`).
+G-buffer at 1 spp, shaded N times: :func:`localillum.renderer.render_iter`).
 Sharing work must not change a single value: every EXR layer of a sweep's job
 is bit-identical to the same job run alone in its own batch.
 """
@@ -16,7 +16,7 @@ from localillum import counters
 from localillum.batch import jobs as batch_jobs
 from localillum.batch import load_manifest, run_batch
 from localillum.outputs.exr import read_exr
-from localillum.render import RenderConfig, render, render_many
+from localillum.renderer import RenderConfig, render, render_many
 
 #: a Gaussian film (no rfilter in the XML: Mitsuba's default), three delta
 #: light types, Blinn-Phong; spp 1 and 3; AO; flat / Gouraud / Phong
@@ -129,7 +129,7 @@ def test_a_shared_gbuffer_that_does_not_fit_is_not_shared():
     """With room for one frame's layers but not for a traced G-buffer of the
     whole frame, each configuration traces its own tiles: same values."""
     from localillum.gbuffer import make_frame
-    from localillum.render import _hit_lane_bytes, plan_render
+    from localillum.renderer import _hit_lane_bytes, plan_render
     from localillum.scene.loader import load_scene
 
     loaded = load_scene("builtin:spheres")

@@ -1,0 +1,124 @@
+"""Each light's share of a configuration's error (report.json ``per_light``).
+
+The reference is Mitsuba ``direct`` one emitter at a time (docs/design.md
+§8), so each emitter j has its own reference image R_j (the same seeds as the
+reference: Σ_j R_j is the reference) and, with the scene lit by light j alone
+(:meth:`~localillum.scene.loader.LoadedScene.with_emitters`, sampled as in
+the full scene), its own local image L_j. Light transport is linear, so the
+L_j add up to the full local render and the R_j to the reference; where a
+light's bias or error share is large, the model's error comes from it.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+__all__ = ["light_breakdown", "per_emitter_reference", "BREAKDOWN_SUM_RTOL"]
+
+#: the per-light local renders must add up to the full render (light
+#: transport is linear) within float32 rounding of a sum of a few terms
+BREAKDOWN_SUM_RTOL = 1e-4
+
+
+def light_breakdown(
+    scene, entry: dict, *, seed: int = 0, use_cache: bool = True, config: dict | None = None
+) -> dict | None:
+    """Each light's share of the error of one configuration (report.json
+    ``per_light``).
+
+    The reference is rendered one emitter at a time (design.md §8), so for
+    each emitter j there is a reference image R_j (Mitsuba ``direct`` with
+    emitter j alone, the same seeds as the reference, so Σ_j R_j is the
+    reference) and a local image L_j (the configuration with light j alone).
+    Per light: ``radiance_share`` = Σ Y(R_j) / Σ Y(R) (Y the Rec. 709
+    luminance), ``bias`` = Σ Y(L_j) / Σ Y(R_j) − 1 (the local model's over-
+    (+) or under-estimate of that light), ``rmse`` of L_j against R_j, and
+    ``error_share`` = SSE_j / Σ_k SSE_k with SSE_j = Σ (L_j − R_j)². A light
+    with a large ``error_share`` is where the model's error comes from.
+
+    ``config``: the report ``config`` to break down (default: the most
+    accurate result by mean ΔE2000). Returns None for a scene with no results.
+    """
+    from ..renderer import RenderConfig
+    from ..renderer import render as render_layers
+    from ..settings import RENDER_SETTINGS
+    from .metrics import LUMINANCE_WEIGHTS, rmse
+
+    loaded = getattr(scene, "loaded", scene)  # an api.Scene or a LoadedScene
+    results = entry.get("results") or []
+    if config is None:
+        if not results:
+            return None
+        best = min(results, key=lambda r: r["metrics"]["delta_e2000_mean"])
+        config, label = best["config"], best.get("label", "")
+    else:
+        label = ""
+    known = set(RENDER_SETTINGS)
+    res = tuple(entry["resolution"])
+    cfg = RenderConfig(**{k: v for k, v in config.items() if k in known}, resolution=res, seed=seed)
+    spp = int(entry["reference"]["spp"])
+    refs = per_emitter_reference(loaded, spp, seed, res, use_cache)
+    full = render_layers(loaded, cfg).beauty.astype(np.float64)
+    Y = np.asarray(LUMINANCE_WEIGHTS, np.float64)
+    lights, total = [], np.zeros_like(full)
+    for j, key in enumerate(loaded.emitter_keys):
+        local = render_layers(loaded.with_emitters([j]), cfg).beauty.astype(np.float64)
+        total += local
+        ref = refs[j].astype(np.float64)
+        lights.append(
+            {
+                "emitter": key,
+                "kind": loaded.emitters[j].kind,
+                "reference_luminance": float((ref @ Y).sum()),
+                "local_luminance": float((local @ Y).sum()),
+                "sse": float(((local - ref) ** 2).sum()),
+                "rmse": rmse(local, ref),
+            }
+        )
+    ref_lum = sum(x["reference_luminance"] for x in lights)
+    sse = sum(x["sse"] for x in lights)
+    for x in lights:
+        x["radiance_share"] = x["reference_luminance"] / ref_lum if ref_lum > 0 else 0.0
+        x["error_share"] = x["sse"] / sse if sse > 0 else 0.0
+        x["bias"] = (
+            x["local_luminance"] / x["reference_luminance"] - 1.0
+            if x["reference_luminance"] > 0
+            else 0.0
+        )
+    residual = float(np.abs(total - full).max() / max(np.abs(full).max(), 1e-30))
+    return {
+        "label": label or cfg.label(),
+        "config": dict(config),
+        "reference_spp": spp,
+        "sum_residual": residual,
+        "additive": residual <= BREAKDOWN_SUM_RTOL,
+        "lights": lights,
+    }
+
+
+def per_emitter_reference(loaded, spp: int, seed: int, res, use_cache: bool) -> list[np.ndarray]:
+    """R_j of every emitter: the reference's own per-emitter images (same seeds),
+    kept by :func:`~localillum.validation.references.get_reference` in this
+    process and in the cache; rendered only when neither has them."""
+    from .direct import render_direct_centres
+    from .references import (
+        PER_EMITTER_CACHE,
+        get_reference,
+        read_per_emitter,
+        write_per_emitter,
+    )
+
+    n = len(loaded.emitter_keys)
+    if n == 1:  # the reference itself (cached by validate)
+        return [get_reference(loaded, spp, seed, resolution=res, use_cache=use_cache).image]
+    memo = loaded.caches.get(PER_EMITTER_CACHE, {}).get((spp, seed, tuple(res)))
+    if memo is not None:
+        return memo
+    cached = read_per_emitter(loaded, spp, seed, res) if use_cache else None
+    if cached is not None:
+        return cached
+    d = render_direct_centres(loaded, spp, seed, resolution=res, per_emitter=True)
+    images = [d.per_emitter[k] for k in loaded.emitter_keys]
+    if use_cache:
+        write_per_emitter(loaded, spp, seed, res, images)
+    return images
