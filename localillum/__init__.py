@@ -16,6 +16,7 @@ otherwise: :func:`localillum.api.use_variant`).
 from __future__ import annotations
 
 from ._llvm import configure_libllvm as _configure_libllvm
+from .variant import on_variant_set as _on_variant_set
 
 __version__ = "0.1.0"
 
@@ -37,6 +38,17 @@ __all__ = ["__version__", "LIBLLVM_PATH", *_API]
 
 #: The libLLVM Dr.Jit uses (None when only CUDA variants can run).
 LIBLLVM_PATH = _configure_libllvm()
+
+
+def _register_plugins(variant: str) -> None:
+    """Register the scene layer's Mitsuba plugins for the variant just set."""
+    from .scene import plugins
+
+    plugins.register()
+
+
+# the façade wires the floors: variant selection calls the scene layer back
+_on_variant_set(_register_plugins)
 
 
 def __getattr__(name: str):

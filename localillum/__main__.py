@@ -1,5 +1,12 @@
-"""``python -m localillum``: the command line."""
+"""``python -m localillum``: the command line.
 
+With ``LOCALILLUM_COUNTS_FILE`` set, the process writes its event counters
+(:mod:`localillum.counters`: scene loads, traces) and the command's own time
+to that file as JSON when the command ends: ``localillum bench`` runs
+commands as child processes and reads them there.
+"""
+
+import json
 import os
 import signal
 import sys
@@ -18,4 +25,21 @@ for _s in (signal.SIGINT, signal.SIGTERM):
 
 from localillum.commands import main  # noqa: E402  (after the early handlers)
 
-sys.exit(main())
+
+def _main_counted(path: str) -> int:
+    """:func:`main`, then its counters and time written to ``path``."""
+    import time
+
+    from localillum import counters
+
+    t0 = time.perf_counter()
+    try:
+        return main()
+    finally:
+        data = {"counts": counters.counts(), "time_s": time.perf_counter() - t0}
+        with open(path, "w") as f:
+            json.dump(data, f)
+
+
+_COUNTS_FILE = os.environ.get("LOCALILLUM_COUNTS_FILE")
+sys.exit(_main_counted(_COUNTS_FILE) if _COUNTS_FILE else main())

@@ -1,5 +1,11 @@
 """Choose the Mitsuba / Dr.Jit variant (only the CLI and tests call this).
 
+Variant selection knows nothing of the layers above it: what must happen
+once a variant is set (the scene layer registers its Mitsuba plugins) is a
+callback installed with :func:`on_variant_set` (``localillum/__init__.py``
+installs :func:`localillum.scene.plugins.register`, so every
+:func:`set_variant` registers the plugins).
+
 :data:`SUPPORTED_VARIANTS` are the variants every command works in end to
 end (render, reference, validate, batch, bench). ``scalar_rgb`` registers the
 plugins for Mitsuba's own scalar renders (:data:`PLUGIN_VARIANTS`,
@@ -10,6 +16,7 @@ vectorized kernels, so the command line does not offer it.
 from __future__ import annotations
 
 import os
+from collections.abc import Callable
 
 from .errors import BadInputError, LLVMNotFoundError
 
@@ -19,6 +26,7 @@ __all__ = [
     "PLUGIN_VARIANTS",
     "set_variant",
     "current_variant",
+    "on_variant_set",
 ]
 
 DEFAULT_VARIANT = "llvm_ad_rgb"
@@ -27,9 +35,20 @@ SUPPORTED_VARIANTS = ("llvm_ad_rgb", "cuda_ad_rgb")
 #: variants the plugins register in (Mitsuba's own renders of them)
 PLUGIN_VARIANTS = SUPPORTED_VARIANTS + ("scalar_rgb",)
 
+#: callables run, in order, after every :func:`set_variant` (with the variant's name)
+_ON_SET: list[Callable[[str], None]] = []
+
+
+def on_variant_set(callback: Callable[[str], None]) -> Callable[[str], None]:
+    """Run ``callback(variant)`` after every :func:`set_variant` (once per callback)."""
+    if callback not in _ON_SET:
+        _ON_SET.append(callback)
+    return callback
+
 
 def set_variant(name: str | None = None, *, plugins_only: bool = False) -> str:
-    """Set the Mitsuba variant and register localillum's plugins.
+    """Set the Mitsuba variant and run the :func:`on_variant_set` callbacks
+    (localillum's plugins are registered by one).
 
     Parameters
     ----------
@@ -76,12 +95,8 @@ def set_variant(name: str | None = None, *, plugins_only: bool = False) -> str:
         )
     if mi.variant() != name:
         mi.set_variant(name)
-    try:
-        from .scene import plugins
-    except ImportError:  # pragma: no cover - plugins land with the render issue
-        plugins = None
-    if plugins is not None:
-        plugins.register()
+    for callback in _ON_SET:
+        callback(name)
     return name
 
 

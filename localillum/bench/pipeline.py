@@ -28,7 +28,7 @@ from pathlib import Path
 
 from ._common import _measure, _stats, bench_scene
 from .config import BenchConfig
-from .probes import child
+from .probes import STARTUP_CODE, cli, python_env
 
 #: Mitsuba ``direct`` as the references use it (design.md §3)
 _DIRECT = {"type": "direct", "hide_emitters": True, "emitter_samples": 1, "bsdf_samples": 1}
@@ -131,13 +131,6 @@ def _manifest(scene: str, resolution: tuple[int, int], exponents: list[float]) -
     )
 
 
-def _python_env() -> dict:
-    env = dict(os.environ)
-    root = str(Path(__file__).resolve().parent.parent.parent)
-    env["PYTHONPATH"] = root + os.pathsep + env.get("PYTHONPATH", "")
-    return env
-
-
 def _wall(cmd: list[str], env: dict) -> float:
     t0 = time.perf_counter()
     p = subprocess.run(cmd, env=env, capture_output=True, text=True)
@@ -158,20 +151,14 @@ def _sweep_section(cfg: BenchConfig, variant: str, step) -> dict:
 
     scene, size, n = "builtin:three-spheres", cfg.sweep_size, cfg.sweep_jobs
     exps = _exponents(n)
-    env = _python_env()
+    env = python_env()
     out: dict = {"scene": scene, "resolution": list(size), "jobs": n, "exponents": exps}
     with tempfile.TemporaryDirectory(prefix="localillum-sweep-") as tmp:
         t = Path(tmp)
         sweep = t / "sweep.toml"
         sweep.write_text(_manifest(scene, size, exps))
         py = sys.executable
-        startup_cmd = [
-            py,
-            "-m",
-            "localillum.bench.probes",
-            "startup",
-            f'{{"variant": "{variant}"}}',
-        ]
+        startup_cmd = [py, "-c", STARTUP_CODE, variant]
         singles, startups, times = [], [], {}
 
         def single(k: int, e: float) -> None:
@@ -319,7 +306,7 @@ def _loads_section(cfg: BenchConfig, variant: str, step) -> list[dict]:
         for name in cfg.load_commands:
             step(f"loads: {name}")
             argv = [a.format(tmp=tmp) for a in LOAD_COMMANDS[name]]
-            data, _ = child("loads", {"variant": variant, "argv": argv + ["--variant", variant]})
+            data, _ = cli(argv + ["--variant", variant])
             c = data["counts"]
             rows.append(
                 {

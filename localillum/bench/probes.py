@@ -1,7 +1,12 @@
-"""Benchmark probes that run in a child process (``python -m
-localillum.bench.probes PROBE SPEC``): compile times from scratch, peak
-memory, scene loads per command, process start-up, the CUDA run. The parent
-reads the child's JSON and peak RSS."""
+"""Benchmark probes that run in a child process: compile times from scratch,
+peak memory and the CUDA run (``python -m localillum.bench PROBE SPEC``, see
+:mod:`localillum.bench.__main__`), and the command line itself (``python -m
+localillum ARGV``: scene loads per command, process start-up). The parent
+reads the child's JSON and peak RSS.
+
+The bench never imports :mod:`localillum.commands`: the command line is the
+floor above it (``localillum bench`` runs the bench), so a command is run as
+a child process, as a user runs it."""
 
 from __future__ import annotations
 
@@ -15,35 +20,73 @@ from pathlib import Path
 
 from ._common import _proc_kib, _sync, _synthetic_points, bench_scene
 
+#: Python code of the start-up probe: what a ``localillum`` process does
+#: before its command (import the command line, set the variant ``argv[1]``)
+STARTUP_CODE = (
+    "import sys, localillum.commands, localillum.variant as v; v.set_variant(sys.argv[1])"
+)
 
-def child(probe: str, spec: dict, *, no_disk_cache: bool = False) -> tuple[dict, int]:
-    """Run ``python -m localillum.bench.probes PROBE SPEC``; its JSON and peak RSS [B].
+
+def python_env() -> dict:
+    """The environment of a child process: this checkout first on ``PYTHONPATH``."""
+    env = dict(os.environ)
+    pkg_root = str(Path(__file__).resolve().parent.parent.parent)
+    env["PYTHONPATH"] = pkg_root + os.pathsep + env.get("PYTHONPATH", "")
+    return env
+
+
+def _run_child(cmd: list[str], env: dict, tmp: str) -> tuple[int, str, str, int]:
+    """Run ``cmd``: its exit status, stdout, stderr and peak RSS [B].
 
     The peak RSS is the child's own (``os.wait4``), so the parent's memory
     does not count.
     """
-    env = dict(os.environ)
-    pkg_root = str(Path(__file__).resolve().parent.parent.parent)
-    env["PYTHONPATH"] = pkg_root + os.pathsep + env.get("PYTHONPATH", "")
-    cmd = [sys.executable, "-m", "localillum.bench.probes", probe, json.dumps(spec)]
+    with open(Path(tmp) / "stderr.txt", "w+") as err:
+        p = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=err, env=env, text=True)
+        out = p.stdout.read()
+        p.stdout.close()
+        _, status, usage = os.wait4(p.pid, 0)
+        err.seek(0)
+        err_text = err.read()
+    return os.waitstatus_to_exitcode(status), out, err_text, int(usage.ru_maxrss) * 1024  # kB
+
+
+def _tail(text: str) -> str:
+    return " ".join(text.strip().splitlines()[-3:])[:400]
+
+
+def child(probe: str, spec: dict, *, no_disk_cache: bool = False) -> tuple[dict, int]:
+    """Run ``python -m localillum.bench PROBE SPEC``; its JSON and peak RSS [B]."""
+    env = python_env()
+    cmd = [sys.executable, "-m", "localillum.bench", probe, json.dumps(spec)]
     with tempfile.TemporaryDirectory(prefix="localillum-bench-") as tmp:
         if no_disk_cache:  # a path that cannot be a folder: Dr.Jit turns its disk cache off
             blocker = Path(tmp) / "file"
             blocker.write_text("")
             env["DRJIT_CACHE_DIR"] = str(blocker / "cache")
-        with open(Path(tmp) / "stderr.txt", "w+") as err:
-            p = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=err, env=env, text=True)
-            out = p.stdout.read()
-            p.stdout.close()
-            _, status, usage = os.wait4(p.pid, 0)
-            p.returncode = os.waitstatus_to_exitcode(status)
-            err.seek(0)
-            err_text = err.read()
-    if p.returncode != 0:
-        tail = " ".join(err_text.strip().splitlines()[-3:])[:400]
-        raise RuntimeError(f"bench probe {probe!r} failed (status {p.returncode}): {tail}")
-    data = json.loads(out.strip().splitlines()[-1])
-    return data, int(usage.ru_maxrss) * 1024  # Linux: kB
+        status, out, err, maxrss = _run_child(cmd, env, tmp)
+    if status != 0:
+        raise RuntimeError(f"bench probe {probe!r} failed (status {status}): {_tail(err)}")
+    return json.loads(out.strip().splitlines()[-1]), maxrss
+
+
+def cli(argv: list[str]) -> tuple[dict, int]:
+    """Run ``python -m localillum ARGV`` in a child process.
+
+    Returns its ``{"status", "counts", "time_s"}`` (exit status,
+    :mod:`localillum.counters` and the command's own time, written by
+    ``python -m localillum`` to ``LOCALILLUM_COUNTS_FILE``) and its peak RSS [B].
+    A command that fails is data (its status), not an error of the bench.
+    """
+    env = python_env()
+    with tempfile.TemporaryDirectory(prefix="localillum-bench-") as tmp:
+        counts_file = Path(tmp) / "counts.json"
+        env["LOCALILLUM_COUNTS_FILE"] = str(counts_file)
+        status, _, err, maxrss = _run_child([sys.executable, "-m", "localillum", *argv], env, tmp)
+        if not counts_file.exists():
+            raise RuntimeError(f"bench: localillum {argv[0]} did not run ({status}): {_tail(err)}")
+        data = json.loads(counts_file.read_text())
+    return {"status": status, **data}, maxrss
 
 
 def _probe_compile(spec: dict) -> dict:
@@ -114,61 +157,9 @@ def _probe_memory(spec: dict) -> dict:
     }
 
 
-def _probe_loads(spec: dict) -> dict:
-    """Run one CLI command (``spec["argv"]``) in this process; its exit
-    status, time and :mod:`localillum.counters` (scene loads, traces)."""
-    import contextlib
-    import io
-
-    from .. import counters
-    from ..commands import main
-
-    counters.reset()
-    t0 = time.perf_counter()
-    with contextlib.redirect_stdout(io.StringIO()):  # stdout carries the JSON
-        status = main(spec["argv"])
-    return {"status": status, "counts": counters.counts(), "time_s": time.perf_counter() - t0}
-
-
-def _probe_startup(spec: dict) -> dict:
-    """What a ``localillum`` process does before its command: import the
-    commands and set the variant (done by :func:`run_probe`)."""
-    from .. import commands  # noqa: F401
-
-    return {}
-
-
-def run_probe(probe: str, spec: dict) -> int:
-    """Run one probe in this process and print its JSON on stdout."""
-    from ..variant import set_variant
-    from . import BENCH_CONFIGS, run_bench
-
-    set_variant(spec.get("variant"))
-    if probe == "compile":
-        data = _probe_compile(spec)
-    elif probe == "memory":
-        data = _probe_memory(spec)
-    elif probe == "loads":
-        data = _probe_loads(spec)
-    elif probe == "startup":
-        data = _probe_startup(spec)
-    elif probe == "bench":  # the CUDA run: every section but the probes
-        data = run_bench(BENCH_CONFIGS[spec["mode"]], spec["variant"], subprocesses=False)
-    else:
-        raise SystemExit(f"unknown bench probe {probe!r}")
-    sys.stdout.write(json.dumps(data, default=json_default) + "\n")
-    return 0
-
-
 def json_default(x):
     if hasattr(x, "item"):
         return x.item()
     if hasattr(x, "tolist"):
         return x.tolist()
     return str(x)
-
-
-if __name__ == "__main__":  # pragma: no cover - the child process of ``child``
-    import localillum  # noqa: F401  (libLLVM before drjit)
-
-    sys.exit(run_probe(sys.argv[1], json.loads(sys.argv[2])))

@@ -17,7 +17,7 @@ from ._common import (
     bench_scene,
 )
 from .config import BenchConfig
-from .probes import child
+from .probes import child, cli
 
 _GB = 1e9
 #: Mitsuba ``direct`` as the references use it (design.md §3)
@@ -436,7 +436,7 @@ def _refusal(cfg: BenchConfig, variant: str, step) -> dict:
             "--variant",
             variant,
         ]
-        data, maxrss = child("loads", {"variant": variant, "argv": argv})
+        data, maxrss = cli(argv)
     return {
         "size": [w, h],
         "limit_bytes": cfg.refusal_limit,
