@@ -11,7 +11,7 @@ subfolder per kind of entry (``references``: Mitsuba references as EXR;
   :data:`SCHEMA`, the expected layers and shapes, and finite values. Any
   other entry is a miss: one warning line naming the file, the value is
   recomputed and the entry rewritten.
-- **Atomic writes** (:func:`localillum.outputs.exr.atomic_output`): a
+- **Atomic writes** (:func:`localillum.outputs.files.atomic_output`): a
   killed run leaves the previous entry or none, never a partial one.
 
 Warnings go to the ``localillum.cache`` logger; with no logging configured
@@ -234,7 +234,7 @@ def write_json(kind: str, key: str, data: Any) -> Path | None:
     """Store a JSON entry atomically (finite numbers only); its path, or
     ``None`` when the cache cannot take it (one warning)."""
     from .errors import BadInputError
-    from .outputs.exr import atomic_write
+    from .outputs.files import atomic_write
 
     folder = _writable_folder(kind)
     if folder is None:

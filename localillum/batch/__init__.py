@@ -70,7 +70,7 @@ from pathlib import Path
 from typing import Any
 
 from ..errors import BadInputError
-from ..outputs.exr import TEMPORARY_NAME
+from ..outputs.files import TEMPORARY_NAME
 from .jobs import (
     REQUIRED_LAYERS,
     check_shading,
@@ -145,7 +145,7 @@ def check_output_dir(path: str | os.PathLike) -> Path:
 
 def _clean_temporaries(out_dir: Path) -> int:
     """Remove the temporary files a killed run left behind (only names that
-    :func:`~localillum.outputs.exr.atomic_output` makes, :data:`_TEMP`)."""
+    :func:`~localillum.outputs.files.atomic_output` makes, :data:`_TEMP`)."""
     n = 0
     for root, _, files in os.walk(out_dir):
         for name in files:

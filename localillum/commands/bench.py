@@ -48,7 +48,7 @@ def _check_output(path: str | None) -> Path | None:
 
 def _write_json(path: Path, data: dict) -> None:
     from ..bench.probes import json_default
-    from ..outputs.exr import atomic_write
+    from ..outputs.files import atomic_write
 
     atomic_write(path, json.dumps(data, indent=2, default=json_default))
 

@@ -16,12 +16,11 @@ Header attributes are typed as OpenEXR types them (:func:`write_exr`):
 Rec. 709 / sRGB primaries with a D65 white (:data:`REC709_CHROMATICITIES`),
 written unless the caller gives other chromaticities.
 
-Files are written atomically (:func:`atomic_output`): the data goes to a
-hidden temporary file in the destination directory (a name only localillum
-makes, :data:`TEMPORARY_NAME`), is flushed to disk and then renamed over the
-final path, so that a crash, an error or an interrupt leaves either the
-previous file or no file, never a partial one. :func:`is_complete_exr`
-tells a batch driver whether an existing output can be kept.
+Files are written atomically (:func:`localillum.outputs.files.atomic_output`:
+a temporary name, then a rename), so that a crash, an error or an interrupt
+leaves either the previous file or no file, never a partial one.
+:func:`is_complete_exr` tells a batch driver whether an existing output can
+be kept.
 
 OpenEXR compresses and decompresses blocks on its global thread pool, which
 the Python binding leaves at 0 threads (serial): :func:`write_exr` and
@@ -33,20 +32,27 @@ independently.
 
 from __future__ import annotations
 
-import contextlib
-import errno
 import os
-import re
-import secrets
-import threading
-from collections.abc import Iterator, Mapping
+from collections.abc import Mapping
 from pathlib import Path
-from typing import BinaryIO
 
 import numpy as np
 import OpenEXR
 
 from localillum.errors import BadInputError
+
+# the file-safety helpers live in outputs/files.py; their names stay importable
+# from here for the callers that still do (commands, batch)
+from .files import (  # noqa: F401  (re-exported)
+    TEMPORARY_NAME,
+    TEMPORARY_SUFFIX,
+    atomic_output,
+    atomic_write,
+    check_output_name,
+    name_max,
+    remove_temporaries,
+    temporary_name,
+)
 
 __all__ = [
     "BEAUTY",
@@ -203,189 +209,6 @@ def _channel_names(layer: str, n_channels: int) -> tuple[str, ...] | None:
 def _expected_channels(layer: str) -> str:
     known = LAYER_CHANNELS.get(layer)
     return "1 or 3" if known is None else str(len(known))
-
-
-#: suffix of every temporary file :func:`atomic_output` makes; a batch removes
-#: only files named as :data:`TEMPORARY_NAME` (nobody else's ``.*.tmp``)
-TEMPORARY_SUFFIX = ".localillum-tmp"
-#: ``.<name, shortened>.<12 hex digits>.localillum-tmp``
-TEMPORARY_NAME = re.compile(r"^\..*\.[0-9a-f]{12}" + re.escape(TEMPORARY_SUFFIX) + r"$", re.S)
-#: longest file name [bytes] when the file system does not say (POSIX NAME_MAX)
-_NAME_MAX = 255
-#: errors of creating a file in the output folder that mean the path is bad input
-_BAD_PATH_ERRNOS = frozenset(
-    {errno.EACCES, errno.EPERM, errno.EROFS, errno.ENAMETOOLONG, errno.ENOENT, errno.ENOTDIR}
-)
-
-# Temporary files open now (absolute paths). The command line's signal handler
-# removes them (remove_temporaries) before the process ends; the lock keeps a
-# temporary from being created while they are removed.
-_LIVE: set[str] = set()
-_LIVE_LOCK = threading.Lock()
-
-
-def name_max(directory: str | os.PathLike[str]) -> int:
-    """Longest file name [bytes] the file system of ``directory`` allows."""
-    try:
-        return int(os.pathconf(directory, "PC_NAME_MAX"))
-    except (OSError, ValueError, AttributeError):  # no pathconf (Windows) or not a folder
-        return _NAME_MAX
-
-
-def check_output_name(path: str | os.PathLike[str]) -> Path:
-    """Reject a file name longer than its file system allows (bad input, before any work).
-
-    Raises
-    ------
-    BadInputError
-        The name of ``path`` is longer than ``NAME_MAX`` bytes.
-    """
-    path = Path(path)
-    parent = path.parent if str(path.parent) else Path(".")
-    limit = name_max(parent if parent.is_dir() else ".")
-    size = len(os.fsencode(path.name))
-    if size > limit:
-        raise BadInputError(
-            f"Cannot write {path}: the file name is {size} bytes long, more than the"
-            f" {limit} its file system allows."
-        )
-    return path
-
-
-def temporary_name(name: str, limit: int = _NAME_MAX) -> str:
-    """A fresh temporary name for ``name``: ``.<name>.<12 hex>.localillum-tmp``.
-
-    ``name`` is shortened (by its bytes) so that the temporary name fits
-    ``limit`` bytes whenever ``name`` itself does: a legal output name always
-    has a legal temporary name.
-
-    >>> bool(TEMPORARY_NAME.match(temporary_name("a.exr")))
-    True
-    >>> len(temporary_name("x" * 255 + ".exr").encode()) <= 255
-    True
-    """
-    token = secrets.token_hex(6)
-    budget = max(1, limit - len(f"..{token}{TEMPORARY_SUFFIX}"))
-    head = os.fsdecode(os.fsencode(name)[:budget])
-    return f".{head}.{token}{TEMPORARY_SUFFIX}"
-
-
-def remove_temporaries(*, final: bool = False) -> int:
-    """Remove every temporary file :func:`atomic_output` has open; their count.
-
-    ``final=True`` (the process is about to end, :mod:`localillum.commands`)
-    keeps the lock: no further temporary can be created, so none is left.
-    """
-    locked = _LIVE_LOCK.acquire(timeout=2.0)  # False: a stuck create; remove what we know
-    n = 0
-    try:
-        for tmp in list(_LIVE):
-            with contextlib.suppress(OSError):
-                os.unlink(tmp)
-                n += 1
-            _LIVE.discard(tmp)
-    finally:
-        if locked and not final:
-            _LIVE_LOCK.release()
-    return n
-
-
-def _os_error(exc: OSError, path: Path) -> OSError:
-    """``exc`` naming the final output ``path`` (a failed write names no file)."""
-    return OSError(exc.errno, exc.strerror or str(exc), str(path))
-
-
-@contextlib.contextmanager
-def atomic_output(path: str | os.PathLike[str]) -> Iterator[BinaryIO]:
-    """Open a binary file that appears at ``path`` only once fully written.
-
-    The data is written to a temporary file in the same directory
-    (:func:`temporary_name`), flushed and ``fsync``-ed, then moved onto
-    ``path`` with :func:`os.replace` (atomic on POSIX and Windows). If the
-    ``with`` body or any of these steps fails, or the command is interrupted
-    (SIGINT, SIGTERM: :func:`remove_temporaries`), the temporary file is
-    removed, an existing file at ``path`` is left untouched, and the
-    exception propagates.
-
-    Parameters
-    ----------
-    path
-        Final output path; its directory must exist and be writable.
-
-    Yields
-    ------
-    BinaryIO
-        The open temporary file.
-
-    Raises
-    ------
-    BadInputError
-        If the directory does not exist or cannot be written, ``path`` is a
-        directory or its name is too long.
-    OSError
-        Writing failed (the disk is full, an I/O error): the error names
-        ``path`` (``filename``) and the system's reason (``strerror``).
-    """
-    path = Path(path)
-    parent = path.parent
-    if not parent.is_dir():
-        raise BadInputError(
-            f"Cannot write {path}: the directory {parent} does not exist or is not a directory."
-        )
-    check_output_name(path)
-    if path.is_dir():
-        raise BadInputError(f"Cannot write {path}: it is a directory.")
-    tmp = os.path.abspath(parent / temporary_name(path.name, name_max(parent)))
-    flags = os.O_WRONLY | os.O_CREAT | os.O_EXCL | getattr(os, "O_BINARY", 0)
-    with _LIVE_LOCK:
-        _LIVE.add(tmp)  # before it exists: an interrupt in between leaves nothing behind
-        try:
-            fd = os.open(tmp, flags, 0o666)  # honours the umask, unlike mkstemp
-        except OSError as exc:
-            _LIVE.discard(tmp)
-            if exc.errno in _BAD_PATH_ERRNOS:
-                raise BadInputError(
-                    f"Cannot write {path}: the directory {parent} is not writable ({exc.strerror})."
-                ) from exc
-            raise _os_error(exc, path) from exc
-    try:
-        with os.fdopen(fd, "wb") as file:
-            yield file
-            file.flush()
-            os.fsync(file.fileno())
-        os.replace(tmp, path)
-    except OSError as exc:
-        with contextlib.suppress(OSError):
-            os.unlink(tmp)
-        raise _os_error(exc, path) from exc
-    except BaseException:
-        with contextlib.suppress(OSError):
-            os.unlink(tmp)
-        raise
-    finally:
-        _LIVE.discard(tmp)
-    _fsync_directory(parent)
-
-
-def atomic_write(path: str | os.PathLike[str], data: bytes | str) -> Path:
-    """Write ``data`` (``str``: UTF-8) to ``path`` atomically (:func:`atomic_output`)."""
-    with atomic_output(path) as file:
-        file.write(data.encode("utf-8") if isinstance(data, str) else data)
-    return Path(path)
-
-
-def _fsync_directory(directory: Path) -> None:
-    """Persist a rename in ``directory`` (best effort; a no-op on Windows)."""
-    try:
-        fd = os.open(directory, os.O_RDONLY)
-    except OSError:
-        return
-    try:
-        os.fsync(fd)
-    except OSError:
-        pass
-    finally:
-        os.close(fd)
 
 
 def _check_exr_suffix(path: Path) -> None:

@@ -2,7 +2,7 @@
 
 PNGs are for people looking at results, never for measurement: the EXR
 files (:mod:`localillum.outputs.exr`) hold the data. Both writers are
-atomic, like the EXR writer (:func:`localillum.outputs.exr.atomic_output`).
+atomic, like the EXR writer (:func:`localillum.outputs.files.atomic_output`).
 """
 
 from __future__ import annotations
@@ -15,7 +15,7 @@ import numpy as np
 from PIL import Image
 
 from localillum.errors import BadInputError
-from localillum.outputs.exr import atomic_output
+from localillum.outputs.files import atomic_output
 
 __all__ = [
     "colour_bar_png",

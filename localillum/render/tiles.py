@@ -31,14 +31,16 @@ exit status 2) with the estimate.
 
 from __future__ import annotations
 
-import errno
-import os
 import re
 import resource
 from dataclasses import dataclass
 from pathlib import Path
 
 from ..errors import BadInputError
+
+# the disk-space check lives in outputs/files.py (file safety); re-exported here
+# for the callers that import it from the render stage (commands.render)
+from ..outputs.files import DiskSpaceError, check_disk, format_bytes  # noqa: F401
 
 __all__ = [
     "DEFAULT_FRACTION",
@@ -82,10 +84,6 @@ MAX_PIXELS = (1 << 32) - 1
 SAMPLE_BLOCK = 4096
 #: allocator slack on the per-lane estimate (Dr.Jit caches freed blocks)
 _SLACK = 1.5
-#: lower bound of an EXR's size as a fraction of its uncompressed size, per
-#: codec: render layers compress about 3:1 with ZIP/ZIPS/PIZ (bench), so
-#: 1/32 refuses only outputs that cannot fit
-_EXR_MIN_RATIO = {"none": 1.0, "zip": 1 / 32, "zips": 1 / 32, "piz": 1 / 32, "dwaa": 1 / 512}
 
 
 class MemoryBudgetError(BadInputError):
@@ -140,11 +138,6 @@ def parse_memory(text: str, name: str = "--max-memory") -> int:
     if value < 1 << 20:
         raise BadInputError(f"{name} {text!r}: must be at least 1M")
     return int(value)
-
-
-def format_bytes(n: float) -> str:
-    """``n`` bytes in GB / MB (decimal, as ``df -H``)."""
-    return f"{n / 1e9:.2f} GB" if n >= 1e9 else f"{n / 1e6:.1f} MB"
 
 
 def _kib_field(path: str, key: str) -> int | None:
@@ -313,38 +306,6 @@ def plan_frame(
         budget,
         source,
     )
-
-
-def check_disk(path: str | os.PathLike, plan: FramePlan, compression: str = "zip") -> None:
-    """Refuse, before rendering, an output that cannot fit in its folder's free
-    space (free space below :data:`_EXR_MIN_RATIO` of the uncompressed size).
-
-    A full disk is the machine's state, not bad input: this raises the
-    ``ENOSPC`` :class:`OSError` the write itself would raise (exit 1, the same
-    ``PATH: No space left on device (ENOSPC)`` line), with the estimate after it.
-    """
-    folder = Path(path).parent if str(Path(path).parent) else Path(".")
-    try:
-        st = os.statvfs(folder)
-    except OSError:
-        return  # the write reports the folder's problem
-    free = st.f_bavail * st.f_frsize
-    least = plan.exr_bytes * _EXR_MIN_RATIO.get(compression.lower(), 1.0)
-    if free < least:
-        raise DiskSpaceError(
-            path,
-            f"the EXR of {plan.width}x{plan.height} ({plan.exr_channels} channels, "
-            f"{format_bytes(plan.exr_bytes)} uncompressed) needs about {format_bytes(least)} "
-            f"with {compression} compression; {folder} has {format_bytes(free)} free",
-        )
-
-
-class DiskSpaceError(OSError):
-    """``ENOSPC`` found before writing; :attr:`detail` says how much was needed."""
-
-    def __init__(self, path: str | os.PathLike, detail: str):
-        super().__init__(errno.ENOSPC, os.strerror(errno.ENOSPC), str(path))
-        self.detail = detail
 
 
 class Schedule:

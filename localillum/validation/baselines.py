@@ -133,7 +133,7 @@ def load_baselines(path: str | Path) -> dict:
 
 def write_baselines(path: str | Path, baselines: dict) -> None:
     """Write ``baselines`` atomically (a failed write leaves the old file)."""
-    from ..outputs.exr import atomic_output
+    from ..outputs.files import atomic_output
 
     with atomic_output(path) as f:
         f.write((json.dumps(baselines, indent=1) + "\n").encode())

@@ -11,7 +11,7 @@ from pathlib import Path
 
 import numpy as np
 
-from ...outputs.exr import atomic_write
+from ...outputs.files import atomic_write
 
 #: the error on the chart's y axis
 REPORT_METRIC = "delta_e2000_mean"
