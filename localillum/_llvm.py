@@ -100,11 +100,6 @@ def find_libllvm(dirs: tuple[str, ...] = SEARCH_DIRS) -> str:
     raise LLVMNotFoundError(f"no libLLVM found in {', '.join(dirs)}; {_FIX}")
 
 
-def _cuda_driver_present() -> bool:
-    dirs = ("/usr/lib/x86_64-linux-gnu", "/usr/lib64", "/usr/lib", "/usr/local/cuda/lib64")
-    return any(glob.glob(os.path.join(d, "libcuda.so*")) for d in dirs)
-
-
 def library_major(path: str | os.PathLike) -> int | None:
     """Major LLVM version of the library at ``path``: from its name (or the
     name it links to), else asked of the library itself.

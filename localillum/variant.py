@@ -25,7 +25,6 @@ __all__ = [
     "SUPPORTED_VARIANTS",
     "PLUGIN_VARIANTS",
     "set_variant",
-    "current_variant",
     "on_variant_set",
 ]
 
@@ -98,10 +97,3 @@ def set_variant(name: str | None = None, *, plugins_only: bool = False) -> str:
     for callback in _ON_SET:
         callback(name)
     return name
-
-
-def current_variant() -> str | None:
-    """The active Mitsuba variant, or ``None``."""
-    import mitsuba as mi
-
-    return mi.variant()

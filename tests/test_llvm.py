@@ -145,7 +145,6 @@ def test_no_usable_llvm_is_reported_by_set_variant_not_at_import():
         "from localillum.variant import set_variant\n"
         "os.environ.pop('DRJIT_LIBLLVM_PATH')\n"
         "L.find_libllvm.__defaults__ = ((),)\n"
-        "L._cuda_driver_present = lambda: False\n"
         "print(L.configure_libllvm())\n"
         "try:\n"
         "    set_variant('llvm_ad_rgb')\n"

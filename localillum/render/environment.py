@@ -48,7 +48,6 @@ from ..scene.lights import stratified_unit_square
 from ..shading.lights import AmbientLight, DirectionalLight, SHEnvironmentLight
 
 __all__ = [
-    "ENVIRONMENT_CLASSES",
     "SUBDIVISIONS",
     "RadianceGrid",
     "sphere_quadrature",
@@ -60,8 +59,6 @@ __all__ = [
     "environment_lights",
 ]
 
-#: Mitsuba emitter classes represented here (``constant`` is an ambient light)
-ENVIRONMENT_CLASSES = ("EnvironmentMapEmitter",)
 #: quadrature cells per texel along each axis of the latitude–longitude map
 SUBDIVISIONS = 2
 

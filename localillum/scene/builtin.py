@@ -69,7 +69,6 @@ __all__ = [
     "BUILTIN_SCENES",
     "get_builtin",
     "builtin_scene_dict",
-    "builtin_names",
     "NORMAL_MATRIX_TRANSFORM",
     "NORMAL_MATRIX_SEGMENTS",
     "half_vector_pixel",
@@ -933,11 +932,6 @@ _SCENES = [
 
 #: Every built-in scene, by name, in the order ``localillum scenes`` lists them.
 BUILTIN_SCENES: dict[str, BuiltinScene] = {s.name: s for s in _SCENES}
-
-
-def builtin_names() -> tuple[str, ...]:
-    """The names of the built-in scenes."""
-    return tuple(BUILTIN_SCENES)
 
 
 def get_builtin(name: str) -> BuiltinScene:

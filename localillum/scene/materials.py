@@ -87,7 +87,6 @@ __all__ = [
     "plugin_name",
     "LOBES",
     "MATERIAL_MODES",
-    "SUPPORTED_BSDFS",
     "HAND_RULES",
     "MIN_ROUGHNESS",
 ]
@@ -139,9 +138,6 @@ HAND_RULES = (
     "thindielectric",
     "twosided",
 )
-#: every BSDF the local model represents: all Mitsuba can evaluate (kept for
-#: the reports' tables; nothing is refused by plugin name)
-SUPPORTED_BSDFS = HAND_RULES + ("principled", "principledthin", "blendbsdf", "roughdielectric")
 #: wrappers whose nested BSDF carries the material
 _WRAPPERS = ("twosided", "normalmap", "bumpmap", "mask")
 #: BSDFs whose ``eval_diffuse_reflectance`` is their diffuse texture (k_d scales it)
@@ -377,12 +373,6 @@ class _Reader:
             )
         a = max(float(alpha_b), MIN_ROUGHNESS)
         return max(2.0 / (a * a) - 2.0, 0.0)
-
-
-def _walter_alpha(alpha_b: float) -> float:
-    """Phong exponent from Beckmann roughness: α_p = 2/α_b² − 2 (Walter et al. 2007)."""
-    a = max(float(alpha_b), MIN_ROUGHNESS)
-    return max(2.0 / (a * a) - 2.0, 0.0)
 
 
 def _fresnel_f0_dielectric(eta: float) -> float:

@@ -32,9 +32,7 @@ __all__ = [
     "cache_dir",
     "reference_key",
     "get_reference",
-    "is_delta_only",
     "reference_attributes",
-    "per_emitter_path",
     "write_per_emitter",
     "PER_EMITTER_CACHE",
 ]
@@ -43,11 +41,6 @@ __all__ = [
 def cache_dir() -> Path:
     """Folder of cached references (:mod:`localillum.cache`; created on demand)."""
     return cache.root() / "references"
-
-
-def is_delta_only(loaded: LoadedScene) -> bool:
-    """True when every emitter is a delta light (point, spot, directional)."""
-    return loaded.delta_only
 
 
 def reference_key(
@@ -142,12 +135,6 @@ PER_EMITTER_CACHE = "per_emitter_reference"
 
 def _per_emitter_key(loaded: LoadedScene, spp: int, seed: int, resolution=None) -> str:
     return f"{reference_key(loaded, spp, seed, True, resolution)}-per-emitter"
-
-
-def per_emitter_path(loaded: LoadedScene, spp: int, seed: int, resolution=None) -> Path:
-    """Cache file of a pixel-centre reference's per-emitter images (one layer
-    ``emitter<j>`` per emitter, in ``loaded.emitter_keys`` order)."""
-    return cache.entry_path("references", _per_emitter_key(loaded, spp, seed, resolution), ".exr")
 
 
 def read_per_emitter(loaded: LoadedScene, spp: int, seed: int, resolution=None):
