@@ -4,6 +4,7 @@ overlap, the Pareto front, the noise floor, min–max timing bars (matplotlib)."
 from __future__ import annotations
 
 import math
+from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
@@ -105,38 +106,59 @@ CHART_SIZES = {
 }
 
 
-def chart_layout(scene: dict, metric: str = REPORT_METRIC, size: str = "wide") -> dict[str, Any]:
-    """Build the speed–accuracy chart; returns the figure and its label boxes.
+@dataclass
+class _Chart:
+    """What the steps of :func:`chart_layout` share: the points (as
+    :func:`_points` gives them), the noise floor ``nf``, the axis floor that
+    zero errors are drawn on, and what the drawing step leaves for the legend
+    and the labels."""
 
-    ``size``: ``wide`` (a desktop page) or ``narrow`` (a phone: the same chart
-    with larger text relative to its width, legend in two columns).
+    res: list
+    lad: list
+    nf: float | None
+    floor: float
+    front: list = field(default_factory=list)
+    clipped: list[int] = field(default_factory=list)
+    markers_xy: list = field(default_factory=list)
+    floor_drawn: float | None = None
+    note: Any = None
 
-    Keys: ``figure`` (matplotlib), ``labels`` (text → box in display pixels),
-    ``markers`` (boxes of the plotted points), ``noise_floor`` (the value, or
-    None when it is 0 and only noted), ``clipped`` (numbers of the results
-    whose error is 0, drawn on the axis floor as ▼).
-    """
-    import matplotlib
+    def y(self, e: float) -> float:
+        """Where an error is drawn: errors of 0 sit on the axis floor."""
+        return max(e, self.floor)
 
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-    from matplotlib import ticker
 
+def _chart_data(scene: dict, metric: str) -> _Chart:
+    """The points, the noise floor, the axis floor and the Pareto front."""
     res, lad = _points(scene, metric)
     nf = scene.get("reference", {}).get("noise_floor", {}).get(metric)
     positive = [e for _, _, e, _ in res if e > 0] + [e for _, _, e, _ in lad if e > 0]
     if nf and nf > 0:
         positive.append(nf)
     floor = min(positive) / 3.0 if positive else 1e-6
+    c = _Chart(res, lad, nf, floor)
+    c.front = sorted(
+        [(t[0], c.y(e)) for _, t, e, r in res if r.get("pareto")]
+        + [(t, c.y(e)) for _, t, e, x in lad if x.get("pareto")]
+    )
+    return c
+
+
+def _chart_axes(c: _Chart, size: str):
+    """The figure and its log–log axes, spanning every point with a margin."""
+    import matplotlib.pyplot as plt
+    from matplotlib import ticker
+
+    res, lad, nf = c.res, c.lad, c.nf
     times = [t[1] for _, t, _, _ in res] + [t for _, t, _, _ in lad]
     times += [t[2] for _, t, _, _ in res]
     times = [t for t in times if t > 0] or [1e-3]
-    ys = [max(e, floor) for _, _, e, _ in res] + [max(e, floor) for _, _, e, _ in lad]
+    ys = [c.y(e) for _, _, e, _ in res] + [c.y(e) for _, _, e, _ in lad]
     ys += [nf] if nf and nf > 0 else []
     ys = ys or [1.0]
 
     dpi = 110
-    figsize, rect, legend_cols = CHART_SIZES[size]
+    figsize, rect, _ = CHART_SIZES[size]
     fig = plt.figure(figsize=figsize, dpi=dpi)
     ax = fig.add_axes(rect)  # legend below the axes, outside the data
     lx0, lx1 = math.log10(min(times)), math.log10(max(times))
@@ -155,25 +177,27 @@ def chart_layout(scene: dict, metric: str = REPORT_METRIC, size: str = "wide") -
     ax.tick_params(labelsize=8)
     ax.grid(True, which="major", alpha=0.3)
     ax.grid(True, which="minor", alpha=0.08)
+    return fig, ax
 
-    kinds = {r.get("kind") for *_, r in res}
+
+def _draw_results(ax, c: _Chart) -> None:
+    """The local configurations: a marker each (▼ on the floor for error 0,
+    outlined on the Pareto front) with its min–max timing bar."""
     colours = {"implementation": "tab:green", "model": "tab:blue"}
-    clipped = []
-    markers_xy = []
-    for num, (med, tmin, tmax, _), e, r in res:
+    for num, (med, tmin, tmax, _), e, r in c.res:
         kind = r.get("kind", "model")
-        y = max(e, floor)
+        y = c.y(e)
         zero = e <= 0
         if zero:
-            clipped.append(num)
-        c = colours.get(kind, "tab:blue")
+            c.clipped.append(num)
+        colour = colours.get(kind, "tab:blue")
         if tmax > tmin:
             ax.errorbar(
                 [med],
                 [y],
                 xerr=[[med - tmin], [tmax - med]],
                 fmt="none",
-                ecolor=c,
+                ecolor=colour,
                 elinewidth=1.0,
                 capsize=2.5,
                 alpha=0.7,
@@ -184,37 +208,37 @@ def chart_layout(scene: dict, metric: str = REPORT_METRIC, size: str = "wide") -
             [y],
             marker="v" if zero else ("D" if kind == "implementation" else "o"),
             s=30,
-            color=c,
+            color=colour,
             edgecolors="k" if r.get("pareto") else "none",
             linewidths=1.1,
             zorder=4,
         )
-        markers_xy.append((med, y))
-    if lad:
-        lt = [t for _, t, _, _ in lad]
-        le = [max(e, floor) for _, _, e, _ in lad]
+        c.markers_xy.append((med, y))
+
+
+def _draw_references(ax, c: _Chart) -> None:
+    """Mitsuba's spp ladder, the Pareto front and the noise floor (or a note
+    that it is 0)."""
+    if c.lad:
+        lt = [t for _, t, _, _ in c.lad]
+        le = [c.y(e) for _, _, e, _ in c.lad]
         ax.plot(lt, le, "-s", ms=4, color="tab:orange", zorder=3)
-        markers_xy += list(zip(lt, le))
-    front = sorted(
-        [(t[0], max(e, floor)) for _, t, e, r in res if r.get("pareto")]
-        + [(t, max(e, floor)) for _, t, e, x in lad if x.get("pareto")]
-    )
-    if front:
+        c.markers_xy += list(zip(lt, le))
+    if c.front:
         ax.step(
-            [f[0] for f in front],
-            [f[1] for f in front],
+            [f[0] for f in c.front],
+            [f[1] for f in c.front],
             where="post",
             color="k",
             lw=0.9,
             ls="--",
             zorder=1,
         )
-    floor_drawn, note = None, None
-    if nf and nf > 0:
-        ax.axhline(nf, color="gray", lw=0.9, ls=":", zorder=1)
-        floor_drawn = float(nf)
+    if c.nf and c.nf > 0:
+        ax.axhline(c.nf, color="gray", lw=0.9, ls=":", zorder=1)
+        c.floor_drawn = float(c.nf)
     else:
-        note = ax.text(
+        c.note = ax.text(
             0.01,
             0.01,
             "reference noise floor = 0 (exact reference: delta lights only)",
@@ -224,9 +248,12 @@ def chart_layout(scene: dict, metric: str = REPORT_METRIC, size: str = "wide") -
             va="bottom",
         )
 
-    # legend: only what the chart shows
+
+def _legend_handles(c: _Chart) -> list:
+    """Legend entries: only what the chart shows."""
     from matplotlib.lines import Line2D
 
+    kinds = {r.get("kind") for *_, r in c.res}
     handles = []
     if "model" in kinds or None in kinds:
         handles.append(
@@ -236,21 +263,27 @@ def chart_layout(scene: dict, metric: str = REPORT_METRIC, size: str = "wide") -
         handles.append(
             Line2D([], [], ls="none", marker="D", color="tab:green", label="implementation check")
         )
-    if clipped:
+    if c.clipped:
         handles.append(
             Line2D([], [], ls="none", marker="v", color="gray", label="error 0 (axis floor)")
         )
-    if any(t[2] > t[1] for _, t, _, _ in res):
+    if any(t[2] > t[1] for _, t, _, _ in c.res):
         handles.append(Line2D([], [], color="gray", marker="|", label="timing min–max"))
-    if lad:
+    if c.lad:
         handles.append(
             Line2D([], [], color="tab:orange", marker="s", ms=4, label="Mitsuba direct (spp)")
         )
-    if front:
+    if c.front:
         handles.append(Line2D([], [], color="k", ls="--", lw=0.9, label="Pareto front"))
-    if floor_drawn is not None:
+    if c.floor_drawn is not None:
         handles.append(Line2D([], [], color="gray", ls=":", label="reference noise floor"))
-    spread = any(t[2] > t[1] for _, t, _, _ in res)
+    return handles
+
+
+def _annotate_axes(ax, c: _Chart, scene: dict, metric: str, size: str) -> None:
+    """Axis labels, the legend (below the axes) and the title."""
+    handles = _legend_handles(c)
+    spread = any(t[2] > t[1] for _, t, _, _ in c.res)
     ax.set_xlabel(
         "time per frame [s], warm median" + ("; bars: min–max over runs" if spread else ""),
         fontsize=8.5,
@@ -260,7 +293,7 @@ def chart_layout(scene: dict, metric: str = REPORT_METRIC, size: str = "wide") -
         fontsize=7.5,
         loc="upper center",
         bbox_to_anchor=(0.5, -0.13 if size == "wide" else -0.19),
-        ncol=legend_cols,
+        ncol=CHART_SIZES[size][2],
         frameon=False,
     )
     ax.set_ylabel(_METRIC_LABEL.get(metric, metric) + " (log)", fontsize=8.5)
@@ -270,47 +303,57 @@ def chart_layout(scene: dict, metric: str = REPORT_METRIC, size: str = "wide") -
         name = "…/" + name.replace("\\", "/").rsplit("/", 1)[-1]
     ax.set_title(f"{name} — speed vs accuracy ({w}×{h})", fontsize=9.5)
 
-    # labels: numbers for the local configurations, "N spp" for the ladder
-    renderer = fig.canvas.get_renderer()  # text sizes need no full draw
-    to_px = ax.transData.transform
-    bbox = ax.get_window_extent(renderer)
-    bounds = (bbox.x0 + 2, bbox.y0 + 2, bbox.x1 - 2, bbox.y1 - 2)
-    texts, anchors = [], []
-    for num, (med, *_), e, _r in res:
-        texts.append((str(num), "black"))
-        anchors.append(tuple(to_px((med, max(e, floor)))))
-    for spp, t, e, _x in lad:
-        texts.append((f"{spp} spp", "tab:orange"))
-        anchors.append(tuple(to_px((t, max(e, floor)))))
-    sizes = []
-    for text, _ in texts:
-        probe = ax.text(0, 0, text, fontsize=7, transform=None)
-        ext = probe.get_window_extent(renderer)
-        probe.remove()
-        sizes.append((ext.width + 4, ext.height + 2))
-    marker_boxes = [(x - 5, y - 5, x + 5, y + 5) for x, y in (to_px(p) for p in markers_xy)]
+
+def _label_obstacles(c: _Chart, to_px, bounds, marker_boxes, renderer) -> list:
+    """Boxes (display pixels) a label must not cover: markers, the note, the
+    front's steps, the ladder's segments, the timing bars, the noise floor."""
     obstacles = list(marker_boxes)
-    if note is not None:
-        e = note.get_window_extent(renderer)
+    if c.note is not None:
+        e = c.note.get_window_extent(renderer)
         obstacles.append((e.x0, e.y0, e.x1, e.y1))
-    if front:
-        fx, fy = zip(*(to_px(p) for p in front))
+    if c.front:
+        fx, fy = zip(*(to_px(p) for p in c.front))
         # the step path: horizontal to the next time, then vertical
         sx, sy = [fx[0]], [fy[0]]
         for i in range(1, len(fx)):
             sx += [fx[i], fx[i]]
             sy += [fy[i - 1], fy[i]]
         obstacles += _segment_boxes(sx, sy)
-    if lad:
-        lpx = [to_px((t, max(e, floor))) for _, t, e, _ in lad]
+    if c.lad:
+        lpx = [to_px((t, c.y(e))) for _, t, e, _ in c.lad]
         obstacles += _segment_boxes([p[0] for p in lpx], [p[1] for p in lpx])
-    for _, (_med, tmin, tmax, _), e, _r in res:  # the timing bars
+    for _, (_med, tmin, tmax, _), e, _r in c.res:  # the timing bars
         if tmax > tmin:
-            (x0, y0), (x1, _) = to_px((tmin, max(e, floor))), to_px((tmax, max(e, floor)))
+            (x0, y0), (x1, _) = to_px((tmin, c.y(e))), to_px((tmax, c.y(e)))
             obstacles += _segment_boxes([x0, x1], [y0, y0], step=5, half=2.5)
-    if floor_drawn is not None:
-        y = to_px((1.0, floor_drawn))[1]
+    if c.floor_drawn is not None:
+        y = to_px((1.0, c.floor_drawn))[1]
         obstacles += _segment_boxes([bounds[0], bounds[2]], [y, y], step=6)
+    return obstacles
+
+
+def _place_point_labels(fig, ax, c: _Chart) -> tuple[dict, list]:
+    """Numbers for the local configurations, "N spp" for the ladder, placed
+    clear of each other and of the drawing; (text → box, marker boxes)."""
+    renderer = fig.canvas.get_renderer()  # text sizes need no full draw
+    to_px = ax.transData.transform
+    bbox = ax.get_window_extent(renderer)
+    bounds = (bbox.x0 + 2, bbox.y0 + 2, bbox.x1 - 2, bbox.y1 - 2)
+    texts, anchors = [], []
+    for num, (med, *_), e, _r in c.res:
+        texts.append((str(num), "black"))
+        anchors.append(tuple(to_px((med, c.y(e)))))
+    for spp, t, e, _x in c.lad:
+        texts.append((f"{spp} spp", "tab:orange"))
+        anchors.append(tuple(to_px((t, c.y(e)))))
+    sizes = []
+    for text, _ in texts:
+        probe = ax.text(0, 0, text, fontsize=7, transform=None)
+        ext = probe.get_window_extent(renderer)
+        probe.remove()
+        sizes.append((ext.width + 4, ext.height + 2))
+    marker_boxes = [(x - 5, y - 5, x + 5, y + 5) for x, y in (to_px(p) for p in c.markers_xy)]
+    obstacles = _label_obstacles(c, to_px, bounds, marker_boxes, renderer)
     boxes = place_labels(anchors, sizes, obstacles, bounds)
     inv = ax.transData.inverted().transform
     labels = {}
@@ -333,12 +376,36 @@ def chart_layout(scene: dict, metric: str = REPORT_METRIC, size: str = "wide") -
             ),
         )
         labels[text] = b
+    return labels, marker_boxes
+
+
+def chart_layout(scene: dict, metric: str = REPORT_METRIC, size: str = "wide") -> dict[str, Any]:
+    """Build the speed–accuracy chart; returns the figure and its label boxes.
+
+    ``size``: ``wide`` (a desktop page) or ``narrow`` (a phone: the same chart
+    with larger text relative to its width, legend in two columns).
+
+    Keys: ``figure`` (matplotlib), ``labels`` (text → box in display pixels),
+    ``markers`` (boxes of the plotted points), ``noise_floor`` (the value, or
+    None when it is 0 and only noted), ``clipped`` (numbers of the results
+    whose error is 0, drawn on the axis floor as ▼).
+    """
+    import matplotlib
+
+    matplotlib.use("Agg")
+
+    c = _chart_data(scene, metric)
+    fig, ax = _chart_axes(c, size)
+    _draw_results(ax, c)
+    _draw_references(ax, c)
+    _annotate_axes(ax, c, scene, metric, size)
+    labels, marker_boxes = _place_point_labels(fig, ax, c)
     return {
         "figure": fig,
         "labels": labels,
         "markers": marker_boxes,
-        "noise_floor": floor_drawn,
-        "clipped": clipped,
+        "noise_floor": c.floor_drawn,
+        "clipped": c.clipped,
     }
 
 
