@@ -13,8 +13,26 @@ def _fmt_t(t: float | None) -> str:
 
 def format_report(r: dict) -> str:
     """The report as readable text tables."""
+    out = _header(r)
+    for table in (
+        _kernel_table,
+        _light_loop_table,
+        _specialization_table,
+        _frame_table,
+        _scaling_table,
+        _memory_table,
+        _pipeline_tables,
+        _targets_table,
+    ):
+        out += table(r)
+    out.append(f"\nelapsed {r['elapsed_s']:.0f} s")
+    return "\n".join(out)
+
+
+def _header(r: dict) -> list[str]:
+    """The title lines: versions, machine, timing method."""
     m = r["machine"]
-    out = [
+    return [
         f"localillum {r['localillum_version']} bench ({r['mode']}), variant {r['variant']}, "
         f"mitsuba {r['mitsuba_version']}, drjit {r['drjit_version']}",
         f"machine: {m['cpu_count']} CPUs ({m['cpu']}), {m['platform']}, "
@@ -22,6 +40,11 @@ def format_report(r: dict) -> str:
         f"timings: median of {r['settings']['runs']} warm runs (full frame: "
         f"{r['settings']['frame_runs']}), candidates round-robin, dr.sync_thread()",
     ]
+
+
+def _kernel_table(r: dict) -> list[str]:
+    """The shading kernel alone, Dr.Jit vs NumPy, and its compile times."""
+    out: list[str] = []
     out += ["", "shading kernel alone (synthetic G-buffer, mixed lights), warm"]
     out.append(
         f"{'pixels':>9} {'lights':>6} {'loop':>6} {'Dr.Jit':>10} {'ns/px·l':>8} "
@@ -47,6 +70,12 @@ def format_report(r: dict) -> str:
                 if c["light_loop"] == "auto"
             )
         )
+    return out
+
+
+def _light_loop_table(r: dict) -> list[str]:
+    """Unrolled vs symbolic light loops, and the policy between them."""
+    out: list[str] = []
     out += ["", "light loops: unrolled vs symbolic loop (kernel G-buffer), warm and compile"]
     comp = {}
     for c in (r.get("compile") or {}).get("rows", []):
@@ -68,6 +97,12 @@ def format_report(r: dict) -> str:
         f"  policy: unroll groups of <= {pol.get('unroll_max')} lights, else loop "
         f"({pol.get('loop_chunk')} lights per iteration)"
     )
+    return out
+
+
+def _specialization_table(r: dict) -> list[str]:
+    """Kernels specialized to the scene vs generic ones."""
+    out: list[str] = []
     out += ["", "specialization: kernel for what the scene needs vs generic (same values)"]
     out.append(f"{'':44} {'special':>9} {'generic':>9} {'gain':>6} {'ops':>12} {'max diff':>9}")
     for s in r["specialization"]:
@@ -76,6 +111,12 @@ def format_report(r: dict) -> str:
             f"{s['gain']:>5.2f}x {s['ops_specialized']:>5}/{s['ops_generic']:<6} "
             f"{s['max_rel_diff']:>9.1e}"
         )
+    return out
+
+
+def _frame_table(r: dict) -> list[str]:
+    """The full frame against Mitsuba."""
+    out: list[str] = []
     fr = r.get("frame")
     if fr:
         w, h = fr["resolution"]
@@ -105,6 +146,12 @@ def format_report(r: dict) -> str:
             f"{a['local_vs_equal_max_rel']:.1e}; "
             f"Mitsuba 1-spp all lights: rel. RMSE {a['single_pass_rel_rmse']:.2f} (noise)"
         )
+    return out
+
+
+def _scaling_table(r: dict) -> list[str]:
+    """ns per pixel·light over sizes and light counts; compile vs lights."""
+    out: list[str] = []
     sc = r.get("scaling")
     if sc:
         out += ["", "scaling: ns per pixel·light (Dr.Jit, warm)"]
@@ -131,6 +178,12 @@ def format_report(r: dict) -> str:
                     for f in r["compile"]["frame"]
                 )
             )
+    return out
+
+
+def _memory_table(r: dict) -> list[str]:
+    """Peak memory of a render, the refusal under --max-memory, the tiling."""
+    out: list[str] = []
     mem = r.get("memory")
     if mem:
         w, h = mem["size"]
@@ -158,7 +211,12 @@ def format_report(r: dict) -> str:
                 f"  tiles {t['tiles']} x {t['tile_lanes']} lanes, {t['launches']} launches; "
                 f"planned peak {t['estimated_peak_bytes'] / 1e9:.2f} GB over the base process"
             )
-    out += _pipeline_tables(r)
+    return out
+
+
+def _targets_table(r: dict) -> list[str]:
+    """The CUDA run and the targets, pass or miss."""
+    out: list[str] = []
     cu = r.get("cuda")
     if cu is not None:
         out += ["", "cuda_ad_rgb: " + (cu["skipped"] if "skipped" in cu else "see JSON 'cuda'")]
@@ -167,8 +225,7 @@ def format_report(r: dict) -> str:
         mark = {True: "PASS", False: "MISS", None: "n/a "}[t["pass"]]
         val = "-" if t["measured"] is None else f"{t['measured']:.3g}"
         out.append(f"  [{mark}] {t['target']:66} measured {val:>8}  {t['note']}")
-    out.append(f"\nelapsed {r['elapsed_s']:.0f} s")
-    return "\n".join(out)
+    return out
 
 
 def _pipeline_tables(r: dict) -> list[str]:
