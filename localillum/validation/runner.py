@@ -36,12 +36,12 @@ from .references import get_reference, reference_attributes
 
 __all__ = ["validate_scene", "ZTEST_PASS", "LADDER_MAX_DELTA", "timing_entry"]
 
-#: design.md §8: the z-test passes when >= 99.75 % of pixels pass
+#: docs/design.md §8: the z-test passes when >= 99.75 % of pixels pass
 ZTEST_PASS = ZTEST_REQUIRED_PASS_FRACTION
 #: Mitsuba ladder ceiling for delta-only scenes (their reference needs 1 spp)
 LADDER_MAX_DELTA = 64
 LADDER_MAX_DELTA_QUICK = 16
-#: the noise floor of design.md §7's schema (every metric is in noise_floor_all)
+#: the noise floor of docs/design.md §7's schema (every metric is in noise_floor_all)
 NOISE_FLOOR_KEYS = ("rmse", "delta_e2000_mean", "flip_mean")
 #: warm timing runs per configuration and ladder rung
 RUNS = 5
@@ -75,7 +75,7 @@ def validate_scene(
     log=None,
 ) -> dict[str, Any]:
     """Validate one scene; writes EXRs under ``out_dir`` and returns its
-    report.json entry (design.md §7 schema plus extra keys)."""
+    report.json entry (docs/design.md §7 schema plus extra keys)."""
     log = log or (lambda msg: None)
     loaded = spec if isinstance(spec, LoadedScene) else load_scene(spec)
     label = loaded.label
@@ -92,8 +92,47 @@ def validate_scene(
     )
     log(f"{label}: {res[0]}x{res[1]}, reference {ref_spp} spp, {len(candidates)} configurations")
     exact_rtol = sweep.exact_tolerance(loaded)
+    scene_dir = out_dir / _safe_name(label)
 
     # 1. references and the noise floor
+    ref, floor_all = _references(
+        loaded, ref_spp, seed, res, use_cache, deterministic, exact_rtol, scene_dir
+    )
+
+    # 2. timing: local configurations and Mitsuba's ladder, interleaved
+    ladder_cases = {
+        f"mitsuba {spp} spp": user_render(loaded, res, spp, seed + 1000 + spp) for spp in spps
+    }
+    local_t, ladder_t = sweep.time_candidates(loaded, candidates, runs, others=ladder_cases)
+
+    # 3. configurations, 4. Mitsuba's ladder, the Pareto front over both
+    results = _configurations(
+        loaded, an, candidates, ref, local_t, deterministic, exact_rtol, out_dir, scene_dir, log
+    )
+    ladder = _ladder(loaded, spps, seed, res, ref, ladder_t)
+    pts = [(r["time_s"], r["metrics"]["delta_e2000_mean"]) for r in results + ladder]
+    for r, f in zip(results + ladder, sweep.pareto_front(pts)):
+        r["pareto"] = f
+    return _scene_entry(
+        loaded,
+        an,
+        seed,
+        res,
+        ref_spp,
+        ref,
+        floor_all,
+        deterministic,
+        exact_rtol,
+        runs,
+        results,
+        ladder,
+    )
+
+
+def _references(loaded, ref_spp, seed, res, use_cache, deterministic, exact_rtol, scene_dir):
+    """1. The reference (written as ``reference.exr``), a second one of the next
+    seed, and the noise floor: the metrics between the two."""
+    label = loaded.label
     bar = sweep.stage(label, "references", 2 * len(loaded.emitters))
     try:
         refs = [
@@ -117,21 +156,21 @@ def validate_scene(
         spp=ref_spp,
         exact_rtol=exact_rtol,
     )
-    scene_dir = out_dir / _safe_name(label)
     scene_dir.mkdir(parents=True, exist_ok=True)
     write_exr(
         scene_dir / "reference.exr",
         {"beauty": ref.image, "variance": ref.variance},
         reference_attributes(loaded, ref_spp, seed, res, render_time_s=ref.render_time_s),
     )
+    return ref, floor_all
 
-    # 2. timing: local configurations and Mitsuba's ladder, interleaved
-    ladder_cases = {
-        f"mitsuba {spp} spp": user_render(loaded, res, spp, seed + 1000 + spp) for spp in spps
-    }
-    local_t, ladder_t = sweep.time_candidates(loaded, candidates, runs, others=ladder_cases)
 
-    # 3. configurations
+def _configurations(
+    loaded, an, candidates, ref, local_t, deterministic, exact_rtol, out_dir, scene_dir, log
+) -> list[dict[str, Any]]:
+    """3. Every local configuration against the reference: its EXR (with the
+    error maps) and its ``results`` entry, in the candidates' order."""
+    label = loaded.label
     results = []
     bar = sweep.stage(label, "configurations", len(candidates))
     try:
@@ -173,9 +212,13 @@ def validate_scene(
         bar.close()
     order = {c.label: i for i, c in enumerate(candidates)}
     results.sort(key=lambda r: order[r["label"]])
+    return results
 
-    # 4. Mitsuba's ladder: images with pixel-centre rays, times from mi.render
+
+def _ladder(loaded, spps, seed, res, ref, ladder_t) -> list[dict[str, Any]]:
+    """4. Mitsuba's ladder: images with pixel-centre rays, times from mi.render."""
     ladder = []
+    label = loaded.label
     bar = sweep.stage(label, "ladder", len(spps))
     try:
         for spp in spps:
@@ -190,10 +233,25 @@ def validate_scene(
             bar.update(1)
     finally:
         bar.close()
+    return ladder
 
-    pts = [(r["time_s"], r["metrics"]["delta_e2000_mean"]) for r in results + ladder]
-    for r, f in zip(results + ladder, sweep.pareto_front(pts)):
-        r["pareto"] = f
+
+def _scene_entry(
+    loaded,
+    an,
+    seed,
+    res,
+    ref_spp,
+    ref,
+    floor_all,
+    deterministic,
+    exact_rtol,
+    runs,
+    results,
+    ladder,
+) -> dict[str, Any]:
+    """The scene's report.json entry."""
+    label = loaded.label
     entry = {
         "scene": label,
         "content_hash": loaded.content_hash(),
