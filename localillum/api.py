@@ -302,7 +302,7 @@ class Report:
     _tmp: Any = field(default=None, repr=False)
 
     def to_dict(self) -> dict:
-        """report.json as a dict (design.md §7 schema and its extra keys)."""
+        """report.json as a dict (docs/design.md §7 schema and its extra keys)."""
         return self.data
 
     @property
@@ -357,7 +357,7 @@ def validate(
     **options,
 ) -> Report:
     """Validate scenes against Mitsuba: every local configuration of the grid,
-    the reference's noise floor and Mitsuba's spp ladder (design.md §8).
+    the reference's noise floor and Mitsuba's spp ladder (docs/design.md §8).
 
     Parameters
     ----------
@@ -464,7 +464,7 @@ def light_breakdown(
     """Each light's share of the error of one configuration (report.json
     ``per_light``).
 
-    The reference is rendered one emitter at a time (design.md §8), so for
+    The reference is rendered one emitter at a time (docs/design.md §8), so for
     each emitter j there is a reference image R_j (Mitsuba ``direct`` with
     emitter j alone, the same seeds as the reference, so Σ_j R_j is the
     reference) and a local image L_j (the configuration with light j alone).

@@ -7,7 +7,7 @@ row 0 at the top as Mitsuba's film.
 
 Sample positions (:class:`FilmSampler`):
 
-- ``spp = 1``: the pixel centre (design.md §3: the local model and the
+- ``spp = 1``: the pixel centre (docs/design.md §3: the local model and the
   validation reference see the same rays).
 - ``spp > 1``: the film's reconstruction filter by **filter importance
   sampling** (Ernst, Stamminger & Greiner 2006, "Filter importance sampling";
@@ -69,7 +69,7 @@ FILTER_TABLE = 1025
 
 
 def box_film(width: int, height: int) -> dict:
-    """An ``hdrfilm`` with a box filter (design.md §3: no Gaussian blur)."""
+    """An ``hdrfilm`` with a box filter (docs/design.md §3: no Gaussian blur)."""
     return {
         "type": "hdrfilm",
         "width": int(width),
@@ -89,7 +89,7 @@ def make_sensor(sensor, resolution: tuple[int, int], spp: int = 1, seed: int = 0
     """A copy of ``sensor`` with a ``resolution`` film, a box filter and a sampler.
 
     The sampler is ``stratified`` without jitter for ``spp = 1`` (pixel-centre
-    rays, design.md §3) and ``independent`` seeded with ``seed`` otherwise
+    rays, docs/design.md §3) and ``independent`` seeded with ``seed`` otherwise
     (what :mod:`localillum.validation.direct` renders Mitsuba with).
     ``perspective``, ``orthographic`` and ``thinlens`` sensors are re-created
     from their parameters (``mi.traverse``); any other sensor is used as it is

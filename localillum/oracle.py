@@ -1,4 +1,4 @@
-"""NumPy oracle of the local model, written from design.md §5.
+"""NumPy oracle of the local model, written from docs/design.md §5.
 
 An independent, plain NumPy (float64) implementation of every formula the
 Dr.Jit kernels compute; the tests check the kernels against it on seeded
@@ -105,7 +105,7 @@ def spot_cosine(cos_theta, cos_cutoff, exponent, has_cone=True):
 
 
 def shade_light(n, v, l, E, k_d, k_s, alpha, is_phong, normalization="energy"):
-    """(L_d, L_s) of one light with light term E, as design.md §5."""
+    """(L_d, L_s) of one light with light term E, as docs/design.md §5."""
     cos_l = dot(n, l)
     lit = (cos_l > 0)[..., None]
     c = np.maximum(cos_l, 0.0)[..., None]

@@ -1,7 +1,7 @@
 """Timing: warm, interleaved round-robin runs with their spread reported.
 
 Dr.Jit is asynchronous, so the clock stops only after ``dr.eval`` +
-``dr.sync_thread()`` (design.md §2); NumPy results pass through unchanged.
+``dr.sync_thread()`` (docs/design.md §2); NumPy results pass through unchanged.
 
 One helper times everything the package reports (``validate``, ``--model
 auto``, ``bench``, ``demo``): :func:`time_interleaved` calls every case once

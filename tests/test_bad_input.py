@@ -1,4 +1,4 @@
-"""Bad input, everywhere (design.md §7): every command, every kind of bad scene,
+"""Bad input, everywhere (docs/design.md §7): every command, every kind of bad scene,
 parameter, output path and manifest gives exit status 2, exactly one line on
 stderr that names the file / object / value, no traceback and no output.
 The XML, manifest and suite loaders are fuzzed: success or BadInputError only."""

@@ -1,4 +1,4 @@
-"""Tests for :mod:`localillum.outputs.exr` (design §6)."""
+"""Tests for :mod:`localillum.outputs.exr` (docs/design.md §6)."""
 
 from __future__ import annotations
 

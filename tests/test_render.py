@@ -21,7 +21,7 @@ from localillum.outputs.exr import read_exr
 from localillum.render import RenderConfig, render
 from localillum.scene.loader import load_scene
 
-#: design.md §5 "Consequence": local = Mitsuba direct to float precision
+#: docs/design.md §5 "Consequence": local = Mitsuba direct to float precision
 EXACT_RTOL = 1e-4
 #: absolute floor below which pixels are compared absolutely (dark pixels)
 EXACT_FLOOR = 1e-3

@@ -8,7 +8,7 @@ classic --shading gouraud|flat --no-shadows`` and as OpenGL state for
 :mod:`gl_fixed_function` (OSMesa / llvmpipe, float framebuffer, clamping
 off), then compared per pixel.
 
-How the two lighting equations correspond (design.md §5 classic; OpenGL 2.1
+How the two lighting equations correspond (docs/design.md §5 classic; OpenGL 2.1
 §2.14.1, :math:`\odot` = clamped dot product):
 
 .. math::
@@ -58,7 +58,7 @@ Silhouettes and the bowls' rims are edges too.
 
 Flat: ``GL_FLAT`` colours a triangle with its *provoking vertex* (the last,
 §2.14.7), lit at that vertex; localillum's ``flat`` lights the centroid
-(design.md §5). To compare the same quantity, each triangle is drawn as
+(docs/design.md §5). To compare the same quantity, each triangle is drawn as
 three around its centroid, the centroid last, every vertex with the face
 normal; plain ``GL_FLAT`` on the mesh is also drawn and differs from
 localillum's flat (reported: the difference is the model's variation over
@@ -97,7 +97,7 @@ CAMERA = {
     "near": 0.5,
     "far": 40.0,
 }
-#: light parameters in localillum's terms (design.md §4/§5); OpenGL 2.1 has at
+#: light parameters in localillum's terms (docs/design.md §4/§5); OpenGL 2.1 has at
 #: least 8 lights, GL_SHININESS and GL_SPOT_EXPONENT in [0, 128]
 POINT = {
     "position": [2.5, -3.0, 3.5],

@@ -34,7 +34,7 @@ PERPENDICULAR_ATOL = 1e-5
 #: tangent is at least this large somewhere (≈ 17°).
 WRONG_NORMAL_MIN_COS = 0.3
 
-#: The names the brief and design.md §8 ask for.
+#: The names the brief and docs/design.md §8 ask for.
 EXPECTED_NAMES = {
     "three-spheres",
     "spheres",
@@ -56,7 +56,7 @@ EXPECTED_NAMES = {
     "degenerate-triangles",
 }
 
-#: design.md §8 failure cases that a scene can exhibit (NaN/Inf parameters are
+#: docs/design.md §8 failure cases that a scene can exhibit (NaN/Inf parameters are
 #: rejected input, not scenes).
 FAILURE_CASES = {
     "highlight inside a large triangle (Gouraud misses it)",

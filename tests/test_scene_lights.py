@@ -27,7 +27,7 @@ from localillum.shading import model as M
 from localillum.shading.lights import EmitterLight
 from localillum.validation.direct import render_direct
 
-#: design.md §5: delta lights, plugin BSDFs → local = Mitsuba to float precision
+#: docs/design.md §5: delta lights, plugin BSDFs → local = Mitsuba to float precision
 EXACT_RTOL = 1e-4
 #: pixels darker than this are compared absolutely
 EXACT_FLOOR = 1e-3

@@ -1,7 +1,7 @@
-"""Tests for :mod:`localillum.scene.plugins` (design.md §3–§5).
+"""Tests for :mod:`localillum.scene.plugins` (docs/design.md §3–§5).
 
 The plugins are checked against independent NumPy implementations of the
-formulas in design.md §4 (float64), against Mitsuba's own ``direct``
+formulas in docs/design.md §4 (float64), against Mitsuba's own ``direct``
 integrator per pixel, and their samplers with Mitsuba's χ² test.
 """
 
@@ -32,7 +32,7 @@ ROOT = Path(__file__).resolve().parents[1]
 #: is amplified by α in c^α, so the relative tolerance grows with α.
 EVAL_RTOL = 1e-5
 EVAL_RTOL_PER_ALPHA = 2e-7
-#: Mitsuba ``direct`` vs the closed form on Mitsuba's own G-buffer (design §5).
+#: Mitsuba ``direct`` vs the closed form on Mitsuba's own G-buffer (docs/design.md §5).
 DIRECT_RTOL = 1e-4
 #: Absolute floor for near-zero pixels, relative to the image maximum.
 DIRECT_ATOL_FRACTION = 1e-6
@@ -120,7 +120,7 @@ def _si(mi, dr, wi):
     return si
 
 
-# -- NumPy oracles (float64, design.md §4) -----------------------------------
+# -- NumPy oracles (float64, docs/design.md §4) -----------------------------------
 
 
 def np_brdf_cos(plugin, wi, wo, k_d, k_s, alpha):
@@ -216,7 +216,7 @@ def _by_type(scene, plugins):
 
 
 def test_xml_defaults_match_design(mi, dr):
-    """design.md §4 defaults: k_d 0.5, k_s 0.2, α 30, k_a = k_d; (a, b, c) = (0, 0, 1)."""
+    """docs/design.md §4 defaults: k_d 0.5, k_s 0.2, α 30, k_a = k_d; (a, b, c) = (0, 0, 1)."""
     from localillum.scene import plugins
 
     scene = mi.load_string(XML_DEFAULTS, optimize=False)
@@ -775,7 +775,7 @@ def _gbuffer(mi, dr, scene):
 
 
 def _closed_form(light_name, plugin, p, n, v):
-    """design.md §5 energy normalization, delta light, float64."""
+    """docs/design.md §5 energy normalization, delta light, float64."""
     cfg = LIGHTS[light_name]
     origin = np.array(cfg["position"] if "position" in cfg else cfg["origin"], np.float64)
     delta = origin - p

@@ -30,7 +30,7 @@ from localillum.validation.direct import render_direct_centres
 from localillum.validation.references import get_reference, reference_key
 
 #: pixel-centre Mitsuba ``direct`` with delta lights and the phong /
-#: blinnphong plugins equals the local model to float32 rounding (design.md §5)
+#: blinnphong plugins equals the local model to float32 rounding (docs/design.md §5)
 EXACT_RTOL, EXACT_ATOL = 1e-4, 1e-6
 RES = (24, 16)
 

@@ -32,7 +32,7 @@ def _num(x):
 
 
 def check_schema(report: dict) -> None:
-    """design.md §7 report.json (extra keys allowed)."""
+    """docs/design.md §7 report.json (extra keys allowed)."""
     assert isinstance(report["localillum_version"], str)
     assert isinstance(report["mitsuba_version"], str)
     assert isinstance(report["scenes"], list) and report["scenes"]

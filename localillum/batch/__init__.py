@@ -1,4 +1,4 @@
-"""``localillum batch``: scenes × configurations from a TOML manifest (design.md §9).
+"""``localillum batch``: scenes × configurations from a TOML manifest (docs/design.md §9).
 
 A manifest lists render and validate jobs; a list value sweeps (the jobs of
 a table are the cartesian product of its lists)::

@@ -28,7 +28,7 @@ __all__ = [
     "atomic_text",
 ]
 
-#: layers every render output must have (design.md §6)
+#: layers every render output must have (docs/design.md §6)
 REQUIRED_LAYERS = (
     "beauty",
     "ambient",

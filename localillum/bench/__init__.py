@@ -14,7 +14,7 @@ writes JSON (``-o BENCH.json``); it never fails on a slow result. Sections:
   ambient code, shadow rays); same values, different speed.
 - **frame**: G-buffer trace + shade at 1 MP with 4 delta lights, shadows on
   and off, against Mitsuba ``direct`` one emitter at a time (the
-  equal-quality baseline, design.md §3) and a single noisy all-lights 1-spp
+  equal-quality baseline, docs/design.md §3) and a single noisy all-lights 1-spp
   ``direct`` pass.
 - **scaling**: time per pixel·light from 256² to 2048² pixels and 1 to 512
   lights; compile time against the light count (a subprocess with Dr.Jit's

@@ -30,7 +30,7 @@ from ._common import _measure, _stats, bench_scene
 from .config import BenchConfig
 from .probes import STARTUP_CODE, cli, python_env
 
-#: Mitsuba ``direct`` as the references use it (design.md §3)
+#: Mitsuba ``direct`` as the references use it (docs/design.md §3)
 _DIRECT = {"type": "direct", "hide_emitters": True, "emitter_samples": 1, "bsdf_samples": 1}
 
 

@@ -20,7 +20,7 @@ from .config import BenchConfig
 from .probes import child, cli
 
 _GB = 1e9
-#: Mitsuba ``direct`` as the references use it (design.md §3)
+#: Mitsuba ``direct`` as the references use it (docs/design.md §3)
 _DIRECT = {"type": "direct", "hide_emitters": True, "emitter_samples": 1, "bsdf_samples": 1}
 
 

@@ -1,4 +1,4 @@
-"""The ``localillum`` command line (design.md §7): one module per command.
+"""The ``localillum`` command line (docs/design.md §7): one module per command.
 
 Each command module has ``add_parser(subparsers)`` and ``run(args) -> int``.
 Nothing in the library imports this package.

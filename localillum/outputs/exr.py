@@ -1,4 +1,4 @@
-"""Multi-layer OpenEXR output (design §6).
+"""Multi-layer OpenEXR output (docs/design.md §6).
 
 A render is stored as one single-part, scanline, ZIP-compressed, float32
 OpenEXR file. Each layer is a group of channels named ``<layer>.<suffix>``
@@ -101,7 +101,7 @@ channels of a render): ``zip`` is the fastest lossless codec that compresses
 (about 3:1, 30 MB per megapixel), ``zips`` is as large and about 10 % slower,
 ``piz`` 4 % smaller but about twice as slow to write, ``dwaa`` lossy
 (positions, depths and normals change), ``none`` about 5x faster to write but
-3x larger. It is also design.md §6's contract."""
+3x larger. It is also docs/design.md §6's contract."""
 
 COVERAGE = "coverage"
 """Name of the layer stored in the top-level ``A`` channel (alpha)."""

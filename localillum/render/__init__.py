@@ -10,7 +10,7 @@ memory budget, each launch short (:mod:`localillum.render.tiles`); the split
 never changes a value. The layers are read back into planar NumPy buffers
 tile by tile (one pass, no copy left for the EXR writer).
 
-Shading modes (design.md §5):
+Shading modes (docs/design.md §5):
 
 - ``phong``: the model per fragment with Mitsuba's shading normal (exactly
   what Mitsuba's ``direct`` integrator evaluates with the ``phong`` /
@@ -179,7 +179,7 @@ class RenderConfig:
         return (self.resolution, int(self.spp), int(self.seed))
 
     def report_dict(self) -> dict:
-        """The ``config`` object of report.json (design.md §7)."""
+        """The ``config`` object of report.json (docs/design.md §7)."""
         return {
             "model": self.model,
             "normalization": self.normalization,
@@ -223,7 +223,7 @@ class RenderOutput:
 
 
 def header_attributes(loaded: LoadedScene, cfg: RenderConfig, variant: str) -> dict[str, object]:
-    """EXR header attributes (design.md §6), typed as OpenEXR types them.
+    """EXR header attributes (docs/design.md §6), typed as OpenEXR types them.
 
     Every :class:`RenderConfig` field is recorded as ``localillum.<field>``
     (ints as ``int``, reals as ``float``, booleans as ``"true"``/``"false"``,

@@ -1,11 +1,11 @@
-r"""Built-in scenes: ``builtin:NAME`` and ``localillum scenes`` (design.md §4, §8).
+r"""Built-in scenes: ``builtin:NAME`` and ``localillum scenes`` (docs/design.md §4, §8).
 
 Every scene is a Mitsuba 3 scene dict for ``mi.load_dict`` (load it with
 ``optimize=False`` so shapes keep their identity). All of them share:
 
 - a ``perspective`` sensor with an ``hdrfilm`` (``box`` reconstruction filter,
   ``rgb``, float32) and a ``stratified`` sampler with one un-jittered sample
-  per pixel (pixel-centre rays, design.md §3);
+  per pixel (pixel-centre rays, docs/design.md §3);
 - the integrator ``{"type": "direct", "hide_emitters": True}``;
 - a meaningful dict key for every shape, BSDF and emitter (Mitsuba uses it as
   the object id, so ``shape.id()``, ``bsdf.id()`` and ``emitter.id()`` name
@@ -33,7 +33,7 @@ Tags: ``implementation`` (the local model equals Mitsuba per pixel by
 construction: ``phong``/``blinnphong`` BSDFs, delta lights, a ``constant``
 emitter only on specular-free materials), ``ambient`` (needs ambient occlusion
 on to be exact), ``model`` (physically based BSDFs or area lights: the local
-model is an approximation) and ``failure`` (a design.md §8 failure case).
+model is an approximation) and ``failure`` (a docs/design.md §8 failure case).
 """
 
 from __future__ import annotations
@@ -736,7 +736,7 @@ class BuiltinScene:
     description : one line, shown by ``localillum scenes``.
     build : ``build(resolution=None) -> dict``, a Mitsuba scene dict.
     resolution : default ``(width, height)`` [pixels].
-    failure_case : the design.md §8 failure case it exhibits, if any.
+    failure_case : the docs/design.md §8 failure case it exhibits, if any.
     expectation : the expected failure, in words.
     tags : ``implementation``, ``ambient``, ``model``, ``failure``.
     """

@@ -2,7 +2,7 @@ r"""Fitted materials: the local model least-squares fitted to Mitsuba's ``bsdf.e
 
 The method of Ngan, Durand & Matusik (2005), who fitted Blinn-Phong and other
 analytic models to measured BRDFs: choose the local model's parameters
-(k_d, k_s, α and the lobe, design.md §5, energy normalization) that make its
+(k_d, k_s, α and the lobe, docs/design.md §5, energy normalization) that make its
 BRDF × cos θ closest to what Mitsuba's ``direct`` integrator multiplies a
 delta light by, ``bsdf.eval(ctx, si, wo)`` = f(wi, wo)·cos θ_o, over a
 stratified set of direction pairs.

@@ -1,4 +1,4 @@
-"""Lights: Mitsuba emitters → the local model's lights (design.md §4).
+"""Lights: Mitsuba emitters → the local model's lights (docs/design.md §4).
 
 ``point``, ``spot``, ``directional``, ``constant``, ``attenuated_point`` and
 ``attenuated_spot`` map to one light each; an ``area`` emitter becomes K

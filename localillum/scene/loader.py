@@ -1,6 +1,6 @@
 """Load a scene once: the Mitsuba scene with its materials and lights.
 
-A scene is a Mitsuba 3 scene (design.md §4): an XML file, a Python dict or
+A scene is a Mitsuba 3 scene (docs/design.md §4): an XML file, a Python dict or
 ``builtin:NAME``. :func:`load_scene` instantiates it once (``optimize=False``,
 so meshes keep their identity) and reads what the local model needs:
 

@@ -1,6 +1,6 @@
 r"""Materials: Mitsuba BSDFs → the local model's k_d, k_s, α and lobe.
 
-One :class:`ShapeMaterial` per shape (design.md §4). k_d is read per pixel
+One :class:`ShapeMaterial` per shape (docs/design.md §4). k_d is read per pixel
 as :math:`k_d = s \odot t(\mathbf x) + o` with ``t`` Mitsuba's
 ``eval_diffuse_reflectance`` (so textures work), ``s`` = :attr:`kd_scale`
 and ``o`` = :attr:`kd_offset` per shape; k_s, α, the lobe and sidedness are

@@ -8,7 +8,7 @@ shape's BSDF into its leaf BSDF (mapped to the local model by
 :mod:`localillum.scene.materials`) and a :class:`Surface` record that the
 renderer evaluates per point (:mod:`localillum.render.surfaces`).
 
-What Mitsuba 3.9 computes, and the local model reproduces (design.md §5 is
+What Mitsuba 3.9 computes, and the local model reproduces (docs/design.md §5 is
 unchanged otherwise):
 
 - ``normalmap`` (``normalmap`` texture, RGB): the perturbed normal in the

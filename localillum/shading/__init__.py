@@ -1,1 +1,1 @@
-"""Shading stage: Dr.Jit kernels of the local model (design.md §5)."""
+"""Shading stage: Dr.Jit kernels of the local model (docs/design.md §5)."""

@@ -1,4 +1,4 @@
-r"""Dr.Jit kernels of the local illumination model (design.md §5).
+r"""Dr.Jit kernels of the local illumination model (docs/design.md §5).
 
 One pure function per formula, generic over the array types of the active
 variant (``mi.Float``, ``mi.Vector3f``, ``mi.Color3f`` …; Python scalars work
@@ -88,7 +88,7 @@ def safe_normalize(x: ArrayT) -> ArrayT:
 
 
 def reflect(l: ArrayT, n: ArrayT) -> ArrayT:
-    r"""Mirror direction of ``l`` about ``n`` (design.md §5, lecture typo fixed).
+    r"""Mirror direction of ``l`` about ``n`` (docs/design.md §5, lecture typo fixed).
 
     .. math:: \mathbf r = 2(\mathbf n\cdot\mathbf l)\,\mathbf n - \mathbf l
 

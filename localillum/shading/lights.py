@@ -6,7 +6,7 @@ radiance ``L`` [W/(m²·sr)], angles in degrees. Every parameter is checked on
 construction; a bad value raises :class:`~localillum.errors.BadInputError`
 naming the light, the parameter and the value.
 
-Distance attenuation (the lecture, with ``d`` the *distance*, design.md §5):
+Distance attenuation (the lecture, with ``d`` the *distance*, docs/design.md §5):
 
 .. math:: \\mathrm{att}(d) = \\frac{1}{a + b\\,d + c\\,d^2}
 
@@ -209,7 +209,7 @@ class DirectionalLight:
 
 @dataclass(frozen=True)
 class AreaSampleLight:
-    """One of K point lights standing in for an ``area`` emitter (design §4).
+    """One of K point lights standing in for an ``area`` emitter (docs/design.md §4).
 
     A point on the emitter's surface with unit ``normal`` and a cosine lobe:
     :math:`I(\\omega) = I\\,\\max(\\mathbf n_e\\cdot\\omega, 0)` with ``I = L·A/K``

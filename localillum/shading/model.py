@@ -1,4 +1,4 @@
-"""The local model over many shading points and lights (design.md §5).
+"""The local model over many shading points and lights (docs/design.md §5).
 
 :class:`ShadingPoints` holds what the G-buffer gives per point (position,
 normal, view direction, material); :class:`PackedLights` holds the lights as
@@ -450,7 +450,7 @@ def shade(
 
     Parameters
     ----------
-    normalization : ``"energy"`` or ``"classic"`` (design.md §5).
+    normalization : ``"energy"`` or ``"classic"`` (docs/design.md §5).
     specular : build the specular code (``False`` when every k_s is 0).
     visibility : ``visibility(kind, i, l, d[, active]) -> Bool``: shadow test
         of light ``i`` of a type (``None``: no shadows, V = 1). ``i`` is a

@@ -1,12 +1,12 @@
 r"""Normals: face normals from the winding, vertex-normal averaging, and the
-normal matrix (the lecture's "Shading – The Normal" slides, design.md §5).
+normal matrix (the lecture's "Shading – The Normal" slides, docs/design.md §5).
 
 All functions are Dr.Jit kernels over the active variant's types.
 
 - Face normal of triangle (p0, p1, p2):
   :math:`(\mathbf p_1-\mathbf p_0)\times(\mathbf p_2-\mathbf p_0)`
   — counter-clockwise winding seen from the front gives the front side (the
-  lecture writes the operands the other way round; design.md fixes the
+  lecture writes the operands the other way round; docs/design.md §5 fixes the
   order to Mitsuba's and OpenGL's convention).
 - Vertex normal: :math:`\mathbf n = \sum_j w_j \hat{\mathbf n}_j / |\sum_j w_j\hat{\mathbf n}_j|`
   over the faces adjacent to the vertex with ``uniform`` (w = 1, the

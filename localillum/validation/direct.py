@@ -2,7 +2,7 @@
 
 ``direct`` picks one emitter per sample at random (×N), so a multi-light
 1-spp render is noise; with delta lights and ``emitter_samples > 1`` it is
-biased (design.md §3). A reference therefore renders each emitter alone
+biased (docs/design.md §3). A reference therefore renders each emitter alone
 with ``emitter_samples = bsdf_samples = 1`` and sums the images (light
 transport is linear). With a box filter and pixel-centre rays (``spp = 1``)
 and delta lights this is exactly the quantity the local model computes.

@@ -1,4 +1,4 @@
-"""Cached Mitsuba references (design.md §8).
+"""Cached Mitsuba references (docs/design.md §8).
 
 A reference is Mitsuba ``direct`` rendered one emitter at a time with
 pixel-centre primary rays (:func:`localillum.reference.render_direct_centres`),

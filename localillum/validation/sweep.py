@@ -102,7 +102,7 @@ ENV_DEFAULT = ("sh9", None)
 MATERIAL_LADDER = ("auto", "mapped", "fitted")
 #: BSDFs the local model evaluates exactly (the plugins' formulas; Lambert)
 EXACT_BSDFS = ("phong", "blinnphong", "diffuse")
-#: the registered plugins (design.md §4)
+#: the registered plugins (docs/design.md §4)
 PLUGIN_BSDFS = ("phong", "blinnphong")
 #: :attr:`SceneEmitter.kind` of an environment map
 ENVMAP_KIND = "environment"
@@ -379,7 +379,7 @@ class Candidate:
         )
 
     def report_config(self, analysis: SceneAnalysis) -> dict:
-        """report.json ``config``: design.md §7's keys plus the axes the scene uses."""
+        """report.json ``config``: docs/design.md §7's keys plus the axes the scene uses."""
         c = self.config
         d = c.report_dict()
         if analysis.has_area:
@@ -449,7 +449,7 @@ def _label(an: SceneAnalysis, c: RenderConfig) -> str:
 
 
 def is_implementation(an: SceneAnalysis, c: RenderConfig) -> bool:
-    """True where the local model is exact by construction (design.md §8,
+    """True where the local model is exact by construction (docs/design.md §8,
     question 1): every BSDF a plugin or ``diffuse`` (their formulas are the
     local model's), delta lights (plus a ``constant`` emitter on specular-free
     materials with AO on), Phong shading with shadows, materials not refitted.

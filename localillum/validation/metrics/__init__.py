@@ -1,4 +1,4 @@
-"""Image metrics of the validation report (design.md §7, §8).
+"""Image metrics of the validation report (docs/design.md §7, §8).
 
 Every metric compares a test image ``img`` with a reference ``ref``: two
 ``(H, W, 3)`` arrays of linear sRGB radiance [W/(m²·sr)], any finite float
@@ -115,7 +115,7 @@ __all__ = [
     "error_maps",
 ]
 
-#: ε of relMSE, (x − y)² / (y² + ε) (design.md §8, Rousselle et al. 2011).
+#: ε of relMSE, (x − y)² / (y² + ε) (docs/design.md §8, Rousselle et al. 2011).
 
 #: The metric names of report.json, in report order.
 METRIC_NAMES = (
@@ -207,7 +207,7 @@ def compute_metrics(
     white: float | None = None,
     flip_parameters: Mapping | None = None,
 ) -> dict[str, float]:
-    """The seven ``report.json`` metrics of ``img`` against ``ref`` (design.md §7).
+    """The seven ``report.json`` metrics of ``img`` against ``ref`` (docs/design.md §7).
 
     Parameters
     ----------

@@ -1,4 +1,4 @@
-"""Pixel errors: RMSE, relMSE and SMAPE (design.md §8).
+"""Pixel errors: RMSE, relMSE and SMAPE (docs/design.md §8).
 
 References
 ----------
@@ -16,7 +16,7 @@ from ._common import _mask, _mean, _pair, _positive
 
 __all__ = ["RELMSE_EPS", "rmse", "relmse", "smape"]
 
-#: ε of relMSE, (x − y)² / (y² + ε) (design.md §8, Rousselle et al. 2011).
+#: ε of relMSE, (x − y)² / (y² + ε) (docs/design.md §8, Rousselle et al. 2011).
 RELMSE_EPS = 1e-2
 
 

@@ -1,4 +1,4 @@
-"""The z-test of Mitsuba's render tests, Šidák-corrected (design.md §8).
+"""The z-test of Mitsuba's render tests, Šidák-corrected (docs/design.md §8).
 
 References
 ----------
@@ -33,7 +33,7 @@ __all__ = [
 ZTEST_ALPHA = 0.01
 #: Floor on the per-sample variance in the z statistic (Mitsuba's render tests).
 ZTEST_VARIANCE_FLOOR = 1e-4
-#: The z-test passes when at least this fraction of pixels passes (design.md §8).
+#: The z-test passes when at least this fraction of pixels passes (docs/design.md §8).
 ZTEST_REQUIRED_PASS_FRACTION = 0.9975
 #: Relative tolerance of the exact-equality test used when no variance is known.
 EXACT_RTOL = 1e-4
@@ -151,7 +151,7 @@ def ztest_map(
 ) -> np.ndarray:
     r"""Boolean ``(H, W)`` map of the pixels whose three channels all pass the z-test.
 
-    With a variance (design.md §8, Mitsuba's ``test_renders.py``): a channel
+    With a variance (docs/design.md §8, Mitsuba's ``test_renders.py``): a channel
     passes when its two-sided p-value ``erfc(z/√2)`` exceeds the Šidák
     corrected level :math:`\alpha_s = 1 - (1-\alpha)^{1/N}` over the N pixels
     tested (those in ``mask``, default all), z from :func:`ztest_statistic`.

@@ -1,4 +1,4 @@
-"""Reports of ``validate``: report.json (design.md §7), report.md and report.html.
+"""Reports of ``validate``: report.json (docs/design.md §7), report.md and report.html.
 
 - **report.json**: the data, with ``provenance`` (:func:`provenance`) and per
   scene ``content_hash``, ``seed`` and ``path`` (:func:`scene_provenance`).
