@@ -311,7 +311,7 @@ class Report:
     _tmp: Any = field(default=None, repr=False)
 
     def to_dict(self) -> dict:
-        """report.json as a dict (design.md §7 schema and its extra keys)."""
+        """report.json as a dict (docs/design.md §7 schema and its extra keys)."""
         return self.data
 
     @property

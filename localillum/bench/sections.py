@@ -17,10 +17,10 @@ from ._common import (
     bench_scene,
 )
 from .config import BenchConfig
-from .probes import child
+from .probes import child, cli
 
 _GB = 1e9
-#: Mitsuba ``direct`` as the references use it (design.md §3)
+#: Mitsuba ``direct`` as the references use it (docs/design.md §3)
 _DIRECT = {"type": "direct", "hide_emitters": True, "emitter_samples": 1, "bsdf_samples": 1}
 
 
@@ -436,7 +436,7 @@ def _refusal(cfg: BenchConfig, variant: str, step) -> dict:
             "--variant",
             variant,
         ]
-        data, maxrss = child("loads", {"variant": variant, "argv": argv})
+        data, maxrss = cli(argv)
     return {
         "size": [w, h],
         "limit_bytes": cfg.refusal_limit,

@@ -1,6 +1,6 @@
 r"""Materials: Mitsuba BSDFs → the local model's k_d, k_s, α and lobe.
 
-One :class:`ShapeMaterial` per shape (design.md §4). k_d is read per pixel
+One :class:`ShapeMaterial` per shape (docs/design.md §4). k_d is read per pixel
 as :math:`k_d = s \odot t(\mathbf x) + o` with ``t`` Mitsuba's
 ``eval_diffuse_reflectance`` (so textures work), ``s`` = :attr:`kd_scale`
 and ``o`` = :attr:`kd_offset` per shape; k_s, α, the lobe and sidedness are
@@ -88,7 +88,6 @@ __all__ = [
     "plugin_name",
     "LOBES",
     "MATERIAL_MODES",
-    "SUPPORTED_BSDFS",
     "HAND_RULES",
     "MIN_ROUGHNESS",
 ]
@@ -140,9 +139,6 @@ HAND_RULES = (
     "thindielectric",
     "twosided",
 )
-#: every BSDF the local model represents: all Mitsuba can evaluate (kept for
-#: the reports' tables; nothing is refused by plugin name)
-SUPPORTED_BSDFS = HAND_RULES + ("principled", "principledthin", "blendbsdf", "roughdielectric")
 #: wrappers whose nested BSDF carries the material
 _WRAPPERS = ("twosided", "normalmap", "bumpmap", "mask")
 #: BSDFs whose ``eval_diffuse_reflectance`` is their diffuse texture (k_d scales it)
@@ -378,12 +374,6 @@ class _Reader:
             )
         a = max(float(alpha_b), MIN_ROUGHNESS)
         return max(2.0 / (a * a) - 2.0, 0.0)
-
-
-def _walter_alpha(alpha_b: float) -> float:
-    """Phong exponent from Beckmann roughness: α_p = 2/α_b² − 2 (Walter et al. 2007)."""
-    a = max(float(alpha_b), MIN_ROUGHNESS)
-    return max(2.0 / (a * a) - 2.0, 0.0)
 
 
 def _fresnel_f0_dielectric(eta: float) -> float:

@@ -26,7 +26,7 @@ def light_breakdown(
     """Each light's share of the error of one configuration (report.json
     ``per_light``).
 
-    The reference is rendered one emitter at a time (design.md §8), so for
+    The reference is rendered one emitter at a time (docs/design.md §8), so for
     each emitter j there is a reference image R_j (Mitsuba ``direct`` with
     emitter j alone, the same seeds as the reference, so Σ_j R_j is the
     reference) and a local image L_j (the configuration with light j alone).
