@@ -13,6 +13,7 @@ from pathlib import Path
 from typing import Any
 
 from ..errors import BadInputError, LLVMNotFoundError, check_interrupt
+from ..outputs.files import atomic_write
 from .manifest import Job
 
 __all__ = [
@@ -24,7 +25,6 @@ __all__ = [
     "load_for_job",
     "config_for_job",
     "check_shading",
-    "atomic_text",
 ]
 
 #: layers every render output must have (docs/design.md §6)
@@ -40,13 +40,6 @@ REQUIRED_LAYERS = (
 )
 _REPORTS = ("report.json", "report.md", "report.html")
 _MARKER = ".complete"
-
-
-def atomic_text(path: Path, text: str) -> None:
-    from ..outputs.exr import atomic_output
-
-    with atomic_output(path) as f:
-        f.write(text.encode("utf-8"))
 
 
 _VARIANT_SET: dict[str, str] = {}
@@ -178,7 +171,7 @@ def _run_validate(job: dict, out_dir: Path) -> dict:
         job={"id": job["id"], "hash": job["hash"]},
     )
     write_reports(report, job_dir)
-    atomic_text(job_dir / _MARKER, job["hash"] + "\n")
+    atomic_write(job_dir / _MARKER, job["hash"] + "\n")
     return _validate_metrics(report)
 
 

@@ -10,7 +10,7 @@ from pathlib import Path
 from typing import Any
 
 from .. import __version__
-from .jobs import atomic_text
+from ..outputs.files import atomic_write
 from .manifest import RENDER_KEYS, VALIDATE_KEYS, Job, Manifest
 
 __all__ = ["Summary"]
@@ -92,8 +92,8 @@ class Summary:
             "counts": self.counts(),
             "jobs": list(self.rows.values()),
         }
-        atomic_text(self.out_dir / "summary.json", json.dumps(doc, indent=1, allow_nan=False))
-        atomic_text(self.out_dir / "summary.csv", self._csv())
+        atomic_write(self.out_dir / "summary.json", json.dumps(doc, indent=1, allow_nan=False))
+        atomic_write(self.out_dir / "summary.csv", self._csv())
 
     def _csv(self) -> str:
         fixed = ["id", "kind", "status", "scene", "time_s", "output", "error", "worker"]

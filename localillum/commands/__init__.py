@@ -23,13 +23,13 @@ SIGTERM while a command runs (:func:`interruptible`):
 
 1. the main thread's handler raises :class:`~localillum.errors.Interrupted`
    at the next bytecode (between kernel launches); the stack unwinds, every
-   :func:`~localillum.outputs.exr.atomic_output` removes its temporary file,
+   :func:`~localillum.outputs.files.atomic_output` removes its temporary file,
    and :func:`main` ends the process;
 2. a watchdog thread, woken by the C-level handler through
    :func:`signal.set_wakeup_fd`, ends the process itself when the main thread
    has not done so within :data:`GRACE_S` (it is waiting for a long kernel):
    it removes the open temporary files
-   (:func:`~localillum.outputs.exr.remove_temporaries`) and calls
+   (:func:`~localillum.outputs.files.remove_temporaries`) and calls
    :func:`os._exit`. A second signal ends it at once.
 
 Either way outputs appear only by an atomic rename, so each is complete or
@@ -110,7 +110,7 @@ def _interrupted_message(command: str, signum: int) -> str:
 
 def _end_process(command: str, signum: int) -> None:
     """Remove the open temporaries, print one line and end the process now."""
-    from ..outputs.exr import remove_temporaries
+    from ..outputs.files import remove_temporaries
 
     if not _EXIT_LOCK.acquire(blocking=False):  # the other thread is ending it
         threading.Event().wait()
@@ -209,7 +209,7 @@ def _os_error_message(e: OSError) -> str:
         reason += f" ({errno.errorcode[e.errno]})"
     paths = [p for p in (e.filename, e.filename2) if p is not None]
     where = " -> ".join(os.fsdecode(p) if isinstance(p, bytes) else str(p) for p in paths)
-    if getattr(e, "detail", None):  # render.tiles.DiskSpaceError: the estimate
+    if getattr(e, "detail", None):  # outputs.files.DiskSpaceError: the estimate
         reason += f": {e.detail}"
     return f"{where}: {reason}" if where else reason
 
@@ -239,7 +239,7 @@ def main(argv: Sequence[str] | None = None) -> int:
             return _report(command, e)
         if own_process:
             _end_process(command, signum)
-        from ..outputs.exr import remove_temporaries
+        from ..outputs.files import remove_temporaries
 
         remove_temporaries()
         print(_interrupted_message(command, signum), file=sys.stderr)

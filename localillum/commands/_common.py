@@ -8,7 +8,7 @@ import os
 from pathlib import Path
 
 from ..errors import BadInputError
-from ..outputs.exr import check_output_name
+from ..outputs.files import check_output_name
 
 __all__ = [
     "Parser",

@@ -86,9 +86,9 @@ def config_of(args):
 
 def run(args) -> int:
     from .. import api
+    from ..outputs.files import check_disk
     from ..progress import stages
     from ..renderer import render
-    from ..renderer.tiles import check_disk
 
     given = check_modes(args)
     out = check_output_path(args.output)

@@ -37,10 +37,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from ..errors import BadInputError
-
-# the disk-space check lives in outputs/files.py (file safety); re-exported here
-# for the callers that import it from the render stage (commands.render)
-from ..outputs.files import DiskSpaceError, check_disk, format_bytes  # noqa: F401
+from ..outputs.files import format_bytes
 
 __all__ = [
     "DEFAULT_FRACTION",
@@ -57,10 +54,7 @@ __all__ = [
     "memory_budget",
     "set_memory_limit",
     "parse_memory",
-    "format_bytes",
     "plan_frame",
-    "check_disk",
-    "DiskSpaceError",
 ]
 
 #: share of the available memory a render may use by default

@@ -34,12 +34,11 @@ from typing import Any
 import numpy as np
 
 from ...outputs.exr import read_exr
+from ...outputs.files import atomic_write
 from ._common import (
     MAP_SCALES,
     MAX_EMBEDDED_SIDE,
     REPORT_METRIC,
-    _atomic_bytes,
-    _atomic_text,
     _gradient_css,
     _Images,
     _safe,
@@ -73,7 +72,7 @@ def write_reports(report: dict, out_dir: Path) -> dict[str, Path]:
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
     paths = {k: out_dir / f"report.{k}" for k in ("json", "md", "html")}
-    _atomic_text(paths["json"], json.dumps(report, indent=2, allow_nan=False, default=_json))
+    atomic_write(paths["json"], json.dumps(report, indent=2, allow_nan=False, default=_json))
     bars = _write_colour_bars(out_dir)
     md_scenes, html_scenes, toc = [], [], []
     for n, s in enumerate(report["scenes"]):
@@ -99,7 +98,7 @@ def write_reports(report: dict, out_dir: Path) -> dict[str, Path]:
         "",
     ]
     md += [m + "\n" for m in md_scenes]
-    _atomic_text(paths["md"], "\n".join(md))
+    atomic_write(paths["md"], "\n".join(md))
     prov_html = "".join(
         f"<tr><th>{html.escape(k)}</th><td><code>{html.escape(v)}</code></td></tr>" for k, v in prov
     )
@@ -125,7 +124,7 @@ def write_reports(report: dict, out_dir: Path) -> dict[str, Path]:
         + _JS
         + "</script></body></html>"
     )
-    _atomic_text(paths["html"], page)
+    atomic_write(paths["html"], page)
     return paths
 
 
@@ -134,7 +133,7 @@ def _scene_images(s: dict, out_dir: Path) -> tuple[dict, dict]:
     im = _Images(s, out_dir)
     chart = speed_accuracy_chart(s)
     chart_path = im.png_dir / "chart.png"
-    _atomic_bytes(chart_path, chart)
+    atomic_write(chart_path, chart)
     narrow = speed_accuracy_chart(s, size="narrow")
     ref_exr = im.scene_dir / "reference.exr"
     ref_layers, _ = read_exr(ref_exr)

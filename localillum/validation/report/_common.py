@@ -38,14 +38,6 @@ _METRIC_LABEL = {"delta_e2000_mean": "mean ΔE2000", "flip_mean": "mean ꟻLIP",
 # ----------------------------------------------------------------- files
 
 
-def _atomic_text(path: Path, text: str) -> None:
-    atomic_write(path, text)
-
-
-def _atomic_bytes(path: Path, data: bytes) -> None:
-    atomic_write(path, data)
-
-
 def _uri(png: bytes) -> str:
     return "data:image/png;base64," + base64.b64encode(png).decode()
 
@@ -176,7 +168,7 @@ class _Images:
 
     def _write(self, name: str, pixels: np.ndarray) -> tuple[str, str]:
         path = self.png_dir / name
-        _atomic_bytes(path, self._encode(pixels))
+        atomic_write(path, self._encode(pixels))
         return self.rel(path), _uri(self._encode(_shrink(pixels)))
 
     def picture(self, name: str, rgb: np.ndarray) -> tuple[str, str]:
