@@ -205,7 +205,7 @@ def _many_lights(count: int, seed: int = 7, ambient: bool = False) -> list:
 
 
 def _aligned(a):
-    from localillum.bench._common import _aligned as aligned
+    from localillum.bench.measure import _aligned as aligned
 
     return aligned(np.asarray(a, np.float32) if np.asarray(a).dtype != bool else a)
 

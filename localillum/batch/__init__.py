@@ -162,7 +162,7 @@ def _precheck(manifest: Manifest) -> None:
     """Load every distinct scene once (kept for the run: each scene is loaded
     once per process) and check every job's configuration against it: bad
     scenes and settings fail before any output."""
-    from ..renderer.materials import material_table
+    from ..renderer.point_materials import material_table
 
     ensure_variant(manifest.variant)
     for job in manifest.jobs:

@@ -44,8 +44,8 @@ from dataclasses import asdict
 from pathlib import Path
 from typing import Any
 
-from ._common import _proc_kib
 from .config import BENCH_CONFIGS, TARGETS, BenchConfig
+from .measure import _proc_kib
 from .pipeline import _exr_section, _loads_section, _spp_ladder_section, _sweep_section
 from .report import format_report
 from .sections import (

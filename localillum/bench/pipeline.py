@@ -26,8 +26,8 @@ import tempfile
 import time
 from pathlib import Path
 
-from ._common import _measure, _stats, bench_scene
 from .config import BenchConfig
+from .measure import _measure, _stats, bench_scene
 from .probes import STARTUP_CODE, cli, python_env
 
 #: Mitsuba ``direct`` as the references use it (docs/design.md §3)

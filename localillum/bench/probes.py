@@ -18,7 +18,7 @@ import tempfile
 import time
 from pathlib import Path
 
-from ._common import _proc_kib, _sync, _synthetic_points, bench_scene
+from .measure import _proc_kib, _sync, _synthetic_points, bench_scene
 
 #: Python code of the start-up probe: what a ``localillum`` process does
 #: before its command (import the command line, set the variant ``argv[1]``)

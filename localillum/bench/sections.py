@@ -5,7 +5,8 @@ from __future__ import annotations
 import math
 from dataclasses import replace
 
-from ._common import (
+from .config import BenchConfig
+from .measure import (
     _aligned,
     _measure,
     _ns,
@@ -16,7 +17,6 @@ from ._common import (
     _synthetic_points,
     bench_scene,
 )
-from .config import BenchConfig
 from .probes import child, cli
 
 _GB = 1e9

@@ -53,7 +53,7 @@ from collections.abc import Iterator, Sequence
 
 from ..errors import RECEIVED_SIGNALS
 from . import batch, bench, demo, diff, mitsuba, reference, render, scenes, validate
-from ._common import Parser
+from .arguments import Parser
 
 __all__ = ["main", "build_parser", "interruptible", "COMMANDS", "GRACE_S", "SIGNALS"]
 

@@ -25,7 +25,7 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
         default=None,
         help="Dask scheduler (tcp://HOST:PORT) [none: run in this process]",
     )
-    from ._common import add_memory_arg, add_variant_arg
+    from .arguments import add_memory_arg, add_variant_arg
 
     add_variant_arg(p)
     add_memory_arg(p)
@@ -36,7 +36,7 @@ def run(args) -> int:
     """The ``batch`` command: 0 all jobs done, 2 bad input, 1 a job failed."""
     from ..batch import check_output_dir, load_manifest, run_batch
     from ..progress import enabled, write
-    from ._common import apply_memory_arg
+    from .arguments import apply_memory_arg
 
     max_memory = apply_memory_arg(args)
     manifest = load_manifest(args.manifest, variant=args.variant)

@@ -181,7 +181,7 @@ def add_parser(sub):
         default="builtin:spheres",
         help="the scene to render and validate [builtin:spheres]",
     )
-    from ._common import add_variant_arg
+    from .arguments import add_variant_arg
 
     add_variant_arg(d)
     return d

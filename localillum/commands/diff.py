@@ -14,7 +14,7 @@ import math
 import sys
 
 from ..errors import BadInputError
-from ._common import check_output_path
+from .arguments import check_output_path
 
 __all__ = ["add_parser", "run", "parse_tolerances", "format_table"]
 

@@ -22,7 +22,7 @@ from pathlib import Path
 
 from ..errors import BadInputError
 from ..settings import RENDER_SETTINGS, cli_type
-from ._common import add_define_arg, add_variant_arg, defines_of, nonneg_int
+from .arguments import add_define_arg, add_variant_arg, defines_of, nonneg_int
 
 __all__ = ["add_parser", "run", "render_with_mitsuba"]
 

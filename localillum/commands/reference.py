@@ -5,7 +5,7 @@ from __future__ import annotations
 import sys
 
 from ..settings import RENDER_SETTINGS, cli_type
-from ._common import add_scene_args, check_output_path, load
+from .arguments import add_scene_args, check_output_path, load
 
 __all__ = ["add_parser", "run"]
 
@@ -51,7 +51,7 @@ def run(args) -> int:
     from ..outputs.exr import write_exr
     from ..progress import progress
     from ..validation.references import get_reference, reference_attributes
-    from ._common import resolution_of
+    from .arguments import resolution_of
 
     out = check_output_path(args.output)
     loaded = load(args)

@@ -6,7 +6,7 @@ import sys
 from pathlib import Path
 
 from ..errors import BadInputError
-from ._common import (
+from .arguments import (
     add_define_arg,
     add_memory_arg,
     add_variant_arg,

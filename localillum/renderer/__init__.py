@@ -49,9 +49,9 @@ from .elements import (
     shade_elements,
 )
 from .environment import environment_lights
-from .materials import MaterialTable, material_table, point_materials
 from .occlusion import ambient_occlusion, ao_variance, lane_rng, visibility
-from .surfaces import surface_points
+from .point_materials import MaterialTable, material_table, point_materials
+from .surface_points import surface_points
 from .tiles import (
     INITIAL_LANE_SAMPLES,
     SAMPLE_BLOCK,

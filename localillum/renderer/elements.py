@@ -77,8 +77,8 @@ from ..shading.model import (
     shade,
 )
 from ..shading.normals import unit_face_normal, vertex_normals
-from .materials import MaterialTable, point_materials
 from .occlusion import ambient_occlusion, ao_variance, lane_rng, visibility
+from .point_materials import MaterialTable, point_materials
 
 __all__ = [
     "VISIBILITY_SAMPLING",

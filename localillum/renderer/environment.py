@@ -44,7 +44,7 @@ import drjit as dr
 import mitsuba as mi
 import numpy as np
 
-from ..scene.lights import stratified_unit_square
+from ..scene.emitters import stratified_unit_square
 from ..shading.lights import AmbientLight, DirectionalLight, SHEnvironmentLight
 
 __all__ = [

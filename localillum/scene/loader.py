@@ -4,7 +4,7 @@ A scene is a Mitsuba 3 scene (docs/design.md §4): an XML file, a Python dict or
 ``builtin:NAME``. :func:`load_scene` instantiates it once (``optimize=False``,
 so meshes keep their identity) and reads what the local model needs:
 
-- the **emitters** (:mod:`localillum.scene.lights`), area emitters kept as
+- the **emitters** (:mod:`localillum.scene.emitters`), area emitters kept as
   emitters and sampled into K point lights at render time;
 - the **materials**, one per shape (:mod:`localillum.scene.materials`);
 - the **sensor** and its film (size and reconstruction filter).
@@ -28,7 +28,7 @@ import numpy as np
 
 from ..counters import count
 from ..errors import BadInputError
-from .lights import DEFAULT_AREA_SAMPLES, SceneEmitter, scene_emitter
+from .emitters import DEFAULT_AREA_SAMPLES, SceneEmitter, scene_emitter
 from .materials import ShapeMaterial, instance_material, shape_material
 from .names import object_key_name, object_name
 from .source import SceneSource, instantiate, read_source

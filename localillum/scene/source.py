@@ -351,7 +351,7 @@ def _check_nodes(source: SceneSource, parse: _Parse) -> None:
     ``envmap`` image is not the error, and no plugin sees a NaN)."""
     import mitsuba as mi
 
-    from .lights import SUPPORTED_EMITTERS
+    from .emitters import SUPPORTED_EMITTERS
 
     state = parse.state
     label = source.label

@@ -6,7 +6,7 @@ cut-out), ``normalmap`` and ``bumpmap`` (a perturbed shading frame) and
 ``null`` (no surface at all). :func:`surface_of` unwraps the chain of a
 shape's BSDF into its leaf BSDF (mapped to the local model by
 :mod:`localillum.scene.materials`) and a :class:`Surface` record that the
-renderer evaluates per point (:mod:`localillum.renderer.surfaces`).
+renderer evaluates per point (:mod:`localillum.renderer.surface_points`).
 
 What Mitsuba 3.9 computes, and the local model reproduces (docs/design.md §5 is
 unchanged otherwise):

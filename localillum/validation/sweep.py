@@ -40,7 +40,7 @@ import numpy as np
 
 from ..progress import progress
 from ..renderer import RenderConfig, RenderOutput, render, render_iter
-from ..scene.lights import DELTA_KINDS
+from ..scene.emitters import DELTA_KINDS
 from ..scene.loader import DEFAULT_AREA_SAMPLES, LoadedScene
 from ..timing import Timing, time_interleaved
 from .metrics import EXACT_RTOL, METRIC_NAMES, metrics_and_maps

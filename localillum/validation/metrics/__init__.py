@@ -59,7 +59,9 @@ from collections.abc import Callable, Mapping
 import numpy as np
 
 from ...errors import BadInputError
-from ._common import (
+from .colour import delta_e2000_map, delta_e2000_mean, delta_e2000_p95
+from .flip import flip_map, flip_mean
+from .inputs import (
     EXPOSURE_PERCENTILE,
     LUMINANCE_WEIGHTS,
     _image,
@@ -69,8 +71,6 @@ from ._common import (
     _select,
     exposure_scale,
 )
-from .colour import delta_e2000_map, delta_e2000_mean, delta_e2000_p95
-from .flip import flip_map, flip_mean
 from .pixel import RELMSE_EPS, relmse, rmse, smape
 from .ztest import (
     EXACT_RTOL,

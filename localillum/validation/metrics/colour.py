@@ -17,7 +17,7 @@ import warnings
 
 import numpy as np
 
-from ._common import _mask, _mean, _normalized, _pair, _select
+from .inputs import _mask, _mean, _normalized, _pair, _select
 
 with warnings.catch_warnings():
     # colour-science announces, once, that SciPy is missing; nothing used here needs it.

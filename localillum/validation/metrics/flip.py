@@ -16,7 +16,7 @@ import flip_evaluator
 import numpy as np
 
 from ...errors import BadInputError
-from ._common import _FLOAT32_MAX, _luminance, _mask, _mean, _normalized, _pair, _positive
+from .inputs import _FLOAT32_MAX, _luminance, _mask, _mean, _normalized, _pair, _positive
 
 __all__ = ["flip_map", "flip_mean"]
 

@@ -12,7 +12,7 @@ import math
 
 import numpy as np
 
-from ._common import _mask, _mean, _pair, _positive
+from .inputs import _mask, _mean, _pair, _positive
 
 __all__ = ["RELMSE_EPS", "rmse", "relmse", "smape"]
 

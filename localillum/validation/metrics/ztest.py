@@ -15,7 +15,7 @@ import math
 import numpy as np
 
 from ...errors import BadInputError
-from ._common import _mask, _mean, _pair, _positive, exposure_scale
+from .inputs import _mask, _mean, _pair, _positive, exposure_scale
 
 __all__ = [
     "ZTEST_ALPHA",

@@ -20,7 +20,7 @@ usual 022), like the EXRs.
 
 Modules: :mod:`.provenance` (who ran what, where), :mod:`.chart` (the
 speed–accuracy chart), :mod:`.markdown` (report.md), :mod:`.page`
-(report.html), :mod:`._common` (scales, number formats, PNGs and colour bars,
+(report.html), :mod:`.assets` (scales, number formats, PNGs and colour bars,
 per-light rows); this module writes the three files.
 """
 
@@ -35,7 +35,7 @@ import numpy as np
 
 from ...outputs.exr import read_exr
 from ...outputs.files import atomic_write
-from ._common import (
+from .assets import (
     MAP_SCALES,
     MAX_EMBEDDED_SIDE,
     REPORT_METRIC,

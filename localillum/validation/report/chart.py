@@ -9,7 +9,7 @@ from typing import Any
 
 import numpy as np
 
-from ._common import _METRIC_LABEL, REPORT_METRIC, _timing
+from .assets import _METRIC_LABEL, REPORT_METRIC, _timing
 
 # ----------------------------------------------------------------- the chart
 

@@ -6,7 +6,7 @@ from __future__ import annotations
 import html
 import re
 
-from ._common import (
+from .assets import (
     _KIND_TEXT,
     _PER_LIGHT_HEAD,
     COLUMNS,

@@ -1,4 +1,4 @@
-"""Tests of localillum.scene.lights: Mitsuba emitters → local lights.
+"""Tests of localillum.scene.emitters: Mitsuba emitters → local lights.
 
 Textured spots and projectors are left to Mitsuba's own ``sample_direction``
 (checked per pixel against Mitsuba ``direct`` and, for the spot, against a
@@ -21,7 +21,7 @@ from scenes import checker_texture, envmap_scene, textured_delta_light_scene
 
 from localillum.errors import BadInputError
 from localillum.renderer import RenderConfig, render
-from localillum.scene.lights import SUPPORTED_EMITTERS, stratified_unit_square
+from localillum.scene.emitters import SUPPORTED_EMITTERS, stratified_unit_square
 from localillum.scene.loader import load_scene
 from localillum.shading import model as M
 from localillum.shading.lights import EmitterLight
