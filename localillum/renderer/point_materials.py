@@ -18,11 +18,11 @@ import numpy as np
 
 from ..errors import BadInputError
 from ..scene.materials import scene_materials
+from ..scene.plugins import PLUGIN_BSDFS
 
 __all__ = ["MaterialTable", "material_table", "point_materials", "PLUGIN_BSDFS"]
 
 #: BSDFs whose exponent ``RenderConfig.exponent`` overrides
-PLUGIN_BSDFS = ("phong", "blinnphong")
 
 
 @dataclass

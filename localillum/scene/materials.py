@@ -78,6 +78,7 @@ from ..errors import BadInputError
 from ..settings import CHOICES
 from . import fit as _fit
 from .names import location_of
+from .plugins import PLUGIN_BSDFS
 from .source import object_name
 from .surfaces import Surface, surface_of
 
@@ -419,7 +420,7 @@ def _unwrap(label: str, bsdf) -> tuple[Any, bool, list[str]]:
 def _has_texture_diffuse(bsdf) -> bool:
     """k_d can be a scale of this BSDF's ``eval_diffuse_reflectance`` (module docs)."""
     kind = plugin_name(bsdf)
-    if kind in _TEXTURE_DIFFUSE or kind in ("phong", "blinnphong"):
+    if kind in _TEXTURE_DIFFUSE or kind in PLUGIN_BSDFS:
         return True
     if kind in _WRAPPERS:
         inner = _nested_bsdfs(bsdf)
@@ -512,7 +513,7 @@ def _wrapped_material(label: str, shape, bsdf, two_sided: bool = False) -> Shape
             mode=mode, approximations=notes + kw.pop("extra", []), **kw,
         )  # fmt: skip
 
-    if kind in ("phong", "blinnphong"):
+    if kind in PLUGIN_BSDFS:
         k_s, ks_varies = _texture_rgb(inner.specular_reflectance)
         amb = getattr(inner, "ambient_reflectance", None)
         k_a_tex = None if amb is None or amb is inner.diffuse_reflectance else amb

@@ -42,6 +42,7 @@ from ..progress import progress
 from ..renderer import RenderConfig, RenderOutput, render, render_iter
 from ..scene.emitters import DELTA_KINDS
 from ..scene.loader import DEFAULT_AREA_SAMPLES, LoadedScene
+from ..scene.plugins import PLUGIN_BSDFS  # the registered plugins (docs/design.md §4)
 from ..timing import Timing, time_interleaved
 from .metrics import EXACT_RTOL, METRIC_NAMES, metrics_and_maps
 
@@ -101,9 +102,7 @@ ENV_DEFAULT = ("sh9", None)
 #: RenderConfig.materials values (scenes with BSDFs the local model approximates)
 MATERIAL_LADDER = ("auto", "mapped", "fitted")
 #: BSDFs the local model evaluates exactly (the plugins' formulas; Lambert)
-EXACT_BSDFS = ("phong", "blinnphong", "diffuse")
-#: the registered plugins (docs/design.md §4)
-PLUGIN_BSDFS = ("phong", "blinnphong")
+EXACT_BSDFS = (*PLUGIN_BSDFS, "diffuse")
 #: :attr:`SceneEmitter.kind` of an environment map
 ENVMAP_KIND = "environment"
 

@@ -93,11 +93,14 @@ __all__ = [
     "register",
     "registered_variants",
     "plugin_classes",
+    "PLUGIN_BSDFS",
     "unwrap_plugin_error",
 ]
 
 #: BSDF plugin names and whether each uses the Phong (True) or Blinn-Phong lobe.
 BSDF_PLUGINS = {"phong": True, "blinnphong": False}
+#: the registered BSDF plugins' names (the one list every stage reads)
+PLUGIN_BSDFS = tuple(BSDF_PLUGINS)
 
 #: Emitter plugin names.
 EMITTER_PLUGINS = ("attenuated_point", "attenuated_spot")
