@@ -123,7 +123,7 @@ class Setting:
         if kind == "int":
             if isinstance(value, bool) or not isinstance(value, int):
                 raise caller.bad(self, value, f"must be an integer{self._range_text()}")
-            self._check_range(value, caller)
+            self._check_range(value, caller, value)
             return int(value)
         if kind == "float":
             if isinstance(value, bool) or not isinstance(value, (int, float)):
@@ -131,7 +131,7 @@ class Setting:
             x = float(value)
             if not math.isfinite(x):
                 raise caller.bad(self, value, "must be finite")
-            self._check_range(x, caller)
+            self._check_range(x, caller, value)
             return x
         if kind == "resolution":
             return self._check_resolution(value, caller)
@@ -145,11 +145,11 @@ class Setting:
             return f" >= {_num(lo)}"
         return "" if hi is None else f" <= {_num(hi)}"
 
-    def _check_range(self, x: float, caller: Caller) -> None:
+    def _check_range(self, x: float, caller: Caller, shown: Any) -> None:
         if (self.minimum is not None and x < self.minimum) or (
             self.maximum is not None and x > self.maximum
         ):
-            raise caller.bad(self, x, f"must be{self._range_text()}")
+            raise caller.bad(self, shown, f"must be{self._range_text()}")
 
     def _check_resolution(self, value: Any, caller: Caller) -> tuple[int, int]:
         if isinstance(value, str):
@@ -335,7 +335,7 @@ AUTO_SETTINGS: dict[str, Setting] = {
 VALIDATE_SETTINGS: dict[str, Setting] = {
     s.name: s
     for s in [
-        Setting("quick", "bool", False, flag="quick",
+        Setting("quick", "bool", False, flag="quick", negatable=False,
                 help="small resolution and grid (< 1 min)"),
         Setting("reference_spp", "int", None, optional=True, minimum=1, maximum=MAX_SPP,
                 flag="reference-spp", metavar="N", unit="samples per pixel",

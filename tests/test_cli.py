@@ -51,8 +51,10 @@ def test_scene_commands_take_defines_and_variant(command):
 
 def test_shadows_is_one_boolean_option():
     p = _subparsers()["render"]
+    from localillum.commands.render import config_of
+
     ns = p.parse_args(["s.xml", "-o", "o.exr"])
-    assert ns.shadows is True
+    assert ns.shadows is None and config_of(ns).shadows is True  # not given: the default
     assert p.parse_args(["s.xml", "-o", "o.exr", "--no-shadows"]).shadows is False
     assert p.parse_args(["s.xml", "-o", "o.exr", "--shadows"]).shadows is True
     [action] = [a for a in p._actions if a.dest == "shadows"]
