@@ -480,7 +480,8 @@ def test_cli_bad_input_exit_2_one_line_no_output(tmp_path, capsys, args, words):
     xml = every_delta_light_scene(tmp_path, 8, 8)
     out = tmp_path / "o.exr"
     argv = ["render"] + [a.format(xml=xml) for a in args] + ["-o", str(out)]
-    with pytest.raises(SystemExit) if "--spp" in args or "--shading" in args else _noop():
+    usage = {"--spp", "--shading", "--resolution"}  # parse-time errors: argparse exits
+    with pytest.raises(SystemExit) if usage & set(args) else _noop():
         rc = main(argv)
         assert rc == 2
     err = capsys.readouterr().err.strip()
