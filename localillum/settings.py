@@ -51,6 +51,9 @@ __all__ = [
     "MAX_SAMPLES",
     "MAX_SIDE",
     "MAX_SEED",
+    "LAYER_NAMES",
+    "DEFAULT_LAYERS",
+    "parse_layers",
     "check_value",
     "check_applicable",
     "scene_warnings",
@@ -75,7 +78,27 @@ MAX_SIDE = 1 << 16
 #: seeds are UInt32
 MAX_SEED = (1 << 32) - 1
 
-Kind = Literal["choice", "bool", "int", "float", "resolution"]
+Kind = Literal["choice", "bool", "int", "float", "resolution", "layers"]
+
+#: every layer a local render can write, in EXR order (docs/design.md §6;
+#: ``beauty`` is the top-level R, G, B and ``coverage`` the top-level A)
+LAYER_NAMES: tuple[str, ...] = (
+    "beauty",
+    "ambient",
+    "diffuse",
+    "specular",
+    "emission",
+    "position",
+    "normal",
+    "albedo",
+    "depth",
+    "coverage",
+)
+#: the layers written when none are chosen: the beauty with alpha (R, G, B, A),
+#: what Mitsuba's film and Blender's default EXR output hold; what a batch
+#: job's metrics and ``validate`` read (README, "Layers": size and write time
+#: per layer set, measured by ``localillum bench``)
+DEFAULT_LAYERS: tuple[str, ...] = ("beauty", "coverage")
 
 
 @dataclass(frozen=True)
@@ -135,6 +158,8 @@ class Setting:
             return x
         if kind == "resolution":
             return self._check_resolution(value, caller)
+        if kind == "layers":
+            return parse_layers(value, lambda problem: caller.bad(self, value, problem))
         raise AssertionError(kind)  # pragma: no cover
 
     def _range_text(self) -> str:
@@ -184,6 +209,42 @@ class Setting:
         else:
             value = text
         return self.check(value, caller)
+
+
+def parse_layers(value: Any, bad=None) -> tuple[str, ...]:
+    """Layer names (``"beauty,normal"``, ``"all"``, or a sequence of names) →
+    a tuple in :data:`LAYER_NAMES` order, each once; ``bad(problem)`` makes
+    the error (default: a plain :class:`BadInputError`).
+
+    >>> parse_layers("normal, beauty")
+    ('beauty', 'normal')
+    >>> parse_layers("all") == LAYER_NAMES
+    True
+    """
+    import difflib
+
+    def fail(problem: str) -> BadInputError:
+        return bad(problem) if bad is not None else BadInputError(f"layers={value!r}: {problem}")
+
+    valid = f"valid: {', '.join(LAYER_NAMES)} or all"
+    if isinstance(value, str):
+        names = [w.strip() for w in value.split(",")]
+    elif isinstance(value, (tuple, list)) and all(isinstance(w, str) for w in value):
+        names = [w.strip() for w in value]
+    else:
+        raise fail(f'must be comma-separated layer names, e.g. "beauty,normal" ({valid})')
+    if names == ["all"]:
+        return LAYER_NAMES
+    if not names or any(not w for w in names):
+        raise fail(f"needs at least one layer name and no empty name ({valid})")
+    for w in names:
+        if w == "all":
+            raise fail(f"'all' stands alone (it is every layer); {valid}")
+        if w not in LAYER_NAMES:
+            close = difflib.get_close_matches(w, [*LAYER_NAMES, "all"], n=1)
+            hint = f" (did you mean {close[0]!r}?)" if close else ""
+            raise fail(f"unknown layer {w!r}{hint}; {valid}")
+    return tuple(n for n in LAYER_NAMES if n in names)
 
 
 def _num(x: float) -> str:
@@ -313,6 +374,9 @@ def _render_settings() -> dict[str, Setting]:
           applies="shading=gouraud|flat",
           help="gouraud/flat: shadow and AO rays per pixel (fragment, as multipass shadow "
           "mapping) or per vertex/face (vertex)"),
+        S("layers", "layers", DEFAULT_LAYERS, flag="layers", metavar="NAME,...",
+          help="EXR layers to compute and write: comma-separated names of "
+          f"{', '.join(LAYER_NAMES)}, or all [beauty,coverage: R,G,B,A]"),
     ]  # fmt: skip
     return {s.name: s for s in items}
 

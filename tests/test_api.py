@@ -50,7 +50,7 @@ def test_load_takes_defines(scene):
 
 
 def test_render_layers(scene):
-    img = li.render(scene, shading="gouraud", shadows=False, spp=2)
+    img = li.render(scene, shading="gouraud", shadows=False, spp=2, layers="all")
     L = img.layers
     assert L["beauty"].shape == (36, 48, 3) and L["beauty"].dtype == np.float32
     assert L["depth"].shape == (36, 48) and L["coverage"].shape == (36, 48)

@@ -49,6 +49,7 @@ shading = ["flat", "gouraud", "phong"]
 [[render]]
 scene = "ball.xml"
 exponent = [8, 128]
+layers = "beauty,diffuse,specular"
 """
 
 

@@ -27,17 +27,13 @@ __all__ = [
     "atomic_text",
 ]
 
-#: layers every render output must have (design.md §6)
-REQUIRED_LAYERS = (
-    "beauty",
-    "ambient",
-    "diffuse",
-    "specular",
-    "albedo",
-    "position",
-    "normal",
-    "depth",
-)
+#: layers every render output has when the job chose none (the ``layers``
+#: setting's default); a job's resume checks the layers it asked for
+#: (:func:`job_layers`)
+REQUIRED_LAYERS = ("beauty", "coverage")
+#: finished renders waiting for the writer thread (bounded memory: a batch
+#: holds at most this many frames besides the one it shades)
+WRITE_QUEUE = 1
 _REPORTS = ("report.json", "report.md", "report.html")
 _MARKER = ".complete"
 
@@ -114,19 +110,28 @@ def check_shading(loaded, shading: str) -> None:
         )
 
 
+def job_layers(job) -> tuple[str, ...]:
+    """The layers a render job asked for (``options["layers"]``)."""
+    from ..settings import RENDER_SETTINGS, parse_layers
+
+    options = job["options"] if isinstance(job, dict) else job.options
+    return parse_layers(options.get("layers", RENDER_SETTINGS["layers"].default))
+
+
 def _render_metrics(layers: dict) -> dict:
     import numpy as np
 
-    rgb = np.asarray(layers["beauty"], np.float32).astype(np.float64)
-    lum = 0.2126 * rgb[..., 0] + 0.7152 * rgb[..., 1] + 0.0722 * rgb[..., 2]
-    h, w = lum.shape
-    return {
-        "width": int(w),
-        "height": int(h),
-        "mean_luminance": float(lum.mean()),
-        "max_luminance": float(lum.max()),
-        "coverage": float(np.mean(np.asarray(layers["depth"]) > 0)),
-    }
+    h, w = next(iter(layers.values())).shape[:2]
+    m: dict = {"width": int(w), "height": int(h)}
+    if "beauty" in layers:
+        rgb = np.asarray(layers["beauty"], np.float32).astype(np.float64)
+        lum = 0.2126 * rgb[..., 0] + 0.7152 * rgb[..., 1] + 0.0722 * rgb[..., 2]
+        m.update(mean_luminance=float(lum.mean()), max_luminance=float(lum.max()))
+    if "coverage" in layers:  # the fraction of pixels a primary ray hit
+        m["coverage"] = float(np.mean(np.asarray(layers["coverage"]) > 0))
+    elif "depth" in layers:
+        m["coverage"] = float(np.mean(np.asarray(layers["depth"]) > 0))
+    return m
 
 
 def _validate_metrics(report: dict) -> dict:
@@ -144,15 +149,20 @@ def _validate_metrics(report: dict) -> dict:
     }
 
 
-def _write_render(job: dict, result, out_dir: Path) -> dict:
+def _write_render(job: dict, result, out_dir: Path, gbuffer=None) -> dict:
+    """Write a render job's EXR (its own layers; those a sweep shares go to
+    the group's G-buffer file, :mod:`localillum.batch.gbuffer`)."""
     from ..outputs.exr import write_exr
 
+    own, refer = (result.layers, {}) if gbuffer is None else gbuffer.split(result.layers)
     attrs = {
         **result.attributes,
+        **refer,
         "localillum.job": job["hash"],
         "localillum.job_id": job["id"],
+        "localillum.render_s": float(result.timings.get("total_s", 0.0)),
     }
-    write_exr(out_dir / f"{job['id']}.exr", result.layers, attrs)
+    write_exr(out_dir / f"{job['id']}.exr", own, attrs)
     return {**_render_metrics(result.layers), "render_s": result.timings.get("total_s")}
 
 
@@ -256,46 +266,99 @@ def run_jobs(
     return [results[i] for i in range(len(jobs))]
 
 
+def _camera_groups(jobs: list[dict], idx: list[int], out: Path) -> dict:
+    """One :class:`~localillum.batch.gbuffer.GroupGBuffer` per camera
+    (resolution, spp, seed) of a scene's render jobs, by job index."""
+    from .gbuffer import SHAREABLE, GroupGBuffer
+    from .manifest import _safe
+
+    by_camera: dict[tuple, list[int]] = {}
+    for i in idx:
+        o = jobs[i]["options"]
+        by_camera.setdefault((o.get("resolution"), o.get("spp"), o.get("seed")), []).append(i)
+    groups = {}
+    for (res, spp, seed), members in by_camera.items():
+        j = jobs[members[0]]
+        key = f"{j['scene']}|{j.get('scene_hash', '')}|{j['variant']}|{res}|{spp}|{seed}"
+        stem = (
+            _safe(Path(j["scene"].split(":", 1)[-1]).stem) + f"__{res or 'film'}_{spp}spp_s{seed}"
+        )
+        asked = [job_layers(jobs[i]) for i in members]
+        shared = tuple(k for k in SHAREABLE if sum(k in a for a in asked) >= 2)
+        g = GroupGBuffer(out, stem, key, shared)
+        groups.update({i: g for i in members})
+    return groups
+
+
 def _run_render_group(jobs: list[dict], idx: list[int], out: Path, done, max_memory) -> None:
     """The render jobs ``idx`` of one scene: one load, :func:`render_iter`
-    (trace once per camera), one EXR per job; ``done(i, result)`` per job."""
+    (trace once per camera), one EXR per job; ``done(i, result)`` per job.
+
+    A writer thread writes job N's EXR while job N+1 shades (at most
+    :data:`WRITE_QUEUE` finished frames wait). Results are reported here, in
+    job order. An interrupt or error cancels the writes not yet begun; the
+    one in flight completes or leaves nothing (``atomic_output``)."""
+    from concurrent.futures import ThreadPoolExecutor
+
     from ..renderer import render_iter
 
     t0 = time.perf_counter()
     pending = {i: _new_result(jobs[i]) for i in idx}
+    gbuffers = _camera_groups(jobs, idx, out)
+    writes: list = []  # (job index, future) in submission order
 
-    def finish(i: int, error: Exception | None = None, result=None) -> None:
+    def report(i: int, future=None, error: Exception | None = None) -> None:
         nonlocal t0
         r = pending.pop(i)
+        if error is None:
+            try:
+                r["metrics"] = future.result()
+            except Exception as e:  # noqa: BLE001 - reported per job
+                error = e
         if error is not None:
             _failed(r, error)
-        else:
-            try:
-                r["metrics"] = _write_render(jobs[i], result, out)
-            except Exception as e:  # noqa: BLE001 - reported per job
-                _failed(r, e)
         r["time_s"] = time.perf_counter() - t0
         t0 = time.perf_counter()
         done(i, r)
 
+    def drain(keep: int) -> None:
+        while len(writes) > keep:
+            i, f = writes.pop(0)
+            f.exception()  # wait
+            report(i, f)
+
+    def failed(i: int, e: Exception) -> None:
+        drain(0)  # results stay in order
+        report(i, error=e)
+
+    pool = ThreadPoolExecutor(max_workers=1, thread_name_prefix="localillum-exr")
     try:
         ensure_variant(jobs[idx[0]]["variant"])
         loaded = load_for_job(jobs[idx[0]])
         cfgs = [config_for_job(jobs[i]) for i in idx]
         for k, result in render_iter(
-            loaded, cfgs, max_memory=max_memory, on_error=lambda k, e: finish(idx[k], e)
+            loaded, cfgs, max_memory=max_memory, on_error=lambda k, e: failed(idx[k], e)
         ):
-            finish(idx[k], result=result)
+            i = idx[k]
+            drain(WRITE_QUEUE - 1)
+            writes.append((i, pool.submit(_write_render, jobs[i], result, out, gbuffers[i])))
+            del result
+        drain(0)
     except Exception as e:  # noqa: BLE001 - the scene failed: its remaining jobs
+        drain(0)
         for i in list(pending):
-            finish(i, e)
+            report(i, error=e)
+    finally:  # an interrupt: cancel what has not begun, let the write in flight end
+        pool.shutdown(wait=True, cancel_futures=True)
 
 
 def job_complete(job: Job, out_dir: str | os.PathLike) -> dict | None:
     """The metrics of a job whose outputs are complete and valid, else None.
 
-    Render: the EXR decodes, has :data:`REQUIRED_LAYERS`, every value is
-    finite and ``localillum.job`` is the job's hash. Validate: the marker
+    Render: the EXR decodes, has the layers the job asked for
+    (:func:`job_layers`; in the file or in the sweep's G-buffer file it names,
+    whose content hash must match), every value is finite and
+    ``localillum.job`` is the job's hash. Validate: the marker
     holds the hash, the three reports exist and report.json names the scene.
     """
     out = Path(out_dir)
@@ -313,7 +376,13 @@ def job_complete(job: Job, out_dir: str | os.PathLike) -> dict | None:
             return None
         if attrs.get("localillum.job") != job.hash:
             return None
-        if any(k not in layers for k in REQUIRED_LAYERS):
+        from .gbuffer import check_reference
+
+        shared = check_reference(path, attrs, layers)
+        if shared is None:
+            return None
+        layers = {**layers, **shared}
+        if any(k not in layers for k in job_layers(job)):
             return None
         if not all(bool(np.isfinite(a).all()) for a in layers.values()):
             return None

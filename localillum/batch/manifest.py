@@ -77,11 +77,22 @@ class _Key:
     setting: Setting | None = None
 
 
+def _stored(setting: Setting, v: Any) -> Any:
+    """A checked value as jobs store it (the form job ids and hashes use): a
+    resolution as ``"WxH"``, layers as ``"beauty,coverage"`` (a TOML list is
+    a sweep, so one layer set is one comma-separated string)."""
+    if setting.kind == "resolution" and v is not None:
+        return f"{v[0]}x{v[1]}"
+    if setting.kind == "layers":
+        return ",".join(v)
+    return v
+
+
 def _keys(settings: dict[str, Setting]) -> dict[str, _Key]:
     return {
         "scene": _Key("scene"),
         "name": _Key("name"),
-        **{k: _Key("setting", s.default, s) for k, s in settings.items()},
+        **{k: _Key("setting", _stored(s, s.default), s) for k, s in settings.items()},
         "defines": _Key("defines", {}),
     }
 
@@ -148,8 +159,7 @@ def _check_value(where: Caller, key: str, spec: _Key, value: Any, base_dir: Path
     """One (non-list) value of ``key``, checked and normalized (a resolution
     as ``"WxH"``, the form job ids and hashes use)."""
     if spec.kind == "setting":
-        v = spec.setting.check(value, where)
-        return f"{v[0]}x{v[1]}" if spec.setting.kind == "resolution" and v is not None else v
+        return _stored(spec.setting, spec.setting.check(value, where))
     if spec.kind == "name":
         if not isinstance(value, str) or not value.strip():
             raise _bad(where.where, key, value, "must be a non-empty string")

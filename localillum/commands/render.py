@@ -26,8 +26,9 @@ def add_parser(sub):
         "render",
         help="render a scene with the local model to a layered EXR",
         description="Render SCENE with the local model (Phong / Blinn-Phong over a G-buffer "
-        "traced by Mitsuba) into a float32 layered EXR: beauty R,G,B, coverage A, ambient, "
-        "diffuse, specular, emission, position, normal, depth, albedo.",
+        "traced by Mitsuba) into a float32 layered EXR: by default beauty R,G,B and coverage A; "
+        "--layers adds ambient, diffuse, specular, emission, position, normal, depth, albedo "
+        "(or all).",
     )
     r.add_argument("scene", help="Mitsuba XML file or builtin:NAME (see `localillum scenes`)")
     r.add_argument("-o", "--output", required=True, metavar="OUT.exr", help="output .exr")

@@ -38,7 +38,7 @@ from ..counters import count
 from ..gbuffer import Frame, Hit, make_frame, shape_index_table, trace, trace_ray
 from ..scene.loader import LoadedScene
 from ..scene.materials import MATERIAL_MODES  # auto | mapped | fitted (module docs there)
-from ..settings import CHOICES, RENDER_SETTINGS, Caller
+from ..settings import CHOICES, LAYER_NAMES, RENDER_SETTINGS, Caller
 from ..shading import kernels as K
 from ..shading.model import PackedLights, ShadingPoints, pack_lights, sh_diffuse, shade
 from .elements import (
@@ -89,8 +89,9 @@ SHADING_MODES = CHOICES["shading"]
 _RGB_LAYERS = ("ambient", "diffuse", "specular", "emission", "position", "normal", "albedo")
 #: scene emitter kinds that primary rays can see (Mitsuba's ``emitter.eval``)
 VISIBLE_KINDS = ("area", "environment", "ambient")
-#: every layer of a render
-LAYERS = ("beauty", *_RGB_LAYERS, "depth", "coverage")
+#: every layer of a render (``RenderConfig.layers`` chooses among them)
+LAYERS = LAYER_NAMES
+assert set(LAYERS) == {"beauty", *_RGB_LAYERS, "depth", "coverage"}
 
 
 #: RenderConfig's own checks are worded for Python callers (``spp=0``); the
@@ -115,6 +116,9 @@ class RenderConfig:
     every ``phong`` / ``blinnphong`` BSDF; ``None``: the scene's) and
     ``visibility`` (gouraud / flat: shadow and AO rays per ``fragment``, or
     per ``vertex`` with the lighting, :mod:`localillum.renderer.elements`).
+    ``layers`` names the layers computed and read back (``"all"`` or names of
+    :data:`LAYERS`, as a tuple or a comma-separated string; default the
+    beauty and its coverage, R, G, B, A): the others are not computed.
 
     Every value is checked with its exact type when the config is made (an
     integer setting given ``2.5``, ``"4"`` or ``True`` is a
@@ -138,6 +142,7 @@ class RenderConfig:
     env_samples: int = _default("env_samples")
     cutouts: str = _default("cutouts")
     visibility: str = _default("visibility")
+    layers: tuple[str, ...] = _default("layers")
 
     def __post_init__(self):
         for name, setting in RENDER_SETTINGS.items():
@@ -198,8 +203,8 @@ def header_attributes(loaded: LoadedScene, cfg: RenderConfig, variant: str) -> d
     Every :class:`RenderConfig` field is recorded as ``localillum.<field>``
     (ints as ``int``, reals as ``float``, booleans as ``"true"``/``"false"``,
     the resolution as a ``v2i``; ``exponent`` only when set), next to
-    ``localillum.version``, ``localillum.scene``, ``localillum.variant``,
-    ``mitsuba.version`` and the camera (``worldToCamera``, ``worldToNDC``:
+    ``software``, ``localillum.version``, ``localillum.scene``,
+    ``localillum.variant``, ``mitsuba.version`` and the camera (``worldToCamera``, ``worldToNDC``:
     :func:`localillum.gbuffer.camera_matrices`).
     """
     from dataclasses import fields
@@ -209,6 +214,7 @@ def header_attributes(loaded: LoadedScene, cfg: RenderConfig, variant: str) -> d
 
     w, h = loaded.resolution(cfg.resolution)
     a: dict[str, object] = {
+        "software": f"localillum {__version__} (Mitsuba {mi.__version__})",
         "localillum.version": __version__,
         "localillum.scene": loaded.label,
         "localillum.variant": variant,
@@ -222,6 +228,8 @@ def header_attributes(loaded: LoadedScene, cfg: RenderConfig, variant: str) -> d
             continue
         elif isinstance(value, bool):
             value = "true" if value else "false"
+        elif f.name == "layers":
+            value = ",".join(value)
         a[f"localillum.{f.name}"] = value
     a.update(camera_matrices(loaded.sensor, (w, h)))
     return a
@@ -310,7 +318,7 @@ def _sample_values(loaded: LoadedScene, prep: _Prepared, hit: Hit, rng):
     """
     values, rng, opacity = _surface_values(loaded, prep, hit, rng)
     if prep.cfg.cutouts != "continue" or opacity is None:
-        return values, rng
+        return _kept(prep, values), rng
     through = hit.valid & (opacity < 1)
     behind = trace_ray(loaded.mi_scene, hit.si.spawn_ray(hit.ray.d), _lookup(loaded), through)
     more, rng, _ = _surface_values(loaded, prep, behind, rng)
@@ -319,7 +327,23 @@ def _sample_values(loaded: LoadedScene, prep: _Prepared, hit: Hit, rng):
         values[k] = values[k] + t * more[k]
     if "variance" in values:
         values["variance"] = values["variance"] + (t * t) * more["variance"]
-    return values, rng
+    return _kept(prep, values), rng
+
+
+def _computed(cfg: RenderConfig) -> frozenset[str]:
+    """The per-sample values a configuration computes: its layers (the beauty
+    as its parts, summed after read-back) and the AO variance."""
+    wanted = set(cfg.layers) - {"beauty"}
+    if "beauty" in cfg.layers:
+        wanted |= set(BEAUTY_PARTS)
+    return frozenset(wanted | {"variance"})
+
+
+def _kept(prep: _Prepared, values: dict) -> dict:
+    """``values`` without the layers nobody asked for (Dr.Jit then never
+    computes them, nor carries them through the sample loop)."""
+    keep = _computed(prep.cfg)
+    return {k: v for k, v in values.items() if k in keep}
 
 
 def _surface_values(loaded: LoadedScene, prep: _Prepared, hit: Hit, rng):
@@ -571,7 +595,8 @@ def _cost(prep: _Prepared) -> float:
 
 def _plan(loaded, prep, frame, types, shared_bytes, max_memory) -> FramePlan:
     channels = sum(_channels(t) for t in types.values()) + 3  # + beauty
-    exr = channels - (3 if "variance" in types else 0)
+    # what the EXR holds: the chosen layers
+    exr = sum(3 if k in _RGB_LAYERS or k == "beauty" else 1 for k in prep.cfg.layers)
     if frame.spp == 1:
         lane = 4 * (channels - 3)
     else:
@@ -598,8 +623,8 @@ def _render_frame(
     sched = Schedule(plan, LaunchLimits.one_launch() if hit is not None else limits, _cost(prep))
     p, spp = plan.pixels, frame.spp
     out = {k: np.empty((_channels(t), p), np.float32) for k, t in types.items()}
-    parts = [k for k in BEAUTY_PARTS if k in out]
-    beauty = np.empty((3, p), np.float32)
+    parts = [k for k in BEAUTY_PARTS if k in out] if "beauty" in prep.cfg.layers else []
+    beauty = np.empty((3, p if parts else 0), np.float32)
     t_kernel = t_read = 0.0
     bar = progress(total=p * spp, desc="render") if p * spp > INITIAL_LANE_SAMPLES else None
     try:
@@ -630,11 +655,14 @@ def _render_frame(
                 for c, x in enumerate(_components(v)):
                     dst[c, sl] = x.numpy()
             del values
-            b = beauty[:, sl]
-            np.copyto(b, out[parts[0]][:, sl])
-            for k in parts[1:]:
-                b += out[k][:, sl]
-            for k, a in (("beauty", b), *((k, out[k][:, sl]) for k in out)):
+            checked = [(k, out[k][:, sl]) for k in out]
+            if parts:
+                b = beauty[:, sl]
+                np.copyto(b, out[parts[0]][:, sl])
+                for k in parts[1:]:
+                    b += out[k][:, sl]
+                checked.append(("beauty", b))
+            for k, a in checked:
                 if not np.isfinite(a).all():  # the kernels guard every term: a bug
                     raise RuntimeError(f"non-finite values in layer {k!r} of {loaded.label}")
             t_read += time.perf_counter() - t1
@@ -643,7 +671,9 @@ def _render_frame(
     finally:
         if bar is not None:
             bar.close()
-    return {"beauty": beauty, **out}, sched, t_kernel, t_read
+    chosen = prep.cfg.layers
+    out = {k: a for k, a in out.items() if k in chosen or k == "variance"}
+    return ({"beauty": beauty} if parts else {}) | out, sched, t_kernel, t_read
 
 
 def _evaluate(x) -> None:
@@ -652,7 +682,7 @@ def _evaluate(x) -> None:
     dr.sync_thread()
 
 
-def _to_numpy(planar: dict, frame: Frame) -> tuple[dict, np.ndarray | None]:
+def _to_numpy(planar: dict, frame: Frame, chosen: tuple) -> tuple[dict, np.ndarray | None]:
     """``{name: (C, P)}`` planar arrays as the layers of :class:`RenderOutput`:
     (H, W, 3) views of the planar buffers (each channel contiguous, so the EXR
     writer copies nothing) and (H, W) arrays; the variance apart."""
@@ -661,19 +691,21 @@ def _to_numpy(planar: dict, frame: Frame) -> tuple[dict, np.ndarray | None]:
     for k, a in planar.items():
         layers[k] = a.reshape(3, h, w).transpose(1, 2, 0) if a.shape[0] == 3 else a.reshape(h, w)
     variance = layers.pop("variance", None)
-    if "emission" not in layers:  # no visible emitter (or hide_emitters): exactly 0
-        layers["emission"] = np.zeros((h, w, 3), np.float32)
-    return layers, variance
+    if "emission" in chosen and "emission" not in layers:
+        layers["emission"] = np.zeros((h, w, 3), np.float32)  # no visible emitter: exactly 0
+    return {k: layers[k] for k in chosen}, variance
 
 
 def _finish(loaded, prep, frame, plan, types, t0, t_prep, hit=None, limits=None) -> RenderOutput:
     planar, sched, t_kernel, t_read = _render_frame(loaded, prep, frame, plan, types, hit, limits)
-    layers, variance = _to_numpy(planar, frame)
+    layers, variance = _to_numpy(planar, frame, prep.cfg.layers)
     t_end = time.perf_counter()
+    attributes = header_attributes(loaded, prep.cfg, mi.variant())
+    attributes["localillum.render_s"] = float(t_end - t0)  # prepare, kernels, read-back
     return RenderOutput(
         layers,
         prep.cfg,
-        header_attributes(loaded, prep.cfg, mi.variant()),
+        attributes,
         {
             "prepare_s": t_prep - t0,
             "kernel_s": t_kernel,

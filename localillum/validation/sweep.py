@@ -291,7 +291,9 @@ def analyze(
             loaded,
             [
                 RenderConfig(shadows=True, resolution=resolution),
-                RenderConfig(shadows=False, resolution=resolution),
+                RenderConfig(
+                    shadows=False, resolution=resolution, layers=("beauty", "position", "depth")
+                ),
             ],
         )
         occluders = not np.array_equal(lit.beauty, unshadowed.beauty)

@@ -1,0 +1,268 @@
+"""Chosen EXR layers (``--layers``, manifest ``layers``, ``li.render(layers=)``),
+the sweep's shared G-buffer file and the batch's overlapped writes."""
+
+from __future__ import annotations
+
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import OpenEXR
+import pytest
+
+import localillum as li
+from localillum import commands as cli
+from localillum.batch import job_complete, load_manifest
+from localillum.batch.gbuffer import ATTR_HASH, ATTR_LAYERS, ATTR_PATH
+from localillum.errors import BadInputError, Interrupted
+from localillum.outputs.exr import TEMPORARY_NAME, is_complete_exr, read_exr, write_exr
+from localillum.settings import DEFAULT_LAYERS, LAYER_NAMES, parse_layers
+
+RES = (40, 30)
+
+
+@pytest.fixture(scope="module")
+def scene():
+    return li.load("builtin:spheres")
+
+
+def channels_of(path: Path) -> list[str]:
+    with OpenEXR.File(str(path), separate_channels=True) as f:
+        return sorted(f.channels())
+
+
+# ----------------------------------------------------------------- the setting
+
+
+def test_layer_names_parse_to_one_canonical_tuple():
+    assert DEFAULT_LAYERS == ("beauty", "coverage")
+    assert (
+        parse_layers("normal, beauty") == ("beauty", "normal") == parse_layers(["normal", "beauty"])
+    )
+    assert parse_layers("all") == LAYER_NAMES
+    assert parse_layers("depth,depth") == ("depth",)
+    for bad, words in [
+        ("beuty", ["'beuty'", "did you mean 'beauty'"]),
+        ("", ["at least one"]),
+        ("beauty,,depth", ["no empty name"]),
+        ("all,normal", ["'all' stands alone"]),
+        (3, ["comma-separated"]),
+    ]:
+        with pytest.raises(BadInputError) as info:
+            parse_layers(bad)
+        for w in words:
+            assert w in str(info.value)
+
+
+def test_cli_bad_layer_is_exit_2_and_no_file(tmp_path, capsys):
+    out = tmp_path / "x.exr"
+    with pytest.raises(SystemExit) as info:
+        cli.main(["render", "builtin:spheres", "-o", str(out), "--layers", "beauty,normals"])
+    assert info.value.code == 2
+    err = capsys.readouterr().err
+    assert "--layers beauty,normals" in err and "did you mean 'normal'" in err
+    assert not out.exists()
+
+
+# ----------------------------------------------------------------- round trips
+
+
+def test_default_layers_are_rgba_and_round_trip(scene, tmp_path):
+    img = li.render(scene, resolution=RES)
+    assert list(img.layers) == ["beauty", "coverage"]
+    path = img.save(tmp_path / "d.exr")
+    assert channels_of(path) == ["A", "B", "G", "R"]
+    back, attrs = read_exr(path)
+    assert sorted(back) == sorted(img.layers)
+    for k, a in img.layers.items():
+        assert back[k].tobytes() == np.asarray(a, np.float32).tobytes(), k
+    assert attrs["localillum.layers"] == "beauty,coverage"
+    assert attrs["software"].startswith("localillum ") and attrs["localillum.render_s"] > 0
+
+
+@pytest.mark.parametrize("spp", [1, 4])
+def test_layers_all_round_trip_and_equal_any_subset(scene, tmp_path, spp):
+    every = li.render(scene, resolution=RES, spp=spp, layers="all")
+    assert list(every.layers) == list(LAYER_NAMES)
+    path = every.save(tmp_path / "all.exr")
+    back, _ = read_exr(path)
+    assert sorted(back) == sorted(LAYER_NAMES)
+    for k, a in every.layers.items():  # every layer read back equals the in-memory one
+        assert back[k].tobytes() == np.asarray(a, np.float32).tobytes(), k
+    # choosing fewer layers computes fewer, never different values
+    for subset in ("beauty", "beauty,coverage", "normal,depth", "specular,albedo"):
+        img = li.render(scene, resolution=RES, spp=spp, layers=subset)
+        assert list(img.layers) == list(parse_layers(subset))
+        for k, a in img.layers.items():
+            assert a.tobytes() == every.layers[k].tobytes(), (subset, k)
+
+
+def test_cli_layers_flag_writes_those_layers(tmp_path):
+    out = tmp_path / "n.exr"
+    res = f"{RES[0]}x{RES[1]}"
+    argv = ["render", "builtin:spheres", "-o", str(out), "--resolution", res]
+    assert cli.main([*argv, "--layers", "normal,beauty"]) == 0
+    assert channels_of(out) == ["B", "G", "R", "normal.X", "normal.Y", "normal.Z"]
+    assert cli.main([*argv, "--layers", "all"]) == 0
+    assert len(channels_of(out)) == 26
+
+
+# ----------------------------------------------------------------- batch: shared G-buffer
+
+SWEEP = """
+[[render]]
+scene = "builtin:spheres"
+resolution = "40x30"
+layers = "all"
+exponent = [8.0, 64.0]
+shading = ["phong", "flat"]
+"""
+
+
+def _batch(tmp_path: Path, text: str = SWEEP) -> tuple[Path, list]:
+    manifest = tmp_path / "m.toml"
+    manifest.write_text(text)
+    out = tmp_path / "out"
+    assert cli.main(["batch", str(manifest), "-o", str(out)]) == 0
+    return out, load_manifest(manifest).jobs
+
+
+def test_sweep_writes_shared_layers_once_and_refers_to_them(scene, tmp_path):
+    out, jobs = _batch(tmp_path)
+    files = sorted((out / "gbuffer").glob("*.exr"))
+    assert len(files) == 1  # one scene, one camera
+    gb, _ = read_exr(files[0])
+    assert "position" in gb and "depth" in gb
+    for job in jobs:
+        o = job.options
+        mem = li.render(
+            scene, resolution=RES, layers="all", exponent=o["exponent"], shading=o["shading"]
+        )
+        own, attrs = read_exr(out / f"{job.id}.exr")
+        shared = [n for n in attrs.get(ATTR_LAYERS, "").split(",") if n]
+        assert "position" in shared and "position" not in own
+        assert (out / attrs[ATTR_PATH]).resolve() == files[0].resolve()
+        assert not set(shared) & set(own)
+        assert sorted([*own, *shared]) == sorted(LAYER_NAMES)
+        for k in LAYER_NAMES:  # each layer, where the file puts it, is the job's own render
+            got = own[k] if k in own else gb[k]
+            assert got.tobytes() == mem.layers[k].tobytes(), (job.id, k)
+        assert "coverage" in own and "beauty" in own  # each job file is an RGBA image
+        assert job_complete(job, out) is not None
+    # flat shading's normals differ from phong's: they are never taken from phong's G-buffer
+    flat = [j for j in jobs if j.options["shading"] == "flat"]
+    for j in flat:
+        own, attrs = read_exr(out / f"{j.id}.exr")
+        assert ("normal" in own) != ("normal" in attrs.get(ATTR_LAYERS, "").split(","))
+
+
+def test_resume_redoes_jobs_whose_gbuffer_is_missing_or_edited(tmp_path):
+    out, jobs = _batch(tmp_path)
+    [gfile] = sorted((out / "gbuffer").glob("*.exr"))
+    assert all(job_complete(j, out) is not None for j in jobs)
+    layers, attrs = read_exr(gfile)
+    layers["position"] = layers["position"] + np.float32(1e-3)  # tampered, still a valid EXR
+    write_exr(gfile, layers, attrs)
+    assert all(job_complete(j, out) is None for j in jobs)
+    gfile.unlink()
+    assert all(job_complete(j, out) is None for j in jobs)
+    assert cli.main(["batch", str(tmp_path / "m.toml"), "-o", str(out)]) == 0  # redone
+    assert all(job_complete(j, out) is not None for j in jobs)
+    _, attrs = read_exr(out / f"{jobs[0].id}.exr")
+    assert attrs[ATTR_HASH] and (out / attrs[ATTR_PATH]).is_file()
+
+
+def test_resume_checks_the_layers_the_job_asked_for(tmp_path):
+    text = SWEEP.replace('layers = "all"', 'layers = "beauty,coverage,depth"')
+    out, jobs = _batch(tmp_path, text)
+    job, path = jobs[0], out / f"{jobs[0].id}.exr"
+    assert job_complete(job, out) is not None
+    own, attrs = read_exr(path)
+    assert sorted(own) == ["beauty", "coverage"] and attrs[ATTR_LAYERS] == "depth"
+    write_exr(path, {"beauty": own["beauty"]}, attrs)  # coverage gone
+    assert job_complete(job, out) is None
+    write_exr(path, own, {**attrs, ATTR_LAYERS: ""})  # depth no longer referenced
+    assert job_complete(job, out) is None
+    write_exr(path, own, attrs)
+    assert job_complete(job, out) is not None
+
+
+def test_manifest_layers_list_is_a_sweep_of_layer_sets(tmp_path):
+    text = '[[render]]\nscene = "builtin:spheres"\nresolution = "40x30"\n'
+    text += 'layers = ["beauty", "beauty,normal"]\n'
+    out, jobs = _batch(tmp_path, text)
+    assert [j.options["layers"] for j in jobs] == ["beauty", "beauty,normal"]
+    assert channels_of(out / f"{jobs[0].id}.exr") == ["B", "G", "R"]
+    assert sorted(read_exr(out / f"{jobs[1].id}.exr")[0]) == ["beauty", "normal"]
+
+
+# ----------------------------------------------------------------- overlapped writes
+
+
+def test_interrupt_while_a_write_is_in_flight_leaves_no_partial_file(tmp_path, monkeypatch):
+    """The writer thread writes job N while job N+1 shades; an interrupt in the
+    shading thread lets the write in flight finish (or leave nothing) and
+    cancels the rest: every EXR present is complete, no temporary is left."""
+    import localillum.outputs.exr as exr
+    import localillum.renderer as R
+
+    real_iter, real_write = R.render_iter, exr.write_exr
+    started = []
+
+    def slow_write(path, layers, attributes=None, compression="zip"):
+        started.append(path)
+        time.sleep(0.3)  # the temporary exists while the next job "shades"
+        return real_write(path, layers, attributes, compression)
+
+    def interrupted_iter(loaded, cfgs, **kw):
+        for n, item in enumerate(real_iter(loaded, cfgs, **kw)):
+            yield item
+            if n == 1:
+                raise Interrupted(signal.SIGINT)
+
+    monkeypatch.setattr(exr, "write_exr", slow_write)
+    monkeypatch.setattr(R, "render_iter", interrupted_iter)
+    manifest = tmp_path / "m.toml"
+    manifest.write_text(SWEEP)
+    out = tmp_path / "out"
+    status = cli.main(["batch", str(manifest), "-o", str(out)])
+    assert status == 128 + signal.SIGINT
+    assert started  # a write was in flight or queued
+    left = [p for p in out.rglob("*") if TEMPORARY_NAME.match(p.name)]
+    assert not left
+    exrs = [p for p in out.rglob("*.exr")]
+    assert all(is_complete_exr(p, ()) for p in exrs)
+    jobs = load_manifest(manifest).jobs
+    assert sum(job_complete(j, out) is not None for j in jobs) < len(jobs)
+
+
+@pytest.mark.slow
+def test_sigint_to_a_batch_process_leaves_complete_files_only(tmp_path):
+    text = SWEEP.replace('"40x30"', '"320x240"').replace("[8.0, 64.0]", "[4.0, 8.0, 16.0, 64.0]")
+    manifest = tmp_path / "m.toml"
+    manifest.write_text(text)
+    out = tmp_path / "out"
+    env = {**os.environ, "PYTHONPATH": os.pathsep.join(sys.path)}
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "localillum", "batch", str(manifest), "-o", str(out)],
+        stdout=subprocess.DEVNULL,
+        stderr=subprocess.PIPE,
+        env=env,
+    )
+    deadline = time.monotonic() + 120
+    try:
+        while time.monotonic() < deadline and proc.poll() is None:
+            if out.is_dir() and any(out.glob("*.exr")):
+                break
+            time.sleep(0.002)
+        assert proc.poll() is None, "the batch ended before it could be interrupted"
+        proc.send_signal(signal.SIGINT)
+    finally:
+        _, err = proc.communicate(timeout=60)
+    assert proc.returncode == 128 + signal.SIGINT, err.decode()
+    assert not [p for p in out.rglob("*") if TEMPORARY_NAME.match(p.name)]
+    assert all(is_complete_exr(p, ()) for p in out.rglob("*.exr"))
