@@ -14,7 +14,8 @@ import numpy as np
 import pytest
 
 from localillum import commands as cli
-from localillum.batch import REQUIRED_LAYERS, job_complete, load_manifest, parse_manifest
+from localillum.batch import job_complete, load_manifest, parse_manifest
+from localillum.batch.jobs import job_layers
 from localillum.errors import BadInputError
 from localillum.outputs.exr import TEMPORARY_NAME, is_complete_exr, read_exr
 
@@ -49,7 +50,7 @@ shading = ["flat", "gouraud", "phong"]
 [[render]]
 scene = "ball.xml"
 exponent = [8, 128]
-layers = "beauty,diffuse,specular"
+layers = "beauty,diffuse,specular,coverage"
 """
 
 
@@ -219,7 +220,7 @@ def test_batch_writes_every_output_and_the_summary(reference_run):
     jobs = load_manifest(manifest).jobs
     for j in jobs:
         path = out / f"{j.id}.exr"
-        assert is_complete_exr(path, REQUIRED_LAYERS)
+        assert is_complete_exr(path, job_layers(j))
         attrs = read_exr(path)[1]
         assert attrs["localillum.job"] == j.hash and attrs["localillum.job_id"] == j.id
     assert read_exr(out / "ball__exponent=8.exr")[1]["localillum.exponent"] == 8.0  # typed float

@@ -54,7 +54,8 @@ def test_cli_render_equals_mitsuba_direct_per_emitter(tmp_path):
     w, h = 96, 72
     xml = every_delta_light_scene(tmp_path, w, h)
     out = tmp_path / "local.exr"
-    assert main(["render", str(xml), "-o", str(out), "--shadows", "--spp", "1"]) == 0
+    argv = ["render", str(xml), "-o", str(out), "--shadows", "--spp", "1", "--layers", "all"]
+    assert main(argv) == 0
     layers, attrs = read_exr(out)
     ref = _mitsuba_direct_one_emitter_at_a_time(xml, w, h)
     got = layers["beauty"].astype(np.float64)
@@ -85,7 +86,7 @@ def _gb_numpy(gb, h, w):
 def test_flat_colour_is_constant_per_triangle(coarse):
     loaded, gb = coarse
     w, h = loaded.film_resolution
-    img = render(loaded, RenderConfig(shading="flat")).beauty
+    img = render(loaded, RenderConfig(layers="all", shading="flat")).beauty
     valid, prim, _ = _gb_numpy(gb, h, w)
     ids = np.unique(prim[valid])
     assert len(ids) > 20  # many triangles visible
@@ -112,7 +113,7 @@ def test_gouraud_equals_per_vertex_oracle_interpolated(coarse):
     2.1 §2.14.1), colours interpolated with the hit's barycentrics."""
     loaded, gb = coarse
     w, h = loaded.film_resolution
-    img = render(loaded, RenderConfig(shading="gouraud", shadows=False)).beauty
+    img = render(loaded, RenderConfig(layers="all", shading="gouraud", shadows=False)).beauty
     V, F, N = uv_sphere(6, 10)
     V, N = V.astype(np.float64), N.astype(np.float64)
     eye = np.array([0.5, -4, 2.5])
@@ -143,7 +144,7 @@ def test_gouraud_equals_per_vertex_oracle_interpolated(coarse):
 def test_phong_mode_equals_per_pixel_oracle_with_mitsuba_shading_normal(coarse):
     loaded, gb = coarse
     w, h = loaded.film_resolution
-    img = render(loaded, RenderConfig(shading="phong", shadows=False)).beauty
+    img = render(loaded, RenderConfig(layers="all", shading="phong", shadows=False)).beauty
     valid = np.asarray(gb.valid.numpy()).reshape(-1)
     p = np3(gb.si.p)[valid]
     n = np3(gb.si.sh_frame.n)[valid]
@@ -156,9 +157,11 @@ def test_phong_mode_equals_per_pixel_oracle_with_mitsuba_shading_normal(coarse):
 
 def test_gouraud_without_mesh_normals_uses_averaged_face_normals(tmp_path):
     loaded = load_scene(str(mesh_scene(tmp_path, normals=False)))
-    a = render(loaded, RenderConfig(shading="gouraud", vertex_normals="uniform")).beauty
-    b = render(loaded, RenderConfig(shading="gouraud", vertex_normals="area")).beauty
-    f = render(loaded, RenderConfig(shading="flat")).beauty
+    a = render(
+        loaded, RenderConfig(layers="all", shading="gouraud", vertex_normals="uniform")
+    ).beauty
+    b = render(loaded, RenderConfig(layers="all", shading="gouraud", vertex_normals="area")).beauty
+    f = render(loaded, RenderConfig(layers="all", shading="flat")).beauty
     assert np.all(np.isfinite(a)) and not np.allclose(a, f)  # smooth, not faceted
     assert not np.array_equal(a, b)  # the weighting matters on a UV sphere
 
@@ -184,7 +187,7 @@ def test_analytic_shapes_are_rejected_for_flat_and_gouraud(tmp_path):
     loaded = load_scene(str(xml))
     for mode in ("flat", "gouraud"):
         with pytest.raises(Exception, match="ball2.*analytic.*--shading phong"):
-            render(loaded, RenderConfig(shading=mode))
+            render(loaded, RenderConfig(layers="all", shading=mode))
 
 
 def test_unnamed_shapes_are_named_by_file_and_line(tmp_path):
@@ -202,7 +205,7 @@ def test_unnamed_shapes_are_named_by_file_and_line(tmp_path):
     loaded = load_scene(str(xml))
     assert [m.shape_id for m in loaded.materials] == ["at s.xml:4"]
     with pytest.raises(BadInputError, match=r"shape at \S*/s\.xml:4 is an analytic 'sphere'; flat"):
-        render(loaded, RenderConfig(shading="flat"))
+        render(loaded, RenderConfig(layers="all", shading="flat"))
 
 
 # ------------------------------------------ gouraud / flat: facing and visibility per fragment
@@ -292,7 +295,9 @@ def test_shadows_belong_to_the_fragment(shadow_case, shading, unroll_max, monkey
 
     monkeypatch.setattr(E, "UNROLL_MAX", unroll_max, raising=False)  # the symbolic loop too
     tmp, loaded, gb, single = shadow_case
-    got = render(loaded, RenderConfig(shading=shading, shadows=True)).beauty.reshape(-1, 3)
+    got = render(loaded, RenderConfig(layers="all", shading=shading, shadows=True)).beauty.reshape(
+        -1, 3
+    )
     want = np.zeros_like(got, np.float64)
     shadowed = 0
     floor_px = (np.asarray(gb.shape_index.numpy()) == 0) & np.asarray(gb.valid.numpy())
@@ -301,7 +306,9 @@ def test_shadows_belong_to_the_fragment(shadow_case, shading, unroll_max, monkey
     centroids = np.array([corners[[0, 1, 2]].mean(0), corners[[0, 2, 3]].mean(0)])
     want_vertex = np.zeros_like(want)
     for light, one in single.items():
-        c = render(one, RenderConfig(shading=shading, shadows=False)).beauty.reshape(-1, 3)
+        c = render(one, RenderConfig(layers="all", shading=shading, shadows=False)).beauty.reshape(
+            -1, 3
+        )
         V = _visible(loaded, gb.si, light, gb.valid)
         want += np.where(V[:, None], c, 0.0)
         shadowed += int(np.sum(~V & (c.sum(1) > 0.05)))
@@ -316,7 +323,9 @@ def test_shadows_belong_to_the_fragment(shadow_case, shading, unroll_max, monkey
     assert shadowed > 50  # lit pixels in a shadow, mostly on the floor's two triangles
     assert np.allclose(got, want, rtol=1e-5, atol=1e-6)
     # visibility at the elements: on the floor, the shadow inside the triangles is gone
-    vertex = render(loaded, RenderConfig(shading=shading, shadows=True, visibility="vertex"))
+    vertex = render(
+        loaded, RenderConfig(layers="all", shading=shading, shadows=True, visibility="vertex")
+    )
     got_vertex = vertex.beauty.reshape(-1, 3)[floor_px]
     assert np.allclose(got_vertex, want_vertex[floor_px], rtol=1e-5, atol=1e-6)
     assert not np.allclose(got_vertex, got[floor_px], rtol=1e-3, atol=1e-3)
@@ -334,14 +343,16 @@ def test_ambient_occlusion_belongs_to_the_fragment(tmp_path):
         gb.valid.numpy()
     ).reshape(h, w)
     cfg = dict(shadows=False, ao_samples=32, seed=4)
-    phong = render(loaded, RenderConfig(shading="phong", **cfg))
-    gouraud = render(loaded, RenderConfig(shading="gouraud", **cfg))
+    phong = render(loaded, RenderConfig(layers="all", shading="phong", **cfg))
+    gouraud = render(loaded, RenderConfig(layers="all", shading="gouraud", **cfg))
     amb_p, amb_g = phong.layers["ambient"][floor], gouraud.layers["ambient"][floor]
     assert np.allclose(amb_g, amb_p, rtol=1e-5, atol=1e-7)
     assert np.allclose(gouraud.variance[floor], phong.variance[floor], rtol=1e-4, atol=1e-9)
     k_a_L_a = 0.5 * 0.5
     assert amb_g.min() < 0.8 * k_a_L_a and np.isclose(amb_g.max(), k_a_L_a)
-    vertex = render(loaded, RenderConfig(shading="gouraud", visibility="vertex", **cfg))
+    vertex = render(
+        loaded, RenderConfig(layers="all", shading="gouraud", visibility="vertex", **cfg)
+    )
     assert np.allclose(vertex.layers["ambient"][floor], k_a_L_a, rtol=1e-6)  # corners see the sky
 
 
@@ -380,7 +391,7 @@ def test_back_faces_are_decided_per_fragment(tmp_path, shading):
         '<bsdf type="blinnphong"><rgb name="diffuse_reflectance" value="0.6,0.5,0.3"/>'
         '<float name="exponent" value="20"/></bsdf>'
     )
-    cfg = RenderConfig(shading=shading, shadows=False)
+    cfg = RenderConfig(layers="all", shading=shading, shadows=False)
 
     def scene(name, F, N, bsdf):
         ply = write_ply(tmp_path / f"{name}.ply", V, F, N)
@@ -401,8 +412,8 @@ def test_back_faces_are_decided_per_fragment(tmp_path, shading):
 def test_shadows_darken_and_ambient_occlusion_is_bounded(tmp_path):
     xml = every_delta_light_scene(tmp_path, 48, 36)
     loaded = load_scene(str(xml))
-    lit = render(loaded, RenderConfig(shadows=False)).beauty
-    shadowed = render(loaded, RenderConfig(shadows=True)).beauty
+    lit = render(loaded, RenderConfig(layers="all", shadows=False)).beauty
+    shadowed = render(loaded, RenderConfig(layers="all", shadows=True)).beauty
     assert np.all(shadowed <= lit + 1e-6) and shadowed.sum() < 0.99 * lit.sum()
 
 
@@ -422,7 +433,7 @@ def test_ambient_occlusion_equals_one_on_an_open_plane():
             "bsdf": {"type": "diffuse", "reflectance": 0.4},
         },
     }
-    out = render(load_scene(d), RenderConfig(ao_samples=8))
+    out = render(load_scene(d), RenderConfig(layers="all", ao_samples=8))
     # nothing occludes the hemisphere: k_a L_a A = 0.4 * 0.5 * 1
     assert np.allclose(out.layers["ambient"], 0.2, rtol=1e-6)
 
@@ -454,6 +465,8 @@ def test_exr_layers_and_header(tmp_path):
                 "classic",
                 "--resolution",
                 "40x30",
+                "--layers",
+                "all",
             ]
         )
         == 0
@@ -571,7 +584,9 @@ def test_more_samples_per_pixel_converge_to_the_box_filtered_pixel_integral(tmp_
     loaded = load_scene(str(xml))
     ref = render_direct_centres(loaded, 256, seed=5, pixel_centres=False).image
     err = [
-        np.sqrt(np.mean((render(loaded, RenderConfig(spp=n, seed=1)).beauty - ref) ** 2))
+        np.sqrt(
+            np.mean((render(loaded, RenderConfig(layers="all", spp=n, seed=1)).beauty - ref) ** 2)
+        )
         for n in (1, 32, 256)
     ]
     assert err[0] > 2 * err[1] > 0 and err[1] > err[2]

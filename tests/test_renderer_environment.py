@@ -239,7 +239,7 @@ def _mitsuba_visible_emission(loaded):
 @pytest.mark.parametrize("spp", [1, 4])
 def test_background_and_lamps_are_in_the_emission_layer_as_mitsuba_sees_them(tmp_path, spp):
     loaded = load_scene(str(envmap_scene(tmp_path, lamp=True)))
-    out = render(loaded, RenderConfig(environment="sh9", spp=spp))
+    out = render(loaded, RenderConfig(layers="all", environment="sh9", spp=spp))
     want = _mitsuba_visible_emission(loaded)
     if spp == 1:  # pixel-centre rays: Mitsuba's own emitter.eval, bit for bit
         assert np.array_equal(out.layers["emission"], want.astype(np.float32))
@@ -258,7 +258,7 @@ def test_background_and_lamps_are_in_the_emission_layer_as_mitsuba_sees_them(tmp
 def test_hide_emitters_hides_them_in_the_render_and_the_reference(tmp_path):
     loaded = load_scene(str(envmap_scene(tmp_path, hide_emitters=True)))
     assert loaded.hide_emitters
-    out = render(loaded, RenderConfig())
+    out = render(loaded, RenderConfig(layers="all"))
     assert np.all(out.layers["emission"] == 0)
     ref = render_direct_centres(loaded, 4, resolution=loaded.film_resolution)
     assert np.all(ref.image[out.layers["coverage"] == 0] == 0)
@@ -273,7 +273,7 @@ def test_delta_light_scenes_stay_exact_with_visible_emitters(tmp_path):
     assert not loaded.hide_emitters
     ref = render_direct_centres(loaded, 1, resolution=(32, 24)).image.astype(np.float64)
     out = tmp_path / "o.exr"
-    assert main(["render", str(xml), "-o", str(out)]) == 0
+    assert main(["render", str(xml), "-o", str(out), "--layers", "all"]) == 0
     layers, _ = read_exr(out)
     assert "emission" in layers and np.all(layers["emission"] == 0)
     rel = np.abs(layers["beauty"] - ref) / np.maximum(np.abs(ref), 1e-3)
@@ -296,7 +296,7 @@ def test_constant_map_on_a_lone_diffuse_sphere_is_exact(tmp_path, mode):
     mi.Bitmap(np.full((8, 16, 3), 0.75, np.float32)).write(str(exr))
     scene["sky"] = {"type": "envmap", "filename": str(exr), "scale": 2.0}
     loaded = load_scene(scene)
-    out = render(loaded, RenderConfig(environment=mode))
+    out = render(loaded, RenderConfig(layers="all", environment=mode))
     hit = out.layers["coverage"] > 0
     got = out.beauty - out.layers["emission"]
     assert np.allclose(got[hit], np.array([0.6, 0.4, 0.2]) * 1.5, rtol=1e-4)
@@ -329,6 +329,7 @@ def test_sh9_reaches_gouraud_and_flat_with_shadows_and_ao(tmp_path, shading, vis
     for shadows in (False, True):
         for ao in (0, 4):
             cfg = RenderConfig(
+                layers="all",
                 environment="sh9", shading=shading, shadows=shadows, ao_samples=ao,
                 visibility=visibility,
             )  # fmt: skip
@@ -346,13 +347,13 @@ def test_sh9_reaches_gouraud_and_flat_with_shadows_and_ao(tmp_path, shading, vis
 
 def test_sh9_specularity_and_ao_specialize_the_terms(tmp_path):
     loaded = load_scene(str(envmap_scene(tmp_path, ball_bsdf="blinnphong")))
-    sh = render(loaded, RenderConfig(environment="sh9"))
+    sh = render(loaded, RenderConfig(layers="all", environment="sh9"))
     assert np.all(sh.layers["specular"] == 0) and np.all(sh.layers["ambient"] == 0)
-    amb = render(loaded, RenderConfig(environment="ambient"))
+    amb = render(loaded, RenderConfig(layers="all", environment="ambient"))
     assert np.all(amb.layers["diffuse"] == 0) and amb.layers["ambient"].max() > 0
-    lights = render(loaded, RenderConfig(environment="directional", env_samples=16))
+    lights = render(loaded, RenderConfig(layers="all", environment="directional", env_samples=16))
     assert lights.layers["specular"].max() > 0  # directional lights reach the glossy lobe
-    ao = render(loaded, RenderConfig(environment="sh9", ao_samples=16))
+    ao = render(loaded, RenderConfig(layers="all", environment="sh9", ao_samples=16))
     hit = sh.layers["coverage"] > 0
     assert np.all(ao.layers["diffuse"][hit] <= sh.layers["diffuse"][hit] + 1e-6)
     assert ao.layers["diffuse"][hit].sum() < 0.97 * sh.layers["diffuse"][hit].sum()
@@ -368,7 +369,7 @@ def test_k_directional_converges_to_mitsuba_direct(tmp_path):
     res = loaded.film_resolution
     ref = render_direct_centres(loaded, 1024, seed=1, resolution=res).image
     ref2 = render_direct_centres(loaded, 1024, seed=2, resolution=res).image
-    hit = render(loaded, RenderConfig()).layers["coverage"] > 0
+    hit = render(loaded, RenderConfig(layers="all")).layers["coverage"] > 0
 
     def err(img):
         return np.abs(img - ref)[hit].mean() / ref[hit].mean()
@@ -376,7 +377,7 @@ def test_k_directional_converges_to_mitsuba_direct(tmp_path):
     floor = err(ref2)
     errors = {}
     for k in (1, 16, 256, 1024):
-        cfg = RenderConfig(environment="directional", env_samples=k, seed=0)
+        cfg = RenderConfig(layers="all", environment="directional", env_samples=k, seed=0)
         errors[k] = err(render(loaded, cfg).beauty)
     assert errors[1] > errors[16] > errors[256] > errors[1024], errors
     # exact: the distance to one reference is its noise σ; floor (two references) is √2·σ
@@ -386,7 +387,7 @@ def test_k_directional_converges_to_mitsuba_direct(tmp_path):
 def test_cli_environment_flags_and_notes(tmp_path, capsys):
     xml = envmap_scene(tmp_path, 24, 18)
     out = tmp_path / "env.exr"
-    args = ["render", str(xml), "-o", str(out), "--environment", "directional"]
+    args = ["render", str(xml), "-o", str(out), "--environment", "directional", "--layers", "all"]
     assert main([*args, "--env-samples", "8"]) == 0
     err = capsys.readouterr().err
     assert "note: emitter 'sky' (envmap)" in err

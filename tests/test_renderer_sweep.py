@@ -17,12 +17,14 @@ from localillum.batch import jobs as batch_jobs
 from localillum.batch import load_manifest, run_batch
 from localillum.outputs.exr import read_exr
 from localillum.renderer import RenderConfig, render, render_many
+from localillum.settings import RENDER_SETTINGS
 
 #: a Gaussian film (no rfilter in the XML: Mitsuba's default), three delta
 #: light types, Blinn-Phong; spp 1 and 3; AO; flat / Gouraud / Phong
 SWEEP = """
 [defaults]
 resolution = "40x30"
+layers = "all"
 [[render]]
 scene = "{xml}"
 name = "delta"
@@ -50,10 +52,29 @@ def _toml_value(v) -> str:
     return repr(v)
 
 
+def _stored_default(name: str):
+    from localillum.batch.manifest import _stored
+
+    return _stored(RENDER_SETTINGS[name], RENDER_SETTINGS[name].default)
+
+
+def _job_layers(out, job_id: str) -> dict:
+    """A job's layers: its own file's and those it takes from the sweep's G-buffer."""
+    from localillum.batch.gbuffer import check_reference
+
+    path = out / f"{job_id}.exr"
+    own, attrs = read_exr(path)
+    shared = check_reference(path, attrs, own)
+    assert shared is not None, job_id
+    return {**own, **shared}
+
+
 def _single_manifest(job) -> str:
     """A manifest with ``job`` alone, every option written out."""
     lines = ["[[render]]", f'scene = "{job.scene}"']
     for k, v in job.options.items():
+        if k in RENDER_SETTINGS and v == _stored_default(k):
+            continue  # a default (visibility with Phong shading would be refused)
         if v is not None:
             lines.append(f"{k} = {_toml_value(v)}")
     return "\n".join(lines) + "\n"
@@ -95,8 +116,8 @@ def test_sweep_outputs_are_bit_identical_to_the_jobs_run_one_by_one(sweep):
         assert len(alone.jobs) == 1 and alone.jobs[0].options == job.options
         out = tmp / f"single{n}"
         assert run_batch(alone, out).counts["done"] == 1
-        want, _ = read_exr(out / f"{alone.jobs[0].id}.exr")
-        got, _ = read_exr(tmp / "out" / f"{job.id}.exr")
+        want = _job_layers(out, alone.jobs[0].id)
+        got = _job_layers(tmp / "out", job.id)
         assert sorted(got) == sorted(want), job.id
         for layer in want:
             assert np.array_equal(got[layer], want[layer]), (job.id, layer)
@@ -109,7 +130,7 @@ def test_render_many_equals_render_with_a_shared_gbuffer(tmp_path):
 
     loaded = load_scene("builtin:spheres-ambient")
     cfgs = [
-        RenderConfig(resolution=(32, 24), ao_samples=ao, normalization=norm)
+        RenderConfig(layers="all", resolution=(32, 24), ao_samples=ao, normalization=norm)
         for ao in (0, 3)
         for norm in ("energy", "classic")
     ]
@@ -133,7 +154,7 @@ def test_a_shared_gbuffer_that_does_not_fit_is_not_shared():
     from localillum.scene.loader import load_scene
 
     loaded = load_scene("builtin:spheres")
-    cfgs = [RenderConfig(resolution=(96, 64), exponent=e) for e in (8.0, 64.0)]
+    cfgs = [RenderConfig(layers="all", resolution=(96, 64), exponent=e) for e in (8.0, 64.0)]
     plan = plan_render(loaded, cfgs[0], max_memory=1 << 40)
     hit_bytes = _hit_lane_bytes(loaded, make_frame(loaded, (96, 64)))
     assert hit_bytes > 100  # ray, surface interaction, preliminary hit per lane

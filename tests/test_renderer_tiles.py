@@ -55,7 +55,7 @@ def _same(a, b) -> None:
 
 @pytest.mark.parametrize("spp", [1, 5])
 def test_tiles_and_sample_batches_equal_one_launch(gaussian, spp):
-    cfg = RenderConfig(spp=spp, seed=3)
+    cfg = RenderConfig(layers="all", spp=spp, seed=3)
     whole = render(gaussian, cfg, limits=LaunchLimits.one_launch())
     tiled = render(gaussian, cfg, limits=SMALL)
     assert whole.tiling["launches"] == 1
@@ -68,7 +68,7 @@ def test_tiles_and_sample_batches_equal_one_launch(gaussian, spp):
 def test_ambient_occlusion_is_tile_independent(ambient, spp):
     """AO draws from the pixel's own generator: the tile it falls in does
     not matter (PCG32(size, ...) would seed by position in the tile)."""
-    cfg = RenderConfig(spp=spp, ao_samples=3, resolution=(24, 16))
+    cfg = RenderConfig(layers="all", spp=spp, ao_samples=3, resolution=(24, 16))
     _same(
         render(ambient, cfg, limits=SMALL), render(ambient, cfg, limits=LaunchLimits.one_launch())
     )
@@ -76,7 +76,7 @@ def test_ambient_occlusion_is_tile_independent(ambient, spp):
 
 def test_gouraud_is_tile_independent():
     loaded = load_scene("builtin:coarse-sphere")
-    cfg = RenderConfig(shading="gouraud", spp=3, resolution=(24, 24))
+    cfg = RenderConfig(layers="all", shading="gouraud", spp=3, resolution=(24, 24))
     _same(render(loaded, cfg, limits=SMALL), render(loaded, cfg, limits=LaunchLimits.one_launch()))
 
 
@@ -84,7 +84,7 @@ def test_float64_blocks_beyond_the_sample_block(gaussian, monkeypatch):
     """Past SAMPLE_BLOCK samples the running sums go to float64 per block:
     tiles and batches (not aligned to blocks) still change nothing, and the
     values agree with the float32 sums to float precision."""
-    cfg = RenderConfig(spp=7, seed=1)
+    cfg = RenderConfig(layers="all", spp=7, seed=1)
     narrow = render(gaussian, cfg, limits=LaunchLimits.one_launch())
     monkeypatch.setattr(R, "SAMPLE_BLOCK", 3)
     wide = render(gaussian, cfg, limits=LaunchLimits.one_launch())
@@ -97,7 +97,7 @@ def test_float64_blocks_beyond_the_sample_block(gaussian, monkeypatch):
 def test_a_memory_bound_frame_renders_in_tiles_that_fit(gaussian):
     """A budget with room for 5000 lanes next to the layers: tiles of at most
     5000 pixels, the same values as one launch."""
-    cfg = RenderConfig(spp=2, resolution=(128, 96))
+    cfg = RenderConfig(layers="all", spp=2, resolution=(128, 96))
     plan = plan_render(gaussian, cfg, max_memory=1 << 40)
     budget = plan.output_bytes + 5000 * plan.lane_bytes
     tiled = render(gaussian, cfg, max_memory=budget, limits=LaunchLimits(seconds=None))
@@ -110,7 +110,7 @@ def test_a_memory_bound_frame_renders_in_tiles_that_fit(gaussian):
 
 def test_a_frame_over_the_budget_is_refused_before_rendering(gaussian):
     counters.reset()
-    cfg = RenderConfig(resolution=(16384, 16384))
+    cfg = RenderConfig(layers="all", resolution=(16384, 16384))
     with pytest.raises(MemoryBudgetError, match=r"16384x16384 .* needs at least 24\.\d+ GB"):
         render(gaussian, cfg, max_memory=8 << 30)
     assert counters.counts().get("trace", 0) == 0  # nothing was traced

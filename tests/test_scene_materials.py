@@ -474,7 +474,7 @@ def test_rendered_albedo_is_the_fitted_scale_of_the_texture_plus_offset(small_fi
 
     res = (48, 24)
     loaded = load_scene("builtin:physically-based")
-    out = render(loaded, RenderConfig(resolution=res, materials="fitted"))
+    out = render(loaded, RenderConfig(layers="all", resolution=res, materials="fitted"))
     _, hit = trace_frame(loaded, res)
     index = np.asarray(hit.shape_index.numpy()).reshape(res[1], res[0])
     valid = np.asarray(hit.valid.numpy()).reshape(res[1], res[0])
@@ -503,7 +503,7 @@ def test_exact_materials_render_identically_under_every_mode(small_fits):
         loaded = load_scene(name)
         assert all(m.mode == "exact" for m in loaded.materials)
         imgs = [
-            render(loaded, RenderConfig(resolution=(40, 20), materials=mode)).beauty
+            render(loaded, RenderConfig(layers="all", resolution=(40, 20), materials=mode)).beauty
             for mode in M.MATERIAL_MODES
         ]
         for img in imgs[1:]:
@@ -552,7 +552,8 @@ def test_fitted_materials_meet_the_physically_based_target(tmp_path, monkeypatch
     ref = get_reference(loaded, 1, 0, resolution=PB_QUICK)
     de = {
         mode: delta_e2000_mean(
-            render(loaded, RenderConfig(resolution=PB_QUICK, materials=mode)).beauty, ref.image
+            render(loaded, RenderConfig(layers="all", resolution=PB_QUICK, materials=mode)).beauty,
+            ref.image,
         )
         for mode in M.MATERIAL_MODES
     }
