@@ -37,6 +37,7 @@ from localillum import cache
 from localillum import commands as cli
 from localillum.outputs import exr
 from localillum.outputs.exr import TEMPORARY_NAME, is_complete_exr, read_exr
+from localillum.settings import DEFAULT_LAYERS
 
 ROOT = Path(__file__).resolve().parents[1]
 #: the random points of every fault are drawn from this seed
@@ -51,7 +52,7 @@ RUN_TIMEOUT_S = 300
 #: ends the interpreter itself (exit status -signal, nothing written)
 STARTUP_S = 0.3
 SCENE = "builtin:shadowed-sphere"  # one light: little work per process
-RENDER_LAYERS = ("beauty", "ambient", "diffuse", "specular", "albedo", "position", "normal")
+RENDER_LAYERS = DEFAULT_LAYERS  # what `render` writes without --layers
 
 # Run localillum as ``python -m localillum`` would, with SIGINT's default
 # disposition whatever the parent's (a shell's background job ignores it).
