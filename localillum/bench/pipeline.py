@@ -351,7 +351,7 @@ def _exr_section(cfg: BenchConfig, step) -> dict:
     res = {}
 
     def readback():
-        res["out"] = R.render(loaded, R.RenderConfig())
+        res["out"] = R.render(loaded, R.RenderConfig(layers="all"))  # every channel
         return {"readback_s": res["out"].timings["readback_s"]}
 
     rb = _measure({"render": readback}, cfg.runs)["render"]["readback_s"]
