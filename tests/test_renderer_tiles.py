@@ -131,7 +131,9 @@ def test_cli_refuses_with_exit_2_one_line_and_no_output(tmp_path, capsys):
 
 def test_cli_spp_beyond_uint32_is_bad_input(tmp_path, capsys):
     out = tmp_path / "x.exr"
-    assert main(["render", "builtin:spheres", "--spp", str(1 << 32), "-o", str(out)]) == 2
+    with pytest.raises(SystemExit) as e:  # a usage error: the parser checks the bound
+        main(["render", "builtin:spheres", "--spp", str(1 << 32), "-o", str(out)])
+    assert e.value.code == 2
     assert "2^32 - 1" in capsys.readouterr().err and not out.exists()
 
 
