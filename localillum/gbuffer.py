@@ -49,6 +49,8 @@ __all__ = [
     "box_film",
     "pixel_centre_sampler",
     "make_sensor",
+    "register_sensor_fov",
+    "x_fov_for_aspect",
     "make_frame",
     "shape_index_table",
     "trace",
@@ -85,6 +87,120 @@ def pixel_centre_sampler() -> dict:
     return {"type": "stratified", "sample_count": 1, "jitter": False}
 
 
+#: ``sensor.ptr`` → (class name, fov, fov_axis, aspect of its film, x_fov at
+#: load) of the perspective and thinlens sensors instantiated in this process:
+#: what the XML said (Mitsuba keeps only the horizontal field of view it
+#: derived for its own film), so that a film of another size is framed as
+#: Mitsuba frames it (:func:`x_fov_for_aspect`)
+_FOV_SPECS: dict[int, tuple[str, float, str, float, float]] = {}
+
+
+def _axis_fov(axis: str, x_fov: float, aspect: float) -> float:
+    """The field of view along ``axis`` (``x``, ``y``, ``diagonal``) of a
+    camera with horizontal field of view ``x_fov`` at ``aspect`` (w/h):
+    the inverse of Mitsuba's ``parse_fov``."""
+    t = np.tan(0.5 * np.radians(x_fov))
+    if axis == "y":
+        return float(np.degrees(2.0 * np.arctan(t / aspect)))
+    if axis == "diagonal":
+        return float(np.degrees(2.0 * np.arctan(t * np.sqrt(1.0 + 1.0 / (aspect * aspect)))))
+    return float(x_fov)
+
+
+def _resolve_axis(axis: str, aspect: float) -> str:
+    if axis == "smaller":
+        return "y" if aspect > 1 else "x"
+    if axis == "larger":
+        return "x" if aspect > 1 else "y"
+    return axis
+
+
+def x_fov_for_aspect(fov: float, axis: str, aspect: float) -> float:
+    """Mitsuba's ``parse_fov`` (``include/mitsuba/render/sensor.h``): the
+    horizontal field of view of a camera whose XML says ``fov`` along
+    ``axis`` (``x``, ``y``, ``diagonal``, ``smaller``, ``larger``), on a film
+    of ``aspect`` = width / height (in double precision, as Mitsuba)."""
+    axis = _resolve_axis(axis, aspect)
+    if axis == "y":
+        return float(np.degrees(2.0 * np.arctan(np.tan(0.5 * np.radians(fov)) * aspect)))
+    if axis == "diagonal":
+        diagonal = 2.0 * np.tan(0.5 * np.radians(fov))
+        width = diagonal / np.sqrt(1.0 + 1.0 / (aspect * aspect))
+        return float(np.degrees(2.0 * np.arctan(0.5 * width)))
+    return float(fov)
+
+
+def register_sensor_fov(sensor, props) -> None:
+    """Remember how ``props`` (the sensor's parsed XML properties) give its
+    field of view: ``fov`` along ``fov_axis`` (default ``x``), else
+    ``focal_length`` (default ``50mm``) on the diagonal, as ``parse_fov``."""
+    cls = sensor.class_name()
+    if cls not in ("PerspectiveCamera", "ThinLensCamera"):
+        return
+    keys = set(props.keys())
+    if "fov" in keys:
+        fov = float(props["fov"])
+        axis = str(props["fov_axis"]).lower() if "fov_axis" in keys else "x"
+    else:
+        f = str(props["focal_length"]) if "focal_length" in keys else "50mm"
+        f = f[:-2] if f.endswith("mm") else f
+        try:
+            value = float(f)
+        except ValueError:  # Mitsuba refused it before this point
+            return
+        fov = float(np.degrees(2.0 * np.arctan(np.sqrt(36.0 * 36 + 24 * 24) / (2.0 * value))))
+        axis = "diagonal"
+    size = sensor.film().size()
+    aspect = int(size[0]) / float(int(size[1]))
+    x_fov = float(dr.ravel(mi.traverse(sensor)["x_fov"])[0])
+    _FOV_SPECS[int(sensor.ptr)] = (cls, fov, axis, aspect, x_fov)
+
+
+def _x_fov(sensor, x_fov: float, resolution: tuple[int, int]) -> float:
+    """The horizontal field of view Mitsuba gives ``sensor`` on a film of
+    ``resolution`` (see :func:`x_fov_for_aspect`). A field of view edited
+    through ``mi.traverse`` since loading keeps its axis; a sensor whose XML
+    is unknown (made outside :func:`~localillum.scene.source.instantiate`)
+    keeps its horizontal field of view (Mitsuba's default axis, ``x``)."""
+    spec = _FOV_SPECS.get(int(sensor.ptr))
+    if spec is None or spec[0] != sensor.class_name():
+        return x_fov
+    _, fov, axis, aspect0, x_fov0 = spec
+    if x_fov != x_fov0:  # edited: the same axis, the edited extent
+        fov = _axis_fov(_resolve_axis(axis, aspect0), x_fov, aspect0)
+    aspect = resolution[0] / float(resolution[1])
+    return x_fov_for_aspect(fov, axis, aspect)
+
+
+def _film_window(sensor, resolution: tuple[int, int], label: str) -> dict:
+    """The box-filter film of a re-created sensor: ``resolution`` pixels, or,
+    for a film with a crop window (``crop_offset_x``, ``crop_width``, ...),
+    the whole film scaled so that its crop window has ``resolution`` pixels
+    and the same crop: Mitsuba frames the whole film and renders the window.
+    A scale that does not map the film and the window onto whole pixels is bad
+    input (the framing would move)."""
+    film = sensor.film()
+    full = tuple(int(x) for x in film.size())
+    crop = tuple(int(x) for x in film.crop_size())
+    offset = tuple(int(x) for x in film.crop_offset())
+    w, h = resolution
+    if crop == full:
+        return box_film(w, h)
+    sx, sy = w / crop[0], h / crop[1]
+    size = (full[0] * sx, full[1] * sy)
+    off = (offset[0] * sx, offset[1] * sy)
+    if abs(sx - sy) > 1e-12 or any(v != round(v) for v in size + off):
+        raise BadInputError(
+            f"{label}: {_sensor_name(sensor)}: the film's crop window "
+            f"{crop[0]}x{crop[1]}+{offset[0]}+{offset[1]} of {full[0]}x{full[1]} cannot be "
+            f"rendered at {w}x{h} (only at whole-pixel multiples of its size, "
+            f"{crop[0]}x{crop[1]} itself)"
+        )
+    d = box_film(round(size[0]), round(size[1]))
+    d.update(crop_offset_x=round(off[0]), crop_offset_y=round(off[1]), crop_width=w, crop_height=h)
+    return d
+
+
 def make_sensor(sensor, resolution: tuple[int, int], spp: int = 1, seed: int = 0, label="scene"):
     """A copy of ``sensor`` with a ``resolution`` film, a box filter and a sampler.
 
@@ -92,7 +208,10 @@ def make_sensor(sensor, resolution: tuple[int, int], spp: int = 1, seed: int = 0
     rays, design.md §3) and ``independent`` seeded with ``seed`` otherwise
     (what :mod:`localillum.validation.direct` renders Mitsuba with).
     ``perspective``, ``orthographic`` and ``thinlens`` sensors are re-created
-    from their parameters (``mi.traverse``); any other sensor is used as it is
+    from their parameters (``mi.traverse``), framed as Mitsuba frames the
+    sensor's XML on a film of ``resolution`` (its ``fov_axis`` or focal
+    length, :func:`x_fov_for_aspect`; an orthographic sensor's width is its
+    ``to_world`` scale, its height follows the aspect); any other sensor is used as it is
     at its own film size (its ``sample_ray`` is all a render needs), and is bad
     input at another resolution.
     """
@@ -108,6 +227,7 @@ def make_sensor(sensor, resolution: tuple[int, int], spp: int = 1, seed: int = 0
         )
     p = mi.traverse(sensor)
     w, h = resolution
+    film = _film_window(sensor, (w, h), label)
 
     def f(key):
         return float(dr.ravel(p[key])[0]) if dr.is_array_v(p[key]) else float(p[key])
@@ -119,7 +239,7 @@ def make_sensor(sensor, resolution: tuple[int, int], spp: int = 1, seed: int = 0
         "far_clip": f("far_clip"),
         "shutter_open": f("shutter_open"),
         "shutter_close": f("shutter_open") + f("shutter_open_time"),
-        "film": box_film(w, h),
+        "film": film,
         "sampler": (
             pixel_centre_sampler()
             if spp == 1
@@ -127,7 +247,7 @@ def make_sensor(sensor, resolution: tuple[int, int], spp: int = 1, seed: int = 0
         ),
     }
     if cls in ("PerspectiveCamera", "ThinLensCamera"):
-        d["fov"] = f("x_fov")
+        d["fov"] = _x_fov(sensor, f("x_fov"), (w, h))
         d["fov_axis"] = "x"
     if cls == "PerspectiveCamera":
         d["principal_point_offset_x"] = f("principal_point_offset_x")

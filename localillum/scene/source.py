@@ -589,6 +589,10 @@ def instantiate(source: SceneSource, variant_data=None):
                 register_object(obj, parse.plugins[j], parse.locations[j])
                 if isinstance(obj, mi.Emitter):
                     emitters.add(j)
+                if isinstance(obj, mi.Sensor):
+                    from ..gbuffer import register_sensor_fov
+
+                    register_sensor_fov(obj, state.nodes[j].props)
                 if isinstance(obj, mi.Shape) and parse.plugins[p] == "shapegroup":
                     grouped.append(obj)
     if keep is ...:
