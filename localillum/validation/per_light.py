@@ -7,13 +7,24 @@ reference: Σ_j R_j is the reference) and, with the scene lit by light j alone
 the full scene), its own local image L_j. Light transport is linear, so the
 L_j add up to the full local render and the R_j to the reference; where a
 light's bias or error share is large, the model's error comes from it.
+
+Emission is no light's error: what a primary ray sees of an emitter (an area
+lamp's surface, the ``constant`` / ``envmap`` background) is the same in both
+images and would swamp the bias of the light it belongs to (and, in the local
+images of a shared Mitsuba scene, of every light). So L_j is the ``ambient``
++ ``diffuse`` + ``specular`` layers of the render with light j alone, and
+R_j has emitter j's visible radiance E_j removed: E_j is Mitsuba
+``direct``'s visible-emitter term, ``si.emitter(scene).eval(si)`` at the
+reference's pixel-centre rays where the emitter seen is j. The per-light
+images plus the full render's ``emission`` layer sum to its ``beauty``
+(``sum_residual``, exact up to float32 rounding for additive configurations).
 """
 
 from __future__ import annotations
 
 import numpy as np
 
-__all__ = ["light_breakdown", "per_emitter_reference", "BREAKDOWN_SUM_RTOL"]
+__all__ = ["light_breakdown", "per_emitter_reference", "visible_emission", "BREAKDOWN_SUM_RTOL"]
 
 #: the per-light local renders must add up to the full render (light
 #: transport is linear) within float32 rounding of a sum of a few terms
@@ -30,6 +41,9 @@ def light_breakdown(
     each emitter j there is a reference image R_j (Mitsuba ``direct`` with
     emitter j alone, the same seeds as the reference, so Σ_j R_j is the
     reference) and a local image L_j (the configuration with light j alone).
+    Emission is excluded from both (module docs): L_j is the configuration's
+    ``ambient + diffuse + specular`` with light j alone, R_j the reference of
+    emitter j minus what the camera sees of emitter j itself.
     Per light: ``radiance_share`` = Σ Y(R_j) / Σ Y(R) (Y the Rec. 709
     luminance), ``bias`` = Σ Y(L_j) / Σ Y(R_j) − 1 (the local model's over-
     (+) or under-estimate of that light), ``rmse`` of L_j against R_j, and
@@ -58,13 +72,17 @@ def light_breakdown(
     cfg = RenderConfig(**{k: v for k, v in config.items() if k in known}, resolution=res, seed=seed)
     spp = int(entry["reference"]["spp"])
     refs = per_emitter_reference(loaded, spp, seed, res, use_cache)
-    full = render_layers(loaded, cfg).beauty.astype(np.float64)
+    out = render_layers(loaded, cfg)
+    full = out.beauty.astype(np.float64)
+    emission = out.layers["emission"].astype(np.float64)
+    seen = visible_emission(loaded, res)
     Y = np.asarray(LUMINANCE_WEIGHTS, np.float64)
-    lights, total = [], np.zeros_like(full)
+    lights, total = [], emission.copy()
     for j, key in enumerate(loaded.emitter_keys):
-        local = render_layers(loaded.with_emitters([j]), cfg).beauty.astype(np.float64)
+        layers = render_layers(loaded.with_emitters([j]), cfg).layers
+        local = sum(layers[k].astype(np.float64) for k in ("ambient", "diffuse", "specular"))
         total += local
-        ref = refs[j].astype(np.float64)
+        ref = refs[j].astype(np.float64) - seen[j]
         lights.append(
             {
                 "emitter": key,
@@ -85,6 +103,8 @@ def light_breakdown(
             if x["reference_luminance"] > 0
             else 0.0
         )
+    # Σ_j L_j + emission against beauty (docs/design.md §7: "the per-light
+    # images plus emission sum to the local image")
     residual = float(np.abs(total - full).max() / max(np.abs(full).max(), 1e-30))
     return {
         "label": label or cfg.label(),
@@ -92,6 +112,7 @@ def light_breakdown(
         "reference_spp": spp,
         "sum_residual": residual,
         "additive": residual <= BREAKDOWN_SUM_RTOL,
+        "emission_excluded": True,
         "lights": lights,
     }
 
@@ -122,3 +143,28 @@ def per_emitter_reference(loaded, spp: int, seed: int, res, use_cache: bool) -> 
     if use_cache:
         write_per_emitter(loaded, spp, seed, res, images)
     return images
+
+
+def visible_emission(loaded, res) -> list[np.ndarray]:
+    """E_j (H, W, 3) float64 per emitter: the radiance of emitter j that the
+    reference's pixel-centre rays see directly (Mitsuba ``direct``'s
+    ``si.emitter(scene).eval(si)`` where the emitter hit, or the environment
+    missed into, is j; 0 with the scene's ``hide_emitters``)."""
+    import drjit as dr
+    import mitsuba as mi
+
+    from .direct import pixel_centre_rays
+
+    w, h = res
+    zero = [np.zeros((h, w, 3)) for _ in loaded.emitters]
+    if loaded.hide_emitters:
+        return zero
+    scene = loaded.mi_scene
+    si = scene.ray_intersect(pixel_centre_rays(loaded, res))
+    seen = si.emitter(scene)
+    value = mi.Color3f(seen.eval(si))
+    for j, e in enumerate(loaded.emitters):
+        mine = dr.select(seen == mi.EmitterPtr(e.emitter), value, 0.0)
+        a = np.stack([np.asarray(c, np.float64) for c in (mine.x, mine.y, mine.z)], -1)
+        zero[j] = np.where(np.isfinite(a), a, 0.0).reshape(h, w, 3)
+    return zero
