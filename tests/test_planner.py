@@ -93,6 +93,50 @@ def test_floating_sphere_keeps_its_small_shadow(tmp_path):
     assert q.met and not q.chosen.config.shadows, format_table(q)
 
 
+#: issue 18 item 5: features one pixel wide at 96×96 under a directional
+#: light (a sphere whose shadow is two pixels tall; a rod whose shadow is a
+#: line one pixel wide); the old 2×2-erosion tail scored both 0
+THIN_SHADOWS = {
+    "small_sphere": '<shape type="sphere"><float name="radius" value="0.05"/>'
+    '<point name="center" x="0" y="0.9" z="0"/>'
+    '<bsdf type="diffuse"><rgb name="reflectance" value="0.7"/></bsdf></shape>',
+    "rod": '<shape type="cylinder"><float name="radius" value="0.024"/>'
+    '<point name="p0" x="-1.5" y="0.8" z="0.5"/><point name="p1" x="1.5" y="0.8" z="0.5"/>'
+    '<bsdf type="diffuse"><rgb name="reflectance" value="0.7"/></bsdf></shape>',
+}
+
+
+@pytest.mark.parametrize("occluder", list(THIN_SHADOWS))
+def test_auto_keeps_a_shadow_one_pixel_wide(tmp_path, occluder):
+    path = tmp_path / "thin.xml"
+    path.write_text(
+        f"""<scene version="3.0.0">
+ <sensor type="perspective"><float name="fov" value="35"/>
+  <transform name="to_world"><lookat origin="0,4,6" target="0,0,0" up="0,1,0"/></transform>
+  <film type="hdrfilm"><integer name="width" value="96"/><integer name="height" value="96"/></film>
+ </sensor>
+ <emitter type="directional"><vector name="direction" x="0" y="-1" z="0"/>
+  <rgb name="irradiance" value="3"/></emitter>
+ {THIN_SHADOWS[occluder]}
+ <shape type="rectangle">
+  <transform name="to_world"><scale value="4"/><rotate x="1" angle="-90"/></transform>
+  <bsdf type="diffuse"><rgb name="reflectance" value="0.6"/></bsdf></shape>
+</scene>"""
+    )
+    loaded = load_scene(str(path))
+    lit = render(loaded, RenderConfig()).beauty
+    dark = render(loaded, RenderConfig(shadows=False)).beauty
+    shadow = np.any(np.abs(lit - dark) > 1e-3, axis=-1)
+    assert 2 <= shadow.sum() and shadow.sum(axis=0).max() <= 2  # at most 2 pixels tall
+    p = plan(loaded, use_cache=False)
+    by = {c.label: c for c in p.candidates}
+    no_shadows = [c for lab, c in by.items() if "no-shadows" in lab]
+    assert no_shadows and all(
+        c.metrics["delta_e2000_worst_feature"] > 50 and not c.passed for c in no_shadows
+    ), format_table(p)
+    assert p.met and p.chosen.config.shadows, format_table(p)
+
+
 def test_coarse_sphere_with_tight_highlight_needs_phong_shading():
     p = plan("builtin:coarse-sphere", resolution=RES)
     assert p.met and p.analysis.coarse_for_highlight
@@ -144,7 +188,7 @@ def test_cli_auto_loads_once_explains_records_and_prints_the_summary_once(
     assert attrs["localillum.auto.choice"] == "scene/energy/phong/shadows/1spp"
     assert "runner-up" in attrs["localillum.auto.summary"]
     predicted = attrs["localillum.auto.predicted"]
-    assert "delta_e2000_mean" in predicted and "delta_e2000_worst_2x2" in predicted
+    assert "delta_e2000_mean" in predicted and "delta_e2000_worst_feature" in predicted
 
 
 def test_cli_auto_is_honest_when_nothing_meets_the_tolerance(tmp_path, capsys):
@@ -170,7 +214,7 @@ def test_cli_auto_is_honest_when_nothing_meets_the_tolerance(tmp_path, capsys):
 
 def test_tolerances_parse_and_replace_the_defaults():
     assert parse_tolerances(None) == dict(DEFAULT_TOLERANCES)
-    assert set(DEFAULT_TOLERANCES) == {"delta_e2000_mean", "delta_e2000_worst_2x2"}
+    assert set(DEFAULT_TOLERANCES) == {"delta_e2000_mean", "delta_e2000_worst_feature"}
     got = parse_tolerances(["delta_e2000_p95=3", "flip_mean=0.1"])
     assert got == {"delta_e2000_p95": 3.0, "flip_mean": 0.1}
 

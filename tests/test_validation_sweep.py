@@ -127,16 +127,68 @@ def test_downscale_and_reference_spp_rules():
     assert sweep.reference_spp(False, override=64) == 64
 
 
-def test_worst_2x2_ignores_lone_pixels_and_keeps_small_features():
+def _worst(de, significant=None):
+    import numpy as np
+
+    sig = de > 0 if significant is None else significant
+    return sweep.TAIL_METRICS["delta_e2000_worst_feature"](
+        {"delta_e": de, "ztest_pass": ~np.asarray(sig, bool)}
+    )
+
+
+def test_worst_feature_ignores_lone_pixels_and_keeps_small_features():
     import numpy as np
 
     de = np.zeros((32, 32))
-    de[5, 7] = 80.0  # one aliased pixel
-    m_lone = sweep.TAIL_METRICS["delta_e2000_worst_2x2"][1](de)
+    de[5, 7] = 80.0  # outlier pixels, none beside another
+    de[9, 20] = de[11, 20] = de[9, 22] = 70.0
+    m_lone = _worst(de)
     de[20:22, 10:12] = 60.0  # a 2x2 shadow: 0.4 % of the image
-    m_feature = sweep.TAIL_METRICS["delta_e2000_worst_2x2"][1](de)
-    assert m_lone == 0.0 and m_feature == 60.0
+    m_feature = _worst(de)
+    de[25:27, 3] = 65.0  # a small sphere's shadow, two pixels tall
+    assert m_lone == 0.0 and m_feature == 60.0 and _worst(de) == 65.0
     assert np.percentile(de, 99) == 0.0  # a percentile hides it
+
+
+def test_worst_feature_keeps_a_one_pixel_wide_line():
+    """A shadow line one pixel wide (straight or diagonal) is a feature; the
+    2×2 erosion it replaces scored it 0 (issue 18 item 5)."""
+    import numpy as np
+
+    de = np.zeros((48, 48))
+    de[30, 5:40] = 50.0  # horizontal line
+    assert _worst(de) == 50.0
+    de[:] = 0.0
+    idx = np.arange(10, 30)
+    de[idx, idx] = 45.0  # a diagonal: 8-connected only
+    assert _worst(de) == 45.0
+    de[idx, idx] = np.linspace(20, 60, idx.size)  # graded: the 2nd-highest value
+    assert _worst(de) == pytest.approx(np.sort(de[idx, idx])[-2])
+
+
+def test_worst_feature_counts_only_significant_pixels():
+    """A blob of large ΔE that the z-test explains as noise is not a feature;
+    the same blob significant is."""
+    import numpy as np
+
+    de = np.zeros((32, 32))
+    de[10:14, 10:14] = 30.0
+    assert _worst(de, np.zeros_like(de, bool)) == 0.0
+    assert _worst(de, de > 0) == 30.0
+    sig = de > 0
+    sig[11:13, :] = False  # the blob cut into two 1x4 rows: features still
+    assert _worst(de, sig) == 30.0
+    sig[:, 11:13] = False  # now four lone corners
+    assert _worst(de, sig) == 0.0
+
+
+def test_mean_ratio_is_the_luminance_bias():
+    import numpy as np
+
+    ref = np.full((4, 5, 3), 0.5)
+    assert sweep.mean_ratio(ref * 1.38, ref) == pytest.approx(1.38)
+    assert sweep.mean_ratio(np.zeros_like(ref), np.zeros_like(ref)) == 1.0
+    assert sweep.mean_ratio(ref, np.zeros_like(ref)) is None
 
 
 # ----------------------------------------------------------------------------- timing

@@ -40,7 +40,7 @@ def add_parser(sub):
         default=None,
         help="--model auto: an error bound the chosen configuration must meet "
         "(repeatable; given bounds replace the default pair) "
-        "[delta_e2000_mean=1.0 and delta_e2000_worst_2x2=10]",
+        "[delta_e2000_mean=1.0 and delta_e2000_worst_feature=10]",
     )
     add_arguments(r, AUTO_SETTINGS)
     r.add_argument(

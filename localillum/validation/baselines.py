@@ -54,11 +54,14 @@ ABS_DRIFT = {
     "delta_e2000_mean": 1e-3,
     "delta_e2000_p95": 1e-3,
     "delta_e2000_p99": 1e-3,
-    "delta_e2000_worst_2x2": 1e-3,
+    "delta_e2000_worst_feature": 1e-3,
+    "mean_ratio": 1e-4,
     "flip_mean": 1e-4,
     "flip_p99": 1e-4,
 }
 PASS_FRACTION = "ztest_pass_fraction"
+#: the bias metric: better the closer to 1
+BIAS = "mean_ratio"
 
 
 def pass_fraction_tolerance(p: float, pixels: int) -> float:
@@ -73,6 +76,8 @@ def tolerance(metric: str, value: float, floor: float, pixels: int) -> float:
     """The tolerance of ``metric`` at ``value`` (module docs), in its units."""
     if metric == PASS_FRACTION:
         return pass_fraction_tolerance(value, pixels)
+    if metric == BIAS:  # a ratio: its noise floor is the references' ratio's distance to 1
+        return NOISE_FLOORS * abs(floor - 1.0) + REL_DRIFT + ABS_DRIFT[BIAS]
     return NOISE_FLOORS * abs(floor) + REL_DRIFT * abs(value) + ABS_DRIFT.get(metric, 1e-6)
 
 
@@ -89,7 +94,10 @@ def make_baselines(report: dict) -> dict:
         configs = {}
         for r in s["results"]:
             configs[r["label"]] = {
-                m: {"value": v, "tolerance": tolerance(m, v, floors.get(m, 0.0), w * h)}
+                m: {
+                    "value": v,
+                    "tolerance": tolerance(m, v, floors.get(m, 1.0 if m == BIAS else 0.0), w * h),
+                }
                 for m, v in r["metrics"].items()
             }
         scenes[s["content_hash"]] = {
@@ -141,9 +149,14 @@ def write_baselines(path: str | Path, baselines: dict) -> None:
 
 def _check_metric(where: str, m: str, v, b: dict) -> str | None:
     ref, tol = b["value"], b["tolerance"]
+    if m == BIAS and v is None and ref is None:  # both lit against a black reference
+        return None
     if not (isinstance(v, (int, float)) and math.isfinite(v)):
         return f"{where}: {m} = {v!r} is not a finite number"
-    worse = (v - ref) if _lower_is_better(m) else (ref - v)
+    if m == BIAS:
+        worse = abs(v - 1.0) - abs(ref - 1.0)
+    else:
+        worse = (v - ref) if _lower_is_better(m) else (ref - v)
     if worse > tol:
         return f"{where}: {m} = {v:.6g} vs baseline {ref:.6g} (tolerance {tol:.3g})"
     return None

@@ -56,11 +56,18 @@ __all__ = [
 ]
 
 #: metrics a tolerance may bound (every lower-is-better sweep metric)
-TOLERANCE_METRICS = tuple(m for m in sweep.SWEEP_METRICS if LOWER_IS_BETTER.get(m, True))
+TOLERANCE_METRICS = tuple(
+    m for m in sweep.SWEEP_METRICS if m != sweep.BIAS_METRIC and LOWER_IS_BETTER.get(m, True)
+)
 #: a mean and a tail criterion: ΔE2000 1 is about one just-noticeable
-#: difference on average; no 2×2 pixel block may reach ΔE2000 10 (a clearly
-#: different colour: a missing shadow or highlight is 20–100)
-DEFAULT_TOLERANCES: Mapping[str, float] = {"delta_e2000_mean": 1.0, "delta_e2000_worst_2x2": 10.0}
+#: difference on average; no feature (3 or more 8-connected pixels, each
+#: significantly different from the reference: a line one pixel wide is one)
+#: may reach ΔE2000 10 (a clearly different colour: a missing shadow or
+#: highlight is 20–100)
+DEFAULT_TOLERANCES: Mapping[str, float] = {
+    "delta_e2000_mean": 1.0,
+    "delta_e2000_worst_feature": 10.0,
+}
 #: predicted error must be <= SAFETY × tolerance
 SAFETY = 0.85
 #: candidates this close in time count as equally fast
@@ -75,7 +82,7 @@ METRIC_TITLES = {
     "delta_e2000_mean": "ΔE2000 mean",
     "delta_e2000_p95": "ΔE2000 p95",
     "delta_e2000_p99": "ΔE2000 p99",
-    "delta_e2000_worst_2x2": "ΔE2000 worst 2×2",
+    "delta_e2000_worst_feature": "ΔE2000 worst feature",
     "flip_mean": "ꟻLIP mean",
     "flip_p99": "ꟻLIP p99",
 }
@@ -240,13 +247,15 @@ def format_table(p: Plan) -> str:
         f"(median of {TIMING_RUNS} warm interleaved runs)" + (" (cached)" if p.cached else "")
     ]
     lines += [f"  analysis: {n}" for n in p.analysis.notes]
-    ms = list(p.tolerances)
+    ms = list(p.tolerances) + [sweep.BIAS_METRIC]  # the bias beside the criteria
     head = "".join(f" {m:>22s}" for m in ms)
     lines.append(f"  {'configuration':44s} {'time [ms]':>9s} {'min–max [ms]':>15s}{head}  verdict")
     for c in p.candidates:
         mark = "CHOSEN" if c is p.chosen else ("pass" if c.passed else "fail")
         spread = f"{c.timing.min * 1e3:.2f}–{c.timing.max * 1e3:.2f}"
-        vals = "".join(f" {c.metrics[m]:22.4g}" for m in ms)
+        vals = "".join(
+            f" {'–':>22s}" if c.metrics.get(m) is None else f" {c.metrics[m]:22.4g}" for m in ms
+        )
         lines.append(f"  {c.label:44s} {c.time_s * 1e3:9.2f} {spread:>15s}{vals}  {mark}")
     return "\n".join(lines)
 
@@ -336,7 +345,7 @@ def plan(
                 mi.__version__,
                 __version__,
                 mi.variant(),
-                "planner-v4",
+                "planner-v5",
             ]
         ).encode()
     ).hexdigest()[:32]

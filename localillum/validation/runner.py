@@ -57,6 +57,11 @@ def _safe_name(label: str) -> str:
     return label.replace("/", "_").replace(":", "_")
 
 
+def _ratio(x) -> str:
+    """A mean ratio for the terminal (``–`` for a lit image on a black reference)."""
+    return "–" if x is None else f"{x:.3f}"
+
+
 def timing_entry(t: Timing) -> dict[str, Any]:
     """``time_s`` (the median) and ``timing`` {runs, median_s, min_s, max_s, cold_s}."""
     return {"time_s": t.warm, "timing": t.to_dict()}
@@ -167,6 +172,7 @@ def validate_scene(
             log(
                 f"  {cand.label:48s} {t.warm * 1e3:8.1f} ms "
                 f"[{t.min * 1e3:.1f}–{t.max * 1e3:.1f}]  ΔE {m['delta_e2000_mean']:.3g}  "
+                f"mean ratio {_ratio(m['mean_ratio'])}  "
                 f"FLIP {m['flip_mean']:.3g}"
             )
     finally:

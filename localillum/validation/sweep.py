@@ -55,6 +55,10 @@ __all__ = [
     "ENVMAP_KIND",
     "TAIL_METRICS",
     "SWEEP_METRICS",
+    "BIAS_METRIC",
+    "FEATURE_PIXELS",
+    "worst_feature",
+    "mean_ratio",
     "QUICK_MAX_SIDE",
     "CALIBRATION_MAX_SIDE",
     "REFERENCE_SPP",
@@ -540,32 +544,81 @@ def _tail(values: np.ndarray, q: float) -> float:
     return float(np.percentile(values, q))
 
 
-def _worst_2x2(values: np.ndarray) -> float:
-    """The largest value that every pixel of some 2×2 block reaches (the
-    maximum of the map after a 2×2 grey-level erosion).
+#: the fewest 8-connected pixels that make a feature of the error map: a lone
+#: Monte Carlo outlier is not one (two significant outliers side by side have
+#: a probability of the order of the squared significance level), the shadow
+#: of a small sphere two pixels tall is, and so is a line one pixel wide
+FEATURE_PIXELS = 2
+#: the 8-neighbourhood of :func:`worst_feature`
+_EIGHT = np.ones((3, 3), bool)
+
+
+def _largest_component(mask: np.ndarray) -> int:
+    from scipy import ndimage
+
+    labels, n = ndimage.label(mask, structure=_EIGHT)
+    return int(np.bincount(labels.ravel())[1:].max()) if n else 0
+
+
+def worst_feature(values: np.ndarray, significant: np.ndarray) -> float:
+    """The largest t such that some 8-connected set of at least
+    :data:`FEATURE_PIXELS` pixels, every one of them significantly different
+    from the reference (``significant``: the z-test under the reference's and
+    the render's variances, or the exact test of deterministic renders,
+    fails), has ``values`` ≥ t everywhere (0 when there is none).
 
     A tail statistic that does not scale with the image: a missing shadow or
-    highlight of a few pixels shows with its full error however small a
-    fraction of the image it covers (a percentile hides any feature smaller
-    than its tail), while a lone aliased edge pixel or Monte Carlo outlier
-    does not count (all four pixels of a block must reach the value).
+    highlight shows with its full error however small a fraction of the image
+    it covers, a line one pixel wide included (8-connectivity links a line's
+    pixels, diagonal ones too), while a lone outlier pixel or an error within
+    the noise does not count. Exact: a bisection over the sorted values, each
+    step an 8-connected labelling (``scipy.ndimage.label``) of the set
+    ``significant & (values >= t)``, whose largest component only grows as t
+    falls.
     """
     v = np.asarray(values, np.float64)
-    if v.shape[0] < 2 or v.shape[1] < 2:
-        return float(np.max(v))
-    eroded = np.minimum.reduce([v[:-1, :-1], v[1:, :-1], v[:-1, 1:], v[1:, 1:]])
-    return float(np.max(eroded))
+    sig = np.asarray(significant, bool) & np.isfinite(v)
+    levels = np.unique(v[sig])
+    if levels.size == 0 or _largest_component(sig & (v >= levels[0])) < FEATURE_PIXELS:
+        return 0.0
+    lo, hi = 0, levels.size - 1
+    while lo < hi:
+        mid = (lo + hi + 1) // 2
+        if _largest_component(sig & (v >= levels[mid])) >= FEATURE_PIXELS:
+            lo = mid
+        else:
+            hi = mid - 1
+    return float(levels[lo])
+
+
+def mean_ratio(img: np.ndarray, ref: np.ndarray) -> float | None:
+    """Mean Rec. 709 luminance of ``img`` over that of ``ref``: the bias of a
+    render (1 unbiased; 1.38 is 38 % too bright). 1 for two black images,
+    None (JSON null) for a lit image against a black reference."""
+    from .metrics import LUMINANCE_WEIGHTS
+
+    Y = np.asarray(LUMINANCE_WEIGHTS, np.float64)
+    a = float(np.mean(np.asarray(img, np.float64)[..., :3] @ Y))
+    r = float(np.mean(np.asarray(ref, np.float64)[..., :3] @ Y))
+    if r > 0:
+        return a / r
+    return 1.0 if a == 0 else None
 
 
 #: tail statistics of the error maps (report.json ``metrics``, extra keys):
-#: name → (map, statistic)
-TAIL_METRICS: Mapping[str, tuple[str, Callable[[np.ndarray], float]]] = {
-    "delta_e2000_p99": ("delta_e", partial(_tail, q=99.0)),
-    "delta_e2000_worst_2x2": ("delta_e", _worst_2x2),
-    "flip_p99": ("flip", partial(_tail, q=99.0)),
+#: name → statistic of the maps (``delta_e``, ``flip``, ``ztest_pass``)
+TAIL_METRICS: Mapping[str, Callable[[Mapping[str, np.ndarray]], float]] = {
+    "delta_e2000_p99": lambda maps: _tail(maps["delta_e"], 99.0),
+    "delta_e2000_worst_feature": lambda maps: worst_feature(
+        maps["delta_e"], ~np.asarray(maps["ztest_pass"], bool)
+    ),
+    "flip_p99": lambda maps: _tail(maps["flip"], 99.0),
 }
-#: every metric of a sweep result: report.json's seven, then the tails
-SWEEP_METRICS = (*METRIC_NAMES, *TAIL_METRICS)
+#: the bias metric (report.json ``metrics``): closer to 1 is better, so it is
+#: no tolerance of ``--model auto``
+BIAS_METRIC = "mean_ratio"
+#: every metric of a sweep result: report.json's seven, the tails, the bias
+SWEEP_METRICS = (*METRIC_NAMES, *TAIL_METRICS, BIAS_METRIC)
 
 
 def sweep_metrics(
@@ -590,8 +643,9 @@ def sweep_metrics(
         variance_of_mean=variance is not None,
         exact_rtol=exact_rtol,
     )
-    for name, (map_name, stat) in TAIL_METRICS.items():
-        m[name] = stat(maps[map_name])
+    for name, stat in TAIL_METRICS.items():
+        m[name] = stat(maps)
+    m[BIAS_METRIC] = mean_ratio(img, ref)
     return m, maps
 
 

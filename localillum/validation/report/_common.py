@@ -106,6 +106,7 @@ def _percent(x: float, signed: bool = False) -> str:
 #: (report.json key, column heading) of the results tables
 COLUMNS = (
     ("delta_e2000_mean", "ΔE2000 mean"),
+    ("mean_ratio", "mean ratio (bias)"),
     ("delta_e2000_p95", "ΔE2000 p95"),
     ("flip_mean", "ꟻLIP mean"),
     ("rmse", "RMSE"),
@@ -114,7 +115,15 @@ COLUMNS = (
     ("ztest_pass_fraction", "z-test pass"),
 )
 #: the columns of the Mitsuba spp ladder's table (report.md and report.html)
-LADDER_HEAD = ("spp", "Pareto", "time [ms]", "ΔE2000 mean", "ꟻLIP mean", "RMSE")
+LADDER_HEAD = (
+    "spp",
+    "Pareto",
+    "time [ms]",
+    "ΔE2000 mean",
+    "mean ratio (bias)",
+    "ꟻLIP mean",
+    "RMSE",
+)
 
 
 def _ladder_rows(s: dict) -> list[list]:
@@ -125,6 +134,7 @@ def _ladder_rows(s: dict) -> list[list]:
             "★" if x.get("pareto") else "",
             _msec(x["time_s"]),
             _fmt(x["metrics"]["delta_e2000_mean"]),
+            _fmt(x["metrics"].get("mean_ratio")),
             _fmt(x["metrics"]["flip_mean"]),
             _fmt(x["metrics"]["rmse"]),
         ]
@@ -243,13 +253,15 @@ def _per_light_rows(s: dict) -> tuple[str, list[list[str]]] | None:
     note = (
         f"Configuration <code>{html.escape(pl['label'])}</code> (the most accurate), each light "
         "rendered alone by the local model and by Mitsuba <code>direct</code> (the reference's own "
-        "per-emitter images). <i>share of radiance</i>: the light's part of the reference's "
+        "per-emitter images), emission excluded from both (what the camera sees of a lamp or "
+        "the background is no light's error): the per-light images plus the emission layer "
+        "sum to the local image. <i>share of radiance</i>: the light's part of the reference's "
         "luminance; <i>bias</i>: local ÷ reference luminance − 1 for that light; <i>share of "
         "error</i>: its part of Σ (local − reference)² over the lights."
     )
     if not pl.get("additive", True):
         note += (
-            f" Note: the per-light images add up to the full render only within "
+            f" Note: the per-light images plus emission add up to the full render only within "
             f"{pl['sum_residual']:.1e} (relative)."
         )
     return note, rows

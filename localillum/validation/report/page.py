@@ -160,7 +160,7 @@ def _html_scene(s: dict, sid: str, chart_uri: str, imgs: dict, data_uris: dict) 
         parts.append(
             f"<article class=card><h4><b>{i}</b> <code>{label}</code></h4>"
             f"<p class=meta>ΔE2000 mean {_fmt(m['delta_e2000_mean'])} "
-            f"(max {_fmt(row['de_max'])}) · "
+            f"(max {_fmt(row['de_max'])}) · mean ratio {_fmt(m.get('mean_ratio'))} · "
             f"ꟻLIP {_fmt(m['flip_mean'])} · {_ms(x)} ms · "
             f"<a href='{html.escape(x['exr'])}'>EXR</a></p><div class=trio>"
             f"<figure>{_zoom(uris['local'], row['local'], 'local', f'{i} {label}: local')}"
