@@ -298,3 +298,102 @@ def test_envmap_is_an_environment_emitter_with_a_note(tmp_path):
     assert sky.lights() == []  # its lights are a render setting (render.environment)
     assert any("envmap" in n and "sh9" in n for n in loaded.notes)
     assert not loaded.hide_emitters  # Mitsuba's default
+
+
+# ----------------------------------------------------------------- area lights on meshes (issue 18)
+
+_RECEIVER_SCENE = """<scene version="3.0.0">
+ <sensor type="perspective">
+  <transform name="to_world"><lookat origin="0,0,5" target="0,0,0" up="0,1,0"/></transform>
+  <film type="hdrfilm"><integer name="width" value="8"/><integer name="height" value="8"/></film>
+ </sensor>
+ {shape}<emitter type="area" id="lamp"><rgb name="radiance" value="1"/></emitter></shape>
+ <shape type="rectangle"><bsdf type="diffuse"/></shape>
+</scene>"""
+
+
+def _irradiance_at_origin(lights) -> float:
+    """E at the origin, normal +y, of a set of area-sample point lights (NumPy oracle)."""
+    e = 0.0
+    for x in lights:
+        d = np.asarray(x.position, np.float64)
+        r = np.linalg.norm(d)
+        w = d / r
+        e += x.intensity[0] * max(np.dot(x.normal, -w), 0.0) * max(w[1], 0.0) / r**2
+    return e
+
+
+def _spread(tmp_path, name, shape, k=16, seeds=20):
+    from scenes import uv_sphere, write_ply
+
+    V, F, _ = uv_sphere(24, 48, radius=0.5)
+    write_ply(tmp_path / "sphere.ply", V, F)
+    path = tmp_path / f"{name}.xml"
+    path.write_text(_RECEIVER_SCENE.format(shape=shape.format(ply=tmp_path / "sphere.ply")))
+    loaded = load_scene(str(path))  # kept: the emitter's shape lives in its scene
+    lamp = loaded.emitters[0]
+    return np.array([_irradiance_at_origin(lamp.lights(k, s)) for s in range(seeds)])
+
+
+def test_mesh_area_light_is_stratified_in_space_and_unbiased(tmp_path):
+    """A sphere-mesh lamp (radius 0.5, 2 above the receiver) at K = 16: the
+    relative spread over 20 seeds is that of Mitsuba's analytic ``sphere``
+    with a stratified grid (both ≈ 0.23; the triangle-order stratification
+    it replaces: 0.41, from 0.39× to 2.07× the value), the mean is the
+    analytic E = π L (r/D)² (the mesh's facets are 0.3 % smaller) and at
+    K = 256 the spread falls to 0.03 (was 0.10)."""
+    mesh = '<shape type="ply"><string name="filename" value="{ply}"/>'
+    mesh += '<transform name="to_world"><translate y="2"/></transform>'
+    analytic = '<shape type="sphere"><float name="radius" value="0.5"/>'
+    analytic += '<point name="center" x="0" y="2" z="0"/>'
+    side = math.sqrt(math.pi)  # the same area, facing the receiver
+    rect = f'<shape type="rectangle"><transform name="to_world"><scale value="{side / 2}"/>'
+    rect += '<rotate x="1" angle="90"/><translate y="2"/></transform>'
+    m16 = _spread(tmp_path, "mesh", mesh)
+    a16 = _spread(tmp_path, "analytic", analytic)
+    r16 = _spread(tmp_path, "rect", rect)
+    rel = {n: v.std() / v.mean() for n, v in (("mesh", m16), ("analytic", a16), ("rect", r16))}
+    assert rel["mesh"] < 0.3 and rel["mesh"] < 1.25 * rel["analytic"], rel
+    assert rel["rect"] < 0.03, rel
+    exact = math.pi * (0.5 / 2.0) ** 2
+    m256 = _spread(tmp_path, "mesh", mesh, k=256, seeds=10)
+    assert m256.std() / m256.mean() < 0.05
+    # unbiased: 20 seeds at K = 16 within 3 standard errors, K = 256 within 2 %
+    assert abs(m16.mean() / exact - 1) < 3 * rel["mesh"] / math.sqrt(20) + 0.005
+    assert abs(m256.mean() / exact - 1) < 0.02
+
+
+@pytest.mark.parametrize(
+    "winding,normals,lit",
+    [("outward", False, True), ("inward", False, False), ("inward", True, True)],
+)
+def test_mesh_area_lamp_emits_on_its_front_side_as_mitsuba(tmp_path, winding, normals, lit):
+    """Mitsuba's ``area`` is one-sided: a sphere-mesh lamp whose triangles face
+    inward leaves the floor dark, unless outward vertex normals make the
+    outside its front (Mitsuba's ``sample_position`` normal). The local floor
+    follows Mitsuba ``direct`` either way."""
+    from scenes import uv_sphere, write_ply
+
+    V, F, N = uv_sphere(12, 24, radius=0.3)
+    faces = F if winding == "outward" else F[:, ::-1].copy()
+    ply = write_ply(tmp_path / "lamp.ply", V, faces, N if normals else None)
+    path = tmp_path / "lamp.xml"
+    path.write_text(f"""<scene version="3.0.0">
+ <sensor type="perspective"><float name="fov" value="50"/>
+  <transform name="to_world"><lookat origin="0,3,3" target="0,0,0" up="0,1,0"/></transform>
+  <film type="hdrfilm"><integer name="width" value="24"/><integer name="height" value="24"/></film>
+ </sensor>
+ <integrator type="direct"><boolean name="hide_emitters" value="true"/></integrator>
+ <shape type="ply"><string name="filename" value="{ply}"/>
+  <transform name="to_world"><translate y="1"/></transform>
+  <emitter type="area"><rgb name="radiance" value="10"/></emitter></shape>
+ <shape type="rectangle"><transform name="to_world"><scale value="3"/><rotate x="1" angle="-90"/>
+  </transform><bsdf type="diffuse"/></shape>
+</scene>""")
+    loaded = load_scene(str(path))
+    local = render(loaded, RenderConfig(area_samples=256, shadows=True)).beauty.mean()
+    ref = render_direct(loaded, 64).image.mean()
+    if lit:
+        assert ref > 0.05 and local == pytest.approx(ref, rel=0.05)
+    else:
+        assert ref < 1e-3 and local < 1e-3

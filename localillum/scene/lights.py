@@ -49,6 +49,7 @@ __all__ = [
     "SceneEmitter",
     "scene_emitter",
     "stratified_unit_square",
+    "mesh_strata",
 ]
 
 DEFAULT_AREA_SAMPLES = RENDER_SETTINGS["area_samples"].default
@@ -176,6 +177,63 @@ def stratified_unit_square(k: int, seed: int) -> np.ndarray:
     rows = np.arange(k, dtype=np.float64)
     cols = rng.permutation(k).astype(np.float64)
     return np.stack([rows, cols], axis=1) / k + rng.uniform(0, 1, (k, 2)) / k
+
+
+def _morton3(q: np.ndarray) -> np.ndarray:
+    """Morton (Z-order) codes of (N, 3) integer coordinates in [0, 1024)."""
+
+    def spread(x):
+        x = x.astype(np.uint64) & np.uint64(0x3FF)
+        x = (x | (x << np.uint64(16))) & np.uint64(0x030000FF)
+        x = (x | (x << np.uint64(8))) & np.uint64(0x0300F00F)
+        x = (x | (x << np.uint64(4))) & np.uint64(0x030C30C3)
+        return (x | (x << np.uint64(2))) & np.uint64(0x09249249)
+
+    return spread(q[:, 0]) | (spread(q[:, 1]) << np.uint64(1)) | (spread(q[:, 2]) << np.uint64(2))
+
+
+def mesh_strata(mesh, k: int, seed: int) -> np.ndarray:
+    """K points of Mitsuba's ``[0, 1)²`` of ``mesh.sample_position``, (K, 2),
+    that fall in K spatially compact strata of equal area.
+
+    A mesh's ``sample_position`` picks the triangle from ``u.y`` in the
+    order of its faces (and reuses the remainder), so a 2-D grid of the
+    square stratifies nothing in space: on a sphere mesh at K = 16 the
+    irradiance of one receiver ranged 0.24–1.47× the analytic value over 20
+    seeds. Here the triangles are ordered along a space-filling curve (Morton
+    order of their centroids), the area CDF in that order is cut into K
+    equal parts with one uniform point in each (its triangle, and the
+    remainder inside it: ``u.y`` in Mitsuba's face order), and ``u.x`` is
+    uniform: each point is uniform on its own stratum, a patch of area A/K,
+    so the equal-weight sum is unbiased and its error falls as stratified
+    sampling's on a rectangle.
+    """
+    import mitsuba as mi
+
+    p = mi.traverse(mesh)
+    V = np.asarray(p["vertex_positions"], np.float64).reshape(-1, 3)
+    F = np.asarray(p["faces"], np.int64).reshape(-1, 3)
+    a = 0.5 * np.linalg.norm(np.cross(V[F[:, 1]] - V[F[:, 0]], V[F[:, 2]] - V[F[:, 0]]), axis=1)
+    total = float(a.sum())
+    rng = np.random.default_rng(seed)
+    t = (np.arange(k) + rng.uniform(0, 1, k)) / k  # one point per stratum
+    ux = rng.uniform(0, 1, k)
+    if not (total > 0 and np.isfinite(total)):
+        return np.stack([ux, t], axis=1)
+    c = V[F].mean(axis=1)
+    lo, span = c.min(axis=0), np.ptp(c, axis=0)
+    q = np.floor((c - lo) / np.where(span > 0, span, 1.0) * 1023.999).astype(np.int64)
+    order = np.argsort(_morton3(q), kind="stable")
+    w = a / total
+    cdf_sorted = np.concatenate([[0.0], np.cumsum(w[order])])
+    j = np.clip(np.searchsorted(cdf_sorted, t, side="right") - 1, 0, len(order) - 1)
+    face = order[j]
+    rem = np.clip((t - cdf_sorted[j]) / np.where(w[face] > 0, w[face], 1.0), 0.0, 1.0)
+    cdf_mitsuba = np.concatenate([[0.0], np.cumsum(w)])
+    # keep the remainder off the face's ends so float32 rounding of u.y stays in it
+    eps = 1e-6
+    uy = cdf_mitsuba[face] + np.clip(rem, eps, 1 - eps) * w[face]
+    return np.stack([ux, np.clip(uy, 0.0, np.nextafter(1.0, 0.0))], axis=1)
 
 
 def _rgb(value) -> np.ndarray:
@@ -320,7 +378,10 @@ def _area_lights(where: str, emitter, k: int, seed: int) -> list:
     L(x_k) is Mitsuba's ``emitter.eval`` at the sample (the radiance texture
     at its uv, seen along the normal), so a textured area light is its
     radiance-weighted point lights; ``shape.sample_position`` is uniform in
-    area, so the sum estimates the emitted power without bias.
+    area, so the sum estimates the emitted power without bias. Its samples
+    are :func:`stratified_unit_square` for analytic shapes (whose square maps
+    onto the surface) and :func:`mesh_strata` for meshes (whose square picks
+    a triangle with one coordinate).
     """
     import drjit as dr
     import mitsuba as mi
@@ -328,7 +389,10 @@ def _area_lights(where: str, emitter, k: int, seed: int) -> list:
     shape = emitter.get_shape()
     if k < 1:
         raise BadInputError(f"{where}: --area-samples = {k} must be >= 1")
-    u = stratified_unit_square(k, seed).astype(np.float32)
+    if isinstance(shape, mi.Mesh) and "vertex_positions" in mi.traverse(shape).keys():
+        u = mesh_strata(shape, k, seed).astype(np.float32)
+    else:
+        u = stratified_unit_square(k, seed).astype(np.float32)
     ps = shape.sample_position(0.0, mi.Point2f(u[:, 0], u[:, 1]))
     si = mi.SurfaceInteraction3f(ps, dr.zeros(mi.Color0f))
     si.wi = mi.Vector3f(0, 0, 1)  # along the normal: the front side, which emits
