@@ -558,3 +558,79 @@ def test_fitted_materials_meet_the_physically_based_target(tmp_path, monkeypatch
     }
     assert de["fitted"] <= PB_TARGET_DELTA_E < de["mapped"], de
     assert de["auto"] <= de["fitted"] + 1e-9, de
+
+
+# ------------------------------------------------- blendbsdf weights per point (issue 18)
+
+
+def _attribute_sphere(tmp_path, attr: str, channels: int):
+    from scenes import uv_sphere
+
+    V, F, N = uv_sphere(12, 24)
+    mesh = mi.Mesh("m", len(V), len(F), has_vertex_normals=True)
+    p = mi.traverse(mesh)
+    p["vertex_positions"] = mi.Float(V.ravel())
+    p["faces"] = mi.UInt32(F.ravel())
+    p["vertex_normals"] = mi.Float(N.ravel())
+    p.update()
+    n = len(F) if attr.startswith("face_") else len(V)
+    values = np.random.default_rng(7).uniform(0, 1, n * channels).astype(np.float32)
+    mesh.add_attribute(attr, channels, mi.Float(values))
+    path = tmp_path / f"{attr}.ply"
+    mesh.write_ply(str(path))
+    return path
+
+
+_WEIGHTS = {
+    "face_weight": '<texture type="mesh_attribute" name="weight">'
+    '<string name="name" value="face_weight"/></texture>',
+    "vertex_weight": '<texture type="mesh_attribute" name="weight">'
+    '<string name="name" value="vertex_weight"/></texture>',
+    "checkerboard": '<texture type="checkerboard" name="weight">'
+    '<rgb name="color0" value="0.1"/><rgb name="color1" value="0.9"/>'
+    '<transform name="to_uv"><scale x="6" y="6"/></transform></texture>',
+    "bitmap": '<texture type="bitmap" name="weight"><string name="filename" value="{png}"/>'
+    '<boolean name="raw" value="true"/></texture>',
+}
+
+
+@pytest.mark.parametrize("weight", list(_WEIGHTS))
+def test_blend_of_diffuse_bsdfs_follows_its_weight_texture_per_point(tmp_path, weight):
+    """``blendbsdf`` of two ``diffuse``: k_d is its blended reflectance at each
+    shading point, whatever the weight texture (before: a one-channel face or
+    vertex attribute was replaced by the fit's constant, red 0 where Mitsuba
+    has 0.058). Delta light, shadows, pixel centres: equal to Mitsuba direct,
+    and validate has an implementation check for it."""
+    from scenes import checker_texture
+
+    from localillum.renderer import RenderConfig, render
+    from localillum.scene.loader import load_scene
+    from localillum.validation import sweep
+    from localillum.validation.direct import render_direct_centres
+
+    ply = _attribute_sphere(tmp_path, weight if "weight" in weight else "vertex_w", 1)
+    png = checker_texture(tmp_path / "w.exr", 8, 4, (0.2, 0.9))
+    path = tmp_path / "blend.xml"
+    path.write_text(f"""<scene version="3.0.0">
+ <sensor type="perspective"><float name="fov" value="40"/>
+  <transform name="to_world"><lookat origin="0,0,4" target="0,0,0" up="0,1,0"/></transform>
+  <film type="hdrfilm"><integer name="width" value="32"/><integer name="height" value="32"/></film>
+ </sensor>
+ <emitter type="point"><point name="position" x="2" y="2" z="3"/><rgb name="intensity" value="20"/>
+ </emitter>
+ <shape type="ply"><string name="filename" value="{ply}"/>
+  <bsdf type="blendbsdf">{_WEIGHTS[weight].format(png=png)}
+   <bsdf type="diffuse"><rgb name="reflectance" value="0.8,0.1,0.1"/></bsdf>
+   <bsdf type="diffuse"><rgb name="reflectance" value="0.1,0.8,0.1"/></bsdf>
+  </bsdf>
+ </shape>
+</scene>""")
+    loaded = load_scene(str(path))
+    assert loaded.materials[0].mode == "exact"
+    img = render(loaded, RenderConfig(shadows=True)).beauty
+    ref = render_direct_centres(loaded, 1, 0).image
+    np.testing.assert_allclose(img, ref, atol=1e-5 * float(ref.max()))
+    assert ref[..., 1].max() > 0.1 and ref[..., 0].max() > 0.1  # both lobes are seen
+    an = sweep.analyze(loaded, (16, 16), probe=False)
+    assert an.exact_materials
+    assert any(c.kind == "implementation" for c in sweep.auto_candidates(an))

@@ -36,7 +36,10 @@ per shape. Three ways to get them (``RenderConfig.materials``):
   ``mask``: the nested BSDF's material, their perturbed normal and opacity
   evaluated per point exactly as Mitsuba does (:mod:`localillum.scene.surfaces`,
   kept on :attr:`ShapeMaterial.surface`); ``null``: no reflection (exact).
-- anything else (``principled``, ``principledthin``, ``blendbsdf``,
+- ``blendbsdf`` of ``diffuse`` BSDFs (nested blends too): k_d is its
+  ``eval_diffuse_reflectance`` per point, the weight texture evaluated there
+  (exact).
+- anything else (``principled``, ``principledthin``, other ``blendbsdf``\ s,
   ``roughdielectric``, ``pplastic``, …): no hand rule — fitted (recorded).
 
 ``fitted`` — k_d (a per-channel scale of the texture, or a constant where
@@ -440,6 +443,33 @@ def _has_texture_diffuse(bsdf) -> bool:
     return False
 
 
+def _lambertian_blend(bsdf) -> bool:
+    """A ``blendbsdf`` whose BSDFs are ``diffuse`` or such blends: Lambertian
+    everywhere, its albedo Mitsuba's ``eval_diffuse_reflectance`` (the
+    weighted sum of the nested reflectances, the weight texture — bitmap,
+    checkerboard, face or vertex ``mesh_attribute`` — evaluated at each
+    shading point), so k_d = that, exactly."""
+    inner = _nested_bsdfs(bsdf)
+    return len(inner) == 2 and all(
+        plugin_name(b) == "diffuse" or (plugin_name(b) == "blendbsdf" and _lambertian_blend(b))
+        for b in inner
+    )
+
+
+def _mesh_attributes(obj) -> list[str]:
+    """The ``mesh_attribute`` textures below ``obj`` (their attribute names)."""
+    import mitsuba as mi
+
+    out = []
+    for child in _children(obj).values():
+        if isinstance(child, mi.Texture) and child.class_name() == "MeshAttribute":
+            m = re.search(r'\bname = "([^"]*)"', str(child))
+            out.append(repr(m.group(1) if m else child.id() or "?"))
+        elif isinstance(child, mi.BSDF):
+            out += _mesh_attributes(child)
+    return out
+
+
 def _spatially_varying(obj) -> bool:
     """Any texture below ``obj`` varies over the surface."""
     import mitsuba as mi
@@ -537,6 +567,15 @@ def _wrapped_material(label: str, shape, bsdf, two_sided: bool = False) -> Shape
         )
     if kind == "diffuse":
         return make("blinn-phong", np.zeros(3), 1.0, "diffuse → k_d (exact)", mode="exact")
+    if kind == "blendbsdf" and _lambertian_blend(inner):
+        return make(
+            "blinn-phong",
+            np.zeros(3),
+            1.0,
+            "blendbsdf of diffuse BSDFs → k_d = its eval_diffuse_reflectance per point, "
+            "the weight texture evaluated there (exact)",
+            mode="exact",
+        )
     if kind in _DELTA_ONLY:
         names = ", ".join(_DELTA_ONLY[kind])
         return make(
@@ -640,6 +679,12 @@ def _fit_notes(bsdf) -> list[str]:
     notes += _transmission_notes(bsdf)
     if flags & int(mi.BSDFFlags.Anisotropic):
         notes.append(f"{kind} is anisotropic: fitted by one isotropic lobe")
+    if _mesh_attributes(bsdf):
+        notes.append(
+            f"{kind}'s mesh_attribute texture(s) {', '.join(_mesh_attributes(bsdf))} are read "
+            "per point only through the diffuse texture; the fit of k_s, α and the k_d scale "
+            "samples the BSDF off the mesh, where they are 0"
+        )
     if _spatially_varying(bsdf):
         notes.append(
             "textured parameters: k_d is a scale of the diffuse texture; k_s and α are "

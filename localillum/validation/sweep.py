@@ -180,6 +180,9 @@ class SceneAnalysis:
     #: some material has a normal or bump map / a mask or null cut-out
     perturbed_normals: bool = False
     cutouts: bool = False
+    #: every material's BSDF is one the local model evaluates exactly (None:
+    #: judged from ``bsdf_types`` alone)
+    every_bsdf_exact: bool | None = None
 
     @property
     def has_ambient(self) -> bool:
@@ -199,7 +202,10 @@ class SceneAnalysis:
 
     @property
     def exact_materials(self) -> bool:
-        """Every BSDF is one the local model evaluates exactly (plugins, ``diffuse``)."""
+        """Every BSDF is one the local model evaluates exactly (plugins,
+        ``diffuse``, blends of ``diffuse`` BSDFs)."""
+        if self.every_bsdf_exact is not None:
+            return self.every_bsdf_exact
         return all(b in EXACT_BSDFS for b in self.bsdf_types)
 
     @property
@@ -310,7 +316,8 @@ def analyze(
                 area_d = float(d / max(size, 1e-9))
     notes = [f"lights: {', '.join(kinds)}", f"BSDFs: {', '.join(sorted(set(bsdfs)))}"]
     notes.append("specular materials" if spec else "no specular material: specular code omitted")
-    if all(b in EXACT_BSDFS for b in bsdfs):
+    exact = all(_exact_bsdf(m) for m in loaded.materials if m.bsdf_type != "instance")
+    if exact:
         notes.append("every BSDF is evaluated exactly by the local model")
     if occluders is not None:
         notes.append(
@@ -342,7 +349,14 @@ def analyze(
         min_lobe_halfwidth_deg=lobe,
         area_distance_in_sizes=area_d,
         notes=tuple(notes),
+        every_bsdf_exact=exact,
     )
+
+
+def _exact_bsdf(m) -> bool:
+    """The local model is this material's BSDF: a plugin, ``diffuse``, or a
+    ``blendbsdf`` of diffuse BSDFs (its hand rule is exact)."""
+    return m.bsdf_type in EXACT_BSDFS or (m.bsdf_type == "blendbsdf" and m.mode == "exact")
 
 
 # ----------------------------------------------------------------------------- candidates
