@@ -288,10 +288,22 @@ def render(
         A setting's name, type or value is bad, or the scene is.
     """
     from .renderer import render as render_layers
+    from .scene.loader import follow_edits
 
     s = _scene_of(scene)
     cfg = make_config(config, **settings)
+    s.loaded = follow_edits(s.loaded)  # mi.traverse edits of s.mi_scene: read again
     return Image.of(render_layers(s.loaded, cfg, max_memory=max_memory))
+
+
+def light_breakdown(scene, entry: dict, **options) -> dict | None:
+    """Each light's share of a configuration's error: report.json's
+    ``per_light`` (:func:`localillum.validation.per_light.light_breakdown`,
+    ``entry`` a report scene entry; ``options``: ``seed``, ``use_cache``,
+    ``config``)."""
+    from .validation.per_light import light_breakdown as breakdown
+
+    return breakdown(_scene_of(scene), entry, **options)
 
 
 # ----------------------------------------------------------------- validate
@@ -422,6 +434,10 @@ def validate(
         s.loaded if isinstance(s, Scene) else load(s, **(defs if _is_xml(s) else {})).loaded
         for s in specs
     ]
+    from .scene.loader import refuse_edited
+
+    for one in loaded:
+        refuse_edited(one, "validate()")
     tmp = None
     if out is None:
         tmp = tempfile.TemporaryDirectory(prefix="localillum-validate-")

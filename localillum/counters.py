@@ -5,6 +5,8 @@ scene per process). Counted events:
 
 - ``"load_scene"``: :func:`localillum.scene.loader.load_scene` (a scene
   instantiated and read);
+- ``"follow_edits"``: a loaded scene read again after ``mi.traverse`` edits
+  (:func:`localillum.scene.loader.follow_edits`);
 - ``"trace"``: a frame's primary rays traced by the render driver
   (:mod:`localillum.renderer`): once per rendered configuration, or once per
   group of configurations that share a traced G-buffer; a frame rendered in

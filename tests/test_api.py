@@ -146,3 +146,63 @@ def test_readme_shows_the_notebook_example():
     readme = (ROOT / "README.md").read_text()
     body = (EXAMPLES / "notebook.py").read_text().split("\n", 2)[2]  # without the 2-line header
     assert body.strip() in readme
+
+
+_EDITABLE = """<scene version="3.0.0">
+ <sensor type="perspective">
+  <transform name="to_world"><lookat origin="0,2,4" target="0,0,0" up="0,1,0"/></transform>
+  <film type="hdrfilm"><integer name="width" value="24"/><integer name="height" value="24"/></film>
+ </sensor>
+ <emitter type="directional" id="sun"><vector name="direction" x="0" y="-1" z="-0.3"/>
+  <rgb name="irradiance" value="{irradiance}"/></emitter>
+ <emitter type="point" id="pt"><point name="position" x="{x}" y="2" z="1"/>
+  <rgb name="intensity" value="3"/></emitter>
+ <shape type="sphere" id="ball"><bsdf type="diffuse"><rgb name="reflectance" value="{rho}"/></bsdf>
+ </shape>
+ <shape type="rectangle">
+  <transform name="to_world"><scale value="3"/><rotate x="1" angle="-90"/><translate y="-1"/>
+  </transform><bsdf type="diffuse"/></shape>
+</scene>"""
+
+
+def test_render_follows_mi_traverse_edits_and_validate_refuses_them(tmp_path):
+    """Issue 18 item 4: an irradiance ×4, a reflectance and a light position
+    edited through ``mi.traverse`` + ``params.update()`` render as a fresh load
+    of the edited scene (before: the load-time values, mean 0.35 for 1.38);
+    references, rendered from the source, refuse the edited scene."""
+    import mitsuba as mi
+
+    path = tmp_path / "scene.xml"
+    path.write_text(_EDITABLE.format(irradiance="1", x="1", rho="0.5"))
+    scene = li.load(str(path))
+    before = li.render(scene, shadows=True).beauty
+    params = mi.traverse(scene.mi_scene)
+    params["sun.irradiance.value"] = mi.Color3f(4.0)
+    params["ball.bsdf.reflectance.value"] = mi.Color3f(0.9, 0.2, 0.2)
+    params["pt.position"] = mi.Point3f(-1, 2, 1)
+    params.update()
+    after = li.render(scene, shadows=True).beauty
+    edited = tmp_path / "edited.xml"
+    edited.write_text(_EDITABLE.format(irradiance="4", x="-1", rho="0.9,0.2,0.2"))
+    fresh = li.render(li.load(str(edited)), shadows=True).beauty
+    assert after.mean() > 2 * before.mean()
+    np.testing.assert_array_equal(after, fresh)
+    np.testing.assert_array_equal(li.render(scene, shadows=True).beauty, fresh)  # stays
+    with pytest.raises(li.BadInputError, match=r"edited through mi.traverse \(ball\.bsdf"):
+        li.validate(scene, quick=True)
+    with pytest.raises(li.BadInputError, match="edited through mi.traverse"):
+        li.light_breakdown(scene, {"results": []})
+
+
+def test_an_unedited_scene_is_not_read_again(tmp_path):
+    from localillum.counters import counts
+
+    path = tmp_path / "scene.xml"
+    path.write_text(_EDITABLE.format(irradiance="1", x="1", rho="0.5"))
+    scene = li.load(str(path))
+    loaded = scene.loaded
+    n = counts().get("follow_edits", 0)
+    li.render(scene)
+    li.render(scene)
+    assert scene.loaded is loaded and not loaded.edited
+    assert counts().get("follow_edits", 0) == n

@@ -33,7 +33,16 @@ from .materials import ShapeMaterial, instance_material, shape_material
 from .names import object_key_name, object_name
 from .source import SceneSource, instantiate, read_source
 
-__all__ = ["LoadedScene", "load_scene", "DEFAULT_AREA_SAMPLES", "scene_copy_with_emitter"]
+__all__ = [
+    "LoadedScene",
+    "load_scene",
+    "DEFAULT_AREA_SAMPLES",
+    "scene_copy_with_emitter",
+    "parameter_snapshot",
+    "edited_parameters",
+    "follow_edits",
+    "refuse_edited",
+]
 
 
 @dataclass
@@ -64,6 +73,13 @@ class LoadedScene:
     #: the scene integrator's ``hide_emitters`` (Mitsuba's default: False):
     #: whether primary rays see emitters (the ``emission`` layer, the references)
     hide_emitters: bool = False
+    #: ``mi.traverse`` key → digest of its value when the scene was read
+    #: (:func:`follow_edits` re-reads a scene edited since)
+    snapshot: dict = field(default_factory=dict, repr=False)
+    #: the ``mi.traverse`` keys edited before the scene was read again
+    #: (:func:`follow_edits`): the Mitsuba scene is no longer what its source
+    #: describes; empty for a scene as loaded
+    edited: tuple = ()
 
     @property
     def label(self) -> str:
@@ -128,6 +144,11 @@ def load_scene(spec: str | os.PathLike | dict, defines: dict | None = None) -> L
     count("load_scene")
     source = read_source(spec, defines)
     scene = instantiate(source)
+    return _read_scene(source, scene)
+
+
+def _read_scene(source: SceneSource, scene, edited: tuple = ()) -> LoadedScene:
+    """What the local model reads from the ``mi.Scene`` of ``source``."""
     label = source.label
     if not scene.sensors():
         raise BadInputError(f"{label}: the scene has no sensor (camera)")
@@ -179,6 +200,67 @@ def load_scene(spec: str | os.PathLike | dict, defines: dict | None = None) -> L
         film_res,
         notes=notes,
         hide_emitters=hide,
+        snapshot=parameter_snapshot(scene),
+        edited=edited,
+    )
+
+
+def _digest(value) -> str:
+    """A short hash of one ``mi.traverse`` value (arrays, transforms, numbers)."""
+    import hashlib
+
+    v = getattr(value, "matrix", value)  # transforms: their matrix
+    try:
+        a = np.ascontiguousarray(np.asarray(v))
+        data = a.dtype.str.encode() + str(a.shape).encode() + a.tobytes()
+    except Exception:  # an object NumPy cannot read: its text
+        data = repr(v).encode()
+    return hashlib.blake2b(data, digest_size=16).hexdigest()
+
+
+def parameter_snapshot(scene) -> dict[str, str]:
+    """``{key: digest}`` of every parameter ``mi.traverse(scene)`` exposes: what
+    a user edits with ``params[key] = …; params.update()``."""
+    import mitsuba as mi
+
+    return {k: _digest(v) for k, v in mi.traverse(scene).items()}
+
+
+def edited_parameters(loaded: LoadedScene) -> list[str]:
+    """The ``mi.traverse`` keys of ``loaded.mi_scene`` whose values changed
+    since it was read (added or removed keys too), sorted."""
+    now = parameter_snapshot(loaded.mi_scene)
+    keys = set(now) | set(loaded.snapshot)
+    return sorted(k for k in keys if now.get(k) != loaded.snapshot.get(k))
+
+
+def refuse_edited(loaded: LoadedScene, caller: str) -> None:
+    """Bad input when ``mi.traverse`` edits changed the scene since it was
+    loaded: references are rendered (and cached) from the scene's source, so
+    they would not show the edits."""
+    changed = sorted(set(loaded.edited) | set(edited_parameters(loaded)))
+    if changed:
+        more = f" and {len(changed) - 3} more" if len(changed) > 3 else ""
+        raise BadInputError(
+            f"{caller}: {loaded.label}: the scene was edited through mi.traverse "
+            f"({', '.join(changed[:3])}{more}) after loading; Mitsuba references are "
+            "rendered from its source and would not show the edits: write the edited "
+            "scene to a file or dict and load that (li.render follows such edits)"
+        )
+
+
+def follow_edits(loaded: LoadedScene) -> LoadedScene:
+    """``loaded`` itself, or — when ``mi.traverse`` edits (``params.update()``)
+    changed its Mitsuba scene since it was read — the scene read again from
+    the edited ``mi.Scene``: its emitters, materials, film and notes, with
+    fresh caches and :attr:`LoadedScene.edited` naming the keys (its content is no longer
+    its source's: references, which are rendered from the source, refuse it)."""
+    changed = edited_parameters(loaded)
+    if not changed:
+        return loaded
+    count("follow_edits")
+    return _read_scene(
+        loaded.source, loaded.mi_scene, edited=tuple(sorted(set(loaded.edited) | set(changed)))
     )
 
 

@@ -55,10 +55,12 @@ def light_breakdown(
     """
     from ..renderer import RenderConfig
     from ..renderer import render as render_layers
+    from ..scene.loader import refuse_edited
     from ..settings import RENDER_SETTINGS
     from .metrics import LUMINANCE_WEIGHTS, rmse
 
     loaded = getattr(scene, "loaded", scene)  # an api.Scene or a LoadedScene
+    refuse_edited(loaded, "light_breakdown()")
     results = entry.get("results") or []
     if config is None:
         if not results:
