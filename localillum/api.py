@@ -54,10 +54,24 @@ def use_variant(variant: str | None = None) -> str:
     """
     import mitsuba as mi
 
-    from .variant import set_variant
+    from .variant import SUPPORTED_VARIANTS, set_variant
 
-    if variant is None and mi.variant() is not None:
-        variant = mi.variant()
+    current = mi.variant()
+    if variant is None and current is not None:
+        if current in SUPPORTED_VARIANTS:
+            variant = current
+        else:  # the user's own mi.set_variant('scalar_rgb'): switch, and say so
+            import warnings
+
+            chosen = set_variant(None)
+            warnings.warn(
+                f"localillum renders in {', '.join(SUPPORTED_VARIANTS)}, not the Mitsuba "
+                f"variant {current!r} that was set: switched to {chosen!r} (objects made in "
+                f"{current!r} do not mix with it; call li.use_variant({chosen!r}) or "
+                f"mi.set_variant({chosen!r}) first to avoid the switch)",
+                stacklevel=3,
+            )
+            return chosen
     return set_variant(variant)
 
 

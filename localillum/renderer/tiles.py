@@ -328,6 +328,15 @@ def check_disk(path: str | os.PathLike, plan: FramePlan, compression: str = "zip
         st = os.statvfs(folder)
     except OSError:
         return  # the write reports the folder's problem
+    if st.f_flag & os.ST_RDONLY or st.f_blocks == 0:
+        # a read-only mount, or a virtual file system (/proc, /sys: no blocks
+        # at all): the user's choice of path, not a full disk
+        kind = (
+            "a read-only file system"
+            if st.f_flag & os.ST_RDONLY
+            else ("not a writable file system (a virtual one such as /proc or /sys)")
+        )
+        raise BadInputError(f"{path}: cannot write the output there: {folder} is {kind}")
     free = st.f_bavail * st.f_frsize
     least = plan.exr_bytes * _EXR_MIN_RATIO.get(compression.lower(), 1.0)
     if free < least:

@@ -31,6 +31,7 @@ from ..errors import BadInputError
 from .lights import DEFAULT_AREA_SAMPLES, SceneEmitter, scene_emitter
 from .materials import ShapeMaterial, instance_material, shape_material
 from .names import object_key_name, object_name
+from .names import plugin_name as _plugin_name
 from .source import SceneSource, instantiate, read_source
 
 __all__ = [
@@ -188,6 +189,7 @@ def _read_scene(source: SceneSource, scene, edited: tuple = ()) -> LoadedScene:
         materials.append(shape_material(label, sh, b))
     _check_finite_parameters(label, scene)
     notes = [e.note for e in infos if e.note] + _media_notes(shapes)
+    notes += _seen_through_notes(infos, shapes)
     integrator = scene.integrator()
     hide = bool(getattr(integrator, "hide_emitters", False)) if integrator is not None else False
     return LoadedScene(
@@ -282,6 +284,34 @@ def _media_notes(shapes) -> list[str]:
     return [
         f"participating media (on shape(s) {', '.join(with_media)}) are ignored, as "
         "Mitsuba's direct integrator ignores them: no attenuation, no in-scattering"
+    ]
+
+
+def _seen_through_notes(infos, shapes) -> list[str]:
+    """A note when a visible background (``envmap``, ``constant``) lies behind
+    a delta-transmission surface (``dielectric``, ``thindielectric``, …):
+    neither Mitsuba ``direct`` nor the local model shows it through the
+    glass, where a user expects it, and the local model also lacks the
+    background's mirror image that ``direct`` draws there."""
+    import mitsuba as mi
+
+    backgrounds = [e for e in infos if e.kind in ("environment", "ambient") and not e.is_delta]
+    backgrounds = [e for e in backgrounds if e.emitter.class_name() != "AttenuatedPoint"]
+    if not backgrounds:
+        return []
+    through = []
+    for sh in shapes:
+        b = sh.bsdf() if not is_instance(sh) else None
+        if b is not None and int(b.flags()) & int(mi.BSDFFlags.DeltaTransmission):
+            through.append(object_name("shape", sh))
+    if not through:
+        return []
+    more = f" and {len(through) - 2} more" if len(through) > 2 else ""
+    kinds = ", ".join(sorted({_plugin_name(e.emitter) or e.kind for e in backgrounds}))
+    return [
+        f"the background ({kinds}) behind {', '.join(through[:2])}{more} (delta "
+        "transmission) is not seen through it, as in Mitsuba's direct integrator, and its "
+        "mirror image in that surface, which Mitsuba shows, is not modelled"
     ]
 
 

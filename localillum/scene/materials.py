@@ -81,6 +81,7 @@ from ..errors import BadInputError
 from ..settings import CHOICES
 from . import fit as _fit
 from .names import location_of
+from .names import plugin_name as _registered_plugin_name
 from .source import object_name
 from .surfaces import Surface, surface_of
 
@@ -127,7 +128,9 @@ _PLUGIN_OF_CLASS = {
     "Measured": "measured",
     "MeasuredPolarized": "measured_polarized",
     "Polarizer": "polarizer",
+    "LinearPolarizer": "polarizer",
     "Retarder": "retarder",
+    "LinearRetarder": "retarder",
     "CircularPolarizer": "circular",
 }
 #: BSDFs with a hand rule (``mapped``); every other one is fitted
@@ -165,6 +168,9 @@ def plugin_name(bsdf) -> str:
     """The XML plugin name of a Mitsuba BSDF (``dielectric``, not ``SmoothDielectric``)."""
     if hasattr(bsdf, "is_phong") and hasattr(bsdf, "specular_reflectance"):
         return "phong" if bsdf.is_phong else "blinnphong"
+    registered = _registered_plugin_name(bsdf)  # the XML name the scene was written with
+    if registered:
+        return registered
     cls = bsdf.class_name()
     return _PLUGIN_OF_CLASS.get(cls, cls)
 
