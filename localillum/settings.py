@@ -256,8 +256,9 @@ CHOICES: dict[str, tuple[str, ...]] = {
     "normalization": ("energy", "classic"),
     "shading": ("phong", "gouraud", "flat"),
     # ``ambient`` (mean radiance × k_a), ``sh9`` (9 spherical-harmonic
-    # irradiance coefficients), ``directional`` (env_samples lights from the map)
-    "environment": ("ambient", "sh9", "directional"),
+    # irradiance coefficients), ``prefiltered`` (sh9 + the specular reflection of the
+    # map prefiltered with the lobe), ``directional`` (env_samples lights from the map)
+    "environment": ("ambient", "sh9", "prefiltered", "directional"),
     # at mask / null: ``direct`` stops (Mitsuba's direct), ``continue`` goes on once
     "cutouts": ("direct", "continue"),
     # gouraud / flat: shadow and AO rays per ``fragment`` or per ``vertex``
@@ -302,7 +303,8 @@ def _render_settings() -> dict[str, Setting]:
           "bsdf.eval) or auto (per material, the smaller fit residual)"),
         S("environment", "choice", "sh9", choices=c["environment"], flag="environment",
           help="how an envmap lights the scene: its mean radiance × k_a, 9 SH irradiance "
-          "coefficients (diffuse), or --env-samples shadowed directional lights"),
+          "coefficients (diffuse), SH9 plus the map prefiltered with each specular lobe "
+          "(prefiltered), or --env-samples shadowed directional lights"),
         S("env_samples", "int", 16, minimum=1, maximum=MAX_SAMPLES, flag="env-samples",
           metavar="K", unit="lights", help="directional lights drawn from an envmap "
           "(--environment directional)"),

@@ -2,7 +2,7 @@ r"""Environment maps → local lights (``RenderConfig.environment``).
 
 An ``envmap`` emitter is distant radiance :math:`L(\omega)` [W/(m²·sr)]
 arriving from every world direction ω. The local model represents it in one
-of three ways, each a render-time setting:
+of four ways, each a render-time setting:
 
 - ``ambient``: the map's mean radiance :math:`\bar L = \frac{1}{4\pi}\int L\,d\omega`
   as an ambient light — the lecture's ambient term :math:`k_a \bar L A`
@@ -11,6 +11,8 @@ of three ways, each a render-time setting:
   irradiance :math:`E(\mathbf n)` gives the diffuse term :math:`k_d E / \pi`
   (Ramamoorthi & Hanrahan 2001, "An efficient representation for irradiance
   environment maps"; times A when asked); no specular;
+- ``prefiltered``: ``sh9`` for the diffuse term plus the specular reflection
+  of the map prefiltered with each material's lobe (:mod:`.prefilter`);
 - ``directional``: K directional lights with shadows, drawn by Mitsuba's own
   importance sampling of the map (``emitter.sample_direction``, luminance ×
   sin θ) at K stratified points of the unit square, each with irradiance
@@ -45,7 +47,12 @@ import mitsuba as mi
 import numpy as np
 
 from ..scene.lights import stratified_unit_square
-from ..shading.lights import AmbientLight, DirectionalLight, SHEnvironmentLight
+from ..shading.lights import (
+    AmbientLight,
+    DirectionalLight,
+    PrefilteredEnvironmentLight,
+    SHEnvironmentLight,
+)
 
 __all__ = [
     "ENVIRONMENT_CLASSES",
@@ -57,6 +64,8 @@ __all__ = [
     "sh9_coefficients",
     "mean_radiance",
     "directional_samples",
+    "LocalGrid",
+    "local_radiance_grid",
     "environment_lights",
 ]
 
@@ -102,26 +111,53 @@ def sphere_quadrature(n_theta: int, n_phi: int) -> tuple[np.ndarray, np.ndarray]
     return d, np.repeat(wz * (2.0 * math.pi / n_phi), n_phi)
 
 
-def radiance_grid(emitter, subdivisions: int = SUBDIVISIONS) -> RadianceGrid:
+@dataclass(frozen=True)
+class LocalGrid:
+    """The quadrature grid of an envmap in the emitter's frame (see
+    :func:`local_radiance_grid`): ``local`` (N, 3) directions, ``weights`` (N,)
+    [sr], ``radiance`` (N, 3), laid as ``2·n_cells_theta`` rows (2 nodes in z
+    per cell) × ``n_phi`` columns; ``to_local`` (3, 3) turns world directions
+    into ``local``'s frame; ``texel_rows``/``texel_cols`` the map's size."""
+
+    local: np.ndarray
+    weights: np.ndarray
+    radiance: np.ndarray
+    world: np.ndarray
+    n_cells_theta: int
+    n_phi: int
+    texel_rows: int
+    texel_cols: int
+    to_local: np.ndarray
+
+
+def local_radiance_grid(emitter, subdivisions: int = SUBDIVISIONS) -> LocalGrid:
     """Mitsuba's radiance of ``emitter`` at the nodes of
     :func:`sphere_quadrature` (see module docs): laid in the emitter's frame
-    with :data:`SUBDIVISIONS` cells per texel along θ and φ, turned to world
-    by ``to_world``."""
+    with :data:`SUBDIVISIONS` cells per texel along θ and φ, evaluated along
+    the world directions ``to_world`` turns them into."""
     rows, cols = _texel_grid(emitter)
-    local, weights = sphere_quadrature(max(rows - 1, 1) * subdivisions, cols * subdivisions)
+    n_t, n_p = max(rows - 1, 1) * subdivisions, cols * subdivisions
+    local, weights = sphere_quadrature(n_t, n_p)
     M = np.asarray(mi.traverse(emitter)["to_world"].matrix.numpy(), np.float64).reshape(4, 4)
     R = M[:3, :3]
     if np.allclose(R.T @ R, np.eye(3), atol=1e-5):
         world = local @ R.T
         world /= np.linalg.norm(world, axis=1, keepdims=True)
+        to_local = R.T
     else:  # not a rotation: integrate Mitsuba's (distorted) lookup over world directions
-        world = local
+        world, to_local = local, np.eye(3)
     si = dr.zeros(mi.SurfaceInteraction3f, len(world))
     w32 = np.ascontiguousarray(-world, np.float32)
     si.wi = mi.Vector3f(w32[:, 0], w32[:, 1], w32[:, 2])  # eval looks along −wi
     L = emitter.eval(si)
     radiance = np.asarray(L.numpy(), np.float64).reshape(3, -1).T
-    return RadianceGrid(world, weights, radiance)
+    return LocalGrid(local, weights, radiance, world, n_t, n_p, rows, cols, to_local)
+
+
+def radiance_grid(emitter, subdivisions: int = SUBDIVISIONS) -> RadianceGrid:
+    """:func:`local_radiance_grid` in world directions."""
+    g = local_radiance_grid(emitter, subdivisions)
+    return RadianceGrid(g.world, g.weights, g.radiance)
 
 
 def sh_basis(d: np.ndarray) -> np.ndarray:
@@ -193,8 +229,10 @@ def environment_lights(emitter, mode: str, k: int, seed: int, name: str, cache: 
         if key not in cache:
             cache[key] = directional_samples(emitter, int(k), int(seed), name)
         return cache[key]
-    if mode not in ("ambient", "sh9"):
-        raise ValueError(f"environment mode {mode!r}: choose ambient, sh9 or directional")
+    if mode not in ("ambient", "sh9", "prefiltered"):
+        raise ValueError(
+            f"environment mode {mode!r}: choose ambient, sh9, prefiltered or directional"
+        )
     if "grid" not in cache:
         cache["grid"] = radiance_grid(emitter)
     grid = cache["grid"]
@@ -204,4 +242,12 @@ def environment_lights(emitter, mode: str, k: int, seed: int, name: str, cache: 
         return cache["ambient"]
     if "sh9" not in cache:
         cache["sh9"] = [SHEnvironmentLight(sh9_coefficients(grid), name=f"{name} (SH9)")]
-    return cache["sh9"]
+    if mode == "sh9":
+        return cache["sh9"]
+    if "prefiltered" not in cache:
+        from .prefilter import prefilter
+
+        cache["prefiltered"] = [
+            PrefilteredEnvironmentLight(prefilter(emitter), name=f"{name} (prefiltered)")
+        ]
+    return cache["sh9"] + cache["prefiltered"]

@@ -39,6 +39,7 @@ __all__ = [
     "AreaSampleLight",
     "AmbientLight",
     "SHEnvironmentLight",
+    "PrefilteredEnvironmentLight",
     "EmitterLight",
     "SH9_BAND",
     "Light",
@@ -284,6 +285,28 @@ class SHEnvironmentLight:
 
 
 @dataclass(frozen=True)
+class PrefilteredEnvironmentLight:
+    r"""The specular reflection of distant radiance through a prefiltered map.
+
+    ``levels`` is a :class:`localillum.renderer.prefilter.Prefiltered` (the
+    map convolved with the normalized Phong lobe at a ladder of exponents, in
+    the emitter's frame); the local model adds
+    :math:`k_s\,W(\alpha, \mathbf n\cdot\mathbf v)\,P(\mathbf r, \alpha)` to the
+    specular term (:func:`localillum.shading.model.prefiltered_specular`).
+    Its diffuse counterpart is an :class:`SHEnvironmentLight`.
+    """
+
+    levels: object
+    name: str = "prefiltered"
+    kind: Literal["prefiltered"] = field(default="prefiltered", init=False)
+
+    def __post_init__(self) -> None:
+        data = getattr(self.levels, "data", None)
+        if data is None or not np.all(np.isfinite(np.asarray(data))):
+            raise BadInputError(f"{self.name}: parameter 'levels' is not a finite prefiltered map")
+
+
+@dataclass(frozen=True)
 class EmitterLight:
     """A delta-position Mitsuba emitter evaluated by Mitsuba itself.
 
@@ -321,5 +344,6 @@ Light = (
     | AreaSampleLight
     | AmbientLight
     | SHEnvironmentLight
+    | PrefilteredEnvironmentLight
     | EmitterLight
 )

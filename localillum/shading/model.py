@@ -39,6 +39,7 @@ from .lights import (
     DirectionalLight,
     EmitterLight,
     PointLight,
+    PrefilteredEnvironmentLight,
     SHEnvironmentLight,
     SpotLight,
 )
@@ -52,6 +53,7 @@ __all__ = [
     "light_terms",
     "sh_irradiance",
     "sh_diffuse",
+    "prefiltered_specular",
     "shade",
     "LIGHT_LOOPS",
     "UNROLL_MAX",
@@ -110,6 +112,8 @@ class PackedLights:
     emitters: tuple = ()
     #: summed spherical-harmonic environment: Color3f of width 9 (L_lm), or None
     sh: Any = None
+    #: prefiltered environments (:func:`pack_prefiltered` of each), summed in :func:`shade`
+    prefiltered: tuple = ()
 
     @property
     def has_sh(self) -> bool:
@@ -147,6 +151,8 @@ def _arr(cls, values):
     lists and made opaque.
     """
     a = np.asarray(values)
+    if a.dtype.kind in "ui":
+        return _opaque(cls(a.astype(np.int64).tolist()))
     return _opaque(cls((a.astype(np.float32) if a.dtype != bool else a).tolist()))
 
 
@@ -166,7 +172,9 @@ def pack_lights(lights: Sequence[Any]) -> PackedLights:
     areas = [x for x in lights if isinstance(x, AreaSampleLight)]
     emitters = [x for x in lights if isinstance(x, EmitterLight)]
     shs = [x for x in lights if isinstance(x, SHEnvironmentLight)]
+    pfs = [x for x in lights if isinstance(x, PrefilteredEnvironmentLight)]
     known = (
+        PrefilteredEnvironmentLight,
         PointLight,
         SpotLight,
         DirectionalLight,
@@ -250,7 +258,124 @@ def pack_lights(lights: Sequence[Any]) -> PackedLights:
         emitter=emitter,
         emitters=tuple(x.emitter for x in emitters),
         sh=sh,
+        prefiltered=tuple(pack_prefiltered(x.levels) for x in pfs),
     )
+
+
+def pack_prefiltered(levels) -> dict[str, Any]:
+    """Dr.Jit arrays of a :class:`~localillum.renderer.prefilter.Prefiltered`."""
+    import mitsuba as mi
+
+    rot = np.asarray(levels.to_local, np.float64)
+    return {
+        "data": _col(mi, levels.data, mi.Color3f),
+        "offset": _arr(mi.UInt32, np.asarray(levels.offset, np.uint32)),
+        "rows": _arr(mi.UInt32, np.asarray(levels.rows, np.uint32)),
+        "cols": _arr(mi.UInt32, np.asarray(levels.cols, np.uint32)),
+        "r0": _col(mi, [rot[0]], mi.Vector3f),
+        "r1": _col(mi, [rot[1]], mi.Vector3f),
+        "r2": _col(mi, [rot[2]], mi.Vector3f),
+        "n_levels": len(levels.rows),
+    }
+
+
+def _lerp(a, b, t):
+    return a + (b - a) * t
+
+
+def _prefiltered_level(pf, j, theta, phi):
+    """Bilinear lookup of level ``j`` (UInt32 per lane) at (θ, φ) of the emitter
+    frame: rows at θ = iπ/(rows − 1), columns at φ = 2π(c + ½)/cols (periodic)."""
+    import mitsuba as mi
+
+    rows = dr.gather(mi.UInt32, pf["rows"], j)
+    cols = dr.gather(mi.UInt32, pf["cols"], j)
+    off = dr.gather(mi.UInt32, pf["offset"], j)
+    y = theta * (mi.Float(rows - 1) * dr.inv_pi)
+    y0 = mi.UInt32(dr.clip(dr.floor(y), 0, mi.Float(rows - 2)))
+    fy = dr.clip(y - mi.Float(y0), 0, 1)
+    x = phi * (mi.Float(cols) * (0.5 * dr.inv_pi)) - 0.5  # columns at φ = 2π(c + ½)/cols
+    xf = dr.floor(x)
+    fx = dr.clip(x - xf, 0, 1)
+    x0 = dr.select(xf < 0, cols - 1, mi.UInt32(dr.clip(xf, 0, mi.Float(cols - 1))))
+    x1 = dr.select(x0 + 1 >= cols, 0, x0 + 1)
+
+    def at(r, c):
+        return dr.gather(mi.Color3f, pf["data"], off + r * cols + c)
+
+    top = _lerp(at(y0, x0), at(y0, x1), fx)
+    bottom = _lerp(at(y0 + 1, x0), at(y0 + 1, x1), fx)
+    return _lerp(top, bottom, fy)
+
+
+def _level_coordinate(alpha, n_levels: int):
+    """(j0, j1, t): the ladder levels bracketing exponent α and the blend (log₂(1+α) steps)."""
+    import mitsuba as mi
+
+    from ..renderer.prefilter import LEVELS_PER_OCTAVE
+
+    u = dr.clip(dr.log2(1 + dr.maximum(alpha, 0)) * LEVELS_PER_OCTAVE, 0, n_levels - 1)
+    j0 = mi.UInt32(dr.minimum(dr.floor(u), n_levels - 2))
+    return j0, j0 + 1, u - mi.Float(j0)
+
+
+def _lobe_weight(table, alpha, cos_v):
+    """W(α, n·v) from a (levels, angles) table, bilinear in (log₂(1+α), θ_v)."""
+    import mitsuba as mi
+
+    n_levels, n_angles = table.shape
+    flat = _arr(mi.Float, table.reshape(-1))
+    j0, j1, t = _level_coordinate(alpha, n_levels)
+    a = dr.acos(dr.clip(cos_v, 0, 1)) * ((n_angles - 1) * 2 * dr.inv_pi)
+    k0 = mi.UInt32(dr.clip(dr.floor(a), 0, n_angles - 2))
+    s = dr.clip(a - mi.Float(k0), 0, 1)
+
+    def at(j, k):
+        return dr.gather(mi.Float, flat, j * n_angles + k)
+
+    w0 = _lerp(at(j0, k0), at(j0, k0 + 1), s)
+    w1 = _lerp(at(j1, k0), at(j1, k0 + 1), s)
+    return _lerp(w0, w1, t)
+
+
+def prefiltered_lookup(pf, r, alpha):
+    """P(r, α): the prefiltered map along world directions ``r`` for Phong exponent α."""
+    import mitsuba as mi
+
+    local = mi.Vector3f(dr.dot(dr.gather(mi.Vector3f, pf["r0"], 0), r),
+                        dr.dot(dr.gather(mi.Vector3f, pf["r1"], 0), r),
+                        dr.dot(dr.gather(mi.Vector3f, pf["r2"], 0), r))  # fmt: skip
+    local = K.safe_normalize(local)
+    theta = dr.acos(dr.clip(local.y, -1, 1))
+    phi = dr.atan2(local.x, -local.z)
+    phi = dr.select(phi < 0, phi + 2 * dr.pi, phi)
+    j0, j1, t = _level_coordinate(alpha, pf["n_levels"])
+    return _lerp(_prefiltered_level(pf, j0, theta, phi), _prefiltered_level(pf, j1, theta, phi), t)
+
+
+def prefiltered_specular(pts: ShadingPoints, n, pf, normalization: str, active):
+    """k_s·W(α, n·v)·P(r, α') of one prefiltered environment (see
+    :mod:`localillum.renderer.prefilter`): r = reflect(v, n); α' = α for the
+    Phong lobe, α/4 for Blinn-Phong (its Phong-equivalent width about r)."""
+    from ..renderer.prefilter import lobe_weight_table
+
+    cos_v = dr.dot(n, pts.v)
+    r = K.reflect(pts.v, n)
+    alpha = pts.alpha
+    is_phong = pts.is_phong
+    if isinstance(is_phong, bool):
+        W = _lobe_weight(lobe_weight_table(is_phong, normalization), alpha, cos_v)
+        a_p = alpha if is_phong else alpha * 0.25
+    else:
+        W = dr.select(
+            is_phong,
+            _lobe_weight(lobe_weight_table(True, normalization), alpha, cos_v),
+            _lobe_weight(lobe_weight_table(False, normalization), alpha, cos_v),
+        )
+        a_p = dr.select(is_phong, alpha, alpha * 0.25)
+    P = prefiltered_lookup(pf, r, a_p)
+    L_s = pts.k_s * (P * W)
+    return K.finite_or_zero(dr.select(active & (cos_v > 0), L_s, 0))
 
 
 def _get(group: dict, key: str, i):
@@ -535,6 +660,9 @@ def shade(
     if lights.has_sh:  # Lambert under the SH environment: k_d E(n) / π, times A
         A = 1.0 if occlusion is None else occlusion
         L_d = L_d + K.finite_or_zero(dr.select(active, sh_diffuse(pts.k_d, lights.sh, n, A), 0))
+    if specular:  # the reflection of prefiltered environments (not occluded)
+        for pf in lights.prefiltered:
+            L_s = L_s + prefiltered_specular(pts, n, pf, normalization, active)
     if lights.has_ambient:
         A = 1.0 if occlusion is None else occlusion
         L_amb = L_amb + K.ambient_term(pts.k_a, lights.ambient_radiance, A, active)
