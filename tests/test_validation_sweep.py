@@ -58,7 +58,14 @@ def test_envmap_scenes_get_the_environment_ladder():
     val = sweep.validate_candidates(an)
     envs = {(c.config.environment, c.config.env_samples) for c in val}
     assert {("ambient", 16), ("sh9", 16), ("directional", 4), ("directional", 64)} <= envs
+    assert ("prefiltered", 16) in envs
     assert "scene/energy/phong/shadows/1spp/env-dir64" in _labels(val)
+    assert "scene/energy/phong/shadows/1spp/env-prefiltered" in _labels(val)
+    # --quick tries what wins on the documentation envmap scenes (README table)
+    quick = {
+        (c.config.environment, c.config.env_samples) for c in sweep.validate_candidates(an, True)
+    }
+    assert {("prefiltered", 16), ("directional", 64)} <= quick
     assert not any(c.kind == "implementation" for c in val)  # an envmap is never exact
     auto = sweep.auto_candidates(an)
     # crossed with shading x shadows: every environment at every shading mode

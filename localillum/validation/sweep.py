@@ -91,11 +91,18 @@ AREA_LADDER_QUICK = (4, 16)
 ENV_LADDER = (
     ("ambient", None),
     ("sh9", None),
+    ("prefiltered", None),
     ("directional", 4),
     ("directional", 16),
     ("directional", 64),
 )
-ENV_LADDER_QUICK = (("ambient", None), ("sh9", None), ("directional", 16))
+ENV_LADDER_QUICK = (
+    ("ambient", None),
+    ("sh9", None),
+    ("prefiltered", None),
+    ("directional", 16),
+    ("directional", 64),
+)
 #: the environment of the default candidate (RenderConfig's)
 ENV_DEFAULT = ("sh9", None)
 #: RenderConfig.materials values (scenes with BSDFs the local model approximates)
