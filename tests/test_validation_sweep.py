@@ -71,6 +71,7 @@ def test_envmap_scenes_get_the_environment_ladder():
     # crossed with shading x shadows: every environment at every shading mode
     assert len(auto) == 3 * 2 * len(sweep.ENV_LADDER)
     assert len(set(_labels(auto))) == len(auto)
+    assert len({c.complexity for c in auto}) == len(auto)  # every mode has a cost (prefiltered)
 
 
 def test_approximated_materials_get_the_material_axis():

@@ -35,9 +35,11 @@ over the lobe (a wide lobe at grazing angles). **Blinn-Phong**: the
 standard Phong-equivalent exponent :math:`\alpha/4` (the n·h lobe, mapped to
 ω, is about a Phong lobe of a quarter of the exponent around r); its W is the
 exact ∫ f·cos of the n·h lobe, so a uniform environment is still exact.
-Diffuse light comes from SH9 (:mod:`.environment`), times ambient occlusion
-where ``ao_samples > 0``; the specular term is not occluded (it is the
-reflection of the unshadowed environment, as a reflection map).
+Diffuse light comes from SH9 (:mod:`.environment`); with ``ao_samples > 0``
+both it and the specular term are multiplied by the ambient occlusion A (the
+usual "specular occlusion ≈ AO" approximation: without it the specular
+reflection of an object standing on a floor sees the sky through the floor,
++35 % on the roughconductor documentation scene).
 
 Construction of level j (exponent e), in NumPy (float64; a one-off
 precompute per map, see :func:`_level` for why not Dr.Jit): the radiance grid

@@ -584,7 +584,9 @@ def shade(
         parameter gets the lanes where the light contributes (front face, n·l
         > 0, E > 0, light index in range): only those need a shadow ray.
     occlusion : ambient occlusion A per point (``None``: 1); it multiplies the
-        ambient term and the SH environment's diffuse term.
+        ambient term, the SH environment's diffuse term and the prefiltered
+        environment's specular term (the usual specular-occlusion ≈ AO
+        approximation).
     light_loop : ``"auto"`` (unroll groups of at most :data:`UNROLL_MAX`
         lights, loop over larger ones), ``"unroll"`` (a Python loop: one
         straight-line kernel whose compile time grows with the count) or
@@ -660,9 +662,10 @@ def shade(
     if lights.has_sh:  # Lambert under the SH environment: k_d E(n) / π, times A
         A = 1.0 if occlusion is None else occlusion
         L_d = L_d + K.finite_or_zero(dr.select(active, sh_diffuse(pts.k_d, lights.sh, n, A), 0))
-    if specular:  # the reflection of prefiltered environments (not occluded)
+    if specular:  # the reflection of prefiltered environments, times A (specular occlusion ≈ AO)
+        A = 1.0 if occlusion is None else occlusion
         for pf in lights.prefiltered:
-            L_s = L_s + prefiltered_specular(pts, n, pf, normalization, active)
+            L_s = L_s + prefiltered_specular(pts, n, pf, normalization, active) * A
     if lights.has_ambient:
         A = 1.0 if occlusion is None else occlusion
         L_amb = L_amb + K.ambient_term(pts.k_a, lights.ambient_radiance, A, active)

@@ -351,7 +351,7 @@ def analyze(
 # ----------------------------------------------------------------------------- candidates
 
 SHADING_COST = {"flat": 0, "gouraud": 1, "phong": 2}
-ENV_COST = {"ambient": 0, "sh9": 1, "directional": 2}
+ENV_COST = {"ambient": 0, "sh9": 1, "prefiltered": 2, "directional": 3}
 
 
 @dataclass(frozen=True)
