@@ -58,12 +58,20 @@ def test_envmap_scenes_get_the_environment_ladder():
     val = sweep.validate_candidates(an)
     envs = {(c.config.environment, c.config.env_samples) for c in val}
     assert {("ambient", 16), ("sh9", 16), ("directional", 4), ("directional", 64)} <= envs
+    assert ("prefiltered", 16) in envs
     assert "scene/energy/phong/shadows/1spp/env-dir64" in _labels(val)
+    assert "scene/energy/phong/shadows/1spp/env-prefiltered" in _labels(val)
+    # --quick tries what wins on the documentation envmap scenes (README table)
+    quick = {
+        (c.config.environment, c.config.env_samples) for c in sweep.validate_candidates(an, True)
+    }
+    assert {("prefiltered", 16), ("directional", 64)} <= quick
     assert not any(c.kind == "implementation" for c in val)  # an envmap is never exact
     auto = sweep.auto_candidates(an)
     # crossed with shading x shadows: every environment at every shading mode
     assert len(auto) == 3 * 2 * len(sweep.ENV_LADDER)
     assert len(set(_labels(auto))) == len(auto)
+    assert len({c.complexity for c in auto}) == len(auto)  # every mode has a cost (prefiltered)
 
 
 def test_approximated_materials_get_the_material_axis():

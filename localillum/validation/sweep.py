@@ -96,11 +96,18 @@ AREA_LADDER_QUICK = (4, 16)
 ENV_LADDER = (
     ("ambient", None),
     ("sh9", None),
+    ("prefiltered", None),
     ("directional", 4),
     ("directional", 16),
     ("directional", 64),
 )
-ENV_LADDER_QUICK = (("ambient", None), ("sh9", None), ("directional", 16))
+ENV_LADDER_QUICK = (
+    ("ambient", None),
+    ("sh9", None),
+    ("prefiltered", None),
+    ("directional", 16),
+    ("directional", 64),
+)
 #: the environment of the default candidate (RenderConfig's)
 ENV_DEFAULT = ("sh9", None)
 #: RenderConfig.materials values (scenes with BSDFs the local model approximates)
@@ -363,7 +370,7 @@ def _exact_bsdf(m) -> bool:
 # ----------------------------------------------------------------------------- candidates
 
 SHADING_COST = {"flat": 0, "gouraud": 1, "phong": 2}
-ENV_COST = {"ambient": 0, "sh9": 1, "directional": 2}
+ENV_COST = {"ambient": 0, "sh9": 1, "prefiltered": 2, "directional": 3}
 
 
 @dataclass(frozen=True)
