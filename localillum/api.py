@@ -24,6 +24,7 @@ set) and registers localillum's Mitsuba plugins for it.
 
 from __future__ import annotations
 
+import contextlib
 import io
 import os
 import shutil
@@ -343,8 +344,15 @@ class Report:
         except OSError as e:
             raise BadInputError(f"{directory}: cannot create folder ({e.strerror})") from None
         if out.resolve() != self.directory.resolve():
-            shutil.copytree(self.directory, out, dirs_exist_ok=True)
-        return write_reports(self.data, out)
+            _check_save_folder(self.directory, out)
+            shutil.copytree(
+                self.directory, out, dirs_exist_ok=True, ignore=shutil.ignore_patterns(INCOMPLETE)
+            )
+            _claim(out, "validate")
+        paths = write_reports(self.data, out)
+        with contextlib.suppress(FileNotFoundError):
+            (out / INCOMPLETE).unlink()
+        return paths
 
     def __repr__(self) -> str:
         n = sum(len(s["results"]) for s in self.scenes)
@@ -430,16 +438,90 @@ def validate(
         directory = Path(out)
         if directory.exists() and not directory.is_dir():
             raise BadInputError(f"{out}: exists and is not a folder")
+        _check_validate_folder(directory, loaded)
         try:
             directory.mkdir(parents=True, exist_ok=True)
         except OSError as e:
             raise BadInputError(f"{out}: cannot create output folder ({e.strerror})") from None
+        _start_validate_folder(directory)
     if command is None:
         shown = [repr([s.label if isinstance(s, Scene) else str(s) for s in specs])]
         shown += [f"{k}={v!r}" for k, v in settings.items()]
         command = f"localillum.validate({', '.join(shown)})"
     data = build_report(loaded, directory, settings, command=command, variant=chosen, log=log)
     return Report(data, directory, tmp)
+
+
+def _check_save_folder(source: Path, out: Path) -> None:
+    """Bad input when copying ``source`` into ``out`` would replace a file
+    localillum did not make (``out`` without the ownership marker)."""
+    from .outputs.safety import is_owned
+
+    if is_owned(out):
+        return
+    names = [*_REPORT_NAMES]
+    names += [
+        os.path.relpath(os.path.join(r, f), source) for r, _, fs in os.walk(source) for f in fs
+    ]
+    for name in names:
+        if os.path.lexists(out / name) and name != INCOMPLETE:
+            raise BadInputError(
+                f"{out / name}: exists and was not written by localillum (the folder has no "
+                ".localillum-owned); it is left as it is: save into another folder"
+            )
+
+
+#: the reports :meth:`Report.save` writes
+_REPORT_NAMES = ("report.json", "report.md", "report.html")
+#: the sign, in a validate output folder, that the run has not (yet) written
+#: its reports: removed by :meth:`Report.save`; left by an interrupted run
+INCOMPLETE = "INCOMPLETE"
+
+
+def _check_validate_folder(directory: Path, loaded: Sequence) -> None:
+    """Bad input, before any work, when writing the validate outputs into
+    ``directory`` would replace a file localillum did not make or an input:
+    the reports in a folder without the ownership marker, a scene's EXR
+    folder that exists without it, or a scene file inside one."""
+    from .outputs.safety import check_claimable, check_not_inside, is_owned
+    from .validation.runner import _safe_name
+
+    if not directory.is_dir():
+        return
+    if not is_owned(directory):
+        for name in (*_REPORT_NAMES, INCOMPLETE):
+            if os.path.lexists(directory / name):
+                raise BadInputError(
+                    f"{directory / name}: exists and was not written by localillum (the folder "
+                    "has no .localillum-owned); it is left as it is: choose another output"
+                )
+    deps = [d for ls in loaded for d in ls.dependencies]
+    for ls in loaded:
+        scene_dir = directory / _safe_name(ls.label)
+        check_claimable(scene_dir, "the scene's output folder")
+        check_not_inside(scene_dir, deps, "the scene's output folder")
+
+
+def _claim(folder: Path, owner: str) -> None:
+    from .outputs.safety import claim
+
+    claim(folder, owner)
+
+
+def _start_validate_folder(directory: Path) -> None:
+    """Claim ``directory``, drop an earlier run's reports (ours) and leave
+    :data:`INCOMPLETE` until :meth:`Report.save` writes the new ones."""
+    from .outputs.exr import atomic_write
+
+    _claim(directory, "validate")
+    for name in _REPORT_NAMES:
+        with contextlib.suppress(FileNotFoundError):
+            (directory / name).unlink()
+    atomic_write(
+        directory / INCOMPLETE,
+        "localillum validate has not finished writing this folder: its EXRs may be from "
+        "an interrupted run and there is no report\n",
+    )
 
 
 def _is_xml(spec) -> bool:

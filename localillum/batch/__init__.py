@@ -62,6 +62,7 @@ client checks, resumes and writes the summary.
 
 from __future__ import annotations
 
+import contextlib
 import os
 import time
 from collections.abc import Callable
@@ -71,6 +72,7 @@ from typing import Any
 
 from ..errors import BadInputError
 from ..outputs.exr import TEMPORARY_NAME
+from ..outputs.safety import OWNER_MARKER, FolderLock, claim
 from .jobs import (
     REQUIRED_LAYERS,
     check_shading,
@@ -158,16 +160,19 @@ def _clean_temporaries(out_dir: Path) -> int:
     return n
 
 
-def _precheck(manifest: Manifest) -> None:
+def _precheck(manifest: Manifest) -> list[Path]:
     """Load every distinct scene once (kept for the run: each scene is loaded
     once per process) and check every job's configuration against it: bad
-    scenes and settings fail before any output."""
+    scenes and settings fail before any output. Returns the files the
+    scenes read."""
     from ..renderer.materials import material_table
 
     ensure_variant(manifest.variant)
+    inputs: dict[Path, None] = {}
     for job in manifest.jobs:
         try:
             loaded = load_for_job(asdict(job))
+            inputs.update(dict.fromkeys(loaded.dependencies))
             if job.kind == "render":
                 cfg = config_for_job(asdict(job))
                 check_shading(loaded, cfg.shading)
@@ -177,6 +182,31 @@ def _precheck(manifest: Manifest) -> None:
             raise BadInputError(
                 f"{manifest.path}: {job.table} (job {job.id}): {' '.join(str(e).split())}"
             ) from None
+    return list(inputs)
+
+
+def check_outputs(manifest: Manifest, out: Path, inputs: list) -> None:
+    """Bad input, before any work, when the batch would replace a file it did
+    not make or an input of the batch (see the module docs, "Ownership")."""
+    from ..outputs.safety import check_claimable, check_not_input, check_not_inside, is_owned
+
+    inputs = [manifest.path, *inputs]
+    inputs += [j.scene for j in manifest.jobs if not j.scene.startswith("builtin:")]
+    owned = is_owned(out)
+    files = [out / "summary.json", out / "summary.csv"]
+    files += [out / f"{j.id}.exr" for j in manifest.jobs if j.kind == "render"]
+    for f in files:
+        check_not_input(f, inputs, "batch output")
+        if not owned and os.path.lexists(f):
+            raise BadInputError(
+                f"{f}: exists and was not written by localillum batch ({out} has no "
+                f"{OWNER_MARKER}); it is left as it is: choose another output folder"
+            )
+    for j in manifest.jobs:
+        if j.kind != "render":
+            job_dir = out / j.id
+            check_not_inside(job_dir, inputs, f"the folder of validate job {j.id!r}")
+            check_claimable(job_dir, f"the folder of validate job {j.id!r}")
 
 
 def run_batch(
@@ -212,9 +242,12 @@ def run_batch(
 
     out = check_output_dir(out_dir)
     if precheck:
-        _precheck(manifest)
+        inputs = _precheck(manifest)
     else:
+        inputs = []
         ensure_variant(manifest.variant)
+    if out.is_dir():  # bad input before the lock file is made
+        check_outputs(manifest, out, inputs)
     client = own_client = None
     if isinstance(scheduler, str):
         from .cluster import connect
@@ -222,11 +255,15 @@ def run_batch(
         client = own_client = connect(scheduler)
     elif scheduler is not None:
         client = scheduler
+    lock = contextlib.ExitStack()
     try:
         try:
             out.mkdir(parents=True, exist_ok=True)
         except OSError as e:
             raise BadInputError(f"{out_dir}: cannot create output folder ({e.strerror})") from None
+        lock.enter_context(FolderLock(out, "batch"))
+        check_outputs(manifest, out, inputs)  # again, under the lock
+        claim(out, "batch")
         _clean_temporaries(out)
         label = None if client is None else (scheduler if isinstance(scheduler, str) else "dask")
         summary = Summary(manifest, out, label)
@@ -273,5 +310,6 @@ def run_batch(
             failures,
         )
     finally:
+        lock.close()
         if own_client is not None:
             own_client.close()

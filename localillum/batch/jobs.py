@@ -6,13 +6,13 @@ from __future__ import annotations
 import json
 import os
 import platform
-import shutil
 import time
 import traceback
 from pathlib import Path
 from typing import Any
 
 from ..errors import BadInputError, LLVMNotFoundError, check_interrupt
+from ..outputs.safety import claim, remove_owned_tree
 from .manifest import Job
 
 __all__ = [
@@ -164,9 +164,11 @@ def _run_validate(job: dict, out_dir: Path) -> dict:
     from ..validation.report.build import build_report
 
     job_dir = out_dir / job["id"]
-    if job_dir.is_dir():  # an interrupted or outdated run: start clean
-        shutil.rmtree(job_dir)
+    # an interrupted or outdated run of this job: start clean, but only in a
+    # folder localillum made (run_batch refused any other before work began)
+    remove_owned_tree(job_dir, f"the folder of validate job {job['id']!r}")
     job_dir.mkdir()
+    claim(job_dir, f"batch job {job['id']} {job['hash']}")
     loaded = load_for_job(job)
     settings = {k: v for k, v in job["options"].items() if k in VALIDATE_SETTINGS}
     report = build_report(

@@ -36,6 +36,7 @@ import json
 import math
 import os
 import re
+import unicodedata
 from collections.abc import Callable
 from dataclasses import asdict, dataclass
 from pathlib import Path
@@ -445,8 +446,53 @@ def _fmt(value: Any) -> str:
 
 
 def _safe(text: str) -> str:
-    s = re.sub(r"[^A-Za-z0-9._=+-]+", "-", text).strip("-") or "scene"
+    """A filesystem-safe name that keeps the letters of every script: NFC;
+    ASCII other than ``A-Za-z0-9._=+-`` (path separators, spaces, shell and
+    Windows-reserved characters), control, format and space characters and
+    lone surrogates become ``-``; a leading ``.`` gets a ``_``.
+
+    >>> _safe("ünïcødé ☃ 名前")
+    'ünïcødé-☃-名前'
+    """
+    text = unicodedata.normalize("NFC", text)
+
+    def keep(c: str) -> bool:
+        if c.isascii():
+            return c.isalnum() or c in "._=+-"
+        return unicodedata.category(c)[0] not in "CZ"
+
+    s = re.sub("-+", "-", "".join(c if keep(c) else "-" for c in text)).strip("-") or "scene"
     return "_" + s if s.startswith(".") else s
+
+
+def _cut(text: str, limit: int) -> str:
+    """``text`` shortened to at most ``limit`` UTF-8 bytes (whole characters)."""
+    return text.encode()[:limit].decode("utf-8", "ignore")
+
+
+#: names in DIR that no job may take (the summary, the ownership marker, the lock)
+RESERVED_NAMES = ("summary.json", "summary.csv", ".localillum-owned", ".localillum-lock")
+
+
+def _entry(job: Job) -> str:
+    """The name a job takes in DIR: ``ID.exr`` (render) or the folder ``ID``."""
+    return f"{job.id}.exr" if job.kind == "render" else job.id
+
+
+def _check_entries(jobs: list[Job], path: str) -> None:
+    """Two jobs, or a job and the summary, that would write the same name in
+    DIR (compared as a case-insensitive file system would) are bad input."""
+    taken: dict[str, str] = {n: f"the batch's own {n}" for n in RESERVED_NAMES}
+    for j in jobs:
+        name = _entry(j)
+        key = unicodedata.normalize("NFC", name).casefold()
+        other = taken.get(key)
+        if other is not None:
+            raise BadInputError(
+                f"{path}: {j.table} (job {j.id!r}) would write {name!r} in the output folder, "
+                f"which is {other} (set name = ... to tell them apart)"
+            )
+        taken[key] = f"the output of {j.table} (job {j.id!r})"
 
 
 def _unique_ids(jobs: list[Job], path: str) -> list[Job]:
@@ -482,7 +528,9 @@ def _unique_ids(jobs: list[Job], path: str) -> list[Job]:
     jobs = [_replace_id(j, f"{j.id}__{j.hash[:8]}") if j.id in dup else j for j in jobs]
     out = []
     for j in jobs:  # keep names short enough for every filesystem (255 bytes)
-        out.append(_replace_id(j, f"{j.id[:160]}__{j.hash[:8]}") if len(j.id) > 200 else j)
+        long = len(j.id.encode()) > 200
+        out.append(_replace_id(j, f"{_cut(j.id, 160)}__{j.hash[:8]}") if long else j)
+    _check_entries(out, path)
     return out
 
 

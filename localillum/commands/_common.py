@@ -20,6 +20,7 @@ __all__ = [
     "load",
     "add_memory_arg",
     "apply_memory_arg",
+    "check_not_inputs",
 ]
 
 
@@ -109,6 +110,16 @@ def check_output_path(path: str, suffix: str = ".exr") -> Path:
     if out.is_dir():
         raise BadInputError(f"{path}: is a directory")
     return out
+
+
+def check_not_inputs(loaded, *outputs) -> None:
+    """Bad input when an output path is a file the scene reads (its XML,
+    includes, meshes, textures): writing it would destroy the input."""
+    from ..outputs.safety import check_not_input
+
+    for out in outputs:
+        if out is not None:
+            check_not_input(out, loaded.dependencies)
 
 
 def load(args):

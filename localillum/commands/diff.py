@@ -101,6 +101,10 @@ def run(args: argparse.Namespace) -> int:
 
     tolerances = parse_tolerances(args.tolerance)
     out = check_output_path(args.output) if args.output else None
+    if out is not None:  # the error maps must never replace an image compared
+        from ..outputs.safety import check_not_input
+
+        check_not_input(out, [args.a, args.b], "error map output")
     result = diff(args.a, args.b, layer=args.layer, tolerances=tolerances)
     print(format_table(result, args.a, args.b))
     if out is not None:

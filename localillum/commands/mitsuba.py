@@ -180,6 +180,10 @@ def run(args: argparse.Namespace) -> int:
     if args.output and len(args.scenes) > 1:
         raise BadInputError("-o names one output: give one scene, or leave -o out")
     outs = [_output_path(Path(s), args.output) for s in args.scenes]
+    from ..outputs.safety import check_not_input
+
+    for out in outs:  # -o a.xml.exr is fine; -o naming a scene given is not
+        check_not_input(out, args.scenes)
     variant = use_variant(args.variant)
     defines = defines_of(args)
     for scene, out in zip(args.scenes, outs):

@@ -5,7 +5,7 @@ from __future__ import annotations
 import sys
 
 from ..settings import RENDER_SETTINGS, cli_type
-from ._common import add_scene_args, check_output_path, load
+from ._common import add_scene_args, check_not_inputs, check_output_path, load
 
 __all__ = ["add_parser", "run"]
 
@@ -55,6 +55,7 @@ def run(args) -> int:
 
     out = check_output_path(args.output)
     loaded = load(args)
+    check_not_inputs(loaded, out)
     keys = loaded.emitter_keys
     bar = progress(total=len(keys), desc="reference", unit="light")
     done = []

@@ -11,6 +11,7 @@ from ._common import (
     add_memory_arg,
     add_variant_arg,
     apply_memory_arg,
+    check_not_inputs,
     check_output_path,
     defines_of,
     load,
@@ -101,6 +102,7 @@ def run(args) -> int:
     with stages(["load", "trace + shade", "write"], desc="render") as stage:
         stage("load")
         scene = api.load(args.scene, variant=args.variant, **defines_of(args))
+        check_not_inputs(scene.loaded, out, args.preview)
         _warn_scene(scene.loaded, given, cfg)
         stage("trace + shade")
         # memory and disk space are checked on the render's own plan, before
@@ -151,6 +153,7 @@ def _render_auto(args, out: Path, given: dict) -> int:
         )
     tol = parse_tolerances(args.tolerance)
     loaded = load(args)
+    check_not_inputs(loaded, out, args.preview)
     p = plan(
         loaded,
         resolution=given.get("resolution"),

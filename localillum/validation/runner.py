@@ -27,6 +27,7 @@ from pathlib import Path
 from typing import Any
 
 from ..outputs.exr import write_exr
+from ..outputs.safety import claim
 from ..scene.loader import LoadedScene, load_scene
 from ..timing import Timing
 from . import sweep
@@ -119,6 +120,7 @@ def validate_scene(
     )
     scene_dir = out_dir / _safe_name(label)
     scene_dir.mkdir(parents=True, exist_ok=True)
+    claim(scene_dir, f"validate {label}")
     write_exr(
         scene_dir / "reference.exr",
         {"beauty": ref.image, "variance": ref.variance},

@@ -1,0 +1,322 @@
+"""Hazards of a demanding user or an attacker (issue 21), one test each.
+
+- data loss: an output that is an input (diff, render, reference, batch),
+  a folder localillum did not make in the way (batch validate jobs,
+  ``validate -o``), a scene folder as a batch's output;
+- concurrency: two batches on one output folder (a lock; a dead holder's
+  lock recovered);
+- names: jobs whose outputs clash, unicode job names;
+- signals and messages: SIGHUP, truncated EXRs, FIFOs, paths with spaces, an
+  interrupted ``validate``;
+- determinism across Dr.Jit thread counts; scale (many lights, many ``-D``).
+
+Every message is one line; bad input is exit 2 with nothing destroyed.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import os
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from localillum import commands as cli
+from localillum.batch import load_manifest
+from localillum.outputs.exr import read_exr, write_exr
+from localillum.outputs.safety import LOCK_NAME, OWNER_MARKER, FolderLock
+
+ROOT = Path(__file__).resolve().parents[1]
+#: a bound on every subprocess here [s] (a loaded 2-core CI machine)
+TIMEOUT_S = 240
+
+
+def _digest(folder: Path) -> dict[str, str]:
+    """Every file under ``folder`` → its SHA-256 (what "untouched" means)."""
+    return {
+        str(p.relative_to(folder)): hashlib.sha256(p.read_bytes()).hexdigest()
+        for p in sorted(folder.rglob("*"))
+        if p.is_file()
+    }
+
+
+def _one_error_line(err: str) -> str:
+    lines = [ln for ln in err.splitlines() if ln.strip()]
+    assert len(lines) == 1, err
+    assert "Traceback" not in err
+    return lines[0]
+
+
+def _env() -> dict[str, str]:
+    env = dict(os.environ)
+    env["PYTHONPATH"] = os.pathsep.join([str(ROOT), env.get("PYTHONPATH", "")]).rstrip(os.pathsep)
+    env.pop("LOCALILLUM_DEBUG", None)
+    return env
+
+
+SCENE_XML = """<scene version="3.0.0">
+  <sensor type="perspective">
+    <float name="fov" value="40"/>
+    <transform name="to_world"><lookat origin="0,-5,2" target="0,0,0" up="0,0,1"/></transform>
+    <film type="hdrfilm"><integer name="width" value="16"/><integer name="height" value="12"/>
+      <rfilter type="box"/></film>
+  </sensor>
+  <emitter type="point" id="lamp">
+    <point name="position" value="2,-3,3"/><rgb name="intensity" value="20,18,16"/>
+  </emitter>
+  <shape type="ply"><string name="filename" value="{mesh}"/></shape>
+</scene>
+"""
+
+#: a one-triangle ASCII PLY
+PLY = (
+    "ply\nformat ascii 1.0\nelement vertex 3\nproperty float x\nproperty float y\n"
+    "property float z\nelement face 1\nproperty list uchar int vertex_indices\nend_header\n"
+    "-1 0 -1\n1 0 -1\n0 0 1\n3 0 1 2\n"
+)
+
+
+def scene_folder(folder: Path, mesh: str = "mesh/tri.ply") -> Path:
+    """A scene whose mesh lives in a sub-folder (``mesh/``)."""
+    (folder / mesh).parent.mkdir(parents=True, exist_ok=True)
+    (folder / mesh).write_text(PLY)
+    scene = folder / "scene.xml"
+    scene.write_text(SCENE_XML.format(mesh=mesh))
+    return scene
+
+
+# --------------------------------------------------------------------------- data loss
+
+
+def test_diff_refuses_an_error_map_over_its_own_input(tmp_path, capsys):
+    a = write_exr(tmp_path / "A.exr", {"beauty": np.full((4, 5, 3), 0.5, np.float32)})
+    b = write_exr(tmp_path / "B.exr", {"beauty": np.full((4, 5, 3), 0.25, np.float32)})
+    os.link(a, tmp_path / "hard.exr")
+    (tmp_path / "sym.exr").symlink_to(b)
+    before = _digest(tmp_path)
+    for out in (a, b, tmp_path / "hard.exr", tmp_path / "sym.exr", tmp_path / "." / "A.exr"):
+        assert cli.main(["diff", str(a), str(b), "-o", str(out)]) == 2
+        line = _one_error_line(capsys.readouterr().err)
+        assert "is an input of this run" in line and str(out) in line
+    assert _digest(tmp_path) == before  # nothing written, nothing replaced
+    assert cli.main(["diff", str(a), str(b), "-o", str(tmp_path / "err.exr")]) == 0
+
+
+def test_render_and_reference_refuse_an_output_the_scene_reads(tmp_path, capsys):
+    scene = scene_folder(tmp_path)
+    tex = tmp_path / "tex.exr"
+    write_exr(tex, {"beauty": np.full((2, 2, 3), 0.5, np.float32)})
+    # the scene reads tex.exr as a bitmap texture
+    text = scene.read_text().replace(
+        '<shape type="ply">',
+        '<shape type="ply"><bsdf type="diffuse"><texture type="bitmap" name="reflectance">'
+        '<string name="filename" value="tex.exr"/></texture></bsdf>',
+    )
+    scene.write_text(text)
+    before = _digest(tmp_path)
+    for command in ("render", "reference"):
+        assert cli.main([command, str(scene), "-o", str(tex)]) == 2
+        line = _one_error_line(capsys.readouterr().err)
+        assert "is an input of this run" in line, line
+    assert _digest(tmp_path) == before
+
+
+def _validate_manifest(folder: Path, name: str = "job") -> Path:
+    m = folder / "m.toml"
+    m.write_text(
+        f'[[validate]]\nscene = "builtin:coarse-sphere"\nname = "{name}"\nquick = true\n'
+        "runs = 1\nmax_side = 16\nper_light = false\n"
+    )
+    return m
+
+
+def test_batch_never_empties_a_validate_folder_it_did_not_make(tmp_path, capsys):
+    m = _validate_manifest(tmp_path)
+    out = tmp_path / "out"
+    (out / "job").mkdir(parents=True)
+    (out / "job" / "holiday.jpg").write_bytes(b"\xff\xd8 my holiday")
+    before = _digest(out)
+    assert cli.main(["batch", str(m), "-o", str(out)]) == 2
+    line = _one_error_line(capsys.readouterr().err)
+    assert "job" in line and "not made by localillum" in line, line
+    assert _digest(out) == before  # untouched, and no summary / marker written
+
+
+def test_batch_refuses_the_scene_folder_whose_mesh_is_named_like_a_job(tmp_path, capsys):
+    scenes = tmp_path / "scenes"
+    scene = scene_folder(scenes, "mesh/tri.ply")
+    m = tmp_path / "m.toml"
+    m.write_text(
+        f'[[validate]]\nscene = "{scene}"\nname = "mesh"\nquick = true\nruns = 1\n'
+        "max_side = 16\nper_light = false\n"
+    )
+    before = _digest(scenes)
+    # an owned folder (a marker put there) does not make the mesh removable
+    for owned in (False, True):
+        if owned:
+            (scenes / OWNER_MARKER).write_text("localillum batch\n")
+            before = _digest(scenes)
+        assert cli.main(["batch", str(m), "-o", str(scenes)]) == 2
+        line = _one_error_line(capsys.readouterr().err)
+        assert "mesh" in line, line
+        assert _digest(scenes) == before
+
+
+def test_batch_refuses_files_of_its_names_in_a_folder_it_did_not_make(tmp_path, capsys):
+    out = tmp_path / "out"
+    out.mkdir()
+    (out / "summary.json").write_text('{"mine": true}')
+    m = tmp_path / "m.toml"
+    m.write_text('[[render]]\nscene = "builtin:coarse-sphere"\nresolution = "8x6"\n')
+    assert cli.main(["batch", str(m), "-o", str(out)]) == 2
+    assert "summary.json" in _one_error_line(capsys.readouterr().err)
+    assert json.loads((out / "summary.json").read_text()) == {"mine": True}
+    # an empty folder is claimed; a rerun resumes in it
+    empty = tmp_path / "empty"
+    empty.mkdir()
+    assert cli.main(["batch", str(m), "-o", str(empty)]) == 0
+    assert (empty / OWNER_MARKER).is_file()
+    assert cli.main(["batch", str(m), "-o", str(empty)]) == 0
+
+
+def test_batch_redoes_an_outdated_validate_job_in_its_own_folder(tmp_path, capsys):
+    m = _validate_manifest(tmp_path)
+    out = tmp_path / "out"
+    assert cli.main(["batch", str(m), "-o", str(out)]) == 0
+    assert (out / "job" / OWNER_MARKER).is_file()
+    (out / "job" / ".complete").write_text("outdated\n")
+    assert cli.main(["batch", str(m), "-o", str(out)]) == 0  # its own folder: redone
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["jobs"][0]["status"] == "done"
+
+
+def test_validate_refuses_reports_over_files_it_did_not_make(tmp_path, capsys):
+    out = tmp_path / "mine"
+    out.mkdir()
+    (out / "report.html").write_text("my own report")
+    args = ["validate", "builtin:coarse-sphere", "--quick", "--runs", "1", "--max-side", "16"]
+    assert cli.main([*args, "--no-per-light", "-o", str(out)]) == 2
+    assert "report.html" in _one_error_line(capsys.readouterr().err)
+    assert (out / "report.html").read_text() == "my own report"
+    assert sorted(p.name for p in out.iterdir()) == ["report.html"]
+
+
+def test_report_save_refuses_a_folder_with_files_of_its_names(tmp_path):
+    import localillum as li
+    from localillum.errors import BadInputError
+
+    rep = li.validate("builtin:coarse-sphere", quick=True, runs=1, max_side=16, per_light=False)
+    mine = tmp_path / "mine"
+    mine.mkdir()
+    (mine / "report.json").write_text("{}")
+    with pytest.raises(BadInputError, match="report.json"):
+        rep.save(mine)
+    assert (mine / "report.json").read_text() == "{}"
+    paths = rep.save(tmp_path / "new")
+    assert paths["json"].is_file() and not (tmp_path / "new" / "INCOMPLETE").exists()
+
+
+# --------------------------------------------------------------------------- names
+
+
+def test_job_names_that_clash_in_the_output_folder_are_bad_input(tmp_path, capsys):
+    cases = {
+        "summary": '[[validate]]\nscene = "builtin:coarse-sphere"\nname = "summary.json"\n',
+        "exr": '[[render]]\nscene = "builtin:coarse-sphere"\nname = "a"\n'
+        '[[validate]]\nscene = "builtin:coarse-sphere"\nname = "a.exr"\n',
+        "case": '[[render]]\nscene = "builtin:coarse-sphere"\nname = "A"\n'
+        '[[render]]\nscene = "builtin:spheres"\nname = "a"\n',
+    }
+    for text in cases.values():
+        m = tmp_path / "m.toml"
+        m.write_text(text)
+        out = tmp_path / "out"
+        assert cli.main(["batch", str(m), "-o", str(out)]) == 2
+        line = _one_error_line(capsys.readouterr().err)
+        assert "would write" in line and "m.toml" in line, line
+        assert not out.exists()
+
+
+def test_unicode_job_names_keep_their_letters(tmp_path):
+    m = tmp_path / "m.toml"
+    m.write_text('[[render]]\nscene = "builtin:coarse-sphere"\nname = "ünïcødé ☃ 名前/../x"\n')
+    (job,) = load_manifest(m).jobs
+    assert job.id == "ünïcødé-☃-名前-..-x"
+    assert "/" not in job.id and not job.id.startswith(".")
+
+
+# --------------------------------------------------------------------------- concurrency
+
+
+def test_a_held_batch_folder_refuses_a_second_batch_with_the_holder(tmp_path, capsys):
+    m = tmp_path / "m.toml"
+    m.write_text('[[render]]\nscene = "builtin:coarse-sphere"\nresolution = "8x6"\n')
+    out = tmp_path / "out"
+    out.mkdir()
+    holder = subprocess.Popen(  # another process holds the lock
+        [
+            sys.executable,
+            "-c",
+            "import sys, time; from localillum.outputs.safety import FolderLock\n"
+            f"with FolderLock({str(out)!r}, 'batch'):\n"
+            "    print('held', flush=True); time.sleep(120)",
+        ],
+        stdout=subprocess.PIPE,
+        env=_env(),
+        text=True,
+    )
+    try:
+        assert holder.stdout.readline().strip() == "held"
+        assert cli.main(["batch", str(m), "-o", str(out)]) == 2
+        line = _one_error_line(capsys.readouterr().err)
+        assert f"pid {holder.pid}" in line and "in use by another localillum batch" in line
+        assert not (out / "summary.json").exists()
+    finally:
+        holder.kill()
+        holder.wait(timeout=30)
+    # the holder died (kill -9): its lock is gone with it, the next batch runs
+    assert "pid" in (out / LOCK_NAME).read_text()
+    assert cli.main(["batch", str(m), "-o", str(out)]) == 0
+
+
+def test_two_batches_on_one_folder_one_runs_one_refuses(tmp_path):
+    m = tmp_path / "m.toml"
+    m.write_text(
+        '[defaults]\nresolution = "96x64"\nspp = 2\n[[render]]\nscene = "builtin:spheres"\n'
+        'shading = ["flat", "gouraud", "phong"]\nshadows = [true, false]\n'
+    )
+    out = tmp_path / "out"
+    cmd = [sys.executable, "-m", "localillum", "batch", str(m), "-o", str(out)]
+    first = subprocess.Popen(cmd, stderr=subprocess.PIPE, env=_env(), text=True)
+    try:
+        deadline = time.monotonic() + TIMEOUT_S
+        while not (out / LOCK_NAME).exists() or not (out / LOCK_NAME).read_text():
+            assert first.poll() is None and time.monotonic() < deadline
+            time.sleep(0.02)
+        second = subprocess.run(cmd, capture_output=True, text=True, env=_env(), timeout=TIMEOUT_S)
+    finally:
+        _, err1 = first.communicate(timeout=TIMEOUT_S)
+    if first.returncode == 0 and second.returncode == 0:
+        pytest.skip("the first batch ended before the second started (a fast machine)")
+    assert first.returncode == 0, err1
+    assert second.returncode == 2, second.stderr
+    assert "in use by another localillum batch" in _one_error_line(second.stderr)
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["counts"]["done"] == 6
+    for p in out.glob("*.exr"):
+        read_exr(p)  # every output valid
+
+
+def test_folder_lock_is_exclusive_in_one_process_too(tmp_path):
+    from localillum.errors import BadInputError
+
+    with FolderLock(tmp_path, "batch"):
+        with pytest.raises(BadInputError, match=f"pid {os.getpid()}"):
+            FolderLock(tmp_path, "batch").acquire()
+    with FolderLock(tmp_path, "batch"):  # released
+        pass
