@@ -19,7 +19,13 @@ __all__ = [
     "PLUGIN_VARIANTS",
     "set_variant",
     "current_variant",
+    "MIN_KERNEL_THREADS",
+    "ensure_kernel_threads",
 ]
+
+#: the fewest Dr.Jit threads localillum runs LLVM kernels with (see
+#: :func:`ensure_kernel_threads`)
+MIN_KERNEL_THREADS = 2
 
 DEFAULT_VARIANT = "llvm_ad_rgb"
 #: variants localillum renders, references and validates in (the ``--variant`` choices)
@@ -82,7 +88,29 @@ def set_variant(name: str | None = None, *, plugins_only: bool = False) -> str:
         plugins = None
     if plugins is not None:
         plugins.register()
+    ensure_kernel_threads()
     return name
+
+
+def ensure_kernel_threads() -> None:
+    """Run every LLVM kernel on Dr.Jit's worker threads (results that do not
+    depend on the core count).
+
+    Dr.Jit's workers compute with denormals flushed to zero (FTZ and DAZ set),
+    but with a thread count of 1 — the default on a one-core machine or under
+    ``taskset -c 0`` — the calling thread runs the kernels itself, with IEEE
+    denormals: ``1e-20 * 1e-20`` is ``1e-40`` there and ``0`` on the workers,
+    and a denormal times a bright light is a visible value. So a thread count
+    under :data:`MIN_KERNEL_THREADS` is raised to it (an idle thread costs
+    nothing on one core); renders and references check again before they run,
+    in case a caller lowered it.
+    """
+    import drjit as dr
+    import mitsuba as mi
+
+    variant = mi.variant() or ""
+    if variant.startswith("llvm") and dr.thread_count() < MIN_KERNEL_THREADS:
+        dr.set_thread_count(MIN_KERNEL_THREADS)
 
 
 def current_variant() -> str | None:

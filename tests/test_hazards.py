@@ -320,3 +320,62 @@ def test_folder_lock_is_exclusive_in_one_process_too(tmp_path):
             FolderLock(tmp_path, "batch").acquire()
     with FolderLock(tmp_path, "batch"):  # released
         pass
+
+
+# --------------------------------------------------------------------------- determinism
+
+#: one render with sampling (spp 4, AO, a ``pow`` that underflows into the
+#: denormals at the highlight's edge) and one Mitsuba reference, under the
+#: Dr.Jit thread count given; prints a digest of every layer
+_THREADS_SCRIPT = """
+import hashlib, sys
+import drjit as dr
+import localillum as li
+from localillum.validation.references import get_reference
+li.use_variant("llvm_ad_rgb")
+dr.set_thread_count(int(sys.argv[1]))
+scenes = (("builtin:spheres", 0), ("builtin:spheres-ambient", 4), ("builtin:cornell-box", 0))
+for scene, ao in scenes:
+    img = li.render(scene, spp=4, ao_samples=ao, resolution=(64, 48), seed=3)
+    for k, a in sorted(img.layers.items()):
+        print(scene, k, hashlib.sha256(a.tobytes()).hexdigest())
+    ref = get_reference(li.load(scene).loaded, 4, 1, resolution=(32, 24), use_cache=False)
+    print(scene, "reference", hashlib.sha256(ref.image.tobytes()).hexdigest())
+    print(scene, "variance", hashlib.sha256(ref.variance.tobytes()).hexdigest())
+"""
+
+
+def test_renders_and_references_are_bit_identical_under_1_2_and_3_threads():
+    digests = {}
+    for n in (1, 2, 3):
+        r = subprocess.run(
+            [sys.executable, "-c", _THREADS_SCRIPT, str(n)],
+            capture_output=True,
+            text=True,
+            env=_env(),
+            timeout=TIMEOUT_S,
+        )
+        assert r.returncode == 0, r.stderr
+        digests[n] = r.stdout.splitlines()
+        assert len(digests[n]) >= 3 * 8
+    assert digests[1] == digests[2] == digests[3]
+
+
+def test_kernels_flush_denormals_whatever_the_thread_count():
+    """The cause of the differences: Dr.Jit's workers flush denormals to zero;
+    the calling thread, which runs the kernels at a thread count of 1, does
+    not. localillum never renders at a thread count of 1."""
+    import drjit as dr
+    import mitsuba as mi
+
+    from localillum.variant import MIN_KERNEL_THREADS, ensure_kernel_threads
+
+    before = dr.thread_count()
+    try:
+        dr.set_thread_count(1)
+        ensure_kernel_threads()
+        assert dr.thread_count() == MIN_KERNEL_THREADS
+        x = mi.Float(np.full(1 << 16, 1e-20, np.float32))
+        assert not np.any((x * x).numpy())  # 1e-40 flushed to 0
+    finally:
+        dr.set_thread_count(max(before, MIN_KERNEL_THREADS))

@@ -41,6 +41,7 @@ from ..scene.materials import MATERIAL_MODES  # auto | mapped | fitted (module d
 from ..settings import CHOICES, RENDER_SETTINGS, Caller
 from ..shading import kernels as K
 from ..shading.model import PackedLights, ShadingPoints, pack_lights, sh_diffuse, shade
+from ..variant import ensure_kernel_threads
 from .elements import (
     VISIBILITY_SAMPLING,
     ElementShade,
@@ -716,6 +717,7 @@ def render(
     ``limits`` caps launches (tests). ``on_plan(plan)`` is called with the
     frame's plan before any kernel runs (the CLI's disk-space check).
     """
+    ensure_kernel_threads()  # FTZ on every kernel, whatever the core count
     t0 = time.perf_counter()
     frame = make_frame(loaded, cfg.resolution, cfg.spp, cfg.seed)
     prep = _prepare(loaded, cfg, frame)
@@ -764,6 +766,7 @@ def render_iter(
     (bad input such as a frame over the memory budget, or an internal error)
     is reported there and the others go on; otherwise the error propagates.
     """
+    ensure_kernel_threads()
     groups: dict[tuple, list[int]] = {}
     for i, c in enumerate(cfgs):
         groups.setdefault(c.camera_key(), []).append(i)

@@ -26,6 +26,7 @@ import numpy as np
 
 from ..gbuffer import make_sensor
 from ..scene.loader import LoadedScene, scene_copy_with_emitter
+from ..variant import ensure_kernel_threads
 
 __all__ = ["DirectRender", "render_direct", "render_direct_centres", "user_render", "ladder_spps"]
 
@@ -61,6 +62,7 @@ def render_direct(
     channel (Mitsuba's ``moment`` integrator reports XYZ moments in RGB
     variants, so it cannot give per-channel variances).
     """
+    ensure_kernel_threads()  # FTZ on every kernel, whatever the core count
     keys = emitters if emitters is not None else loaded.emitter_keys
     res = loaded.resolution(resolution)
     w, h = res
@@ -120,6 +122,7 @@ def sample_direct(scene, rays, spp: int, seed: int, integrator=None, jitter=None
     own primary ray inside the pixel instead (a box-filtered film: each
     sample lands in exactly one pixel with weight 1).
     """
+    ensure_kernel_threads()  # FTZ on every kernel, whatever the core count
     import drjit as dr
 
     integrator = integrator or _direct()
