@@ -379,3 +379,98 @@ def test_kernels_flush_denormals_whatever_the_thread_count():
         assert not np.any((x * x).numpy())  # 1e-40 flushed to 0
     finally:
         dr.set_thread_count(max(before, MIN_KERNEL_THREADS))
+
+
+# --------------------------------------------------------------------------- scale
+
+
+def _lights_scene(path: Path, n: int) -> Path:
+    lights = "\n".join(
+        f'<emitter type="point"><point name="position" value="{i % 100 * 0.1 - 5},'
+        f'{i // 100 * 0.1 - 5},5"/><rgb name="intensity" value="0.01"/></emitter>'
+        for i in range(n)
+    )
+    path.write_text(
+        SCENE_XML.replace(
+            '<shape type="ply"><string name="filename" value="{mesh}"/></shape>',
+            '<shape type="sphere"/>',
+        ).replace("</scene>", lights + "\n</scene>")
+    )
+    return path
+
+
+def test_loading_is_linear_in_the_number_of_lights(tmp_path):
+    from localillum.scene.loader import load_scene
+
+    def best_of_two(n: int) -> float:
+        scene = _lights_scene(tmp_path / f"l{n}.xml", n)
+        times = []
+        for _ in range(2):
+            t0 = time.perf_counter()
+            assert len(load_scene(scene).emitters) == n + 1  # + the lamp
+            times.append(time.perf_counter() - t0)
+        return min(times)
+
+    small, large = best_of_two(150), best_of_two(600)
+    # 4x the lights: 4x the time when linear; the margin is for a loaded machine
+    assert large / small < 8.0, (small, large)
+
+
+def test_instantiation_matches_property_names_once_per_property(tmp_path, monkeypatch):
+    """The cause of the N² load: every child object was matched (a regular
+    expression) against every property of its parent (9e6 matches at 3000
+    lights). Counted here, as time on a shared machine is too noisy to see it
+    at a test's size."""
+    import re
+
+    from localillum.scene import source
+    from localillum.scene.loader import load_scene
+
+    calls = [0]
+
+    class Counting:
+        def __init__(self, inner):
+            self._inner = inner
+
+        def fullmatch(self, *a, **k):
+            calls[0] += 1
+            return self._inner.fullmatch(*a, **k)
+
+        def __getattr__(self, name):
+            return getattr(self._inner, name)
+
+    monkeypatch.setattr(source, "re", Counting(re))
+    if hasattr(source, "_NUMBERED"):
+        monkeypatch.setattr(source, "_NUMBERED", Counting(source._NUMBERED))
+    n = 600
+    load_scene(_lights_scene(tmp_path / "l.xml", n))
+    assert calls[0] < 10 * n, calls[0]  # was n² = 360,000
+
+
+def test_a_long_bad_define_is_refused_fast_and_shortened(tmp_path, capsys):
+    scene = tmp_path / "s.xml"
+    scene.write_text(SCENE_XML.replace('value="16"', 'value="$w"').format(mesh="tri.ply"))
+    (tmp_path / "tri.ply").write_text(PLY)
+    value = "1" * 130_000 + "x"
+    t0 = time.perf_counter()
+    assert cli.main(["render", str(scene), "-D", f"w={value}", "-o", str(tmp_path / "o.exr")]) == 2
+    took = time.perf_counter() - t0
+    line = _one_error_line(capsys.readouterr().err)
+    assert len(line) < 600 and "130001 characters" in line, line[:300]
+    assert took < 20, took  # was ~60 s (a backtracking pattern over the value)
+    bad = "k" * 100_000  # no '=': the item itself is shortened
+    assert cli.main(["render", str(scene), "-D", bad, "-o", str(tmp_path / "o.exr")]) == 2
+    assert len(_one_error_line(capsys.readouterr().err)) < 400
+
+
+def test_thousands_of_defines_are_one_clear_line(tmp_path, capsys):
+    scene = tmp_path / "s.xml"
+    scene.write_text(SCENE_XML.replace('value="16"', 'value="$w"').format(mesh="tri.ply"))
+    (tmp_path / "tri.ply").write_text(PLY)
+    defines = [a for i in range(5000) for a in ("-D", f"k{i}=1")]
+    out = tmp_path / "o.exr"
+    assert cli.main(["render", str(scene), "-D", "w=16", *defines, "-o", str(out)]) == 2
+    line = _one_error_line(capsys.readouterr().err)
+    assert "does not use: $k0" in line and "4995 more" in line, line
+    assert "keyword arguments" not in line and not out.exists()
+    assert cli.main(["render", str(scene), "-D", "w=16", "-o", str(out)]) == 0

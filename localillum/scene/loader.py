@@ -144,7 +144,9 @@ def load_scene(spec: str | os.PathLike | dict, defines: dict | None = None) -> L
         raise BadInputError(f"{label}: the scene has no emitters (lights)")
     key_of = {j: key for key, j in source.parse.emitters}
     infos = []
-    for e in emitters:
+    # a bar on a terminal for large scenes (reading an emitter takes ~1 ms)
+    shown = emitters if len(emitters) < PROGRESS_EMITTERS else _bar(emitters, label)
+    for e in shown:
         node = source.parse.objects.get(int(e.ptr))
         if node not in key_of:  # every emitter comes from a node of the parse
             raise RuntimeError(f"{label}: {object_name('emitter', e)} is not in the parse")
@@ -180,6 +182,16 @@ def load_scene(spec: str | os.PathLike | dict, defines: dict | None = None) -> L
         notes=notes,
         hide_emitters=hide,
     )
+
+
+#: scenes with this many emitters show a progress bar while they load
+PROGRESS_EMITTERS = 500
+
+
+def _bar(emitters: list, label: str):
+    from ..progress import progress
+
+    return progress(emitters, total=len(emitters), desc=f"load {label}: emitters", unit="light")
 
 
 def is_instance(shape) -> bool:

@@ -110,7 +110,7 @@ class SceneSource:
 
     def with_only_emitter(self, key: str | None) -> EmitterSelection:
         """The scene with only emitter ``key`` (for :func:`instantiate`)."""
-        if key is not None and key not in self.emitter_keys():
+        if key is not None and key not in self.parse.emitter_set():
             raise KeyError(f"{self.label}: no emitter {key!r}")
         return EmitterSelection(key)
 
@@ -143,6 +143,14 @@ class _Parse:
     #: the shapes inside ``shapegroup`` nodes (what hits on an ``instance``
     #: report), of the last full instantiation, in parse order
     group_shapes: list = field(default_factory=list)
+
+    def emitter_set(self) -> frozenset[str]:
+        """The emitter keys as a set (a lookup per emitter, not a scan)."""
+        cached = self.__dict__.get("_emitter_set")
+        if cached is None or cached[0] is not self.emitters:
+            cached = (self.emitters, frozenset(k for k, _ in self.emitters))
+            self.__dict__["_emitter_set"] = cached
+        return cached[1]
 
 
 @functools.cache
@@ -227,6 +235,31 @@ def _substitute(text: str, params: dict[str, str]) -> str:
     for key in sorted(params, key=len, reverse=True):
         text = text.replace(f"${key}", params[key])
     return text
+
+
+#: the most ``$parameters`` Mitsuba's parser takes (nanobind's keyword limit)
+MAX_DEFINES = 1024
+
+
+def _check_defines_used(spec: str, trees: dict, defines: dict) -> None:
+    """Mitsuba's "unused parameters" error, found here in one pass over the
+    attributes (linear in the scene and the defines), before the parser call
+    that refuses more than :data:`MAX_DEFINES` keyword arguments."""
+    if not defines:
+        return
+    text = "\0".join(v for root in trees.values() for el in root.iter() for v in el.attrib.values())
+    used = set(re.findall(r"\$([A-Za-z_][A-Za-z0-9_]*)", text))
+    # Mitsuba replaces $key textually: a define is used when some $name starts with it
+    prefixes = {n[:i] for n in used for i in range(1, len(n) + 1)}
+    unused = [k for k in defines if k not in prefixes]
+    if unused:
+        shown = ", ".join(f"${shorten(k)}" for k in unused[:5])
+        more = f" and {len(unused) - 5} more" if len(unused) > 5 else ""
+        raise BadInputError(f"{spec}: -D names parameters the scene does not use: {shown}{more}")
+    if len(defines) > MAX_DEFINES:
+        raise BadInputError(
+            f"{spec}: {len(defines)} -D parameters; Mitsuba's parser takes at most {MAX_DEFINES}"
+        )
 
 
 def _precheck_includes(top: Path, root, defines: dict, resolver, shown: _Shown) -> dict:
@@ -521,6 +554,7 @@ def _read_xml_source(spec: str, defines: dict) -> SceneSource:
     resolver = mi.FileResolver(_initial_resolver())
     resolver.prepend(str(top.parent))
     trees = _precheck_includes(top, root, defines, resolver, shown)
+    _check_defines_used(spec, trees, defines)
     with _resolver_scope(resolver):
         try:
             state = mi.parser.parse_file(_config(), str(top), **defines)
@@ -575,10 +609,13 @@ def instantiate(source: SceneSource, variant_data=None):
     if not isinstance(scene, mi.Scene):
         raise BadInputError(f"{source.label}: describes a {type(scene).__name__}, not a scene")
     objects, emitters, grouped = {}, set(), []
+    numbered: dict[int, dict[str, list[str]]] = {}  # parent → base name → its NAME_<i> keys
     for j, (p, name) in sorted(parents.items()):
         props = state.nodes[p].props
+        if p not in numbered:  # once per parent: linear in the scene's size
+            numbered[p] = _numbered_keys(props.keys())
         names = [name] if name in props else []
-        names += [k for k in props.keys() if re.fullmatch(re.escape(name) + r"_\d+", k)]
+        names += numbered[p].get(name, ())
         for k in names:
             try:
                 obj = props[k]
@@ -599,6 +636,20 @@ def instantiate(source: SceneSource, variant_data=None):
         if not emitters <= {j for _, j in parse.emitters}:
             _set_emitters(parse, emitters | {j for _, j in parse.emitters})
     return scene
+
+
+_NUMBERED = re.compile(r"(.+)_\d+")
+
+
+def _numbered_keys(keys) -> dict[str, list[str]]:
+    """``{NAME: [NAME_0, NAME_1, …]}`` of a node's property keys (the
+    parser's names for the objects a transform expanded from ``NAME``)."""
+    out: dict[str, list[str]] = {}
+    for k in keys:
+        m = _NUMBERED.fullmatch(k)
+        if m is not None:
+            out.setdefault(m.group(1), []).append(k)
+    return out
 
 
 def _prefixed(label: str, msg: str) -> str:
@@ -652,6 +703,7 @@ def mitsuba_message(e: Exception, shown=None) -> str:
         if any(ln.startswith("Traceback") for ln in lines):
             lines = lines[:1] + lines[-1:]  # a Python error inside a plugin: first + last
         msg = " ".join(lines) or type(e).__name__
+    msg = shorten_values(msg)  # first: the location pattern below backtracks on long words
     msg = re.sub(r"\[[A-Za-z_]+\.(?:cpp|h|py):\d+\]\s*", "", msg)
     msg = re.sub(r"\[[A-Z][A-Za-z0-9]*\]\s*", "", msg)
 
@@ -669,6 +721,32 @@ def mitsuba_message(e: Exception, shown=None) -> str:
     return msg.strip()
 
 
+#: the longest value a message shows whole [characters]
+SHOWN_VALUE_CHARS = 80
+#: the longest word (a path) a message shows whole [characters]
+SHOWN_WORD_CHARS = 1024
+
+
+def shorten(text: str, limit: int = SHOWN_VALUE_CHARS) -> str:
+    """``text``, or its head and tail around ``…(N characters)…`` when longer
+    than ``limit``."""
+    if len(text) <= limit:
+        return text
+    keep = max(8, limit // 2 - 12)
+    return f"{text[:keep]}…({len(text)} characters)…{text[-8:]}"
+
+
+def shorten_values(msg: str) -> str:
+    """A message with long quoted values and long words shortened
+    (:func:`shorten`); linear in the message's length."""
+    msg = re.sub(
+        rf'"([^"\n]{{{SHOWN_VALUE_CHARS + 1},}})"', lambda m: f'"{shorten(m.group(1))}"', msg
+    )
+    return re.sub(
+        rf"\S{{{SHOWN_WORD_CHARS + 1},}}", lambda m: shorten(m.group(0), SHOWN_WORD_CHARS), msg
+    )
+
+
 def parse_defines(items) -> dict[str, str]:
     """``["key=value", ...]`` (``-D`` arguments) → ``{key: value}``; a malformed
     item is bad input."""
@@ -677,6 +755,8 @@ def parse_defines(items) -> dict[str, str]:
         key, sep, value = str(item).partition("=")
         key = key.strip()
         if not sep or not re.fullmatch(r"[A-Za-z_][A-Za-z0-9_]*", key):
-            raise BadInputError(f"-D {item!r}: expected KEY=VALUE (KEY a $parameter name)")
+            raise BadInputError(
+                f"-D {shorten(str(item))!r}: expected KEY=VALUE (KEY a $parameter name)"
+            )
         out[key] = value
     return out
