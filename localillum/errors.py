@@ -32,7 +32,7 @@ class LLVMNotFoundError(RuntimeError):
 
 
 class Interrupted(KeyboardInterrupt):
-    """SIGINT or SIGTERM arrived: the command stops, leaving no partial output.
+    """SIGINT, SIGTERM or SIGHUP arrived: the command stops, leaving no partial output.
 
     A :class:`KeyboardInterrupt`, so that ``except Exception`` (per-job error
     handling in batch, for example) never swallows it.

@@ -474,3 +474,93 @@ def test_thousands_of_defines_are_one_clear_line(tmp_path, capsys):
     assert "does not use: $k0" in line and "4995 more" in line, line
     assert "keyword arguments" not in line and not out.exists()
     assert cli.main(["render", str(scene), "-D", "w=16", "-o", str(out)]) == 0
+
+
+# --------------------------------------------------------------------------- signals, messages
+
+
+def _signal_when(cmd: list[str], ready, sig: int) -> tuple[int, str]:
+    """Run ``cmd``; send ``sig`` once ``ready()`` holds; (exit status, stderr)."""
+    p = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, env=_env())
+    deadline = time.monotonic() + TIMEOUT_S
+    try:
+        while not ready():
+            if p.poll() is not None:
+                raise AssertionError(f"ended before the signal: {p.stderr.read().decode()}")
+            assert time.monotonic() < deadline, "never got ready"
+            time.sleep(0.02)
+        p.send_signal(sig)
+        _, err = p.communicate(timeout=TIMEOUT_S)
+    finally:
+        if p.poll() is None:
+            p.kill()
+            p.wait(timeout=30)
+    return p.returncode, err.decode()
+
+
+def _ends_with_the_interrupt(err: str, name: str) -> None:
+    """The interrupt's one line last, after the stage lines; no traceback and
+    no "Exception ignored in ..." noise."""
+    lines = [ln for ln in err.splitlines() if ln.strip()]
+    assert lines and f"interrupted by {name}" in lines[-1], err
+    assert "Traceback" not in err and "Exception ignored" not in err, err
+    assert sum("interrupted" in ln for ln in lines) == 1, err
+
+
+_VALIDATE = ["validate", "builtin:coarse-sphere", "--quick", "--runs", "1", "--max-side", "24"]
+
+
+def test_an_interrupted_validate_leaves_incomplete_and_no_report(tmp_path):
+    import signal
+
+    out = tmp_path / "out"
+    cmd = [sys.executable, "-m", "localillum", *_VALIDATE, "--no-cache", "-o", str(out)]
+    rc, err = _signal_when(
+        cmd, lambda: (out / "builtin_coarse-sphere" / "reference.exr").exists(), signal.SIGTERM
+    )
+    assert rc == 143, err
+    _ends_with_the_interrupt(err, "SIGTERM")
+    assert (out / "INCOMPLETE").is_file() and not (out / "report.json").exists()
+    # a full run into the same folder (its own) ends with reports and no INCOMPLETE
+    assert cli.main([*_VALIDATE, "--no-per-light", "-o", str(out)]) == 0
+    assert (out / "report.json").is_file() and not (out / "INCOMPLETE").exists()
+
+
+@pytest.mark.parametrize("name", ["SIGTERM", "SIGHUP"])
+def test_a_signal_during_a_batch_validate_job_is_one_line(name, tmp_path):
+    import signal
+
+    sig = getattr(signal, name)
+    m = _validate_manifest(tmp_path)
+    out = tmp_path / "out"
+    cmd = [sys.executable, "-m", "localillum", "batch", str(m), "-o", str(out)]
+    rc, err = _signal_when(cmd, lambda: (out / "job" / OWNER_MARKER).exists(), sig)
+    assert rc == 128 + sig, err
+    _ends_with_the_interrupt(err, name)
+
+
+def test_diff_of_a_truncated_exr_or_a_fifo_is_one_clear_line(tmp_path, capfd):
+    a = write_exr(tmp_path / "a.exr", {"beauty": np.random.default_rng(1).random((64, 64, 3))})
+    data = a.read_bytes()
+    (tmp_path / "t.exr").write_bytes(data[: len(data) // 2])
+    os.mkfifo(tmp_path / "f.exr")
+    for bad, words in (("t.exr", "truncated"), ("f.exr", "not a regular file")):
+        assert cli.main(["diff", str(tmp_path / bad), str(a)]) == 2
+        out, err = capfd.readouterr()
+        assert not out.strip()
+        line = _one_error_line(err)
+        assert words in line and str(tmp_path / bad) in line, line
+
+
+def test_paths_with_spaces_are_shown_whole(tmp_path, capsys):
+    folder = tmp_path / "sp ace"
+    folder.mkdir()
+    scene = folder / "sp ace.xml"
+    scene.write_text(
+        '<scene version="3.0.0">\n<shape type="sphere"><float name="radius" value="abc"/>'
+        "</shape>\n</scene>\n"
+    )
+    assert cli.main(["render", str(scene), "-o", str(tmp_path / "o.exr")]) == 2
+    line = _one_error_line(capsys.readouterr().err)
+    assert f"{scene}:2: could not parse" in line, line
+    assert line.count("sp ace") == 2, line  # the folder and the file, once each

@@ -11,7 +11,8 @@ what happened                status  message
 success                      0
 bad input                    2       ``error:`` the file, object and value
 an OS error (disk full, …)   1       ``error:`` the path and the system's reason
-SIGINT (Ctrl-C) / SIGTERM    130/143 ``interrupted by SIGINT`` / ``SIGTERM``
+SIGINT / SIGTERM / SIGHUP    130/143 ``interrupted by SIGINT`` / ``SIGTERM`` /
+                             /129    ``SIGHUP`` (a closed terminal ends it as SIGTERM)
 anything else                1       ``internal error:`` (``LOCALILLUM_DEBUG=1``
                                      prints the traceback)
 ===========================  ======  =============================================
@@ -71,7 +72,7 @@ COMMANDS = {
 }
 
 #: signals that interrupt a command (exit status 128 + the number)
-SIGNALS = (signal.SIGINT, signal.SIGTERM)
+SIGNALS = (signal.SIGINT, signal.SIGTERM, signal.SIGHUP)
 #: how long the main thread may take to unwind after a signal before the
 #: watchdog ends the process [s]
 GRACE_S = 0.5
@@ -166,6 +167,17 @@ def interruptible(command: str, *, own_process: bool) -> Iterator[None]:
         _RECEIVED.append(signum)
         raise Interrupted(signum)
 
+    # An Interrupted raised inside a weakref callback or a __del__ cannot
+    # propagate: Python would print "Exception ignored in ..." for it. It is
+    # recorded in _RECEIVED and ends the command (check_interrupt): no noise.
+    default_hook = sys.unraisablehook
+
+    def quiet_interrupts(unraisable):
+        if not isinstance(unraisable.exc_value, Interrupted):
+            default_hook(unraisable)
+
+    sys.unraisablehook = quiet_interrupts
+
     previous = {}
     for s in SIGNALS:
         handler = signal.getsignal(s)
@@ -178,6 +190,7 @@ def interruptible(command: str, *, own_process: bool) -> Iterator[None]:
         finally:
             for s, handler in previous.items():
                 signal.signal(s, handler)
+            sys.unraisablehook = default_hook
         return
     r, w = os.pipe()
     os.set_blocking(w, False)
@@ -194,6 +207,7 @@ def interruptible(command: str, *, own_process: bool) -> Iterator[None]:
         signal.set_wakeup_fd(old_fd)
         for s, handler in previous.items():
             signal.signal(s, handler)
+        sys.unraisablehook = default_hook
         with contextlib.suppress(OSError):
             os.write(w, b"\0")
         watchdog.join(timeout=1.0)

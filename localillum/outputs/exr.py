@@ -35,9 +35,11 @@ from __future__ import annotations
 
 import contextlib
 import errno
+import io
 import os
 import re
 import secrets
+import sys
 import threading
 from collections.abc import Iterator, Mapping
 from pathlib import Path
@@ -665,16 +667,22 @@ def read_exr(
     """
     path = Path(path)
     if not path.is_file():
-        raise BadInputError(f"Cannot read {path}: the file does not exist.")
+        if not os.path.lexists(path):
+            raise BadInputError(f"Cannot read {path}: the file does not exist.")
+        kind = "a directory" if path.is_dir() else "not a regular file (a FIFO, socket or device)"
+        raise BadInputError(f"Cannot read {path}: it is {kind}.")
     _use_threads()
     try:
         # Copy out inside the block: leaving it clears the header and channels.
-        with OpenEXR.File(str(path), separate_channels=True) as image:
-            header = dict(image.header())
-            planes = {name: c.pixels for name, c in image.channels().items()}
+        with _c_output_captured() as said:
+            with OpenEXR.File(str(path), separate_channels=True) as image:
+                header = dict(image.header())
+                planes = {name: c.pixels for name, c in image.channels().items()}
     except Exception as exc:  # the bindings raise RuntimeError and ValueError
+        code = re.search(r"\((EXR_ERR_[A-Z_]+)\)", said.get("text", ""))
+        why = f" ({code.group(1)})" if code else ""
         raise BadInputError(
-            f"Cannot read {path}: it is truncated or not a valid OpenEXR file."
+            f"Cannot read {path}: it is truncated or not a valid OpenEXR file{why}."
         ) from exc
 
     layers: dict[str, np.ndarray] = {}
@@ -689,6 +697,50 @@ def read_exr(
         layers[layer] = arrays[0] if len(arrays) == 1 else np.stack(arrays, axis=-1)
     attributes = {k: v for k, v in header.items() if k not in _STRUCTURAL_ATTRIBUTES}
     return layers, attributes
+
+
+@contextlib.contextmanager
+def _c_output_captured():
+    """Capture what C code prints on file descriptors 1 and 2 in the block
+    (OpenEXR's decoder prints a raw line for a corrupt chunk before the
+    binding raises); yields a dict whose ``text`` is set after the block.
+    The messages of a good read are dropped; a failed read's name its cause."""
+    import tempfile
+
+    said: dict[str, str] = {}
+    for stream in (sys.stdout, sys.stderr):
+        with contextlib.suppress(Exception):
+            stream.flush()
+    python_side = io.StringIO()  # the binding prints its warning through sys.stdout
+    with tempfile.TemporaryFile() as sink:
+        saved = [os.dup(1), os.dup(2)]
+        try:
+            os.dup2(sink.fileno(), 1)
+            os.dup2(sink.fileno(), 2)
+            try:
+                with (
+                    contextlib.redirect_stdout(python_side),
+                    contextlib.redirect_stderr(python_side),
+                ):
+                    yield said
+            finally:
+                _flush_c_stdio()  # C++'s std::cout writes through C's stdout buffer
+                os.dup2(saved[0], 1)
+                os.dup2(saved[1], 2)
+                sink.seek(0)
+                said["text"] = sink.read(4096).decode("utf-8", "replace")
+                said["text"] += python_side.getvalue()[:4096]
+        finally:
+            for fd in saved:
+                os.close(fd)
+
+
+def _flush_c_stdio() -> None:
+    """``fflush(NULL)``: C's buffered output (and so C++'s) out now."""
+    import ctypes
+
+    with contextlib.suppress(Exception):
+        ctypes.CDLL(None).fflush(None)
 
 
 def is_complete_exr(

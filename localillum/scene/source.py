@@ -713,11 +713,13 @@ def mitsuba_message(e: Exception, shown=None) -> str:
             return f"line {m.group(2)}"
         return f"{shown(f) if shown else f}:{m.group(2)}"
 
+    # after Mitsuba's words the file name runs up to " (line": it may hold spaces
     msg = re.sub(
-        r"(?:\b(?:At|While loading|Error while loading) )?(\S+) \(line (\d+), col \d+\)",
+        r"\b(?:At|While loading|Error while loading) ([^()\n]+?) \(line (\d+), col \d+\)",
         location,
         msg,
     )
+    msg = re.sub(r"(\S+) \(line (\d+), col \d+\)", location, msg)
     return msg.strip()
 
 
