@@ -471,7 +471,7 @@ def test_thousands_of_defines_are_one_clear_line(tmp_path, capsys):
     out = tmp_path / "o.exr"
     assert cli.main(["render", str(scene), "-D", "w=16", *defines, "-o", str(out)]) == 2
     line = _one_error_line(capsys.readouterr().err)
-    assert "does not use: $k0" in line and "4995 more" in line, line
+    assert "unused -D parameters" in line and "$k0" in line and "4995 more" in line, line
     assert "keyword arguments" not in line and not out.exists()
     assert cli.main(["render", str(scene), "-D", "w=16", "-o", str(out)]) == 0
 
@@ -564,3 +564,124 @@ def test_paths_with_spaces_are_shown_whole(tmp_path, capsys):
     line = _one_error_line(capsys.readouterr().err)
     assert f"{scene}:2: could not parse" in line, line
     assert line.count("sp ace") == 2, line  # the folder and the file, once each
+
+
+# --------------------------------------------------------------------------- Dask
+
+
+def _free_port() -> int:
+    import socket
+
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def _spawn(args: list[str]) -> subprocess.Popen:
+    return subprocess.Popen(
+        [sys.executable, "-m", *args],
+        stdout=subprocess.DEVNULL,
+        stderr=subprocess.DEVNULL,
+        env=_env(),
+    )
+
+
+def _wait_for_port(port: int, p: subprocess.Popen) -> None:
+    import socket
+
+    deadline = time.monotonic() + TIMEOUT_S
+    while True:
+        with socket.socket() as s:
+            if s.connect_ex(("127.0.0.1", port)) == 0:
+                return
+        assert p.poll() is None and time.monotonic() < deadline, "the scheduler did not start"
+        time.sleep(0.1)
+
+
+def _stop(p: subprocess.Popen) -> None:
+    if p.poll() is None:
+        p.kill()
+    p.wait(timeout=30)
+
+
+DASK_MANIFEST = """
+[defaults]
+resolution = "160x120"
+spp = 4
+[[render]]
+scene = "builtin:spheres"
+shading = ["phong", "gouraud", "flat"]
+shadows = [true, false]
+"""
+
+
+@pytest.mark.slow
+def test_a_lost_dask_worker_or_scheduler_is_one_line_and_resume_is_identical(tmp_path):
+    pytest.importorskip("distributed")
+    m = tmp_path / "m.toml"
+    m.write_text(DASK_MANIFEST)
+    local = tmp_path / "local"
+    assert cli.main(["batch", str(m), "-o", str(local)]) == 0
+    port = _free_port()
+    address = f"tcp://127.0.0.1:{port}"
+    sched_args = ["distributed.cli.dask_scheduler", "--host", "127.0.0.1", "--port", str(port)]
+    scheduler = _spawn([*sched_args, "--no-dashboard"])
+    _wait_for_port(port, scheduler)
+    worker_args = ["distributed.cli.dask_worker", address, "--nthreads", "1", "--no-nanny"]
+    procs = [scheduler]
+    try:
+        out = tmp_path / "dask"
+        batch = [sys.executable, "-m", "localillum", "batch", str(m), "-o", str(out)]
+        batch += ["--scheduler", address, "--worker-timeout", "4"]
+
+        # 1. a scheduler with no worker: one line within the timeout
+        t0 = time.monotonic()
+        r = subprocess.run(batch, capture_output=True, text=True, env=_env(), timeout=TIMEOUT_S)
+        assert r.returncode == 1, r.stderr
+        errors = [ln for ln in r.stderr.splitlines() if "error" in ln]
+        assert len(errors) == 1 and "no Dask worker for 4 s" in errors[0], r.stderr
+        assert time.monotonic() - t0 < 4 + 60  # the timeout, plus start-up on a loaded machine
+
+        # 2. the only worker killed mid-batch: one line, the finished outputs kept
+        worker = _spawn(worker_args)
+        procs.append(worker)
+        p = subprocess.Popen(batch, stderr=subprocess.PIPE, env=_env(), text=True)
+        deadline = time.monotonic() + TIMEOUT_S
+        while len(list(out.glob("*.exr"))) < 1 and p.poll() is None:
+            assert time.monotonic() < deadline
+            time.sleep(0.05)
+        worker.kill()
+        _, err = p.communicate(timeout=TIMEOUT_S)
+        if p.returncode != 0:  # (0: it finished before the kill)
+            assert p.returncode == 1, err
+            errors = [ln for ln in err.splitlines() if "error" in ln]
+            assert len(errors) == 1 and "no Dask worker for 4 s" in errors[0], err
+            assert "Traceback" not in err
+
+        # 3. a new worker: the rerun resumes and every output equals the local run's
+        procs.append(_spawn(worker_args))
+        r = subprocess.run(batch, capture_output=True, text=True, env=_env(), timeout=TIMEOUT_S)
+        assert r.returncode == 0, r.stderr
+        for p in sorted(local.glob("*.exr")):
+            a, b = read_exr(p)[0], read_exr(out / p.name)[0]
+            assert all(a[k].tobytes() == b[k].tobytes() for k in a), p.name
+
+        # 4. the scheduler killed mid-batch: one line, bounded
+        out2 = tmp_path / "dask2"
+        batch2 = [*batch[:6], str(out2), *batch[7:]]
+        p = subprocess.Popen(batch2, stderr=subprocess.PIPE, env=_env(), text=True)
+        deadline = time.monotonic() + TIMEOUT_S
+        while len(list(out2.glob("*.exr"))) < 1 and p.poll() is None:
+            assert time.monotonic() < deadline
+            time.sleep(0.05)
+        scheduler.kill()
+        _, err = p.communicate(timeout=TIMEOUT_S)
+        if p.returncode == 0:
+            pytest.skip("the batch finished before the scheduler was killed")
+        assert p.returncode == 1, err
+        lines = [ln for ln in err.splitlines() if ln.strip()]
+        assert len([ln for ln in lines if "error" in ln]) == 1, err
+        assert "scheduler" in err and "Traceback" not in err and len(lines) <= 3, err
+    finally:
+        for proc in procs:
+            _stop(proc)

@@ -217,6 +217,7 @@ def run_batch(
     precheck: bool = True,
     on_progress: Callable[[dict], None] | None = None,
     max_memory: int | None = None,
+    worker_timeout: float | None = None,
 ) -> BatchResult:
     """Run the manifest's jobs into ``out_dir``, skipping complete ones.
 
@@ -237,6 +238,12 @@ def run_batch(
         Memory budget of each render job [B] (default: the process's,
         :func:`localillum.renderer.tiles.memory_budget`); a job over it fails
         alone, before rendering. Dask workers use their own default.
+    worker_timeout
+        Dask: how long the batch waits while the cluster has no worker [s]
+        (default :data:`~localillum.batch.cluster.WORKER_TIMEOUT_S`); then, or
+        when the scheduler is gone, :class:`~localillum.batch.cluster.ClusterError`
+        (the jobs not done stay pending; a rerun resumes them). A worker lost
+        mid-job: its task runs again on another worker.
     """
     from ..progress import progress
 
@@ -297,9 +304,17 @@ def run_batch(
                     max_memory=max_memory,
                 )
             else:
-                from .cluster import run_on_cluster
+                from .cluster import WORKER_TIMEOUT_S, run_on_cluster
 
-                run_on_cluster(client, manifest, pending, out, finished)
+                run_on_cluster(
+                    client,
+                    manifest,
+                    pending,
+                    out,
+                    finished,
+                    worker_timeout=WORKER_TIMEOUT_S if worker_timeout is None else worker_timeout,
+                    address=label,
+                )
         finally:
             bar.close()
         return BatchResult(
@@ -312,4 +327,6 @@ def run_batch(
     finally:
         lock.close()
         if own_client is not None:
-            own_client.close()
+            from .cluster import close
+
+            close(own_client)

@@ -2,6 +2,9 @@
 
 from __future__ import annotations
 
+import contextlib
+import logging
+import time
 import uuid
 from dataclasses import asdict
 from pathlib import Path
@@ -10,10 +13,21 @@ from ..errors import BadInputError
 from .jobs import ensure_variant, run_job
 from .manifest import Job, Manifest
 
-__all__ = ["SCHEDULER_TIMEOUT_S", "connect", "run_on_cluster"]
+__all__ = [
+    "SCHEDULER_TIMEOUT_S",
+    "WORKER_TIMEOUT_S",
+    "ClusterError",
+    "connect",
+    "run_on_cluster",
+]
 
 #: seconds to wait for a Dask scheduler
 SCHEDULER_TIMEOUT_S = 10.0
+#: how long a batch waits with no worker in the cluster before it fails
+#: (``--worker-timeout``) [s]
+WORKER_TIMEOUT_S = 60.0
+#: how often the client looks at the cluster while jobs run [s]
+POLL_S = 0.5
 
 
 def _make_variant_plugin():
@@ -70,18 +84,80 @@ def connect(address: str):
             f"--scheduler {address!r}: not a scheduler address ({e}); expected tcp://HOST:PORT"
         ) from None
     try:
-        return Client(address, timeout=SCHEDULER_TIMEOUT_S, set_as_default=False)
+        with _quiet_distributed():  # its retries log a traceback each
+            return Client(address, timeout=SCHEDULER_TIMEOUT_S, set_as_default=False)
     except (OSError, TimeoutError, ValueError, TypeError) as e:
         msg = " ".join(str(e).split()) or type(e).__name__
         raise BadInputError(f"--scheduler {address}: cannot connect ({msg[:300]})") from None
 
 
-def run_on_cluster(client, manifest: Manifest, pending: list[Job], out: Path, finished) -> None:
-    from distributed import as_completed
+def close(client) -> None:
+    """Close a client we opened, quietly and in bounded time (its scheduler
+    may be gone)."""
+    with _quiet_distributed(), contextlib.suppress(Exception):
+        client.close(timeout=SCHEDULER_TIMEOUT_S)
 
+
+class ClusterError(ConnectionError):
+    """The cluster cannot run the batch's jobs: no worker for
+    ``worker_timeout`` seconds, or the scheduler is gone (one line, exit 1;
+    the jobs not done stay pending in the summary, a rerun resumes them)."""
+
+
+@contextlib.contextmanager
+def _quiet_distributed():
+    """distributed's own log lines (a lost worker or scheduler is dozens of
+    them) are off while the batch runs: localillum reports it in one line."""
+    loggers = [logging.getLogger(n) for n in ("distributed", "tornado", "asyncio")]
+    levels = [lg.level for lg in loggers]
+    for lg in loggers:
+        lg.setLevel(logging.CRITICAL + 1)
+    try:
+        yield
+    finally:
+        for lg, level in zip(loggers, levels):
+            lg.setLevel(level)
+
+
+def _workers(client) -> int:
+    """How many workers the scheduler has (ClusterError when it is gone)."""
+    try:
+        return len(client.scheduler_info(n_workers=-1).get("workers", {}))
+    except TypeError:  # older distributed: no n_workers
+        return len(client.scheduler_info().get("workers", {}))
+
+
+def run_on_cluster(
+    client,
+    manifest: Manifest,
+    pending: list[Job],
+    out: Path,
+    finished,
+    *,
+    worker_timeout: float = WORKER_TIMEOUT_S,
+    address: str = "the scheduler",
+) -> None:
+    """One task per job; ``finished(result)`` per job as each ends. A worker
+    lost mid-job: the scheduler runs its task again on another worker (or on
+    the next one to join); no worker at all for ``worker_timeout`` [s], or
+    the scheduler gone: :class:`ClusterError`."""
+    with _quiet_distributed():
+        _run_on_cluster(client, manifest, pending, out, finished, worker_timeout, address)
+
+
+def _run_on_cluster(client, manifest, pending, out, finished, worker_timeout, address) -> None:
     from . import cluster as this
 
-    client.register_plugin(this.VariantPlugin(manifest.variant), name="localillum-variant")
+    def lost(why: str, left: int) -> ClusterError:
+        return ClusterError(
+            f"--scheduler {address}: {why}; {left} of {len(pending)} jobs not done "
+            "(pending in summary.json: run the batch again to resume them)"
+        )
+
+    try:
+        client.register_plugin(this.VariantPlugin(manifest.variant), name="localillum-variant")
+    except Exception as e:  # noqa: BLE001 - the scheduler went away
+        raise lost(f"the scheduler is gone ({type(e).__name__})", len(pending)) from None
     futures = {}
     for job in pending:
         fut = client.submit(
@@ -92,19 +168,43 @@ def run_on_cluster(client, manifest: Manifest, pending: list[Job], out: Path, fi
             pure=False,
         )
         futures[fut] = job
-    for fut in as_completed(list(futures), loop=client.loop):
-        job = futures[fut]
+    waiting = set(futures)
+    last_worker = time.monotonic()
+    while waiting:
+        done = [f for f in futures if f in waiting and f.done()]  # in submission order
+        for fut in done:
+            waiting.discard(fut)
+            finished(_result(fut, futures[fut]))
+        if not waiting:
+            break
+        if not done:
+            time.sleep(POLL_S)
+        if client.status not in ("running", "connecting"):
+            raise lost("the connection to the scheduler is lost", len(waiting))
         try:
-            result = fut.result()
-        except Exception as e:  # noqa: BLE001 - a worker died or the task was lost
-            msg = " ".join(str(e).split())[:300]
-            result = {
-                "id": job.id,
-                "status": "failed",
-                "error": f"internal error: {type(e).__name__}: {msg}",
-                "bad_input": False,
-                "metrics": {},
-                "time_s": None,
-                "worker": None,
-            }
-        finished(result)
+            n = _workers(client)
+        except Exception as e:  # noqa: BLE001 - the scheduler went away
+            raise lost(f"the scheduler is gone ({type(e).__name__})", len(waiting)) from None
+        now = time.monotonic()
+        if n:
+            last_worker = now
+        elif now - last_worker > worker_timeout:
+            raise lost(f"no Dask worker for {worker_timeout:g} s (--worker-timeout)", len(waiting))
+
+
+def _result(fut, job: Job) -> dict:
+    """A finished task's result; a task that failed on the cluster (its
+    workers died: KilledWorker) is a failed job with the reason."""
+    try:
+        return fut.result()
+    except Exception as e:  # noqa: BLE001 - a worker died or the task was lost
+        msg = " ".join(str(e).split())[:300]
+        return {
+            "id": job.id,
+            "status": "failed",
+            "error": f"internal error: {type(e).__name__}: {msg}",
+            "bad_input": False,
+            "metrics": {},
+            "time_s": None,
+            "worker": None,
+        }

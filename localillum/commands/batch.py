@@ -5,6 +5,8 @@ from __future__ import annotations
 import argparse
 import sys
 
+from ..errors import BadInputError
+
 __all__ = ["add_parser", "run"]
 
 
@@ -25,11 +27,29 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
         default=None,
         help="Dask scheduler (tcp://HOST:PORT) [none: run in this process]",
     )
+    p.add_argument(
+        "--worker-timeout",
+        metavar="S",
+        type=_seconds,
+        default=None,
+        help="with --scheduler: how long to wait while the cluster has no worker before "
+        "failing (jobs not done stay pending; a rerun resumes them) [60]",
+    )
     from ._common import add_memory_arg, add_variant_arg
 
     add_variant_arg(p)
     add_memory_arg(p)
     return p
+
+
+def _seconds(text: str) -> float:
+    try:
+        v = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"--worker-timeout {text!r} is not a number") from None
+    if not (v > 0 and v < float("inf")):
+        raise argparse.ArgumentTypeError(f"--worker-timeout {text} must be > 0 and finite")
+    return v
 
 
 def run(args) -> int:
@@ -41,6 +61,8 @@ def run(args) -> int:
     max_memory = apply_memory_arg(args)
     manifest = load_manifest(args.manifest, variant=args.variant)
     check_output_dir(args.output)
+    if args.worker_timeout is not None and args.scheduler is None:
+        raise BadInputError("--worker-timeout applies only with --scheduler")
     n, finished = len(manifest.jobs), []
 
     def named(result: dict) -> None:  # one line per job above the bar, on a terminal
@@ -56,6 +78,7 @@ def run(args) -> int:
         scheduler=args.scheduler,
         on_progress=named,
         max_memory=max_memory,
+        worker_timeout=args.worker_timeout,
     )
     c = result.counts
     for f in result.failures:

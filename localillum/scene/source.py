@@ -255,7 +255,9 @@ def _check_defines_used(spec: str, trees: dict, defines: dict) -> None:
     if unused:
         shown = ", ".join(f"${shorten(k)}" for k in unused[:5])
         more = f" and {len(unused) - 5} more" if len(unused) > 5 else ""
-        raise BadInputError(f"{spec}: -D names parameters the scene does not use: {shown}{more}")
+        raise BadInputError(
+            f"{spec}: unused -D parameters (the scene has no such $name): {shown}{more}"
+        )
     if len(defines) > MAX_DEFINES:
         raise BadInputError(
             f"{spec}: {len(defines)} -D parameters; Mitsuba's parser takes at most {MAX_DEFINES}"
