@@ -287,7 +287,7 @@ def test_a_held_batch_folder_refuses_a_second_batch_with_the_holder(tmp_path, ca
 def test_two_batches_on_one_folder_one_runs_one_refuses(tmp_path):
     m = tmp_path / "m.toml"
     m.write_text(
-        '[defaults]\nresolution = "96x64"\nspp = 2\n[[render]]\nscene = "builtin:spheres"\n'
+        '[defaults]\nresolution = "320x240"\nspp = 16\n[[render]]\nscene = "builtin:spheres"\n'
         'shading = ["flat", "gouraud", "phong"]\nshadows = [true, false]\n'
     )
     out = tmp_path / "out"
