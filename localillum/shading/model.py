@@ -43,6 +43,7 @@ from .lights import (
     SHEnvironmentLight,
     SpotLight,
 )
+from .lobe_weights import LEVELS_PER_OCTAVE, lobe_weight_table
 from .perturb import terminator_from_alpha2
 
 __all__ = [
@@ -312,8 +313,6 @@ def _level_coordinate(alpha, n_levels: int):
     """(j0, j1, t): the ladder levels bracketing exponent α and the blend (log₂(1+α) steps)."""
     import mitsuba as mi
 
-    from ..renderer.prefilter import LEVELS_PER_OCTAVE
-
     u = dr.clip(dr.log2(1 + dr.maximum(alpha, 0)) * LEVELS_PER_OCTAVE, 0, n_levels - 1)
     j0 = mi.UInt32(dr.minimum(dr.floor(u), n_levels - 2))
     return j0, j0 + 1, u - mi.Float(j0)
@@ -357,8 +356,6 @@ def prefiltered_specular(pts: ShadingPoints, n, pf, normalization: str, active):
     """k_s·W(α, n·v)·P(r, α') of one prefiltered environment (see
     :mod:`localillum.renderer.prefilter`): r = reflect(v, n); α' = α for the
     Phong lobe, α/4 for Blinn-Phong (its Phong-equivalent width about r)."""
-    from ..renderer.prefilter import lobe_weight_table
-
     cos_v = dr.dot(n, pts.v)
     r = K.reflect(pts.v, n)
     alpha = pts.alpha
