@@ -25,6 +25,7 @@ set) and registers localillum's Mitsuba plugins for it.
 from __future__ import annotations
 
 import io
+import math
 import os
 import shutil
 import tempfile
@@ -451,7 +452,7 @@ def _is_xml(spec) -> bool:
 
 @dataclass
 class DiffResult:
-    """:func:`diff`'s metrics, error maps and tolerance verdicts."""
+    """:func:`diff`'s metrics, error maps, statistics and tolerance verdicts."""
 
     metrics: dict[str, float]
     maps: dict[str, np.ndarray]
@@ -459,15 +460,62 @@ class DiffResult:
     checks: dict[str, tuple[float, float, bool]]
     layer: str
     resolution: tuple[int, int]
+    #: ``mean_a``, ``mean_b`` (over every pixel and channel compared) and
+    #: ``mean_ratio`` = mean_a / mean_b (None when B's mean is 0): the bias
+    stats: dict[str, float | None] = field(default_factory=dict)
+    #: ꟻLIP's pooled statistics as NVIDIA's ꟻLIP tool prints them (mean,
+    #: weighted median and quartiles, min, max, plain median and quartiles)
+    #: and its 100-bin histogram over [0, 1]; empty for non-colour layers
+    flip: dict[str, Any] = field(default_factory=dict)
+    #: (x, y, width, height) compared, or None for the whole image
+    crop: tuple[int, int, int, int] | None = None
+    #: exposure [stops] of ΔE2000's white (0: the reference's p99 luminance)
+    exposure: float = 0.0
 
     @property
     def passed(self) -> bool:
         return all(ok for _, _, ok in self.checks.values())
 
+    def to_dict(self) -> dict[str, Any]:
+        """What ``localillum diff --json`` writes (no arrays)."""
+        return {
+            "layer": self.layer,
+            "resolution": list(self.resolution),
+            "crop": list(self.crop) if self.crop else None,
+            "exposure": self.exposure,
+            "metrics": dict(self.metrics),
+            "stats": dict(self.stats),
+            "flip": dict(self.flip),
+            "tolerances": {
+                m: {"value": v, "bound": b, "passed": ok} for m, (v, b, ok) in self.checks.items()
+            },
+            "passed": self.passed,
+            "maps": sorted(self.maps),
+        }
+
+    def __repr__(self) -> str:
+        w, h = self.resolution
+        shown = ", ".join(
+            f"{k}={self.metrics[k]:.4g}"
+            for k in ("delta_e2000_mean", "flip_mean", "rmse")
+            if k in self.metrics
+        )
+        verdict = "" if not self.checks else (" passed" if self.passed else " FAILED")
+        return f"<localillum.DiffResult {self.layer!r} {w}x{h}: {shown}{verdict}>"
+
 
 #: the metrics `diff` computes on colour layers; others get the pixel metrics only
-DIFF_COLOUR_METRICS = ("delta_e2000_mean", "delta_e2000_p95", "flip_mean")
+DIFF_COLOUR_METRICS = (
+    "delta_e2000_mean",
+    "delta_e2000_p95",
+    "flip_mean",
+    "delta_e2000_p99",
+    "delta_e2000_worst_2x2",
+    "flip_p99",
+)
 DIFF_PIXEL_METRICS = ("rmse", "relmse", "smape")
+#: the error maps ``diff -o`` can put in the EXR's top-level R, G, B
+DIFF_MAPS = ("flip", "delta_e", "abs_diff")
 
 
 def diff(
@@ -476,31 +524,48 @@ def diff(
     *,
     layer: str = "beauty",
     tolerances: Mapping[str, float] | None = None,
+    crop: Sequence[int] | None = None,
+    exposure: float = 0.0,
     log: Callable[[str], None] | None = None,
 ) -> DiffResult:
-    """Compare image ``a`` with reference ``b`` (EXR paths, :class:`Image` or arrays).
+    """Compare image ``a`` with reference ``b``: OpenEXR, PNG, Radiance HDR
+    (``.hdr``/``.rgbe``) or PFM paths, :class:`Image` objects or arrays.
 
-    RMSE, relMSE, SMAPE always; ΔE2000 mean / p95 and ꟻLIP mean for colour
-    layers (beauty, ambient, diffuse, specular, albedo and other R,G,B layers);
-    the z-test pass fraction when ``b`` has a ``variance`` layer (the
-    variance of its per-pixel mean, as references store it; ``a``'s own
-    ``variance`` is added when present). ``tolerances`` maps a metric to its
+    RMSE, relMSE, SMAPE always; ΔE2000 mean / p95 / p99 / worst 2×2 and ꟻLIP
+    mean / p99 for colour layers (beauty, ambient, diffuse, specular, albedo
+    and other R,G,B layers); the z-test pass fraction when ``b`` has a
+    ``variance`` layer (the variance of its per-pixel mean, as references
+    store it; ``a``'s own ``variance`` is added when present). ``tolerances``
+    maps a metric (:data:`localillum.validation.metrics.ALL_METRICS`) to its
     bound: an upper bound, except for ``ztest_pass_fraction`` (a lower bound).
+
+    Non-EXR files are read with Mitsuba's ``Bitmap`` as linear RGB: 8- and
+    16-bit sRGB PNGs are decoded with the sRGB EOTF, alpha is dropped, grey
+    images are repeated to R, G, B; they have the ``beauty`` layer only.
+
+    ``crop`` = (x, y, width, height) [pixels] compares that rectangle only
+    (row 0 at the top). ``exposure`` [stops] views the pair 2^exposure times
+    brighter for ΔE2000: its white (L* = 100) is the reference's p99
+    luminance ÷ 2^exposure. ꟻLIP (HDR) chooses its own exposure range and
+    the pixel metrics do not depend on it.
 
     Raises
     ------
     BadInputError
-        A file is missing or not an EXR, the layer is absent, the images
-        differ in size, a tolerance names an unknown metric, or a value is
-        not finite.
+        A file is missing or unreadable, the layer is absent, the images
+        differ in size, the crop leaves the image, a tolerance names an
+        unknown metric, or a value is not finite.
     """
     from .validation.metrics import (
+        ALL_METRICS,
         LOWER_IS_BETTER,
         delta_e2000_map,
+        exposure_scale,
         flip_map,
         relmse,
         rmse,
         smape,
+        tail_metrics,
         ztest_map,
     )
 
@@ -518,6 +583,15 @@ def diff(
         raise BadInputError(
             f"{name_a} layer {layer!r} has {_nch(x)} channels but {name_b}'s has {_nch(y)}"
         )
+    window = _crop_window(crop, x.shape[1], x.shape[0])
+    if window is not None:
+        cx, cy, cw, ch = window
+        x, y = x[cy : cy + ch, cx : cx + cw], y[cy : cy + ch, cx : cx + cw]
+        la = {k: v[cy : cy + ch, cx : cx + cw] for k, v in la.items() if v.ndim >= 2}
+        lb = {k: v[cy : cy + ch, cx : cx + cw] for k, v in lb.items() if v.ndim >= 2}
+    exposure = float(exposure)
+    if not math.isfinite(exposure) or abs(exposure) > 64:
+        raise BadInputError(f"exposure {exposure!r}: must be a finite number of stops in [-64, 64]")
     for arr, name in ((x, name_a), (y, name_b)):
         if not np.isfinite(arr).all():
             raise BadInputError(f"{name}: layer {layer!r} has NaN or infinite values")
@@ -528,24 +602,34 @@ def diff(
         raise BadInputError(f"{name_a}: layer {layer!r} must have 1 or 3 channels")
     metrics = {"rmse": rmse(x3, y3), "relmse": relmse(x3, y3), "smape": smape(x3, y3)}
     maps: dict[str, np.ndarray] = {"abs_diff": np.abs(x - y).astype(np.float32)}
+    flip_stats: dict[str, Any] = {}
     if colour:
-        de = delta_e2000_map(x3, y3)
+        white = exposure_scale(x3, y3) / 2.0**exposure if exposure else None
+        de = delta_e2000_map(x3, y3, white=white)
         fl = flip_map(x3, y3)
         metrics["delta_e2000_mean"] = float(de.mean())
         metrics["delta_e2000_p95"] = float(np.percentile(de, 95.0))
         metrics["flip_mean"] = float(fl.mean())
+        metrics.update(tail_metrics({"delta_e": de, "flip": fl}))
         maps["delta_e"], maps["flip"] = de.astype(np.float32), fl.astype(np.float32)
+        flip_stats = flip_statistics(fl)
     var = lb.get("variance")
     if var is not None and var.shape == x3.shape and layer == "beauty":
         var = var.astype(np.float64) + la.get("variance", np.zeros_like(var)).astype(np.float64)
         passed = ztest_map(x3, y3, var, 1, variance_of_mean=True)
         metrics["ztest_pass_fraction"] = float(passed.mean())
         maps["ztest_pass"] = passed.astype(np.float32)
+    mean_a, mean_b = float(x.mean()), float(y.mean())
+    stats = {
+        "mean_a": mean_a,
+        "mean_b": mean_b,
+        "mean_ratio": mean_a / mean_b if mean_b != 0 else None,
+    }
     checks = {}
     for metric, bound in (tolerances or {}).items():
-        if metric not in LOWER_IS_BETTER:
+        if metric not in ALL_METRICS:
             raise BadInputError(
-                f"--tolerance {metric}: unknown metric (known: {', '.join(LOWER_IS_BETTER)})"
+                f"--tolerance {metric}: unknown metric (known: {', '.join(ALL_METRICS)})"
             )
         if metric not in metrics:
             raise BadInputError(
@@ -555,7 +639,60 @@ def diff(
         v = metrics[metric]
         ok = v <= bound if LOWER_IS_BETTER[metric] else v >= bound
         checks[metric] = (v, float(bound), bool(ok))
-    return DiffResult(metrics, maps, checks, layer, (x.shape[1], x.shape[0]))
+    return DiffResult(
+        metrics,
+        maps,
+        checks,
+        layer,
+        (x.shape[1], x.shape[0]),
+        stats=stats,
+        flip=flip_stats,
+        crop=window,
+        exposure=exposure,
+    )
+
+
+def flip_statistics(values: np.ndarray, bins: int = 100) -> dict[str, Any]:
+    """ꟻLIP's pooled statistics of an error map, as NVIDIA's ꟻLIP tool reports them.
+
+    ``weighted_median``, ``weighted_q1``, ``weighted_q3``: percentiles of the
+    error weighted by the error itself (the value below which the given share
+    of the *total* error lies: the ꟻLIP tool's "weighted median" and
+    "weighted quartiles"); ``median``, ``q1``, ``q3``: plain percentiles of the
+    pixels; ``histogram``: ``bins`` equal bins over [0, 1] (``edges``,
+    ``counts``).
+    """
+    v = np.sort(np.asarray(values, np.float64).ravel())
+    total = float(v.sum())
+    out: dict[str, Any] = {
+        "mean": float(v.mean()),
+        "min": float(v[0]),
+        "max": float(v[-1]),
+        "median": float(np.percentile(v, 50.0)),
+        "q1": float(np.percentile(v, 25.0)),
+        "q3": float(np.percentile(v, 75.0)),
+    }
+    cum = np.cumsum(v) / total if total > 0 else None
+    for key, p in (("weighted_q1", 0.25), ("weighted_median", 0.5), ("weighted_q3", 0.75)):
+        out[key] = 0.0 if cum is None else float(v[min(np.searchsorted(cum, p), v.size - 1)])
+    counts, edges = np.histogram(np.clip(v, 0.0, 1.0), bins=bins, range=(0.0, 1.0))
+    out["histogram"] = {"edges": [float(e) for e in edges], "counts": [int(c) for c in counts]}
+    return out
+
+
+def _crop_window(crop, width: int, height: int) -> tuple[int, int, int, int] | None:
+    if crop is None:
+        return None
+    try:
+        cx, cy, cw, ch = (int(v) for v in crop)
+    except (TypeError, ValueError):
+        raise BadInputError(f"crop {crop!r}: expected X,Y,WIDTH,HEIGHT in pixels") from None
+    if cx < 0 or cy < 0 or cw < 1 or ch < 1 or cx + cw > width or cy + ch > height:
+        raise BadInputError(
+            f"crop {cx},{cy},{cw},{ch}: must lie inside the {width}x{height} image "
+            "(X,Y >= 0, WIDTH,HEIGHT >= 1)"
+        )
+    return cx, cy, cw, ch
 
 
 def _nch(a: np.ndarray) -> int:
@@ -576,7 +713,35 @@ def _diff_layers(x, role: str) -> tuple[dict[str, np.ndarray], str]:
     if isinstance(x, np.ndarray):
         return {"beauty": x}, f"{role} (array)"
     path = Path(x)
-    if path.suffix.lower() != ".exr":
-        raise BadInputError(f"{x}: not an OpenEXR file (.exr)")
-    layers, _ = read_exr(path)
-    return layers, str(x)
+    suffix = path.suffix.lower()
+    if suffix == ".exr":
+        layers, _ = read_exr(path)
+        return layers, str(x)
+    if suffix not in DIFF_IMAGE_SUFFIXES:
+        raise BadInputError(
+            f"{x}: not an image localillum reads (OpenEXR, PNG, Radiance HDR, PFM, JPEG: "
+            f"{', '.join(('.exr', *DIFF_IMAGE_SUFFIXES))})"
+        )
+    return {"beauty": read_linear_rgb(path)}, str(x)
+
+
+#: suffixes :func:`read_linear_rgb` reads (besides .exr)
+DIFF_IMAGE_SUFFIXES = (".png", ".hdr", ".rgbe", ".pfm", ".jpg", ".jpeg")
+
+
+def read_linear_rgb(path: str | os.PathLike) -> np.ndarray:
+    """(H, W, 3) float32 linear RGB of a PNG, Radiance HDR, PFM or JPEG file
+    (Mitsuba's ``Bitmap``: sRGB-encoded 8/16-bit data decoded with the sRGB
+    EOTF, alpha dropped, grey repeated to R, G, B)."""
+    import mitsuba as mi
+
+    path = Path(path)
+    if not path.is_file():
+        raise BadInputError(f"{path}: no such file")
+    try:
+        bmp = mi.Bitmap(str(path))
+        rgb = bmp.convert(mi.Bitmap.PixelFormat.RGB, mi.Struct.Type.Float32, srgb_gamma=False)
+    except Exception as e:  # Mitsuba raises RuntimeError with its own text
+        first = str(e).strip().splitlines()[-1] if str(e).strip() else type(e).__name__
+        raise BadInputError(f"{path}: cannot read the image ({first})") from None
+    return np.array(rgb, dtype=np.float32).reshape(bmp.height(), bmp.width(), 3)

@@ -325,7 +325,8 @@ def test_ztest_exact_mode_for_deterministic_renders(rng):
 def test_registry_and_directions(rng):
     ref = _image(rng, side=16)
     img = ref * 1.1
-    assert tuple(V.METRICS) == V.METRIC_NAMES == tuple(V.LOWER_IS_BETTER)
+    assert tuple(V.METRICS) == V.METRIC_NAMES == V.ALL_METRICS[: len(V.METRIC_NAMES)]
+    assert tuple(V.LOWER_IS_BETTER) == V.ALL_METRICS
     assert [k for k, low in V.LOWER_IS_BETTER.items() if not low] == ["ztest_pass_fraction"]
     m = V.compute_metrics(img, ref)
     for name, fn in V.METRICS.items():

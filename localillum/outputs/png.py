@@ -19,6 +19,8 @@ from localillum.outputs.files import atomic_output
 
 __all__ = [
     "colour_bar_png",
+    "colour_bar_pixels",
+    "error_png_with_bar",
     "encode_png",
     "false_colour",
     "false_colour_png",
@@ -235,6 +237,15 @@ def colour_bar_png(
     """Write a horizontal colour bar from ``vmin`` to ``vmax`` with ticks and a
     ``label`` (the metric and its unit), matching :func:`false_colour_png`'s
     mapping (values beyond the ends are clipped to the end colours)."""
+    path = Path(path)
+    _check_png_suffix(path)
+    return _save_png(path, colour_bar_pixels(vmin, vmax, label, cmap, width_px=width_px))
+
+
+def colour_bar_pixels(
+    vmin: float, vmax: float, label: str, cmap: str = "magma", *, width_px: int = 360
+) -> np.ndarray:
+    """The HxWx3 uint8 pixels of :func:`colour_bar_png`."""
     import io
 
     import matplotlib
@@ -243,8 +254,6 @@ def colour_bar_png(
     import matplotlib.pyplot as plt
     from matplotlib.colors import Normalize
 
-    path = Path(path)
-    _check_png_suffix(path)
     dpi = 100
     fig = plt.figure(figsize=(width_px / dpi, 0.62), dpi=dpi)
     ax = fig.add_axes((0.04, 0.55, 0.92, 0.3))
@@ -258,5 +267,39 @@ def colour_bar_png(
     buf = io.BytesIO()
     fig.savefig(buf, format="png", dpi=dpi)
     plt.close(fig)
-    pixels = np.asarray(Image.open(io.BytesIO(buf.getvalue())).convert("RGB"))
-    return _save_png(path, pixels)
+    return np.asarray(Image.open(io.BytesIO(buf.getvalue())).convert("RGB"))
+
+
+#: error map → (colour-bar maximum or None for the map's p99, its label):
+#: ΔE2000 and ꟻLIP on the reports' fixed scales
+ERROR_PNG_SCALES = {
+    "delta_e": (10.0, "ΔE2000 (≈ 1 just noticeable, ≥ 10 obviously different)"),
+    "flip": (1.0, "HDR-ꟻLIP (0 identical, 1 maximal)"),
+    "abs_diff": (None, "|A − B| (mean over R, G, B), radiance units"),
+}
+
+
+def error_png_with_bar(
+    path: str | os.PathLike[str], values: np.ndarray, kind: str, *, exposure: float = 0.0
+) -> Path:
+    """Write an (H, W) error map as a false-colour PNG (``magma``) with its
+    colour bar under it, on :data:`ERROR_PNG_SCALES` (``abs_diff``: 0 to its
+    99th percentile ÷ 2^``exposure``). Images narrower than 360 px are
+    enlarged by an integer factor (nearest neighbour, pixels kept sharp)."""
+    path = Path(path)
+    _check_png_suffix(path)
+    vmax, label = ERROR_PNG_SCALES[kind]
+    values = np.asarray(values, np.float64)
+    if vmax is None:
+        finite = values[np.isfinite(values)]
+        vmax = float(np.percentile(finite, 99.0)) / 2.0**exposure if finite.size else 1.0
+        vmax = vmax if vmax > 0 else 1.0
+    rgb = false_colour(values, 0.0, vmax, "magma", what=f"Cannot write {path}: ")
+    k = max(1, math.ceil(360 / rgb.shape[1])) if rgb.shape[1] < 360 else 1
+    rgb = np.repeat(np.repeat(rgb, k, axis=0), k, axis=1)
+    bar = colour_bar_pixels(0.0, vmax, f"{label}; colour bar 0–{vmax:.3g}", width_px=max(rgb.shape[1], 360))
+    width = max(rgb.shape[1], bar.shape[1])
+    canvas = np.full((rgb.shape[0] + bar.shape[0], width, 3), 255, np.uint8)
+    canvas[: rgb.shape[0], : rgb.shape[1]] = rgb
+    canvas[rgb.shape[0] :, : bar.shape[1]] = bar
+    return _save_png(path, canvas)

@@ -41,7 +41,7 @@ from ..errors import BadInputError
 from ..scene.loader import LoadedScene, load_scene
 from ..timing import Timing
 from . import sweep
-from .metrics import LOWER_IS_BETTER
+from .metrics import ALL_METRICS, LOWER_IS_BETTER
 
 __all__ = [
     "TOLERANCE_METRICS",
@@ -56,7 +56,7 @@ __all__ = [
 ]
 
 #: metrics a tolerance may bound (every lower-is-better sweep metric)
-TOLERANCE_METRICS = tuple(m for m in sweep.SWEEP_METRICS if LOWER_IS_BETTER.get(m, True))
+TOLERANCE_METRICS = tuple(m for m in ALL_METRICS if LOWER_IS_BETTER[m])
 #: a mean and a tail criterion: ΔE2000 1 is about one just-noticeable
 #: difference on average; no 2×2 pixel block may reach ΔE2000 10 (a clearly
 #: different colour: a missing shadow or highlight is 20–100)

@@ -43,7 +43,7 @@ from ..renderer import RenderConfig, RenderOutput, render, render_iter
 from ..scene.lights import DELTA_KINDS
 from ..scene.loader import DEFAULT_AREA_SAMPLES, LoadedScene
 from ..timing import Timing, time_interleaved
-from .metrics import EXACT_RTOL, METRIC_NAMES, metrics_and_maps
+from .metrics import ALL_METRICS, EXACT_RTOL, TAIL_METRICS, metrics_and_maps, tail_metrics
 
 __all__ = [
     "AO_LADDER",
@@ -536,36 +536,9 @@ def auto_candidates(an: SceneAnalysis) -> list[Candidate]:
 # ----------------------------------------------------------------------------- metrics
 
 
-def _tail(values: np.ndarray, q: float) -> float:
-    return float(np.percentile(values, q))
-
-
-def _worst_2x2(values: np.ndarray) -> float:
-    """The largest value that every pixel of some 2×2 block reaches (the
-    maximum of the map after a 2×2 grey-level erosion).
-
-    A tail statistic that does not scale with the image: a missing shadow or
-    highlight of a few pixels shows with its full error however small a
-    fraction of the image it covers (a percentile hides any feature smaller
-    than its tail), while a lone aliased edge pixel or Monte Carlo outlier
-    does not count (all four pixels of a block must reach the value).
-    """
-    v = np.asarray(values, np.float64)
-    if v.shape[0] < 2 or v.shape[1] < 2:
-        return float(np.max(v))
-    eroded = np.minimum.reduce([v[:-1, :-1], v[1:, :-1], v[:-1, 1:], v[1:, 1:]])
-    return float(np.max(eroded))
-
-
-#: tail statistics of the error maps (report.json ``metrics``, extra keys):
-#: name → (map, statistic)
-TAIL_METRICS: Mapping[str, tuple[str, Callable[[np.ndarray], float]]] = {
-    "delta_e2000_p99": ("delta_e", partial(_tail, q=99.0)),
-    "delta_e2000_worst_2x2": ("delta_e", _worst_2x2),
-    "flip_p99": ("flip", partial(_tail, q=99.0)),
-}
-#: every metric of a sweep result: report.json's seven, then the tails
-SWEEP_METRICS = (*METRIC_NAMES, *TAIL_METRICS)
+#: every metric of a sweep result: report.json's seven, then the tails (the one
+#: list of :data:`localillum.validation.metrics.ALL_METRICS`)
+SWEEP_METRICS = ALL_METRICS
 
 
 def sweep_metrics(
@@ -590,8 +563,7 @@ def sweep_metrics(
         variance_of_mean=variance is not None,
         exact_rtol=exact_rtol,
     )
-    for name, (map_name, stat) in TAIL_METRICS.items():
-        m[name] = stat(maps[map_name])
+    m.update(tail_metrics(maps))
     return m, maps
 
 

@@ -72,6 +72,7 @@ from ._common import (
 from .colour import delta_e2000_map, delta_e2000_mean, delta_e2000_p95
 from .flip import flip_map, flip_mean
 from .pixel import RELMSE_EPS, relmse, rmse, smape
+from .tails import TAIL_METRICS, tail_metrics, worst_2x2
 from .ztest import (
     EXACT_RTOL,
     ZTEST_ALPHA,
@@ -93,6 +94,8 @@ __all__ = [
     "ZTEST_REQUIRED_PASS_FRACTION",
     "EXACT_RTOL",
     "METRIC_NAMES",
+    "ALL_METRICS",
+    "TAIL_METRICS",
     "METRICS",
     "LOWER_IS_BETTER",
     "exposure_scale",
@@ -113,6 +116,8 @@ __all__ = [
     "compute_metrics",
     "noise_floor",
     "error_maps",
+    "tail_metrics",
+    "worst_2x2",
 ]
 
 #: ε of relMSE, (x − y)² / (y² + ε) (docs/design.md §8, Rousselle et al. 2011).
@@ -142,9 +147,15 @@ METRICS: Mapping[str, Callable[..., float]] = types.MappingProxyType(
     }
 )
 
-#: report.json name → True when a smaller value is better (only the z-test is not).
+#: Every metric name localillum computes, in report order: the seven of
+#: :data:`METRIC_NAMES`, then the tails (:data:`.tails.TAIL_METRICS`). The one
+#: list that ``diff --tolerance``, ``--model auto`` tolerances, baselines and
+#: the reports' ``--recommend`` accept.
+ALL_METRICS = (*METRIC_NAMES, *TAIL_METRICS)
+
+#: metric name → True when a smaller value is better (only the z-test is not).
 LOWER_IS_BETTER: Mapping[str, bool] = types.MappingProxyType(
-    {name: name != "ztest_pass_fraction" for name in METRIC_NAMES}
+    {name: name != "ztest_pass_fraction" for name in ALL_METRICS}
 )
 
 
