@@ -2,17 +2,15 @@
 
 from __future__ import annotations
 
-from pathlib import Path
-
 import json
+from pathlib import Path
 
 import numpy as np
 import pytest
 
-from localillum.validation.metrics import ALL_METRICS
-
 from localillum.commands import main
 from localillum.outputs.exr import read_exr, write_exr
+from localillum.validation.metrics import ALL_METRICS
 
 H, W = 6, 9  # non-square: a transposition would show
 

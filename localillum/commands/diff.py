@@ -131,8 +131,7 @@ def parse_tolerances(items) -> dict[str, float]:
             raise BadInputError(f"--tolerance {item!r}: expected METRIC=VALUE")
         if metric not in ALL_METRICS:
             raise BadInputError(
-                f"--tolerance {item!r}: unknown metric {metric!r} "
-                f"(known: {', '.join(ALL_METRICS)})"
+                f"--tolerance {item!r}: unknown metric {metric!r} (known: {', '.join(ALL_METRICS)})"
             )
         try:
             value = float(text)
@@ -171,7 +170,8 @@ def format_table(result, name_a: str, name_b: str) -> str:
             if key == "mean_ratio" and v is not None:
                 note += f" ({100 * (v - 1):+.2f} %)"
             lines.append(f"{key:22s} {text} {'':12s}  {note}")
-    for key in ("weighted_median", "weighted_q1", "weighted_q3", "median", "q1", "q3", "min", "max"):
+    pooled = ("weighted_median", "weighted_q1", "weighted_q3", "median", "q1", "q3", "min", "max")
+    for key in pooled:
         if key in result.flip:
             lines.append(f"{'flip_' + key:22s} {result.flip[key]:12.6g}")
     return "\n".join(lines)
@@ -236,9 +236,7 @@ def run(args: argparse.Namespace) -> int:
         top = result.maps[shown]
         top = top if top.ndim == 3 else np.repeat(top[..., None], 3, axis=-1)
         write_exr(out, {"beauty": top, **result.maps}, attrs)
-        print(
-            f"wrote {out}: R,G,B = {shown}; layers {', '.join(result.maps)}", file=sys.stderr
-        )
+        print(f"wrote {out}: R,G,B = {shown}; layers {', '.join(result.maps)}", file=sys.stderr)
     if not result.passed:
         bad = [m for m, (_, _, ok) in result.checks.items() if not ok]
         print(f"localillum diff: tolerance exceeded: {', '.join(bad)}", file=sys.stderr)

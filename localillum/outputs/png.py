@@ -297,7 +297,8 @@ def error_png_with_bar(
     rgb = false_colour(values, 0.0, vmax, "magma", what=f"Cannot write {path}: ")
     k = max(1, math.ceil(360 / rgb.shape[1])) if rgb.shape[1] < 360 else 1
     rgb = np.repeat(np.repeat(rgb, k, axis=0), k, axis=1)
-    bar = colour_bar_pixels(0.0, vmax, f"{label}; colour bar 0–{vmax:.3g}", width_px=max(rgb.shape[1], 360))
+    title = f"{label}; colour bar 0–{vmax:.3g}"
+    bar = colour_bar_pixels(0.0, vmax, title, width_px=max(rgb.shape[1], 360))
     width = max(rgb.shape[1], bar.shape[1])
     canvas = np.full((rgb.shape[0] + bar.shape[0], width, 3), 255, np.uint8)
     canvas[: rgb.shape[0], : rgb.shape[1]] = rgb

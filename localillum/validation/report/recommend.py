@@ -134,9 +134,7 @@ def recommend(
                 speedup_bound=bound,
                 speedup_vs_mitsuba=(t_m / t if t_m is not None and t > 0 else None),
                 same_as=[
-                    r["label"]
-                    for r in results
-                    if r is not best and r["metrics"] == best["metrics"]
+                    r["label"] for r in results if r is not best and r["metrics"] == best["metrics"]
                 ],
             )
         out.append(entry)
