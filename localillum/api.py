@@ -364,6 +364,7 @@ def validate(
     variant: str | None = None,
     command: str | None = None,
     log: Callable[[str], None] | None = None,
+    recommend: Sequence[Mapping[str, float] | str] | None = None,
     **settings,
 ) -> Report:
     """Validate scenes against Mitsuba: every local configuration of the grid,
@@ -387,6 +388,11 @@ def validate(
         command line; default: this call).
     log
         Called with one line per stage (the CLI prints them).
+    recommend
+        Tolerances the report recommends a configuration for, each a dict
+        ``{metric: bound}`` (all bounds hold) or its text
+        ``"delta_e2000_mean=0.5,flip_mean=0.05"``; None: ΔE2000 mean ≤ 1,
+        2 and 5 (report.json ``recommendations``).
     **settings
         The validate settings (:data:`localillum.settings.VALIDATE_SETTINGS`,
         the flags of ``localillum validate``): ``quick`` (False),
@@ -410,8 +416,9 @@ def validate(
 
     unknown = [k for k in settings if k not in VALIDATE_SETTINGS]
     if unknown:
-        known = [*VALIDATE_SETTINGS, "out", "defines", "variant", "command", "log"]
+        known = [*VALIDATE_SETTINGS, "out", "defines", "variant", "command", "log", "recommend"]
         raise unknown_keyword("validate()", unknown, known)
+    tolerances = _recommend_tolerances(recommend)
     settings = checked(settings, VALIDATE_SETTINGS, PYTHON)
     specs = [scenes] if isinstance(scenes, (str, os.PathLike, Scene)) else list(scenes)
     if not specs:
@@ -439,8 +446,30 @@ def validate(
         shown = [repr([s.label if isinstance(s, Scene) else str(s) for s in specs])]
         shown += [f"{k}={v!r}" for k, v in settings.items()]
         command = f"localillum.validate({', '.join(shown)})"
-    data = build_report(loaded, directory, settings, command=command, variant=chosen, log=log)
+    data = build_report(
+        loaded,
+        directory,
+        settings,
+        command=command,
+        variant=chosen,
+        log=log,
+        recommend_for=tolerances,
+    )
     return Report(data, directory, tmp)
+
+
+def _recommend_tolerances(recommend) -> list[dict[str, float]] | None:
+    from .validation.report.recommend import parse_recommend
+
+    if recommend is None:
+        return None
+    if isinstance(recommend, (str, Mapping)):
+        recommend = [recommend]
+    texts = [
+        r if isinstance(r, str) else ",".join(f"{k}={v}" for k, v in dict(r).items())
+        for r in recommend
+    ]
+    return parse_recommend(texts) or None
 
 
 def _is_xml(spec) -> bool:

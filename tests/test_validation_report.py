@@ -292,16 +292,22 @@ def test_error_maps_share_one_fixed_scale(tmp_path):
     assert MAP_SCALES["delta_e"][1] == 10.0 and MAP_SCALES["flip"][1] == 1.0
 
 
-def test_every_map_has_a_colour_bar_and_the_reference_shows_once(written):
+def test_every_map_has_a_colour_bar_and_the_reference_beside_each_row(written):
+    from localillum.validation.report._common import merged_results
+
     out, report, paths = written
     page = paths["html"].read_text()
-    n = len(report["scenes"][0]["results"])
-    assert page.count("ΔE2000 map, colour bar 0–10 (ΔE units)</figcaption>") == n
-    assert page.count("ꟻLIP map, colour bar 0–1 (unitless)</figcaption>") == n
+    n = len(merged_results(report["scenes"][0]["results"]))  # one card per distinct result
+    assert page.count("<figcaption>ΔE2000 0–10</figcaption>") == n
+    assert page.count("<figcaption>ꟻLIP 0–1</figcaption>") == n
     assert page.count("class=cbar") >= 2 * n
-    assert page.count("alt='reference'") == 1
-    assert page.count("class=zoom") >= 3 * n + 2  # every image can be enlarged
-    assert "id=zoom" in page
+    # the reference's radiance is embedded once; every card shows it beside the
+    # local image (B) and flickers the local image with it (A/B)
+    assert page.count("-ref' alt='' src='data:image/png") == 1
+    assert page.count("class='view ab'") == n and page.count("<figcaption>B: reference") == n
+    assert "type=range class=ev" in page and "output class=px" in page
+    assert page.count("class=zoom") >= 2 * n + 1  # every map can be enlarged
+    assert "id=zoom" in page and "http" not in page.split("<script>")[1]
 
 
 def test_responsive_layout(written):

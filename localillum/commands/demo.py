@@ -106,23 +106,9 @@ def _render_and_validate(scene: str, out: Path) -> bool:
         f"\nvalidation against Mitsuba direct ({entry['resolution'][0]}x"
         f"{entry['resolution'][1]}, --quick):"
     )
-    print(
-        f"{'configuration':40s} {'kind':15s} {'time [ms]':>9s} {'ΔE2000':>9s} {'ꟻLIP':>8s}"
-        f" {'z-test':>7s}"
-    )
-    for r in entry["results"]:
-        m = r["metrics"]
-        print(
-            f"{r['label']:40s} {r['kind']:15s} {r['time_s'] * 1e3:9.2f} "
-            f"{m['delta_e2000_mean']:9.3g} {m['flip_mean']:8.3g} "
-            f"{m['ztest_pass_fraction']:7.4f}{'  ★ Pareto' if r.get('pareto') else ''}"
-        )
-    for x in entry["mitsuba_ladder"]:
-        m = x["metrics"]
-        print(
-            f"{'Mitsuba direct ' + str(x['spp']) + ' spp':40s} {'ladder':15s} "
-            f"{x['time_s'] * 1e3:9.2f} {m['delta_e2000_mean']:9.3g} {m['flip_mean']:8.3g}"
-        )
+    from ..validation.report.terminal import scene_summary
+
+    print("\n".join(scene_summary(entry)))
     impl = [r for r in entry["results"] if r["kind"] == "implementation"]
     ok = bool(impl) and all(r["passed"] for r in impl)
     print(

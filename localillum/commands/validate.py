@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import shutil
 import sys
 from pathlib import Path
 
@@ -42,6 +43,14 @@ def add_parser(sub):
     # every validate setting, from the one schema
     add_arguments(v, VALIDATE_SETTINGS)
     v.add_argument(
+        "--recommend",
+        action="append",
+        default=None,
+        metavar="METRIC=VALUE[,METRIC=VALUE]",
+        help="recommend the cheapest configuration within this tolerance (all bounds hold); "
+        "repeatable [delta_e2000_mean=1, =2 and =5]",
+    )
+    v.add_argument(
         "--baselines", metavar="FILE", help="fail (exit 1) on a metric regression [none]"
     )
     v.add_argument(
@@ -75,6 +84,9 @@ def run(args) -> int:
         for name in ("max_side", "runs", "reference_spp"):
             if name not in given and getattr(suite, name, None) is not None:
                 given[name] = getattr(suite, name)
+    from ..validation.report.recommend import parse_recommend
+
+    recommend = parse_recommend(args.recommend)
     variant = set_variant(args.variant)
     out = Path(args.output)
     baselines = load_baselines(args.baselines) if args.baselines else None
@@ -89,10 +101,16 @@ def run(args) -> int:
         variant=variant,
         command=command_line(args),
         log=write,
+        recommend=recommend,
         **given,
     )
     report = rep.to_dict()
     paths = rep.save(out)
+    from ..validation.report.terminal import scene_summary
+
+    width = shutil.get_terminal_size((100, 24)).columns
+    for entry in report["scenes"]:
+        print("\n".join(scene_summary(entry, width)) + "\n")
     print(f"wrote {paths['json']}, {paths['md']}, {paths['html']}", file=sys.stderr)
     status = 0
     for scene, label in rep.failed_checks():

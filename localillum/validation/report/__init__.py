@@ -47,8 +47,9 @@ from ._common import (
 )
 from .chart import chart_layout, place_labels, speed_accuracy_chart
 from .markdown import _md_scene, _md_table
-from .page import _CSS, _JS, _html_scene
+from .page import _CSS, _JS, _html_scene, recommendations_html
 from .provenance import _provenance_rows, provenance, scene_provenance
+from .recommend import recommendation_text
 
 __all__ = [
     "write_reports",
@@ -88,6 +89,8 @@ def write_reports(report: dict, out_dir: Path) -> dict[str, Path]:
         "[report.html](report.html) · [report.json](report.json) · the EXRs are linked below",
         "",
     ]
+    md += ["## Recommended", ""]
+    md += _md_recommendations(report)
     md += _md_table(["", ""], [(f"**{k}**", f"`{v}`" if k == "command" else v) for k, v in prov])
     md += [
         "",
@@ -111,7 +114,9 @@ def write_reports(report: dict, out_dir: Path) -> dict[str, Path]:
         "<nav><b>report.html</b> · <a href='report.md'>report.md</a> · "
         "<a href='report.json'>report.json</a> · scenes: "
         + " ".join(toc)
-        + "</nav><div class=scroll><table class=prov>"
+        + "</nav>"
+        + _html_recommendations(report)
+        + "<div class=scroll><table class=prov>"
         + prov_html
         + "</table></div><p class=note><b>Implementation</b> checks (same BRDF via the "
         "<code>phong</code>/<code>blinnphong</code> plugins, delta lights, shadows) must match "
@@ -128,6 +133,37 @@ def write_reports(report: dict, out_dir: Path) -> dict[str, Path]:
     return paths
 
 
+def _md_recommendations(report: dict) -> list[str]:
+    out = []
+    for s in report["scenes"]:
+        numbers = {x["label"]: i for i, x in enumerate(s["results"], 1)}
+        out.append(f"**{s['scene']}**")
+        out.append("")
+        out += [
+            f"- {recommendation_text(rec, numbers.get(rec['label']))}"
+            for rec in s.get("recommendations", [])
+        ]
+        out.append("")
+    out += [
+        "Speed-up: Mitsuba's spp ladder time interpolated (log–log) at the configuration's "
+        "error; ≥ where the configuration is more accurate than the ladder's best rung.",
+        "",
+    ]
+    return out
+
+
+def _html_recommendations(report: dict) -> str:
+    parts = ["<h2>Recommended</h2>"]
+    for s in report["scenes"]:
+        parts.append(f"<h4>{html.escape(s['scene'])}</h4>" + recommendations_html(s, False))
+    parts.append(
+        "<p class=note>For each tolerance, the cheapest configuration that meets it; speed-up: "
+        "Mitsuba's spp ladder time interpolated (log–log) at the configuration's error "
+        "(≥ where it is more accurate than the ladder's best rung).</p>"
+    )
+    return "".join(parts)
+
+
 def _scene_images(s: dict, out_dir: Path) -> tuple[dict, dict]:
     """Write a scene's PNGs; (relative file paths, data URIs) of each."""
     im = _Images(s, out_dir)
@@ -140,6 +176,7 @@ def _scene_images(s: dict, out_dir: Path) -> tuple[dict, dict]:
     files: dict[str, Any] = {"chart": im.rel(chart_path), "reference_exr": im.rel(ref_exr)}
     uris: dict[str, Any] = {"chart": _uri(chart), "chart_narrow": _uri(narrow)}
     files["reference"], uris["reference"] = im.picture("reference.png", ref_layers["beauty"])
+    uris["reference_rgbe"] = im.rgbe(ref_layers["beauty"])
     files["rows"], uris["rows"] = [], []
     de_max, fl_max = MAP_SCALES["delta_e"][1], MAP_SCALES["flip"][1]
     for x in s["results"]:
@@ -147,6 +184,7 @@ def _scene_images(s: dict, out_dir: Path) -> tuple[dict, dict]:
         stem = _safe(Path(x["exr"]).stem)
         row, urow = {}, {}
         row["local"], urow["local"] = im.picture(f"{stem}.png", layers["beauty"])
+        urow["local_rgbe"] = im.rgbe(layers["beauty"])
         row["delta_e"], urow["delta_e"] = im.error_map(
             f"{stem}_delta_e.png", layers["delta_e"], de_max
         )

@@ -174,6 +174,10 @@ class _Images:
     def picture(self, name: str, rgb: np.ndarray) -> tuple[str, str]:
         return self._write(name, self._preview(np.clip(rgb, 0, None)))
 
+    def rgbe(self, rgb: np.ndarray) -> str:
+        """A data URI of the (downsampled) radiance as an RGBE PNG (:func:`rgbe_pixels`)."""
+        return _uri(self._encode(rgbe_pixels(_shrink(np.asarray(rgb)))))
+
     def error_map(self, name: str, values: np.ndarray, vmax: float) -> tuple[str, str]:
         return self._write(name, self._false(values, 0.0, vmax, MAP_CMAP))
 
@@ -255,3 +259,68 @@ _PER_LIGHT_HEAD = (
     "RMSE",
     "share of error",
 )
+
+
+# ----------------------------------------------------------------- merged rows
+
+
+def merged_results(results: list[dict]) -> list[list[dict]]:
+    """The results grouped by identical metrics (every value equal), in
+    order of first appearance: configurations that render the same image
+    (e.g. ``shadows`` and ``no-shadows`` where SH9 lighting has no visibility)
+    are one row listing them all. Within a group the fastest comes first."""
+    groups: dict[tuple, list[dict]] = {}
+    for r in results:
+        key = (r.get("kind"), tuple(sorted((k, v) for k, v in r["metrics"].items())))
+        groups.setdefault(key, []).append(r)
+    return [sorted(g, key=lambda r: float(r["time_s"])) for g in groups.values()]
+
+
+# ----------------------------------------------------------------- method notes
+
+#: how ΔE2000 is computed, stated on every page (the white point)
+WHITE_POINT_TEXT = (
+    "ΔE2000: CIEDE2000 in CIELAB with the D65 white of linear Rec. 709/sRGB; both images "
+    "are divided by the reference's 99th-percentile luminance, so that luminance is "
+    "L* = 100 (brighter highlights exceed 100)"
+)
+
+
+def timing_text(s: dict) -> str:
+    """The scene's timing method in one sentence (report.json ``timing_method``)."""
+    tm = s.get("timing_method") or {}
+    runs = tm.get("runs")
+    text = tm.get("description") or "median of warm runs"
+    return (
+        f"Timing: {runs} {text}" if runs else f"Timing: {text}"
+    ) + "; cold times (tracing, JIT compile) are in report.json (cold_s, compile_s)"
+
+
+# ----------------------------------------------------------------- RGBE images for the viewer
+
+
+def rgbe_pixels(rgb: np.ndarray) -> np.ndarray:
+    """Linear RGB (H, W, 3) → (2H, W, 3) uint8: the Radiance RGBE mantissas on
+    top, the shared exponent (in every channel) below, so an opaque 8-bit PNG
+    carries HDR radiance to the page's viewer (exposure, pixel readout) with
+    about 0.4 % precision (Ward 1991, "Real Pixels", Graphics Gems II).
+
+    Decoding: ``c = (mantissa + 0.5) · 2^(exponent − 136)``, 0 where the
+    exponent is 0 (values below 1e-30 and negative values are stored as 0).
+    """
+    a = np.clip(np.nan_to_num(np.asarray(rgb, np.float64), nan=0.0, posinf=0.0), 0.0, 1e30)
+    m = a.max(axis=-1)
+    frac, exp = np.frexp(m)  # m = frac · 2^exp, frac in [0.5, 1)
+    lit = m > 1e-30
+    exp = np.clip(exp, -127, 127)
+    scale = np.where(lit, 256.0 / np.exp2(exp.astype(np.float64)), 0.0)
+    mant = np.clip(np.floor(a * scale[..., None]), 0, 255).astype(np.uint8)
+    e = np.where(lit, exp + 128, 0).astype(np.uint8)
+    return np.concatenate([mant, np.repeat(e[..., None], 3, axis=-1)], axis=0)
+
+
+def rgbe_decode(pixels: np.ndarray) -> np.ndarray:
+    """The inverse of :func:`rgbe_pixels` (what the page's JavaScript does)."""
+    h = pixels.shape[0] // 2
+    mant, e = pixels[:h].astype(np.float64), pixels[h:, :, 0].astype(np.float64)
+    return np.where(e[..., None] > 0, (mant + 0.5) * np.exp2(e - 136.0)[..., None], 0.0)

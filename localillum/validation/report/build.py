@@ -31,6 +31,7 @@ def build_report(
     variant: str,
     job: Mapping[str, str] | None = None,
     log: Callable[[str], None] | None = None,
+    recommend_for: Sequence[Mapping[str, float]] | None = None,
 ) -> dict:
     """report.json's data for ``scenes`` (loaded scenes), their EXRs written
     under ``directory``.
@@ -38,13 +39,16 @@ def build_report(
     ``settings``: the validate settings (:data:`localillum.settings.VALIDATE_SETTINGS`,
     already checked; missing ones take their defaults); ``command`` is what
     ``provenance.command`` records; ``job`` (batch: ``{"id", "hash"}``) is
-    recorded as ``job``.
+    recorded as ``job``. ``recommend_for``: the tolerances each scene's
+    ``recommendations`` answer (:func:`.recommend.recommend`; None: the
+    defaults, :data:`.recommend.DEFAULT_RECOMMEND_TOLERANCES`).
     """
     import mitsuba as mi
 
     from ... import __version__
     from ..per_light import light_breakdown
     from ..runner import validate_scene
+    from .recommend import recommend
 
     o = {name: settings.get(name, s.default) for name, s in VALIDATE_SETTINGS.items()}
     entries = []
@@ -67,6 +71,7 @@ def build_report(
             if o["per_light"]
             else None
         )
+        entry["recommendations"] = recommend(entry, recommend_for)
         entries.append(entry)
     data: dict[str, Any] = {
         "localillum_version": __version__,

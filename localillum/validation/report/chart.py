@@ -102,8 +102,14 @@ def _points(scene: dict, metric: str):
 #: chart sizes [inches at 110 dpi]: (figure, axes rectangle, legend columns)
 CHART_SIZES = {
     "wide": ((9.0, 5.6), (0.085, 0.24, 0.895, 0.69), 4),
-    "narrow": ((4.6, 4.8), (0.17, 0.33, 0.79, 0.6), 2),
+    "narrow": ((4.6, 6.4), (0.2, 0.37, 0.76, 0.5), 1),
 }
+
+
+#: text scale per size: the narrow chart (506 px) shows at ~380 px on a
+#: 400 px phone; 7 pt × 1.5 at 110 dpi is 16 px, shown there at 12 px (the
+#: smallest text: the point labels)
+CHART_FONT_SCALE = {"wide": 1.0, "narrow": 1.5}
 
 
 @dataclass
@@ -122,6 +128,8 @@ class _Chart:
     markers_xy: list = field(default_factory=list)
     floor_drawn: float | None = None
     note: Any = None
+    #: font scale: the narrow chart is shown ~400 px wide, its labels >= 10 px
+    fs: float = 1.0
 
     def y(self, e: float) -> float:
         """Where an error is drawn: errors of 0 sit on the axis floor."""
@@ -132,10 +140,16 @@ def _chart_data(scene: dict, metric: str) -> _Chart:
     """The points, the noise floor, the axis floor and the Pareto front."""
     res, lad = _points(scene, metric)
     nf = scene.get("reference", {}).get("noise_floor", {}).get(metric)
-    positive = [e for _, _, e, _ in res if e > 0] + [e for _, _, e, _ in lad if e > 0]
-    if nf and nf > 0:
-        positive.append(nf)
-    floor = min(positive) / 3.0 if positive else 1e-6
+    # the y axis spans the model points and the ladder: an implementation
+    # check (ΔE ~1e-5) would squeeze them into the top of the chart, so it
+    # is drawn on the axis floor (▼) with its value in the title
+    span = [e for _, _, e, r in res if e > 0 and r.get("kind") != "implementation"]
+    span += [e for _, _, e, _ in lad if e > 0]
+    if not span:
+        span = [e for _, _, e, _ in res if e > 0]
+    if nf and nf > 0 and (not span or nf >= min(span) / 100):
+        span.append(nf)
+    floor = min(span) / 3.0 if span else 1e-6
     c = _Chart(res, lad, nf, floor)
     c.front = sorted(
         [(t[0], c.y(e)) for _, t, e, r in res if r.get("pareto")]
@@ -154,7 +168,7 @@ def _chart_axes(c: _Chart, size: str):
     times += [t[2] for _, t, _, _ in res]
     times = [t for t in times if t > 0] or [1e-3]
     ys = [c.y(e) for _, _, e, _ in res] + [c.y(e) for _, _, e, _ in lad]
-    ys += [nf] if nf and nf > 0 else []
+    ys += [nf] if nf and nf > c.floor else []
     ys = ys or [1.0]
 
     dpi = 110
@@ -174,7 +188,7 @@ def _chart_axes(c: _Chart, size: str):
         axis.set_major_formatter(ticker.FuncFormatter(lambda v, _: f"{v:g}"))
         axis.set_minor_locator(ticker.LogLocator(base=10, subs=np.arange(1, 10)))
         axis.set_minor_formatter(ticker.NullFormatter())
-    ax.tick_params(labelsize=8)
+    ax.tick_params(labelsize=8 * c.fs)
     ax.grid(True, which="major", alpha=0.3)
     ax.grid(True, which="minor", alpha=0.08)
     return fig, ax
@@ -187,7 +201,7 @@ def _draw_results(ax, c: _Chart) -> None:
     for num, (med, tmin, tmax, _), e, r in c.res:
         kind = r.get("kind", "model")
         y = c.y(e)
-        zero = e <= 0
+        zero = e < c.floor
         if zero:
             c.clipped.append(num)
         colour = colours.get(kind, "tab:blue")
@@ -234,16 +248,18 @@ def _draw_references(ax, c: _Chart) -> None:
             ls="--",
             zorder=1,
         )
-    if c.nf and c.nf > 0:
+    if c.nf and c.nf > c.floor:
         ax.axhline(c.nf, color="gray", lw=0.9, ls=":", zorder=1)
         c.floor_drawn = float(c.nf)
     else:
         c.note = ax.text(
             0.01,
             0.01,
-            "reference noise floor = 0 (exact reference: delta lights only)",
+            "reference noise floor = 0 (exact reference: delta lights only)"
+            if not c.nf
+            else f"reference noise floor {c.nf:.2g} (below the axis)",
             transform=ax.transAxes,
-            fontsize=7,
+            fontsize=7 * c.fs,
             color="dimgray",
             va="bottom",
         )
@@ -265,7 +281,7 @@ def _legend_handles(c: _Chart) -> list:
         )
     if c.clipped:
         handles.append(
-            Line2D([], [], ls="none", marker="v", color="gray", label="error 0 (axis floor)")
+            Line2D([], [], ls="none", marker="v", color="gray", label="below the axis (title)")
         )
     if any(t[2] > t[1] for _, t, _, _ in c.res):
         handles.append(Line2D([], [], color="gray", marker="|", label="timing min–max"))
@@ -284,24 +300,35 @@ def _annotate_axes(ax, c: _Chart, scene: dict, metric: str, size: str) -> None:
     """Axis labels, the legend (below the axes) and the title."""
     handles = _legend_handles(c)
     spread = any(t[2] > t[1] for _, t, _, _ in c.res)
+    sep = "\n" if size == "narrow" else "; "
     ax.set_xlabel(
-        "time per frame [s], warm median" + ("; bars: min–max over runs" if spread else ""),
-        fontsize=8.5,
+        "time per frame [s], warm median" + (f"{sep}bars: min–max over runs" if spread else ""),
+        fontsize=8.5 * c.fs,
     )
     ax.legend(
         handles=handles,
-        fontsize=7.5,
+        fontsize=7.5 * c.fs,
         loc="upper center",
         bbox_to_anchor=(0.5, -0.13 if size == "wide" else -0.19),
         ncol=CHART_SIZES[size][2],
         frameon=False,
     )
-    ax.set_ylabel(_METRIC_LABEL.get(metric, metric) + " (log)", fontsize=8.5)
+    ax.set_ylabel(_METRIC_LABEL.get(metric, metric) + " (log)", fontsize=8.5 * c.fs)
     w, h = scene["resolution"]
     name = scene["scene"]
-    if len(name) > 48:  # a long path: its file name (the page's heading has it whole)
+    longest = 48 if size == "wide" else 24
+    if len(name) > longest:  # a long path: its file name (the page's heading has it whole)
         name = "…/" + name.replace("\\", "/").rsplit("/", 1)[-1]
-    ax.set_title(f"{name} — speed vs accuracy ({w}×{h})", fontsize=9.5)
+    title = f"{name} — speed vs accuracy ({w}×{h})"
+    if size == "narrow":
+        title = f"{name}\nspeed vs accuracy ({w}×{h})"
+    below = [(num, e) for num, _, e, _ in c.res if num in c.clipped]
+    if below:
+        title += "\n▼ below the axis: " + ", ".join(
+            f"#{num} {_METRIC_LABEL.get(metric, metric) if size == 'wide' else ''} {e:.2g}"
+            for num, e in below[:4]
+        )
+    ax.set_title(title, fontsize=9.5 * c.fs)
 
 
 def _label_obstacles(c: _Chart, to_px, bounds, marker_boxes, renderer) -> list:
@@ -348,7 +375,7 @@ def _place_point_labels(fig, ax, c: _Chart) -> tuple[dict, list]:
         anchors.append(tuple(to_px((t, c.y(e)))))
     sizes = []
     for text, _ in texts:
-        probe = ax.text(0, 0, text, fontsize=7, transform=None)
+        probe = ax.text(0, 0, text, fontsize=7 * c.fs, transform=None)
         ext = probe.get_window_extent(renderer)
         probe.remove()
         sizes.append((ext.width + 4, ext.height + 2))
@@ -363,7 +390,7 @@ def _place_point_labels(fig, ax, c: _Chart) -> tuple[dict, list]:
             text,
             xy=inv((ax_px, ay_px)),
             xytext=inv((cx, cy)),
-            fontsize=7,
+            fontsize=7 * c.fs,
             color=colour,
             ha="center",
             va="center",
@@ -395,6 +422,7 @@ def chart_layout(scene: dict, metric: str = REPORT_METRIC, size: str = "wide") -
     matplotlib.use("Agg")
 
     c = _chart_data(scene, metric)
+    c.fs = CHART_FONT_SCALE[size]
     fig, ax = _chart_axes(c, size)
     _draw_results(ax, c)
     _draw_references(ax, c)

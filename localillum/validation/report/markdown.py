@@ -12,12 +12,15 @@ from ._common import (
     COLUMNS,
     LADDER_HEAD,
     MAP_SCALES,
+    WHITE_POINT_TEXT,
     _fmt,
     _ladder_rows,
     _ms,
     _noise_text,
     _per_light_rows,
     _verdict,
+    merged_results,
+    timing_text,
 )
 
 # ----------------------------------------------------------------- markdown
@@ -45,20 +48,25 @@ def _md_scene(s: dict, imgs: dict, bars: dict) -> str:
             "\nMaterial mapping: "
             + "; ".join(f"`{m['shape']}`: {m['mapping']}" for m in s["materials"])
         )
+    out += ["", f"{timing_text(s)}. {WHITE_POINT_TEXT}."]
     out += ["", f"![speed–accuracy chart]({imgs['chart']})", ""]
-    head = ["#", "configuration", "kind", "Pareto", "time [ms] (min–max)"]
-    head += [h for _, h in COLUMNS] + ["check"]
+    numbers = {x["label"]: i for i, x in enumerate(s["results"], 1)}
+    key = [c for c in COLUMNS if c[0] in ("delta_e2000_mean", "flip_mean")]
+    rest = [c for c in COLUMNS if c not in key]
+    head = ["#", "time [ms] (min–max)"] + [h for _, h in key] + ["configuration", "kind", "Pareto"]
+    head += [h for _, h in rest] + ["check"]
     rows = []
-    for i, x in enumerate(s["results"], 1):
+    for group in merged_results(s["results"]):
+        x = group[0]
         rows.append(
-            [
-                i,
-                f"`{x['label']}`",
+            ["=".join(str(numbers[g["label"]]) for g in group), _ms(x)]
+            + [_fmt(x["metrics"].get(k)) for k, _ in key]
+            + [
+                "<br>".join(f"`{g['label']}`" for g in group),
                 _KIND_TEXT.get(x.get("kind"), x.get("kind")),
-                "★" if x.get("pareto") else "",
-                _ms(x),
+                "★" if any(g.get("pareto") for g in group) else "",
             ]
-            + [_fmt(x["metrics"].get(k)) for k, _ in COLUMNS]
+            + [_fmt(x["metrics"].get(k)) for k, _ in rest]
             + [_verdict(x)]
         )
     out += ["### Configurations (numbers as on the chart)", ""] + _md_table(head, rows)

@@ -12,6 +12,7 @@ from ._common import (
     COLUMNS,
     LADDER_HEAD,
     MAP_SCALES,
+    WHITE_POINT_TEXT,
     _colour_bar_html,
     _fmt,
     _ladder_rows,
@@ -20,7 +21,10 @@ from ._common import (
     _per_light_rows,
     _timing,
     _verdict,
+    merged_results,
+    timing_text,
 )
+from .recommend import recommendation_text
 
 # ----------------------------------------------------------------- html
 
@@ -69,6 +73,10 @@ def _html_scene(s: dict, sid: str, chart_uri: str, imgs: dict, data_uris: dict) 
     if s.get("path"):
         facts.append(f"file <code>{html.escape(s['path'])}</code>")
     parts.append("<p class=facts>" + " · ".join(facts) + "</p>")
+    parts.append(recommendations_html(s))
+    parts.append(
+        f"<p class=note>{html.escape(timing_text(s))}. {html.escape(WHITE_POINT_TEXT)}.</p>"
+    )
     if s.get("failure_case"):
         parts.append(
             f"<p class=fc>Failure case: <b>{html.escape(s['failure_case'])}</b> — "
@@ -101,20 +109,34 @@ def _html_scene(s: dict, sid: str, chart_uri: str, imgs: dict, data_uris: dict) 
         "<code>direct</code> with all emitters at N spp; dashed: Pareto front; dotted: "
         "the reference's noise floor.</figcaption></figure>"
     )
-    head = ["#", "configuration", "kind", "Pareto", "time [ms]<br><small>median (min–max)</small>"]
-    head += [h_ for _, h_ in COLUMNS] + ["check"]
+    numbers = {x["label"]: i for i, x in enumerate(s["results"], 1)}
+    key = [c for c in COLUMNS if c[0] in ("delta_e2000_mean", "flip_mean")]
+    rest = [c for c in COLUMNS if c not in key]
+    # key columns first (a phone shows them without scrolling); # stays in view
+    head = ["#", "time [ms]<br><small>median (min–max)</small>"] + [h_ for _, h_ in key]
+    head += ["configuration", "kind", "Pareto"] + [h_ for _, h_ in rest] + ["check"]
     rows = []
-    for i, x in enumerate(s["results"], 1):
+    for group in merged_results(s["results"]):
+        x = group[0]
         v = _verdict(x)
+        labels = "<br>".join(
+            f"<b>{numbers[g['label']]}</b> <code>{html.escape(g['label'])}</code>" for g in group
+        )
+        if len(group) > 1:
+            labels = f"<small>{len(group)} identical results:</small><br>" + labels
+        med, _, spread = _ms(x).partition(" (")
         rows.append(
             [
-                f"<b>{i}</b>",
-                f"<code>{html.escape(x['label'])}</code>",
-                _KIND_TEXT.get(x.get("kind"), html.escape(str(x.get("kind")))),
-                "★" if x.get("pareto") else "",
-                _ms(x),
+                "<b>" + "=".join(str(numbers[g["label"]]) for g in group) + "</b>",
+                med + (f"<br><small>({spread}</small>" if spread else ""),
             ]
-            + [_fmt(x["metrics"].get(k)) for k, _ in COLUMNS]
+            + [_fmt(x["metrics"].get(k)) for k, _ in key]
+            + [
+                labels,
+                _KIND_TEXT.get(x.get("kind"), html.escape(str(x.get("kind")))),
+                "★" if any(g.get("pareto") for g in group) else "",
+            ]
+            + [_fmt(x["metrics"].get(k)) for k, _ in rest]
             + [f"<span class={v.lower()}>{v}</span>" if v else ""]
         )
     parts.append("<h3>Configurations (numbers as on the chart)</h3>")
@@ -139,44 +161,74 @@ def _html_scene(s: dict, sid: str, chart_uri: str, imgs: dict, data_uris: dict) 
         f"ΔE2000 0–{_fmt(de_max)}, ꟻLIP 0–{_fmt(fl_max)}; larger values show the top colour.</p>"
     )
     parts.append(
-        "<div class=refrow><figure class=ref>"
-        + _zoom(
-            data_uris["reference"], imgs["reference"], "reference", "reference (Mitsuba direct)"
-        )
-        + f"<figcaption>Reference: Mitsuba <code>direct</code>, {r['spp']} spp · "
-        f"<a href='{html.escape(imgs['reference_exr'])}'>EXR</a></figcaption></figure>"
-        "<figure class=bars><figcaption>Colour bars of every map below</figcaption>"
+        "<div class=refrow><figure class=bars><figcaption>Colour bars of every map below"
+        "</figcaption>"
         + _colour_bar_html("delta_e")
         + _colour_bar_html("flip")
-        + "</figure></div>"
+        + "</figure><div class=controls><label>exposure <input type=range class=ev min=-8 "
+        "max=8 step=0.5 value=0> <output class=evv>+0 EV</output></label> <label><input "
+        "type=checkbox class=flicker> flicker A/B</label><p class=note>Click a local image "
+        "to swap it with the reference (A/B); move over it for the pixel's radiance. "
+        f"Reference: Mitsuba <code>direct</code>, {r['spp']} spp · "
+        f"<a href='{html.escape(imgs['reference_exr'])}'>EXR</a> · "
+        f"<a href='{html.escape(imgs['reference'])}'>PNG</a></p></div></div>"
+        f"<img hidden class=rgbe id='{sid}-ref' alt='' src='{data_uris['reference_rgbe']}'>"
     )
     de_cap = f"ΔE2000 map, colour bar 0–{_fmt(de_max)} (ΔE units)"
     fl_cap = f"ꟻLIP map, colour bar 0–{_fmt(fl_max)} (unitless)"
     parts.append("<div class=grid>")
-    for i, x in enumerate(s["results"], 1):
+    for group in merged_results(s["results"]):
+        x = group[0]
+        i = numbers[x["label"]]
         row, uris = imgs["rows"][i - 1], data_uris["rows"][i - 1]
         m = x["metrics"]
         label = html.escape(x["label"])
+        also = "".join(
+            f"<br><small>identical: <b>{numbers[g['label']]}</b> "
+            f"<code>{html.escape(g['label'])}</code></small>"
+            for g in group[1:]
+        )
         parts.append(
-            f"<article class=card><h4><b>{i}</b> <code>{label}</code></h4>"
+            f"<article class=card><h4><b>{i}</b> <code>{label}</code>{also}</h4>"
             f"<p class=meta>ΔE2000 mean {_fmt(m['delta_e2000_mean'])} "
             f"(max {_fmt(row['de_max'])}) · "
             f"ꟻLIP {_fmt(m['flip_mean'])} · {_ms(x)} ms · "
-            f"<a href='{html.escape(x['exr'])}'>EXR</a></p><div class=trio>"
-            f"<figure>{_zoom(uris['local'], row['local'], 'local', f'{i} {label}: local')}"
-            "<figcaption>local</figcaption></figure>"
+            f"<a href='{html.escape(x['exr'])}'>EXR</a></p><div class=quad>"
+            f"<figure><canvas class='view ab' data-a='{sid}-{i}' data-b='{sid}-ref' "
+            f"title='click: A/B'></canvas><img hidden class=rgbe id='{sid}-{i}' alt='' "
+            f"src='{uris['local_rgbe']}'><noscript>"
+            f"{_zoom(uris['local'], row['local'], 'local', f'{i} {label}: local')}</noscript>"
+            "<figcaption class=which>A: local (click: reference)</figcaption></figure>"
+            f"<figure><canvas class=view data-a='{sid}-ref'></canvas>"
+            "<figcaption>B: reference</figcaption></figure>"
             "<figure>"
             + _zoom(uris["delta_e"], row["delta_e"], "ΔE2000 map", f"{i} {label}: {de_cap}")
-            + f"<figcaption>ΔE2000 map, colour bar 0–{_fmt(de_max)} (ΔE units)</figcaption>"
+            + f"<figcaption>ΔE2000 0–{_fmt(de_max)}</figcaption>"
             f"{_colour_bar_html('delta_e').split('<small')[0]}</figure>"
             "<figure>"
             + _zoom(uris["flip"], row["flip"], "ꟻLIP map", f"{i} {label}: {fl_cap}")
-            + f"<figcaption>ꟻLIP map, colour bar 0–{_fmt(fl_max)} (unitless)</figcaption>"
+            + f"<figcaption>ꟻLIP 0–{_fmt(fl_max)}</figcaption>"
             f"{_colour_bar_html('flip').split('<small')[0]}</figure>"
-            "</div></article>"
+            "</div><output class=px>pixel: –</output></article>"
         )
     parts.append("</div></section>")
     return "\n".join(parts)
+
+
+def recommendations_html(s: dict, heading: bool = True) -> str:
+    """The scene's recommendations as a list (report.json ``recommendations``)."""
+    numbers = {x["label"]: i for i, x in enumerate(s["results"], 1)}
+    items = "".join(
+        f"<li>{html.escape(recommendation_text(rec, numbers.get(rec['label'])))}</li>"
+        for rec in s.get("recommendations", [])
+    )
+    if not items:
+        return ""
+    title = (
+        "<b>Recommended</b> (the cheapest configuration within each tolerance; speed-up: "
+        "Mitsuba's ladder time interpolated (log–log) at the configuration's error)"
+    )
+    return f"<div class=rec>{title if heading else ''}<ul>{items}</ul></div>"
 
 
 _CSS = """*{box-sizing:border-box}
@@ -213,9 +265,59 @@ align-items:center;justify-content:center;z-index:9;cursor:zoom-out;padding:10px
 #zoom[hidden]{display:none}
 #zoom img{width:auto;height:auto;max-width:96vw;max-height:88vh;min-width:min(96vw,70vh)}
 #zoom p{color:#eee;font-size:14px;margin:6px}.zbar{width:min(96vw,480px)}.zbar .ticks{color:#eee}
-@media (max-width:600px){body{padding:8px}.trio{grid-template-columns:repeat(3,1fr)}}"""
+.rec{background:#eef6ee;border:1px solid #9c9;border-radius:4px;padding:6px 10px;margin:8px 0}
+.rec ul{margin:4px 0;padding-left:1.2em}.rec li{margin:2px 0}
+table.results td:first-child,table.results th:first-child{position:sticky;left:0;background:#fff;
+z-index:1}table.results th:first-child{background:#f4f4f4}
+.quad{display:grid;grid-template-columns:repeat(4,1fr);gap:6px}
+.quad img,.quad canvas{width:100%;height:auto;border:1px solid #ddd;image-rendering:pixelated}
+canvas.ab{cursor:pointer}.quad figcaption{font-size:11.5px;line-height:1.25}
+output.px{display:block;font:12px/1.3 ui-monospace,monospace;color:#333;min-height:2.6em}
+.controls{flex:1 1 300px}.controls label{font-size:13px;margin-right:12px}
+@media (max-width:600px){body{padding:8px}.trio{grid-template-columns:repeat(3,1fr)}
+.quad{grid-template-columns:repeat(2,1fr)}}"""
 
-_JS = """document.addEventListener('click',function(e){var a=e.target.closest('a.zoom');
+_JS = """var LI={im:{},ev:0};
+function liDecode(img){var w=img.naturalWidth,h=img.naturalHeight/2,
+c=document.createElement('canvas');
+c.width=w;c.height=2*h;var x=c.getContext('2d');x.drawImage(img,0,0);
+var d=x.getImageData(0,0,w,2*h).data,f=new Float32Array(w*h*3),n=w*h;
+for(var i=0;i<n;i++){var e=d[4*(i+n)];if(e){var s=Math.pow(2,e-136);
+f[3*i]=(d[4*i]+.5)*s;f[3*i+1]=(d[4*i+1]+.5)*s;f[3*i+2]=(d[4*i+2]+.5)*s;}}return{w:w,h:h,f:f};}
+function liSrgb(v){v=v<=0.0031308?12.92*v:1.055*Math.pow(v,1/2.4)-0.055;
+return v<=0?0:v>=1?255:Math.round(v*255);}
+function liDraw(cv){var id=cv.dataset.show==='b'?cv.dataset.b:cv.dataset.a,im=LI.im[id];
+if(!im){var el=document.getElementById(id);if(!el||!el.complete)return;im=LI.im[id]=liDecode(el);}
+cv.width=im.w;cv.height=im.h;var x=cv.getContext('2d'),o=x.createImageData(im.w,im.h),
+k=Math.pow(2,LI.ev),n=im.w*im.h;for(var i=0;i<n;i++){o.data[4*i]=liSrgb(im.f[3*i]*k);
+o.data[4*i+1]=liSrgb(im.f[3*i+1]*k);o.data[4*i+2]=liSrgb(im.f[3*i+2]*k);o.data[4*i+3]=255;}
+x.putImageData(o,0,0);var f=cv.parentElement.querySelector('.which');if(f)f.textContent=
+cv.dataset.show==='b'?'showing B: reference (click: local)':'A: local (click: reference)';}
+function liAll(){document.querySelectorAll('canvas.view').forEach(liDraw);}
+window.addEventListener('load',liAll);
+document.addEventListener('input',function(e){if(e.target.classList.contains('ev')){
+LI.ev=parseFloat(e.target.value);document.querySelectorAll('input.ev').forEach(function(r){
+r.value=LI.ev;r.nextElementSibling.textContent=(LI.ev>=0?'+':'')+LI.ev+' EV';});liAll();}});
+document.addEventListener('change',function(e){if(e.target.classList.contains('flicker')){
+clearInterval(LI.t);document.querySelectorAll('input.flicker').forEach(function(c){
+c.checked=e.target.checked;});if(e.target.checked)LI.t=setInterval(function(){
+document.querySelectorAll('canvas.ab').forEach(function(cv){cv.dataset.show=
+cv.dataset.show==='b'?'a':'b';liDraw(cv);});},500);}});
+document.addEventListener('mousemove',function(e){
+var cv=e.target.closest&&e.target.closest('canvas.view');
+if(!cv)return;var a=LI.im[cv.dataset.a],b=LI.im[cv.dataset.b||cv.dataset.a];if(!a)return;
+var r=cv.getBoundingClientRect(),x=Math.floor((e.clientX-r.left)/r.width*a.w),
+y=Math.floor((e.clientY-r.top)/r.height*a.h);if(x<0||y<0||x>=a.w||y>=a.h)return;
+function v(im){var i=3*(y*im.w+x);return[im.f[i],im.f[i+1],im.f[i+2]];}
+function t(p){return p.map(function(q){return q.toPrecision(3);}).join(', ');}
+var pa=v(a),out=cv.closest('article')||cv.closest('section');
+var o=out&&out.querySelector('output.px');
+if(!o)return;var s='x '+x+', y '+y+': A ('+t(pa)+')';if(b&&b!==a){var pb=v(b),
+la=.2126*pa[0]+.7152*pa[1]+.0722*pa[2],lb=.2126*pb[0]+.7152*pb[1]+.0722*pb[2];
+s+=' · B ('+t(pb)+') · A/B luminance '+(lb>0?(la/lb).toFixed(3):'–');}o.textContent=s;});
+document.addEventListener('click',function(e){var cv=e.target.closest('canvas.ab');
+if(cv){cv.dataset.show=cv.dataset.show==='b'?'a':'b';liDraw(cv);return;}
+var a=e.target.closest('a.zoom');
 var z=document.getElementById('zoom');if(a){e.preventDefault();z.querySelector('img').src=
 a.querySelector('img').currentSrc||a.querySelector('img').src;z.querySelector('p').textContent=
 a.dataset.caption||'';var b=a.parentElement.querySelector('.cbar');

@@ -120,7 +120,19 @@ def recommend(
             "error": None,
             "mitsuba_time_s": None,
             "same_as": [],
+            "closest": None,
         }
+        if not ok and results:  # what comes nearest, in the first metric
+            from ..metrics import LOWER_IS_BETTER
+
+            sign = 1.0 if LOWER_IS_BETTER.get(metric, True) else -1.0
+            near = min(
+                (r for r in results if r["metrics"].get(metric) is not None),
+                key=lambda r: sign * float(r["metrics"][metric]),
+                default=None,
+            )
+            if near is not None:
+                entry["closest"] = {"label": near["label"], "error": float(near["metrics"][metric])}
         if ok:
             best = min(ok, key=lambda r: (float(r["time_s"]), r["label"]))
             e = float(best["metrics"][metric])
@@ -181,6 +193,12 @@ def recommendation_text(rec: Mapping[str, Any], number: int | None = None) -> st
     Mitsuba at equal error)``."""
     tol = _tolerance_text(rec["tolerance"])
     if rec["label"] is None:
+        near = rec.get("closest")
+        if near:
+            return (
+                f"for {tol}: no configuration meets it (the closest: {near['label']}, "
+                f"{near['error']:.3g})"
+            )
         return f"for {tol}: no configuration meets it"
     who = (f"#{number} " if number is not None else "") + rec["label"]
     s = rec["speedup_vs_mitsuba"]
@@ -188,10 +206,14 @@ def recommendation_text(rec: Mapping[str, Any], number: int | None = None) -> st
         speed = "no Mitsuba ladder to compare"
     else:
         word = {"at_least": "≥ ", "at_most": "≤ "}.get(rec["speedup_bound"], "")
-        speed = f"{word}{s:.3g}× faster than Mitsuba direct at equal error"
+        speed = (
+            f"{word}{s:.3g}× faster than Mitsuba direct at equal error"
+            if s >= 1 or word
+            else f"{1 / s:.3g}× slower than Mitsuba direct at equal error"
+        )
         if rec["speedup_bound"] == "at_least":
-            speed += " (more accurate than the ladder's best rung)"
+            speed += " (beyond the ladder's most accurate rung)"
         elif rec["speedup_bound"] == "at_most":
-            speed += " (Mitsuba's cheapest rung is already more accurate)"
+            speed += " (Mitsuba's cheapest rung is already as accurate)"
     same = f"; identical results: {', '.join(rec['same_as'])}" if rec.get("same_as") else ""
     return f"for {tol} use {who} ({rec['time_s'] * 1e3:.3g} ms, {speed}){same}"
