@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import argparse
 import os
+import sys
 from pathlib import Path
 
 from ..errors import BadInputError
@@ -24,8 +25,45 @@ __all__ = [
 
 
 class Parser(argparse.ArgumentParser):
-    def error(self, message: str):  # usage errors are bad input: exit 2, one line
-        self.exit(2, f"{self.prog}: error: {message}\n")
+    """argparse, with usage errors as bad input (exit 2, one line) and an
+    unknown option answered with the subcommand and the closest options."""
+
+    def parse_known_args(self, args=None, namespace=None):
+        self._argv = list(sys.argv[1:] if args is None else args)
+        return super().parse_known_args(args, namespace)
+
+    def error(self, message: str):
+        prefix, prog = "unrecognized arguments: ", self.prog
+        if message.startswith(prefix):
+            prog, message = self._unknown_options(message[len(prefix) :].split())
+        self.exit(2, f"{prog}: error: {message}\n")
+
+    def _unknown_options(self, unknown: list[str]) -> tuple[str, str]:
+        """``validate: unknown option --quik (did you mean --quick?); …``."""
+        import difflib
+
+        sub, prog = None, self.prog
+        for action in self._actions:
+            if isinstance(action, argparse._SubParsersAction):
+                for token in getattr(self, "_argv", []):
+                    if token in action.choices:
+                        sub, prog = action.choices[token], action.choices[token].prog
+                        break
+        options = [
+            o for a in (sub or self)._actions for o in a.option_strings if o.startswith("--")
+        ]
+        hints = []
+        for u in unknown:
+            name = u.split("=", 1)[0]
+            close = (
+                difflib.get_close_matches(name, options, n=1, cutoff=0.6)
+                if name.startswith("-")
+                else []
+            )
+            hints.append(f"{u}" + (f" (did you mean {close[0]}?)" if close else ""))
+        word = "option" if all(u.startswith("-") for u in unknown) else "argument"
+        plural = "s" if len(unknown) > 1 else ""
+        return prog, f"unknown {word}{plural} {', '.join(hints)}; see {prog} --help"
 
 
 def int_at_least(name: str, minimum: int):

@@ -120,10 +120,12 @@ def render_with_mitsuba(
         resolver.prepend(p)
     try:
         mi_scene = mi.load_file(str(path), **(defines or {}))
-    except Exception as e:  # Mitsuba's parser: one line naming the file and object
+    except Exception as e:  # Mitsuba's parser: one line naming the file:line, what and the fix
+        from ..scene.source import mitsuba_message
+
         inner = unwrap_plugin_error(e)
-        msg = str(inner) if inner is not None else " ".join(str(e).split())[:400]
-        raise BadInputError(f"{scene}: {msg}") from None
+        msg = str(inner) if inner is not None else mitsuba_message(e)[:400]
+        raise BadInputError(msg if msg.startswith(f"{scene}:") else f"{scene}: {msg}") from None
     sensors = mi_scene.sensors()
     if sensor >= len(sensors):
         raise BadInputError(f"{scene}: --sensor {sensor}: the scene has {len(sensors)} sensor(s)")

@@ -666,7 +666,23 @@ def mitsuba_message(e: Exception, shown=None) -> str:
         location,
         msg,
     )
-    return msg.strip()
+    return _parameter_hint(msg.strip())
+
+
+def _parameter_hint(msg: str) -> str:
+    """Name the fix of an undefined ``$name``: ``-D name=VALUE`` (a command's
+    ``--name`` option, where one exists, sets the setting, not ``$name``)."""
+    m = re.search(r"undefined parameter:? \$?([A-Za-z_][A-Za-z0-9_]*)", msg)
+    if not m:
+        return msg
+    name = m.group(1)
+    from ..settings import RENDER_SETTINGS
+
+    flags = {s.flag for s in RENDER_SETTINGS.values() if s.flag}
+    hint = f"give it a value with -D {name}=VALUE (Python: li.load(scene, {name}=VALUE))"
+    if name.replace("_", "-") in flags:
+        hint += f"; --{name.replace('_', '-')} sets localillum's setting, it does not fill ${name}"
+    return f"{msg}: {hint}"
 
 
 def parse_defines(items) -> dict[str, str]:
