@@ -225,6 +225,17 @@ class Image:
         PILImage.fromarray(self.srgb()).save(buf, format="PNG")
         return buf.getvalue()
 
+    def _repr_html_(self) -> str:
+        import base64
+
+        w, h = self.resolution
+        uri = base64.b64encode(self._repr_png_()).decode()
+        return (
+            f"<figure style='margin:0'><img src='data:image/png;base64,{uri}' width={w} "
+            f"height={h} style='image-rendering:pixelated' alt='beauty'><figcaption>"
+            f"<code>{_html_escape(repr(self))}</code></figcaption></figure>"
+        )
+
     def __repr__(self) -> str:
         w, h = self.resolution
         ms = self.timings.get("total_s", float("nan")) * 1e3
@@ -346,6 +357,28 @@ class Report:
         if out.resolve() != self.directory.resolve():
             shutil.copytree(self.directory, out, dirs_exist_ok=True)
         return write_reports(self.data, out)
+
+    def _repr_html_(self) -> str:
+        """A notebook cell: per scene the recommendations and the configurations."""
+        from .validation.report.page import recommendations_html
+
+        parts = [f"<p><code>{_html_escape(repr(self))}</code></p>"]
+        for s in self.scenes:
+            rows = "".join(
+                f"<tr><td>{i}</td><td><code>{_html_escape(r['label'])}</code></td>"
+                f"<td>{_html_escape(r['kind'])}</td><td>{r['time_s'] * 1e3:.3g}</td>"
+                f"<td>{r['metrics']['delta_e2000_mean']:.3g}</td>"
+                f"<td>{r['metrics']['flip_mean']:.3g}</td><td>{'★' if r.get('pareto') else ''}"
+                "</td></tr>"
+                for i, r in enumerate(s["results"], 1)
+            )
+            parts.append(
+                f"<h4>{_html_escape(s['scene'])}</h4>"
+                + recommendations_html(s, False)
+                + "<table><tr><th>#</th><th>configuration</th><th>kind</th><th>time [ms]</th>"
+                "<th>ΔE2000 mean</th><th>ꟻLIP mean</th><th>Pareto</th></tr>" + rows + "</table>"
+            )
+        return "".join(parts)
 
     def __repr__(self) -> str:
         n = sum(len(s["results"]) for s in self.scenes)
@@ -470,6 +503,12 @@ def _recommend_tolerances(recommend) -> list[dict[str, float]] | None:
         for r in recommend
     ]
     return parse_recommend(texts) or None
+
+
+def _html_escape(text: str) -> str:
+    import html
+
+    return html.escape(str(text))
 
 
 def _is_xml(spec) -> bool:

@@ -146,3 +146,16 @@ def test_readme_shows_the_notebook_example():
     readme = (ROOT / "README.md").read_text()
     body = (EXAMPLES / "notebook.py").read_text().split("\n", 2)[2]  # without the 2-line header
     assert body.strip() in readme
+
+
+def test_software_and_render_time_attributes_and_html_reprs(tmp_path):
+    """OpenEXR's ``software`` and ``localillum.render_s`` in the file; notebook reprs."""
+    import mitsuba as mi
+
+    from localillum.outputs.exr import read_exr
+
+    img = li.render(li.load("builtin:spheres"), resolution="16x12")
+    _, attrs = read_exr(img.save(tmp_path / "a.exr"))
+    assert attrs["software"] == f"localillum {li.__version__} (Mitsuba {mi.__version__})"
+    assert 0 < attrs["localillum.render_s"] == pytest.approx(img.timings["total_s"], rel=1e-6)
+    assert img._repr_html_().startswith("<figure") and "data:image/png;base64," in img._repr_html_()

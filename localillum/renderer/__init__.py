@@ -199,8 +199,10 @@ def header_attributes(loaded: LoadedScene, cfg: RenderConfig, variant: str) -> d
     (ints as ``int``, reals as ``float``, booleans as ``"true"``/``"false"``,
     the resolution as a ``v2i``; ``exponent`` only when set), next to
     ``localillum.version``, ``localillum.scene``, ``localillum.variant``,
-    ``mitsuba.version`` and the camera (``worldToCamera``, ``worldToNDC``:
-    :func:`localillum.gbuffer.camera_matrices`).
+    ``mitsuba.version``, OpenEXR's standard ``software``
+    (``localillum 0.1.0 (Mitsuba 3.9.1)``) and the camera (``worldToCamera``,
+    ``worldToNDC``: :func:`localillum.gbuffer.camera_matrices`). The render
+    adds ``localillum.render_s``, its wall time [s] (:func:`render`).
     """
     from dataclasses import fields
 
@@ -209,6 +211,7 @@ def header_attributes(loaded: LoadedScene, cfg: RenderConfig, variant: str) -> d
 
     w, h = loaded.resolution(cfg.resolution)
     a: dict[str, object] = {
+        "software": f"localillum {__version__} (Mitsuba {mi.__version__})",
         "localillum.version": __version__,
         "localillum.scene": loaded.label,
         "localillum.variant": variant,
@@ -670,10 +673,12 @@ def _finish(loaded, prep, frame, plan, types, t0, t_prep, hit=None, limits=None)
     planar, sched, t_kernel, t_read = _render_frame(loaded, prep, frame, plan, types, hit, limits)
     layers, variance = _to_numpy(planar, frame)
     t_end = time.perf_counter()
+    attributes = header_attributes(loaded, prep.cfg, mi.variant())
+    attributes["localillum.render_s"] = float(t_end - t0)  # wall time of this render [s]
     return RenderOutput(
         layers,
         prep.cfg,
-        header_attributes(loaded, prep.cfg, mi.variant()),
+        attributes,
         {
             "prepare_s": t_prep - t0,
             "kernel_s": t_kernel,
