@@ -149,7 +149,7 @@ class ImageRegression:
         )
         pytest.fail(
             f"localillum image regression: {baseline.name} differs: {bad} "
-            f"(bias: mean ratio {result.stats.get('mean_ratio')}); images in {folder} "
+            f"(bias: mean A / mean B = {_ratio(result)}); images in {folder} "
             "(actual.exr, baseline.exr, error.exr, error_*.png); if the change is intended, "
             "rerun with --localillum-update",
             pytrace=False,
@@ -198,3 +198,8 @@ def _write_image(image, path: Path, write_exr: Callable) -> None:
 def localillum_image_regression(request) -> ImageRegression:
     """Compare images with stored baseline EXRs (module docs)."""
     return ImageRegression(request)
+
+
+def _ratio(result) -> str:
+    r = result.stats.get("mean_ratio")
+    return "–" if r is None else f"{r:.4g}"

@@ -174,6 +174,16 @@ def _html_scene(s: dict, sid: str, chart_uri: str, imgs: dict, data_uris: dict) 
         f"<a href='{html.escape(imgs['reference'])}'>PNG</a></p></div></div>"
         f"<img hidden class=rgbe id='{sid}-ref' alt='' src='{data_uris['reference_rgbe']}'>"
     )
+    parts += _html_cards(s, sid, imgs, data_uris, numbers)
+    parts.append("</div></section>")
+    return "\n".join(parts)
+
+
+def _html_cards(s: dict, sid: str, imgs: dict, data_uris: dict, numbers: dict) -> list[str]:
+    """One card per distinct result: local (A, click flickers with the
+    reference), the reference (B), the ΔE2000 and ꟻLIP maps, a pixel readout."""
+    de_max, fl_max = MAP_SCALES["delta_e"][1], MAP_SCALES["flip"][1]
+    parts = []
     de_cap = f"ΔE2000 map, colour bar 0–{_fmt(de_max)} (ΔE units)"
     fl_cap = f"ꟻLIP map, colour bar 0–{_fmt(fl_max)} (unitless)"
     parts.append("<div class=grid>")
@@ -211,8 +221,7 @@ def _html_scene(s: dict, sid: str, chart_uri: str, imgs: dict, data_uris: dict) 
             f"{_colour_bar_html('flip').split('<small')[0]}</figure>"
             "</div><output class=px>pixel: –</output></article>"
         )
-    parts.append("</div></section>")
-    return "\n".join(parts)
+    return parts
 
 
 def recommendations_html(s: dict, heading: bool = True) -> str:
