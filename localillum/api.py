@@ -26,6 +26,7 @@ from __future__ import annotations
 
 import contextlib
 import io
+import math
 import os
 import shutil
 import tempfile
@@ -239,6 +240,17 @@ class Image:
         PILImage.fromarray(self.srgb()).save(buf, format="PNG")
         return buf.getvalue()
 
+    def _repr_html_(self) -> str:
+        import base64
+
+        w, h = self.resolution
+        uri = base64.b64encode(self._repr_png_()).decode()
+        return (
+            f"<figure style='margin:0'><img src='data:image/png;base64,{uri}' width={w} "
+            f"height={h} style='image-rendering:pixelated' alt='beauty'><figcaption>"
+            f"<code>{_html_escape(repr(self))}</code></figcaption></figure>"
+        )
+
     def __repr__(self) -> str:
         w, h = self.resolution
         ms = self.timings.get("total_s", float("nan")) * 1e3
@@ -380,6 +392,28 @@ class Report:
             (out / INCOMPLETE).unlink()
         return paths
 
+    def _repr_html_(self) -> str:
+        """A notebook cell: per scene the recommendations and the configurations."""
+        from .validation.report.page import recommendations_html
+
+        parts = [f"<p><code>{_html_escape(repr(self))}</code></p>"]
+        for s in self.scenes:
+            rows = "".join(
+                f"<tr><td>{i}</td><td><code>{_html_escape(r['label'])}</code></td>"
+                f"<td>{_html_escape(r['kind'])}</td><td>{r['time_s'] * 1e3:.3g}</td>"
+                f"<td>{r['metrics']['delta_e2000_mean']:.3g}</td>"
+                f"<td>{r['metrics']['flip_mean']:.3g}</td><td>{'★' if r.get('pareto') else ''}"
+                "</td></tr>"
+                for i, r in enumerate(s["results"], 1)
+            )
+            parts.append(
+                f"<h4>{_html_escape(s['scene'])}</h4>"
+                + recommendations_html(s, False)
+                + "<table><tr><th>#</th><th>configuration</th><th>kind</th><th>time [ms]</th>"
+                "<th>ΔE2000 mean</th><th>ꟻLIP mean</th><th>Pareto</th></tr>" + rows + "</table>"
+            )
+        return "".join(parts)
+
     def __repr__(self) -> str:
         n = sum(len(s["results"]) for s in self.scenes)
         bad = len(self.failed_checks())
@@ -397,6 +431,7 @@ def validate(
     variant: str | None = None,
     command: str | None = None,
     log: Callable[[str], None] | None = None,
+    recommend: Sequence[Mapping[str, float] | str] | None = None,
     **settings,
 ) -> Report:
     """Validate scenes against Mitsuba: every local configuration of the grid,
@@ -420,6 +455,11 @@ def validate(
         command line; default: this call).
     log
         Called with one line per stage (the CLI prints them).
+    recommend
+        Tolerances the report recommends a configuration for, each a dict
+        ``{metric: bound}`` (all bounds hold) or its text
+        ``"delta_e2000_mean=0.5,flip_mean=0.05"``; None: ΔE2000 mean ≤ 1,
+        2 and 5 (report.json ``recommendations``).
     **settings
         The validate settings (:data:`localillum.settings.VALIDATE_SETTINGS`,
         the flags of ``localillum validate``): ``quick`` (False),
@@ -443,8 +483,9 @@ def validate(
 
     unknown = [k for k in settings if k not in VALIDATE_SETTINGS]
     if unknown:
-        known = [*VALIDATE_SETTINGS, "out", "defines", "variant", "command", "log"]
+        known = [*VALIDATE_SETTINGS, "out", "defines", "variant", "command", "log", "recommend"]
         raise unknown_keyword("validate()", unknown, known)
+    tolerances = _recommend_tolerances(recommend)
     settings = checked(settings, VALIDATE_SETTINGS, PYTHON)
     specs = [scenes] if isinstance(scenes, (str, os.PathLike, Scene)) else list(scenes)
     if not specs:
@@ -478,7 +519,15 @@ def validate(
         shown = [repr([s.label if isinstance(s, Scene) else str(s) for s in specs])]
         shown += [f"{k}={v!r}" for k, v in settings.items()]
         command = f"localillum.validate({', '.join(shown)})"
-    data = build_report(loaded, directory, settings, command=command, variant=chosen, log=log)
+    data = build_report(
+        loaded,
+        directory,
+        settings,
+        command=command,
+        variant=chosen,
+        log=log,
+        recommend_for=tolerances,
+    )
     return Report(data, directory, tmp)
 
 
@@ -554,6 +603,26 @@ def _start_validate_folder(directory: Path) -> None:
     )
 
 
+def _recommend_tolerances(recommend) -> list[dict[str, float]] | None:
+    from .validation.report.recommend import parse_recommend
+
+    if recommend is None:
+        return None
+    if isinstance(recommend, (str, Mapping)):
+        recommend = [recommend]
+    texts = [
+        r if isinstance(r, str) else ",".join(f"{k}={v}" for k, v in dict(r).items())
+        for r in recommend
+    ]
+    return parse_recommend(texts) or None
+
+
+def _html_escape(text: str) -> str:
+    import html
+
+    return html.escape(str(text))
+
+
 def _is_xml(spec) -> bool:
     return not str(spec).startswith("builtin:")
 
@@ -563,7 +632,7 @@ def _is_xml(spec) -> bool:
 
 @dataclass
 class DiffResult:
-    """:func:`diff`'s metrics, error maps and tolerance verdicts."""
+    """:func:`diff`'s metrics, error maps, statistics and tolerance verdicts."""
 
     metrics: dict[str, float]
     maps: dict[str, np.ndarray]
@@ -571,15 +640,52 @@ class DiffResult:
     checks: dict[str, tuple[float, float, bool]]
     layer: str
     resolution: tuple[int, int]
+    #: ``mean_a``, ``mean_b`` (over every pixel and channel compared) and
+    #: ``mean_ratio`` = mean_a / mean_b (None when B's mean is 0): the bias
+    stats: dict[str, float | None] = field(default_factory=dict)
+    #: ꟻLIP's pooled statistics as NVIDIA's ꟻLIP tool prints them (mean,
+    #: weighted median and quartiles, min, max, plain median and quartiles)
+    #: and its 100-bin histogram over [0, 1]; empty for non-colour layers
+    flip: dict[str, Any] = field(default_factory=dict)
+    #: (x, y, width, height) compared, or None for the whole image
+    crop: tuple[int, int, int, int] | None = None
+    #: exposure [stops] of ΔE2000's white (0: the reference's p99 luminance)
+    exposure: float = 0.0
 
     @property
     def passed(self) -> bool:
         return all(ok for _, _, ok in self.checks.values())
 
+    def to_dict(self) -> dict[str, Any]:
+        """What ``localillum diff --json`` writes (no arrays)."""
+        return {
+            "layer": self.layer,
+            "resolution": list(self.resolution),
+            "crop": list(self.crop) if self.crop else None,
+            "exposure": self.exposure,
+            "metrics": dict(self.metrics),
+            "stats": dict(self.stats),
+            "flip": dict(self.flip),
+            "tolerances": {
+                m: {"value": v, "bound": b, "passed": ok} for m, (v, b, ok) in self.checks.items()
+            },
+            "passed": self.passed,
+            "maps": sorted(self.maps),
+        }
 
-#: the metrics `diff` computes on colour layers; others get the pixel metrics only
-DIFF_COLOUR_METRICS = ("delta_e2000_mean", "delta_e2000_p95", "flip_mean")
-DIFF_PIXEL_METRICS = ("rmse", "relmse", "smape")
+    def __repr__(self) -> str:
+        w, h = self.resolution
+        shown = ", ".join(
+            f"{k}={self.metrics[k]:.4g}"
+            for k in ("delta_e2000_mean", "flip_mean", "rmse")
+            if k in self.metrics
+        )
+        verdict = "" if not self.checks else (" passed" if self.passed else " FAILED")
+        return f"<localillum.DiffResult {self.layer!r} {w}x{h}: {shown}{verdict}>"
+
+
+#: the error maps ``diff -o`` can put in the EXR's top-level R, G, B
+DIFF_MAPS = ("flip", "delta_e", "abs_diff")
 
 
 def diff(
@@ -588,31 +694,49 @@ def diff(
     *,
     layer: str = "beauty",
     tolerances: Mapping[str, float] | None = None,
+    crop: Sequence[int] | None = None,
+    exposure: float = 0.0,
     log: Callable[[str], None] | None = None,
 ) -> DiffResult:
-    """Compare image ``a`` with reference ``b`` (EXR paths, :class:`Image` or arrays).
+    """Compare image ``a`` with reference ``b``: OpenEXR, PNG, Radiance HDR
+    (``.hdr``/``.rgbe``) or PFM paths, :class:`Image` objects or arrays.
 
-    RMSE, relMSE, SMAPE always; ΔE2000 mean / p95 and ꟻLIP mean for colour
-    layers (beauty, ambient, diffuse, specular, albedo and other R,G,B layers);
-    the z-test pass fraction when ``b`` has a ``variance`` layer (the
-    variance of its per-pixel mean, as references store it; ``a``'s own
-    ``variance`` is added when present). ``tolerances`` maps a metric to its
+    RMSE, relMSE, SMAPE always; ΔE2000 mean / p95 / p99 / worst 2×2 and ꟻLIP
+    mean / p99 for colour layers (beauty, ambient, diffuse, specular, albedo
+    and other R,G,B layers); the z-test pass fraction when ``b`` has a
+    ``variance`` layer (the variance of its per-pixel mean, as references
+    store it; ``a``'s own ``variance`` is added when present). ``tolerances``
+    maps a metric (:data:`localillum.validation.metrics.ALL_METRICS`) to its
     bound: an upper bound, except for ``ztest_pass_fraction`` (a lower bound).
+
+    Non-EXR files are read with Mitsuba's ``Bitmap`` as linear RGB: 8- and
+    16-bit sRGB PNGs are decoded with the sRGB EOTF, alpha is dropped, grey
+    images are repeated to R, G, B; they have the ``beauty`` layer only.
+
+    ``crop`` = (x, y, width, height) [pixels] compares that rectangle only
+    (row 0 at the top). ``exposure`` [stops] views the pair 2^exposure times
+    brighter for ΔE2000: its white (L* = 100) is the reference's p99
+    luminance ÷ 2^exposure. ꟻLIP (HDR) chooses its own exposure range and
+    the pixel metrics do not depend on it.
 
     Raises
     ------
     BadInputError
-        A file is missing or not an EXR, the layer is absent, the images
-        differ in size, a tolerance names an unknown metric, or a value is
-        not finite.
+        A file is missing or unreadable, the layer is absent, the images
+        differ in size, the crop leaves the image, a tolerance names an
+        unknown metric, or a value is not finite.
     """
     from .validation.metrics import (
+        ALL_METRICS,
+        BIAS_METRIC,
         LOWER_IS_BETTER,
         delta_e2000_map,
+        exposure_scale,
         flip_map,
         relmse,
         rmse,
         smape,
+        tail_metrics,
         ztest_map,
     )
 
@@ -630,6 +754,15 @@ def diff(
         raise BadInputError(
             f"{name_a} layer {layer!r} has {_nch(x)} channels but {name_b}'s has {_nch(y)}"
         )
+    window = _crop_window(crop, x.shape[1], x.shape[0])
+    if window is not None:
+        cx, cy, cw, ch = window
+        x, y = x[cy : cy + ch, cx : cx + cw], y[cy : cy + ch, cx : cx + cw]
+        la = {k: v[cy : cy + ch, cx : cx + cw] for k, v in la.items() if v.ndim >= 2}
+        lb = {k: v[cy : cy + ch, cx : cx + cw] for k, v in lb.items() if v.ndim >= 2}
+    exposure = float(exposure)
+    if not math.isfinite(exposure) or abs(exposure) > 64:
+        raise BadInputError(f"exposure {exposure!r}: must be a finite number of stops in [-64, 64]")
     for arr, name in ((x, name_a), (y, name_b)):
         if not np.isfinite(arr).all():
             raise BadInputError(f"{name}: layer {layer!r} has NaN or infinite values")
@@ -640,24 +773,39 @@ def diff(
         raise BadInputError(f"{name_a}: layer {layer!r} must have 1 or 3 channels")
     metrics = {"rmse": rmse(x3, y3), "relmse": relmse(x3, y3), "smape": smape(x3, y3)}
     maps: dict[str, np.ndarray] = {"abs_diff": np.abs(x - y).astype(np.float32)}
+    flip_stats: dict[str, Any] = {}
     if colour:
-        de = delta_e2000_map(x3, y3)
+        white = exposure_scale(x3, y3) / 2.0**exposure if exposure else None
+        de = delta_e2000_map(x3, y3, white=white)
         fl = flip_map(x3, y3)
         metrics["delta_e2000_mean"] = float(de.mean())
         metrics["delta_e2000_p95"] = float(np.percentile(de, 95.0))
         metrics["flip_mean"] = float(fl.mean())
         maps["delta_e"], maps["flip"] = de.astype(np.float32), fl.astype(np.float32)
+        flip_stats = flip_statistics(fl)
     var = lb.get("variance")
     if var is not None and var.shape == x3.shape and layer == "beauty":
         var = var.astype(np.float64) + la.get("variance", np.zeros_like(var)).astype(np.float64)
         passed = ztest_map(x3, y3, var, 1, variance_of_mean=True)
         metrics["ztest_pass_fraction"] = float(passed.mean())
         maps["ztest_pass"] = passed.astype(np.float32)
+    if colour:  # the tails: significant pixels by the z-test where it ran, else any difference
+        tail_maps = {"delta_e": de, "flip": fl}
+        if "ztest_pass" in maps:
+            tail_maps["ztest_pass"] = maps["ztest_pass"] > 0.5
+        metrics.update(tail_metrics(tail_maps))
+    mean_a, mean_b = float(x.mean()), float(y.mean())
+    stats = {
+        "mean_a": mean_a,
+        "mean_b": mean_b,
+        "mean_ratio": mean_a / mean_b if mean_b != 0 else None,
+    }
+    metrics[BIAS_METRIC] = stats["mean_ratio"]
     checks = {}
     for metric, bound in (tolerances or {}).items():
-        if metric not in LOWER_IS_BETTER:
+        if metric not in ALL_METRICS:
             raise BadInputError(
-                f"--tolerance {metric}: unknown metric (known: {', '.join(LOWER_IS_BETTER)})"
+                f"--tolerance {metric}: unknown metric (known: {', '.join(ALL_METRICS)})"
             )
         if metric not in metrics:
             raise BadInputError(
@@ -665,9 +813,65 @@ def diff(
                 + (" (B has no variance layer)" if metric == "ztest_pass_fraction" else "")
             )
         v = metrics[metric]
-        ok = v <= bound if LOWER_IS_BETTER[metric] else v >= bound
+        if metric == BIAS_METRIC:  # the bias: its distance to 1
+            ok = v is not None and abs(v - 1.0) <= bound
+        else:
+            ok = v <= bound if LOWER_IS_BETTER[metric] else v >= bound
         checks[metric] = (v, float(bound), bool(ok))
-    return DiffResult(metrics, maps, checks, layer, (x.shape[1], x.shape[0]))
+    return DiffResult(
+        metrics,
+        maps,
+        checks,
+        layer,
+        (x.shape[1], x.shape[0]),
+        stats=stats,
+        flip=flip_stats,
+        crop=window,
+        exposure=exposure,
+    )
+
+
+def flip_statistics(values: np.ndarray, bins: int = 100) -> dict[str, Any]:
+    """ꟻLIP's pooled statistics of an error map, as NVIDIA's ꟻLIP tool reports them.
+
+    ``weighted_median``, ``weighted_q1``, ``weighted_q3``: percentiles of the
+    error weighted by the error itself (the value below which the given share
+    of the *total* error lies: the ꟻLIP tool's "weighted median" and
+    "weighted quartiles"); ``median``, ``q1``, ``q3``: plain percentiles of the
+    pixels; ``histogram``: ``bins`` equal bins over [0, 1] (``edges``,
+    ``counts``).
+    """
+    v = np.sort(np.asarray(values, np.float64).ravel())
+    total = float(v.sum())
+    out: dict[str, Any] = {
+        "mean": float(v.mean()),
+        "min": float(v[0]),
+        "max": float(v[-1]),
+        "median": float(np.percentile(v, 50.0)),
+        "q1": float(np.percentile(v, 25.0)),
+        "q3": float(np.percentile(v, 75.0)),
+    }
+    cum = np.cumsum(v) / total if total > 0 else None
+    for key, p in (("weighted_q1", 0.25), ("weighted_median", 0.5), ("weighted_q3", 0.75)):
+        out[key] = 0.0 if cum is None else float(v[min(np.searchsorted(cum, p), v.size - 1)])
+    counts, edges = np.histogram(np.clip(v, 0.0, 1.0), bins=bins, range=(0.0, 1.0))
+    out["histogram"] = {"edges": [float(e) for e in edges], "counts": [int(c) for c in counts]}
+    return out
+
+
+def _crop_window(crop, width: int, height: int) -> tuple[int, int, int, int] | None:
+    if crop is None:
+        return None
+    try:
+        cx, cy, cw, ch = (int(v) for v in crop)
+    except (TypeError, ValueError):
+        raise BadInputError(f"crop {crop!r}: expected X,Y,WIDTH,HEIGHT in pixels") from None
+    if cx < 0 or cy < 0 or cw < 1 or ch < 1 or cx + cw > width or cy + ch > height:
+        raise BadInputError(
+            f"crop {cx},{cy},{cw},{ch}: must lie inside the {width}x{height} image "
+            "(X,Y >= 0, WIDTH,HEIGHT >= 1)"
+        )
+    return cx, cy, cw, ch
 
 
 def _nch(a: np.ndarray) -> int:
@@ -688,7 +892,35 @@ def _diff_layers(x, role: str) -> tuple[dict[str, np.ndarray], str]:
     if isinstance(x, np.ndarray):
         return {"beauty": x}, f"{role} (array)"
     path = Path(x)
-    if path.suffix.lower() != ".exr":
-        raise BadInputError(f"{x}: not an OpenEXR file (.exr)")
-    layers, _ = read_exr(path)
-    return layers, str(x)
+    suffix = path.suffix.lower()
+    if suffix == ".exr":
+        layers, _ = read_exr(path)
+        return layers, str(x)
+    if suffix not in DIFF_IMAGE_SUFFIXES:
+        raise BadInputError(
+            f"{x}: not an image localillum reads (OpenEXR, PNG, Radiance HDR, PFM, JPEG: "
+            f"{', '.join(('.exr', *DIFF_IMAGE_SUFFIXES))})"
+        )
+    return {"beauty": read_linear_rgb(path)}, str(x)
+
+
+#: suffixes :func:`read_linear_rgb` reads (besides .exr)
+DIFF_IMAGE_SUFFIXES = (".png", ".hdr", ".rgbe", ".pfm", ".jpg", ".jpeg")
+
+
+def read_linear_rgb(path: str | os.PathLike) -> np.ndarray:
+    """(H, W, 3) float32 linear RGB of a PNG, Radiance HDR, PFM or JPEG file
+    (Mitsuba's ``Bitmap``: sRGB-encoded 8/16-bit data decoded with the sRGB
+    EOTF, alpha dropped, grey repeated to R, G, B)."""
+    import mitsuba as mi
+
+    path = Path(path)
+    if not path.is_file():
+        raise BadInputError(f"{path}: no such file")
+    try:
+        bmp = mi.Bitmap(str(path))
+        rgb = bmp.convert(mi.Bitmap.PixelFormat.RGB, mi.Struct.Type.Float32, srgb_gamma=False)
+    except Exception as e:  # Mitsuba raises RuntimeError with its own text
+        first = str(e).strip().splitlines()[-1] if str(e).strip() else type(e).__name__
+        raise BadInputError(f"{path}: cannot read the image ({first})") from None
+    return np.array(rgb, dtype=np.float32).reshape(bmp.height(), bmp.width(), 3)

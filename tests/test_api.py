@@ -206,3 +206,16 @@ def test_an_unedited_scene_is_not_read_again(tmp_path):
     li.render(scene)
     assert scene.loaded is loaded and not loaded.edited
     assert counts().get("follow_edits", 0) == n
+
+
+def test_software_and_render_time_attributes_and_html_reprs(tmp_path):
+    """OpenEXR's ``software`` and ``localillum.render_s`` in the file; notebook reprs."""
+    import mitsuba as mi
+
+    from localillum.outputs.exr import read_exr
+
+    img = li.render(li.load("builtin:spheres"), resolution="16x12")
+    _, attrs = read_exr(img.save(tmp_path / "a.exr"))
+    assert attrs["software"] == f"localillum {li.__version__} (Mitsuba {mi.__version__})"
+    assert 0 < attrs["localillum.render_s"] == pytest.approx(img.timings["total_s"], rel=1e-6)
+    assert img._repr_html_().startswith("<figure") and "data:image/png;base64," in img._repr_html_()

@@ -204,9 +204,11 @@ def header_attributes(loaded: LoadedScene, cfg: RenderConfig, variant: str) -> d
     Every :class:`RenderConfig` field is recorded as ``localillum.<field>``
     (ints as ``int``, reals as ``float``, booleans as ``"true"``/``"false"``,
     the resolution as a ``v2i``; ``exponent`` only when set), next to
-    ``software``, ``localillum.version``, ``localillum.scene``,
-    ``localillum.variant``, ``mitsuba.version`` and the camera (``worldToCamera``, ``worldToNDC``:
-    :func:`localillum.gbuffer.camera_matrices`).
+    ``localillum.version``, ``localillum.scene``, ``localillum.variant``,
+    ``mitsuba.version``, OpenEXR's standard ``software``
+    (``localillum 0.1.0 (Mitsuba 3.9.1)``) and the camera (``worldToCamera``,
+    ``worldToNDC``: :func:`localillum.gbuffer.camera_matrices`). The render
+    adds ``localillum.render_s``, its wall time [s] (:func:`render`).
     """
     from dataclasses import fields
 

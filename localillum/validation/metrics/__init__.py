@@ -72,6 +72,14 @@ from .inputs import (
     exposure_scale,
 )
 from .pixel import RELMSE_EPS, relmse, rmse, smape
+from .tails import (
+    BIAS_METRIC,
+    FEATURE_PIXELS,
+    TAIL_METRICS,
+    mean_ratio,
+    tail_metrics,
+    worst_feature,
+)
 from .ztest import (
     EXACT_RTOL,
     ZTEST_ALPHA,
@@ -93,6 +101,8 @@ __all__ = [
     "ZTEST_REQUIRED_PASS_FRACTION",
     "EXACT_RTOL",
     "METRIC_NAMES",
+    "ALL_METRICS",
+    "TAIL_METRICS",
     "METRICS",
     "LOWER_IS_BETTER",
     "exposure_scale",
@@ -113,6 +123,11 @@ __all__ = [
     "compute_metrics",
     "noise_floor",
     "error_maps",
+    "tail_metrics",
+    "worst_feature",
+    "mean_ratio",
+    "BIAS_METRIC",
+    "FEATURE_PIXELS",
 ]
 
 #: ε of relMSE, (x − y)² / (y² + ε) (docs/design.md §8, Rousselle et al. 2011).
@@ -142,9 +157,17 @@ METRICS: Mapping[str, Callable[..., float]] = types.MappingProxyType(
     }
 )
 
-#: report.json name → True when a smaller value is better (only the z-test is not).
+#: Every metric name localillum computes, in report order: the seven of
+#: :data:`METRIC_NAMES`, then the tails (:data:`.tails.TAIL_METRICS`) and the
+#: bias (:data:`.tails.BIAS_METRIC`, ``mean_ratio``). The one list that ``diff``,
+#: ``--model auto`` tolerances, baselines and the reports' ``--recommend`` read.
+ALL_METRICS = (*METRIC_NAMES, *TAIL_METRICS, BIAS_METRIC)
+
+#: metric name → True when a smaller value is better (the z-test's pass
+#: fraction is better larger; the bias, ``mean_ratio``, is better closer to 1
+#: and is in neither direction, so it is not here)
 LOWER_IS_BETTER: Mapping[str, bool] = types.MappingProxyType(
-    {name: name != "ztest_pass_fraction" for name in METRIC_NAMES}
+    {name: name != "ztest_pass_fraction" for name in ALL_METRICS if name != BIAS_METRIC}
 )
 
 
