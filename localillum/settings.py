@@ -369,6 +369,10 @@ def _render_settings() -> dict[str, Setting]:
         S("env_samples", "int", 16, minimum=1, maximum=MAX_SAMPLES, flag="env-samples",
           metavar="K", unit="lights", help="directional lights drawn from an envmap "
           "(--environment directional)"),
+        S("env_ao_samples", "int", 16, minimum=0, maximum=MAX_SAMPLES, flag="env-ao",
+          metavar="SAMPLES", applies="environment=sh9|prefiltered",
+          help="ambient-occlusion rays of an envmap's SH9 / prefiltered light when --ao is 0 "
+          "(unoccluded SH9 is 38 % too bright on the documentation scenes); 0 = unoccluded"),
         S("cutouts", "choice", "direct", choices=c["cutouts"], flag="cutouts",
           help="at mask/null cut-outs: stop as Mitsuba's direct integrator, or continue once "
           "through them and blend by opacity"),

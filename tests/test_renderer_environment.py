@@ -21,7 +21,7 @@ from scenes import envmap_scene, every_delta_light_scene, uv_sphere, write_ply
 
 from localillum.commands import main
 from localillum.outputs.exr import read_exr
-from localillum.renderer import RenderConfig, render
+from localillum.renderer import RenderConfig, ao_rays, render
 from localillum.renderer import environment as env
 from localillum.scene.loader import load_scene
 from localillum.shading import model as M
@@ -331,7 +331,7 @@ def test_sh9_reaches_gouraud_and_flat_with_shadows_and_ao(tmp_path, shading, vis
             cfg = RenderConfig(
                 layers="all",
                 environment="sh9", shading=shading, shadows=shadows, ao_samples=ao,
-                visibility=visibility,
+                visibility=visibility, env_ao_samples=0,  # ao 0: SH9 unoccluded, exact
             )  # fmt: skip
             out = render(loaded, cfg)
             hit = out.layers["coverage"] > 0
@@ -347,7 +347,7 @@ def test_sh9_reaches_gouraud_and_flat_with_shadows_and_ao(tmp_path, shading, vis
 
 def test_sh9_specularity_and_ao_specialize_the_terms(tmp_path):
     loaded = load_scene(str(envmap_scene(tmp_path, ball_bsdf="blinnphong")))
-    sh = render(loaded, RenderConfig(layers="all", environment="sh9"))
+    sh = render(loaded, RenderConfig(layers="all", environment="sh9", env_ao_samples=0))
     assert np.all(sh.layers["specular"] == 0) and np.all(sh.layers["ambient"] == 0)
     amb = render(loaded, RenderConfig(layers="all", environment="ambient"))
     assert np.all(amb.layers["diffuse"] == 0) and amb.layers["ambient"].max() > 0
@@ -358,6 +358,11 @@ def test_sh9_specularity_and_ao_specialize_the_terms(tmp_path):
     assert np.all(ao.layers["diffuse"][hit] <= sh.layers["diffuse"][hit] + 1e-6)
     assert ao.layers["diffuse"][hit].sum() < 0.97 * sh.layers["diffuse"][hit].sum()
     assert ao.variance is not None and ao.variance.max() > 0
+    # the default occludes the environment with env_ao_samples = 16 rays: the
+    # same rays as --ao 16 (unoccluded SH9 is 1.39x too bright; README table)
+    default = render(loaded, RenderConfig(layers="all", environment="sh9"))
+    assert np.array_equal(default.layers["diffuse"], ao.layers["diffuse"])
+    assert ao_rays(RenderConfig(), has_sh=True) == 16 and ao_rays(RenderConfig(), False) == 0
 
 
 @pytest.mark.slow

@@ -77,6 +77,7 @@ __all__ = [
     "render_many",
     "render_iter",
     "plan_render",
+    "ao_rays",
     "header_attributes",
 ]
 
@@ -141,6 +142,7 @@ class RenderConfig:
     materials: str = _default("materials")
     environment: str = _default("environment")
     env_samples: int = _default("env_samples")
+    env_ao_samples: int = _default("env_ao_samples")
     cutouts: str = _default("cutouts")
     visibility: str = _default("visibility")
     layers: tuple[str, ...] = _default("layers")
@@ -249,6 +251,9 @@ class _Prepared:
     lights: PackedLights
     table: MaterialTable
     use_ao: bool
+    #: AO rays per sample: ``ao_samples``, else ``env_ao_samples`` where an
+    #: environment is lit as SH9 / prefiltered (:func:`ao_rays`)
+    ao_samples: int = 0
     elements: ElementShade | None = None
     #: primary rays see emitters: the ``emission`` layer is computed
     emission: bool = False
@@ -284,15 +289,29 @@ def _packed_lights(loaded: LoadedScene, cfg: RenderConfig) -> PackedLights:
     return cache[key]
 
 
+def ao_rays(cfg: RenderConfig, has_sh: bool) -> int:
+    """Ambient-occlusion rays per sample of ``cfg``: ``ao_samples`` when given,
+    else, where an envmap is lit as SH9 or prefiltered light (``has_sh``),
+    ``env_ao_samples``: an environment without visibility is biased (SH9
+    unoccluded is 1.39× Mitsuba's mean on the diffuse documentation envmap
+    scenes, with 16 AO rays 1.03×; README, "Environment maps"). The AO
+    factor multiplies the ambient and environment terms alike."""
+    if cfg.ao_samples > 0:
+        return cfg.ao_samples
+    return cfg.env_ao_samples if has_sh else 0
+
+
 def _prepare(loaded: LoadedScene, cfg: RenderConfig, frame: Frame) -> _Prepared:
     if cfg.shading != "phong":
         mesh_check(loaded, cfg.shading)
     lights = _packed_lights(loaded, cfg)
+    rays = ao_rays(cfg, lights.has_sh)
     prep = _Prepared(
         cfg,
         lights,
         material_table(loaded, cfg.model, cfg.exponent, cfg.materials),
-        (lights.has_ambient or lights.has_sh) and cfg.ao_samples > 0,
+        (lights.has_ambient or lights.has_sh) and rays > 0,
+        ao_samples=rays,
         emission=not loaded.hide_emitters and bool(loaded.light_kinds & set(VISIBLE_KINDS)),
     )
     if cfg.shading != "phong":
@@ -375,7 +394,7 @@ def _surface_values(loaded: LoadedScene, prep: _Prepared, hit: Hit, rng):
         vis = visibility(loaded.mi_scene, si, lights, valid) if cfg.shadows else None
         A = None
         if prep.use_ao:
-            A, rng = ambient_occlusion(loaded.mi_scene, si, n_used, cfg.ao_samples, rng, valid)
+            A, rng = ambient_occlusion(loaded.mi_scene, si, n_used, prep.ao_samples, rng, valid)
         parts = list(
             shade(
                 pts,
@@ -391,7 +410,7 @@ def _surface_values(loaded: LoadedScene, prep: _Prepared, hit: Hit, rng):
             c = mat["k_a"] * lights.ambient_radiance
             if lights.has_sh:
                 c = c + sh_diffuse(mat["k_d"], lights.sh, n_used)
-            variance = ao_variance(1.0, c, A, cfg.ao_samples)
+            variance = ao_variance(1.0, c, A, prep.ao_samples)
         opacity = sp.opacity
         if opacity is not None:  # mask / null: the surface's share of the radiance
             parts = [x * opacity for x in parts]
@@ -592,7 +611,7 @@ def _cost(prep: _Prepared) -> float:
     """Rough cost of one lane-sample relative to a frame with 4 lights and
     shadows (only the first launch's size; later ones are timed)."""
     c = prep.cfg
-    rays = prep.lights.count * (2 if c.shadows else 1) + 2 * (c.ao_samples if prep.use_ao else 0)
+    rays = prep.lights.count * (2 if c.shadows else 1) + 2 * (prep.ao_samples if prep.use_ao else 0)
     return max(1.0, (1 + rays) / 9)
 
 

@@ -309,8 +309,8 @@ def shade_elements(loaded, prep, frame) -> ElementShade:
     A = variance = unoccluded = None
     if prep.use_ao and not at_fragment:
         rng = lane_rng(cfg.seed, dr.arange(mi.UInt32, width))
-        A, _ = ambient_occlusion(scene, esi, n, cfg.ao_samples, rng, lit)
-        var = ao_variance(mat["k_a"], lights.ambient_radiance, A, cfg.ao_samples)
+        A, _ = ambient_occlusion(scene, esi, n, prep.ao_samples, rng, lit)
+        var = ao_variance(mat["k_a"], lights.ambient_radiance, A, prep.ao_samples)
         variance = dr.select(lit, var, 0)
     if fragment_ao:  # the ambient here is the per-light part; k_a·L_a waits for A
         A = 0.0
@@ -359,7 +359,7 @@ def shade_elements(loaded, prep, frame) -> ElementShade:
         scene=scene,
         lights=lights,
         table=table,
-        ao_samples=cfg.ao_samples if fragment_ao else 0,
+        ao_samples=prep.ao_samples if fragment_ao else 0,
         has_specular=table.specular,
     )
 

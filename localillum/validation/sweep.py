@@ -481,6 +481,10 @@ def _label(an: SceneAnalysis, c: RenderConfig) -> str:
             if c.environment == "directional"
             else f"/env-{c.environment}"
         )
+        if c.environment in ("sh9", "prefiltered") and c.ao_samples == 0:
+            default = RenderConfig().env_ao_samples  # the default needs no word
+            if c.env_ao_samples != default:
+                s += f"-ao{c.env_ao_samples}" if c.env_ao_samples else "-unoccluded"
     return s  # (RenderConfig.label() names --materials already where it is not auto)
 
 
