@@ -58,7 +58,7 @@ def breakdown(tmp_path_factory):
 
 def test_lamps_and_sky_are_in_view(breakdown):
     loaded, _ = breakdown
-    out = render_layers(loaded, RenderConfig(**CONFIG, resolution=(24, 18)))
+    out = render_layers(loaded, RenderConfig(**CONFIG, resolution=(24, 18), layers="all"))
     em = out.layers["emission"]
     assert (em > 10).any() and (np.abs(em - 0.3) < 1e-6).any()  # lamp and sky seen
 
@@ -67,7 +67,7 @@ def test_biases_match_a_by_hand_computation(breakdown):
     loaded, pl = breakdown
     Y = np.asarray(LUMINANCE_WEIGHTS, np.float64)
     res = (24, 18)
-    cfg = RenderConfig(**CONFIG, resolution=res)
+    cfg = RenderConfig(**CONFIG, resolution=res, layers="all")
     rays = pixel_centre_rays(loaded, res)
     by = {x["emitter"]: x for x in pl["lights"]}
     assert set(by) == {"sky", "key", "lamp", "panel"}

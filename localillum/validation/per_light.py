@@ -71,7 +71,10 @@ def light_breakdown(
         label = ""
     known = set(RENDER_SETTINGS)
     res = tuple(entry["resolution"])
-    cfg = RenderConfig(**{k: v for k, v in config.items() if k in known}, resolution=res, seed=seed)
+    given = {k: v for k, v in config.items() if k in known and k != "layers"}
+    # the terms each light adds and what the camera sees of the emitters
+    parts = "beauty,ambient,diffuse,specular,emission"
+    cfg = RenderConfig(**given, resolution=res, seed=seed, layers=parts)
     spp = int(entry["reference"]["spp"])
     refs = per_emitter_reference(loaded, spp, seed, res, use_cache)
     out = render_layers(loaded, cfg)
