@@ -52,7 +52,12 @@ def test_diffuse_sun_needs_no_shadows_no_specular_and_no_per_pixel_shading():
     table = format_table(p)  # shown when an assertion fails
     assert p.met and not p.analysis.has_specular and not p.analysis.has_occluders, table
     assert p.chosen.config.shadows is False, table
-    assert p.chosen.config.shading in ("flat", "gouraud"), table
+    # per-vertex shading is chosen where the timing resolves it as faster;
+    # where it cannot tell them apart, the more accurate per-pixel one is
+    per_vertex = [c for c in p.candidates if c.passed and c.config.shading != "phong"]
+    assert p.chosen.config.shading in ("flat", "gouraud") or all(
+        c.timing.overlaps(p.chosen.timing) or c.time_s > p.chosen.time_s for c in per_vertex
+    ), table
     assert (
         _full_resolution_error("builtin:diffuse-sun", p, 1, (256, 256))
         <= MEAN_ONLY["delta_e2000_mean"]
@@ -88,9 +93,12 @@ def test_floating_sphere_keeps_its_small_shadow(tmp_path):
     assert p.met and p.chosen.config.shadows, format_table(p)
     out = render(loaded, p.chosen.config).beauty
     assert np.all(out[shadow] < 0.5 * dark[shadow])  # the shadow is there
-    # a mean-only tolerance trades the shadow away: what the tail criterion prevents
+    # a mean-only tolerance lets a configuration without the shadow pass (and
+    # be chosen where it is resolved as faster): what the tail criterion prevents
     q = plan(loaded, tolerances=MEAN_ONLY)
-    assert q.met and not q.chosen.config.shadows, format_table(q)
+    dark_passing = [c for c in q.candidates if c.passed and not c.config.shadows]
+    assert q.met and dark_passing, format_table(q)
+    assert not any(c.passed for c in p.candidates if not c.config.shadows), format_table(p)
 
 
 def test_coarse_sphere_with_tight_highlight_needs_phong_shading():
@@ -194,3 +202,58 @@ def test_bad_tolerance_is_bad_input(text):
 def test_a_metric_given_twice_is_bad_input():
     with pytest.raises(BadInputError, match="twice"):
         parse_tolerances(["flip_mean=0.1", "flip_mean=0.2"])
+
+
+#: loose enough that flat, Gouraud and Phong shading with shadows all pass on
+#: builtin:shadowed-sphere (ΔE2000 mean 2.0, 3.9 and 0; worst 2×2 10, 14, 0)
+LOOSE = {"delta_e2000_mean": 6.0, "delta_e2000_worst_2x2": 30.0}
+
+
+def _timings(times_of):
+    """A stand-in for sweep.time_candidates: each candidate's warm runs from
+    ``times_of(candidate)`` (no timing runs, no dependence on the machine)."""
+    from localillum.timing import Timing
+
+    def fake(loaded, cands, runs, **_):
+        return {c.label: Timing(1.0, tuple(times_of(c))) for c in cands}, {}
+
+    return fake
+
+
+def test_overlapping_times_choose_the_more_accurate_and_say_so(monkeypatch):
+    """Found: --model auto chose a configuration at 8.09 ms over a more accurate
+    one at 7.24 ms whose range overlapped it (the simplest model won a tie)."""
+    from localillum.validation import planner
+
+    # every candidate's runs overlap every other's: timing cannot order them;
+    # the complexity makes the simpler one's median a little faster
+    noise = (0.9, 1.0, 1.1, 1.2, 0.95, 1.05, 1.15, 1.0)
+    monkeypatch.setattr(
+        planner.sweep,
+        "time_candidates",
+        _timings(lambda c: [1e-3 * (x + 0.001 * sum(c.complexity)) for x in noise]),
+    )
+    p = plan("builtin:shadowed-sphere", resolution=(32, 32), tolerances=LOOSE, use_cache=False)
+    passing = [c for c in p.candidates if c.passed]
+    assert len(passing) > 1, format_table(p)
+    most_accurate = min(
+        passing, key=lambda c: max(c.metrics[m] / t for m, t in p.tolerances.items())
+    )
+    assert p.chosen is most_accurate, format_table(p)
+    assert "as fast within timing resolution" in p.summary()
+    assert [c.label for c in p.as_fast_as_chosen] == [c.label for c in passing if c is not p.chosen]
+
+
+def test_resolved_faster_candidate_wins_over_a_more_accurate_slower_one(monkeypatch):
+    from localillum.validation import planner
+
+    # runs far apart: each candidate's interval is narrow, the simplest clearly fastest
+    monkeypatch.setattr(
+        planner.sweep,
+        "time_candidates",
+        _timings(lambda c: [1e-3 * (1 + sum(c.complexity)) * (1 + 1e-3 * i) for i in range(8)]),
+    )
+    p = plan("builtin:shadowed-sphere", resolution=(32, 32), tolerances=LOOSE, use_cache=False)
+    passing = [c for c in p.candidates if c.passed]
+    assert p.chosen is min(passing, key=lambda c: c.time_s), format_table(p)
+    assert not p.as_fast_as_chosen and "as fast within" not in p.summary()

@@ -373,3 +373,26 @@ def test_per_light_breakdown(quick_report):
     assert all(abs(x["bias"]) < 1e-3 for x in lights)
     page = (quick_report / "report.html").read_text()
     assert "Per-light breakdown" in page and "share of error" in page
+
+
+def test_times_are_at_the_film_resolution_and_say_how(quick_report):
+    """--quick computes errors at 160 px but times at the film's 384×256 (what a
+    user renders at); report.json says how, the tables name timing ties."""
+    report = json.loads((quick_report / "report.json").read_text())
+    (s,) = report["scenes"]
+    tm = s["timing_method"]
+    assert tm["resolution"] == [384, 256] and tm["error_resolution"] == s["resolution"]
+    assert s["resolution"] == [160, 107]
+    assert tm["statistic"] == "median" and tm["resolve"]["rel_ci"] > 0
+    for x in s["results"] + s["mitsuba_ladder"]:
+        t = x["timing"]
+        assert t["min_s"] <= t["q1_s"] <= t["median_s"] <= t["q3_s"] <= t["max_s"]
+        assert t["ci_low_s"] <= t["median_s"] <= t["ci_high_s"]
+        assert isinstance(t["resolved"], bool)
+    labels = {r["label"] for r in s["results"]}
+    for r in s["results"]:
+        assert set(r["time_overlaps"]) <= labels - {r["label"]}
+    md = (quick_report / "report.md").read_text()
+    assert "Times at 384×256 (the film's resolution; errors at 160×107)" in md
+    assert "as fast as (95 % CIs overlap)" in md
+    assert "Times at 384×256" in (quick_report / "report.html").read_text()

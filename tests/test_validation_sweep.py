@@ -153,7 +153,18 @@ def test_timing_statistics():
     t = Timing(cold=5.0, times=(3.0, 1.0, 2.0, 10.0, 2.5))
     assert (t.warm, t.min, t.max, t.runs) == (2.5, 1.0, 10.0, 5)
     assert t.noise == 1.5 and t.compile == 2.5
-    assert t.to_dict() == {"runs": 5, "median_s": 2.5, "min_s": 1.0, "max_s": 10.0, "cold_s": 5.0}
+    assert t.to_dict() == {
+        "runs": 5,
+        "median_s": 2.5,
+        "min_s": 1.0,
+        "max_s": 10.0,
+        "cold_s": 5.0,
+        "q1_s": 2.0,
+        "q3_s": 3.0,
+        "ci_low_s": 1.0,  # 5 runs: no narrower interval reaches 95 %
+        "ci_high_s": 10.0,
+        "resolved": None,
+    }
     with pytest.raises(ValueError):
         Timing(1.0, ())
 

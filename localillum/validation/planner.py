@@ -10,19 +10,21 @@ Built on the sweep engine (:mod:`localillum.validation.sweep`):
 2. **Calibration**: every candidate rendered at the calibration resolution
    (traced G-buffers shared) and compared with a cached Mitsuba reference;
    timed at the *full* resolution as a user renders it, warm, interleaved
-   round-robin (:func:`~.sweep.time_candidates`): the median of
-   :data:`TIMING_RUNS` runs, the spread kept. Results are cached per scene
-   content.
+   round-robin (:func:`~.sweep.time_candidates`): at least
+   :data:`TIMING_RUNS` runs, more until each median's 95 % confidence
+   interval is within 5 % of it or the budget is spent (:data:`RESOLVE`),
+   the spread kept. Results are cached per scene content.
 3. **Choice**: a candidate passes when *every* criterion holds with margin,
    ``metric <= SAFETY × tolerance`` (the calibration is a low-resolution
    estimate). The default criteria are a mean and a tail
    (:data:`DEFAULT_TOLERANCES`): a small shadow or highlight is a tiny
    fraction of the pixels, so a mean alone trades it away. Of the passing
-   candidates, the fastest wins; among those within timing noise of it
-   (:func:`no_slower`) the simplest model (flat < Gouraud < Phong, no shadows
-   < shadows, fewer samples) — no more model than the scene needs. The
-   **runner-up** is the cheapest candidate that failed, with the criterion it
-   failed.
+   candidates, the fastest wins; but the timing cannot tell apart those
+   whose medians' confidence intervals overlap the fastest's
+   (:func:`as_fast`): of these the most accurate is chosen (smallest worst
+   metric / tolerance ratio; then the simplest model), and the summary names
+   them. The **runner-up** is the cheapest candidate that failed, with the
+   criterion it failed.
 
 When nothing passes the planner says so and names the closest candidate
 (smallest worst metric / tolerance ratio); ``render`` then exits 1 unless
@@ -39,7 +41,7 @@ from dataclasses import dataclass
 
 from ..errors import BadInputError
 from ..scene.loader import LoadedScene, load_scene
-from ..timing import Timing
+from ..timing import Resolve, Timing
 from . import sweep
 from .metrics import LOWER_IS_BETTER
 
@@ -52,7 +54,7 @@ __all__ = [
     "Plan",
     "plan",
     "format_table",
-    "no_slower",
+    "as_fast",
 ]
 
 #: metrics a tolerance may bound (every lower-is-better sweep metric)
@@ -63,10 +65,10 @@ TOLERANCE_METRICS = tuple(m for m in sweep.SWEEP_METRICS if LOWER_IS_BETTER.get(
 DEFAULT_TOLERANCES: Mapping[str, float] = {"delta_e2000_mean": 1.0, "delta_e2000_worst_2x2": 10.0}
 #: predicted error must be <= SAFETY × tolerance
 SAFETY = 0.85
-#: candidates this close in time count as equally fast
-TIME_TIE = 1.2
-#: warm timing runs per candidate
+#: warm timing runs per candidate (at least)
 TIMING_RUNS = 5
+#: further rounds until each median is resolved to 5 % (or the budget)
+RESOLVE = Resolve(rel_ci=0.05, max_runs=30, budget_s=30.0)
 #: names in sentences
 METRIC_TITLES = {
     "rmse": "RMSE",
@@ -167,10 +169,10 @@ class Scored:
         return f"{crit}; {t.warm * 1e3:.1f} ms [{t.min * 1e3:.1f}–{t.max * 1e3:.1f}]"
 
 
-def no_slower(c: Scored, ref: Scored) -> bool:
-    """``c`` costs no more than ``ref`` within timing noise: its median is at
-    most :data:`TIME_TIE` × ``ref``'s plus twice both noises (median − fastest)."""
-    return c.time_s <= TIME_TIE * ref.time_s + 2.0 * (c.time_noise_s + ref.time_noise_s)
+def as_fast(c: Scored, ref: Scored) -> bool:
+    """The timing does not resolve ``c`` as slower than ``ref``: the 95 %
+    confidence intervals of their medians overlap (or ``c`` is faster)."""
+    return c.time_s <= ref.time_s or c.timing.overlaps(ref.timing)
 
 
 @dataclass
@@ -184,6 +186,8 @@ class Plan:
     closest: Scored
     calibration_resolution: tuple[int, int]
     cached: bool
+    #: the other passing candidates as fast as the choice within timing resolution
+    as_fast_as_chosen: tuple[Scored, ...] = ()
 
     @property
     def met(self) -> bool:
@@ -205,6 +209,12 @@ class Plan:
             )
         c = self.chosen
         s = f"auto: chose {c.label} for {self.criteria()} {margin}: {c.describe()}"
+        if self.as_fast_as_chosen:
+            s += (
+                "; as fast within timing resolution (95 % intervals of the medians "
+                "overlap), less accurate: "
+                + ", ".join(f"{o.label} ({o.describe()})" for o in self.as_fast_as_chosen)
+            )
         r = self.runner_up
         if r is not None:
             s += f"; runner-up (the cheapest that failed): {r.label} ({r.describe(r.failed_on)})"
@@ -237,17 +247,29 @@ def format_table(p: Plan) -> str:
     w, h = p.calibration_resolution
     lines = [
         f"{p.scene}: calibration {w}x{h} against Mitsuba, timing at full resolution "
-        f"(median of {TIMING_RUNS} warm interleaved runs)" + (" (cached)" if p.cached else "")
+        f"(median of at least {TIMING_RUNS} warm interleaved runs, until its 95 % interval "
+        f"is within {RESOLVE.rel_ci:.0%} or {RESOLVE.budget_s:g} s)"
+        + (" (cached)" if p.cached else "")
     ]
     lines += [f"  analysis: {n}" for n in p.analysis.notes]
     ms = list(p.tolerances)
     head = "".join(f" {m:>22s}" for m in ms)
-    lines.append(f"  {'configuration':44s} {'time [ms]':>9s} {'min–max [ms]':>15s}{head}  verdict")
+    lines.append(
+        f"  {'configuration':44s} {'time [ms]':>9s} {'95% CI [ms]':>15s} "
+        f"{'min–max [ms]':>15s} {'runs':>4s}{head}  verdict"
+    )
     for c in p.candidates:
         mark = "CHOSEN" if c is p.chosen else ("pass" if c.passed else "fail")
+        if c in p.as_fast_as_chosen:
+            mark += " (as fast)"
+        lo, hi = c.timing.ci
+        ci = f"{lo * 1e3:.2f}–{hi * 1e3:.2f}"
         spread = f"{c.timing.min * 1e3:.2f}–{c.timing.max * 1e3:.2f}"
         vals = "".join(f" {c.metrics[m]:22.4g}" for m in ms)
-        lines.append(f"  {c.label:44s} {c.time_s * 1e3:9.2f} {spread:>15s}{vals}  {mark}")
+        lines.append(
+            f"  {c.label:44s} {c.time_s * 1e3:9.2f} {ci:>15s} {spread:>15s} "
+            f"{c.timing.runs:4d}{vals}  {mark}"
+        )
     return "\n".join(lines)
 
 
@@ -290,6 +312,7 @@ def _write_cache(key: str, scored: list[Scored]) -> None:
                 "metrics": s.metrics,
                 "cold_s": s.timing.cold,
                 "times_s": list(s.timing.times),
+                "resolved": s.timing.resolved,
             }
             for s in scored
         },
@@ -333,10 +356,11 @@ def plan(
                 seed,
                 labels,
                 TIMING_RUNS,
+                RESOLVE.to_dict(),
                 mi.__version__,
                 __version__,
                 mi.variant(),
-                "planner-v4",
+                "planner-v5",
             ]
         ).encode()
     ).hexdigest()[:32]
@@ -365,12 +389,13 @@ def plan(
                 metrics[ev.candidate.label] = ev.metrics
         finally:
             bar.close()
-        timings, _ = sweep.time_candidates(full, cands, TIMING_RUNS)
+        timings, _ = sweep.time_candidates(full, cands, TIMING_RUNS, resolve=RESOLVE)
         data = {
             c.label: {
                 "metrics": metrics[c.label],
                 "cold_s": timings[c.label].cold,
                 "times_s": timings[c.label].times,
+                "resolved": timings[c.label].resolved,
             }
             for c in cands
         }
@@ -378,7 +403,11 @@ def plan(
         Scored(
             c,
             dict(data[c.label]["metrics"]),
-            Timing(float(data[c.label]["cold_s"]), tuple(data[c.label]["times_s"])),
+            Timing(
+                float(data[c.label]["cold_s"]),
+                tuple(data[c.label]["times_s"]),
+                data[c.label].get("resolved"),
+            ),
             tol,
         )
         for c in cands
@@ -387,11 +416,12 @@ def plan(
         _write_cache(key, scored)
     scored.sort(key=lambda c: (c.time_s, c.candidate.complexity))
     passing = [c for c in scored if c.passed]
-    chosen = None
+    chosen, tied = None, []
     if passing:
-        tied = [c for c in passing if no_slower(c, passing[0])]
-        chosen = min(tied, key=lambda c: (c.candidate.complexity, c.time_s))
+        tied = [c for c in passing if as_fast(c, passing[0])]
+        chosen = min(tied, key=lambda c: (c.ratio, c.candidate.complexity, c.time_s))
     failed = [c for c in scored if not c.passed]
     runner = failed[0] if failed else None  # sorted by time: the cheapest failure
     closest = min(scored, key=lambda c: (c.ratio, c.time_s))
-    return Plan(label, tol, an, scored, chosen, runner, closest, low_res, cached)
+    others = tuple(c for c in tied if c is not chosen)
+    return Plan(label, tol, an, scored, chosen, runner, closest, low_res, cached, others)

@@ -8,9 +8,12 @@ stages (each with its progress bar):
    another seed, whose difference is the noise floor (every metric, the
    z-test with both references' variances);
 2. **timing**: every configuration rendered as a user renders it and every
-   rung of Mitsuba's spp ladder (``mi.render`` with ``direct``), warm, with
-   the same number of runs, interleaved round-robin; each gets the median,
-   min and max of its runs;
+   rung of Mitsuba's spp ladder (``mi.render`` with ``direct``), at the
+   scene's film resolution (what a user renders at, whatever smaller
+   resolution the errors are computed at), warm, interleaved round-robin,
+   until each median is resolved (:data:`RESOLVE`); each gets the median,
+   quartiles, min, max and the median's confidence interval, and the
+   configurations whose intervals overlap are named;
 3. **configurations**: the grid (:func:`~.sweep.validate_candidates`)
    rendered sharing traced G-buffers, compared with the reference, written
    as EXRs with their error maps;
@@ -28,7 +31,7 @@ from typing import Any
 
 from ..outputs.exr import write_exr
 from ..scene.loader import LoadedScene, load_scene
-from ..timing import Timing
+from ..timing import Resolve, Timing
 from . import sweep
 from .direct import ladder_spps, render_direct_centres, user_render
 from .metrics import ZTEST_REQUIRED_PASS_FRACTION
@@ -43,13 +46,22 @@ LADDER_MAX_DELTA = 64
 LADDER_MAX_DELTA_QUICK = 16
 #: the noise floor of docs/design.md §7's schema (every metric is in noise_floor_all)
 NOISE_FLOOR_KEYS = ("rmse", "delta_e2000_mean", "flip_mean")
-#: warm timing runs per configuration and ladder rung
+#: warm timing runs per configuration and ladder rung (at least; more until resolved)
 RUNS = 5
 RUNS_QUICK = 3
+#: further rounds until each median's 95 % CI is within 5 % of it, or the
+#: budget of warm timing runs is spent (--quick: a smaller budget, never a
+#: smaller resolution)
+RESOLVE = Resolve(rel_ci=0.05, max_runs=30, budget_s=60.0)
+RESOLVE_QUICK = Resolve(rel_ci=0.05, max_runs=15, budget_s=12.0)
 #: how report.json says everything was timed
 TIMING_METHOD = (
-    "warm runs interleaved round-robin with every configuration and ladder rung "
-    "(after one cold run each); time_s is the median"
+    "at the scene's film resolution; one cold run, then warm runs interleaved "
+    "round-robin with every configuration and ladder rung, repeated (for the "
+    "cases not yet resolved) until the median's distribution-free 95 % confidence "
+    "interval is within rel_ci of it, max_runs or the budget; time_s is the median, "
+    "timing gives min/max, quartiles and the interval; time_overlaps names the "
+    "configurations whose intervals overlap (not resolved as faster or slower)"
 )
 
 
@@ -58,8 +70,16 @@ def _safe_name(label: str) -> str:
 
 
 def timing_entry(t: Timing) -> dict[str, Any]:
-    """``time_s`` (the median) and ``timing`` {runs, median_s, min_s, max_s, cold_s}."""
+    """``time_s`` (the median) and ``timing`` (:meth:`Timing.to_dict`)."""
     return {"time_s": t.warm, "timing": t.to_dict()}
+
+
+def time_overlaps(timings: dict[str, Timing]) -> dict[str, list[str]]:
+    """Label → the other labels whose median's confidence interval overlaps its own."""
+    return {
+        a: [b for b, tb in timings.items() if b != a and ta.overlaps(tb)]
+        for a, ta in timings.items()
+    }
 
 
 def validate_scene(
@@ -82,7 +102,10 @@ def validate_scene(
     res = sweep.downscale(
         loaded.film_resolution, max_side or (sweep.QUICK_MAX_SIDE if quick else None)
     )
+    # --runs N: exactly N warm runs; otherwise at least RUNS, more until resolved
+    resolve = None if runs else (RESOLVE_QUICK if quick else RESOLVE)
     runs = runs or (RUNS_QUICK if quick else RUNS)
+    time_res = tuple(int(x) for x in loaded.film_resolution)
     an = sweep.analyze(loaded, res)
     candidates = [c.at(res, seed) for c in sweep.validate_candidates(an, quick)]
     deterministic = an.delta_only
@@ -99,16 +122,25 @@ def validate_scene(
         loaded, ref_spp, seed, res, use_cache, deterministic, exact_rtol, scene_dir
     )
 
-    # 2. timing: local configurations and Mitsuba's ladder, interleaved
+    # 2. timing at the film's resolution: local configurations and Mitsuba's ladder
     ladder_cases = {
-        f"mitsuba {spp} spp": user_render(loaded, res, spp, seed + 1000 + spp) for spp in spps
+        f"mitsuba {spp} spp": user_render(loaded, time_res, spp, seed + 1000 + spp) for spp in spps
     }
-    local_t, ladder_t = sweep.time_candidates(loaded, candidates, runs, others=ladder_cases)
+    local_t, ladder_t = sweep.time_candidates(
+        loaded,
+        [c.at(time_res, seed) for c in candidates],
+        runs,
+        others=ladder_cases,
+        resolve=resolve,
+    )
 
     # 3. configurations, 4. Mitsuba's ladder, the Pareto front over both
     results = _configurations(
         loaded, an, candidates, ref, local_t, deterministic, exact_rtol, out_dir, scene_dir, log
     )
+    overlaps = time_overlaps(local_t)
+    for r in results:
+        r["time_overlaps"] = overlaps[r["label"]]
     ladder = _ladder(loaded, spps, seed, res, ref, ladder_t)
     pts = [(r["time_s"], r["metrics"]["delta_e2000_mean"]) for r in results + ladder]
     for r, f in zip(results + ladder, sweep.pareto_front(pts)):
@@ -124,6 +156,8 @@ def validate_scene(
         deterministic,
         exact_rtol,
         runs,
+        resolve,
+        time_res,
         results,
         ladder,
     )
@@ -247,6 +281,8 @@ def _scene_entry(
     deterministic,
     exact_rtol,
     runs,
+    resolve,
+    time_res,
     results,
     ladder,
 ) -> dict[str, Any]:
@@ -268,8 +304,15 @@ def _scene_entry(
         },
         "timing_method": {
             "runs": int(runs),
+            "min_runs": int(runs),
+            "resolve": None if resolve is None else resolve.to_dict(),
+            "resolution": [int(time_res[0]), int(time_res[1])],
+            "error_resolution": [int(res[0]), int(res[1])],
             "statistic": "median",
+            "spread": "min_s/max_s, quartiles q1_s/q3_s",
+            "confidence_interval": "distribution-free 95 % CI of the median (order statistics)",
             "interleaved": True,
+            "all_resolved": all(x["timing"]["resolved"] is not False for x in results + ladder),
             "description": TIMING_METHOD,
             "local": "localillum.renderer.render(scene, config): trace, shade, read back",
             "mitsuba_ladder": (

@@ -43,7 +43,7 @@ from ..renderer import RenderConfig, RenderOutput, render, render_iter
 from ..scene.emitters import DELTA_KINDS
 from ..scene.loader import DEFAULT_AREA_SAMPLES, LoadedScene
 from ..scene.plugins import PLUGIN_BSDFS  # the registered plugins (docs/design.md §4)
-from ..timing import Timing, time_interleaved
+from ..timing import Resolve, Timing, time_interleaved
 from .metrics import EXACT_RTOL, METRIC_NAMES, metrics_and_maps
 
 __all__ = [
@@ -649,10 +649,13 @@ def time_candidates(
     *,
     others: Mapping[str, Callable[[], object]] | None = None,
     desc: str = "timing",
+    resolve: Resolve | None = None,
 ) -> tuple[dict[str, Timing], dict[str, Timing]]:
     """Time every candidate as a user renders it (``render(loaded, config)``:
-    trace, shade, read back) and every case of ``others`` (Mitsuba's ladder),
-    warm and interleaved round-robin, ``runs`` warm runs each.
+    trace, shade, read back, at the candidate's resolution: the caller sets
+    the user's) and every case of ``others`` (Mitsuba's ladder), warm and
+    interleaved round-robin, ``runs`` warm runs each, or at least ``runs``
+    and more until ``resolve`` stops them.
 
     Returns ``(by candidate label, by name of others)``.
     """
@@ -663,7 +666,7 @@ def time_candidates(
         cases[("other", name)] = fn
     bar = stage(loaded.label, desc, (runs + 1) * len(cases))
     try:
-        t = time_interleaved(cases, runs, progress=lambda: bar.update(1))
+        t = time_interleaved(cases, runs, progress=lambda: bar.update(1), resolve=resolve)
     finally:
         bar.close()
     local = {k[1]: v for k, v in t.items() if k[0] == "local"}

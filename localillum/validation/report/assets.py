@@ -90,6 +90,51 @@ def _ms(r: dict) -> str:
     return s
 
 
+def _ties(s: dict, x: dict) -> str:
+    """The numbers (as on the chart) of the configurations whose median's 95 %
+    confidence interval overlaps ``x``'s: not resolved as faster or slower."""
+    num = {r["label"]: i for i, r in enumerate(s["results"], 1)}
+    return ", ".join(f"#{num[lb]}" for lb in x.get("time_overlaps", []) if lb in num)
+
+
+#: the heading of the column :func:`_ties` fills
+TIES_HEAD = "as fast as (95 % CIs overlap)"
+
+
+def _timing_text(s: dict) -> str:
+    """How the scene's times were measured, in one sentence (from ``timing_method``)."""
+    tm = s.get("timing_method") or {}
+    res = tm.get("resolution")
+    if not res:
+        return ""
+    runs = [
+        x["timing"]["runs"] for x in s["results"] + s.get("mitsuba_ladder", []) if x.get("timing")
+    ]
+    span = (
+        f"{min(runs)}–{max(runs)}"
+        if runs and min(runs) != max(runs)
+        else str(runs[0] if runs else "?")
+    )
+    text = (
+        f"Times at {res[0]}×{res[1]} (the film's resolution"
+        + (
+            f"; errors at {tm['error_resolution'][0]}×{tm['error_resolution'][1]}"
+            if tm.get("error_resolution") and tm["error_resolution"] != res
+            else ""
+        )
+        + f"): median of {span} warm runs interleaved round-robin, in brackets min–max"
+    )
+    rv = tm.get("resolve")
+    if rv:
+        text += (
+            f"; runs repeated until each median's 95 % confidence interval is within "
+            f"{100 * rv['rel_ci']:g} % of it (at most {rv['max_runs']} runs, {rv['budget_s']:g} s)"
+        )
+        if tm.get("all_resolved") is False:
+            text += " — not every median was resolved within that"
+    return text + "."
+
+
 def _percent(x: float, signed: bool = False) -> str:
     v = round(100 * x, 1) + 0.0  # + 0.0: no "-0.0"
     return f"{v:+.1f} %" if signed and v != 0 else f"{v:.1f} %"
@@ -115,7 +160,7 @@ def _ladder_rows(s: dict) -> list[list]:
         [
             x["spp"],
             "★" if x.get("pareto") else "",
-            _msec(x["time_s"]),
+            _ms(x),
             _fmt(x["metrics"]["delta_e2000_mean"]),
             _fmt(x["metrics"]["flip_mean"]),
             _fmt(x["metrics"]["rmse"]),

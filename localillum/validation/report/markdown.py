@@ -12,11 +12,14 @@ from .assets import (
     COLUMNS,
     LADDER_HEAD,
     MAP_SCALES,
+    TIES_HEAD,
     _fmt,
     _ladder_rows,
     _ms,
     _noise_text,
     _per_light_rows,
+    _ties,
+    _timing_text,
     _verdict,
 )
 
@@ -46,7 +49,9 @@ def _md_scene(s: dict, imgs: dict, bars: dict) -> str:
             + "; ".join(f"`{m['shape']}`: {m['mapping']}" for m in s["materials"])
         )
     out += ["", f"![speed–accuracy chart]({imgs['chart']})", ""]
-    head = ["#", "configuration", "kind", "Pareto", "time [ms] (min–max)"]
+    if _timing_text(s):
+        out += [_timing_text(s), ""]
+    head = ["#", "configuration", "kind", "Pareto", "time [ms] (min–max)", TIES_HEAD]
     head += [h for _, h in COLUMNS] + ["check"]
     rows = []
     for i, x in enumerate(s["results"], 1):
@@ -57,6 +62,7 @@ def _md_scene(s: dict, imgs: dict, bars: dict) -> str:
                 _KIND_TEXT.get(x.get("kind"), x.get("kind")),
                 "★" if x.get("pareto") else "",
                 _ms(x),
+                _ties(s, x),
             ]
             + [_fmt(x["metrics"].get(k)) for k, _ in COLUMNS]
             + [_verdict(x)]

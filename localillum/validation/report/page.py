@@ -12,13 +12,16 @@ from .assets import (
     COLUMNS,
     LADDER_HEAD,
     MAP_SCALES,
+    TIES_HEAD,
     _colour_bar_html,
     _fmt,
     _ladder_rows,
     _ms,
     _noise_text,
     _per_light_rows,
+    _ties,
     _timing,
+    _timing_text,
     _verdict,
 )
 
@@ -102,7 +105,7 @@ def _html_scene(s: dict, sid: str, chart_uri: str, imgs: dict, data_uris: dict) 
         "the reference's noise floor.</figcaption></figure>"
     )
     head = ["#", "configuration", "kind", "Pareto", "time [ms]<br><small>median (min–max)</small>"]
-    head += [h_ for _, h_ in COLUMNS] + ["check"]
+    head += [TIES_HEAD] + [h_ for _, h_ in COLUMNS] + ["check"]
     rows = []
     for i, x in enumerate(s["results"], 1):
         v = _verdict(x)
@@ -113,11 +116,14 @@ def _html_scene(s: dict, sid: str, chart_uri: str, imgs: dict, data_uris: dict) 
                 _KIND_TEXT.get(x.get("kind"), html.escape(str(x.get("kind")))),
                 "★" if x.get("pareto") else "",
                 _ms(x),
+                _ties(s, x),
             ]
             + [_fmt(x["metrics"].get(k)) for k, _ in COLUMNS]
             + [f"<span class={v.lower()}>{v}</span>" if v else ""]
         )
     parts.append("<h3>Configurations (numbers as on the chart)</h3>")
+    if _timing_text(s):
+        parts.append(f"<p class=note>{html.escape(_timing_text(s))}</p>")
     parts.append(_html_table(head, rows, " class=results"))
     lad = s.get("mitsuba_ladder", [])
     if lad:
