@@ -244,7 +244,13 @@ def make_frame(loaded, resolution=None, spp: int = 1, seed: int = 0) -> Frame:
     res = loaded.resolution(resolution)
     if spp < 1:
         raise BadInputError(f"--spp {spp} must be >= 1")
-    sensor = make_sensor(loaded.sensor, res, 1, seed, loaded.label)
+    # the pixel-centre sensor at this resolution, made once per scene (its
+    # sampler takes no seed): re-creating it costs ~2.5 ms and kernel launches
+    # per frame, which small frames pay in full
+    sensors = loaded.caches.setdefault("frame_sensor", {})
+    if res not in sensors:
+        sensors[res] = make_sensor(loaded.sensor, res, 1, seed, loaded.label)
+    sensor = sensors[res]
     rfilter = loaded.sensor.film().rfilter() if spp > 1 else None
     to_world = sensor.world_transform()
     return Frame(

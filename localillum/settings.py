@@ -406,7 +406,8 @@ VALIDATE_SETTINGS: dict[str, Setting] = {
                 help="samples per pixel of the Mitsuba reference [1 for delta lights only, "
                 "else 1024; 128 with --quick]"),
         Setting("runs", "int", None, optional=True, minimum=1, maximum=100, flag="runs",
-                metavar="N", help="warm timing runs per configuration [3 with --quick, else 5]"),
+                metavar="N", help="exactly N warm timing runs per configuration [at least 3 "
+                "with --quick, else 5, more until each median is resolved to 5 %]"),
         Setting("seed", "int", 0, minimum=0, maximum=MAX_SEED, flag="seed", metavar="S",
                 help="random seed"),
         Setting("max_side", "int", None, optional=True, minimum=1, maximum=MAX_SIDE,

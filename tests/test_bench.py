@@ -197,3 +197,16 @@ def test_bench_scene_has_the_four_delta_light_types():
         "SpotLight",
     ]
     assert len(loaded.emitter_keys) == 4
+
+
+def test_small_frame_section_against_mitsuba_direct(smoke):
+    sf = smoke["small_frame"]
+    assert sf["resolution"] == [48, 48]
+    cases = {r["case"]: r for r in sf["rows"]}
+    assert set(cases) == {"local", "direct_1spp", "direct_4spp", "direct_16spp"}
+    assert cases["direct_4spp"]["ratio_vs_direct_4spp"] == 1.0
+    for r in cases.values():
+        assert r["runs"] >= 5 and r["min_s"] <= r["q1_s"] <= r["median_s"] <= r["q3_s"]
+    assert _finite(sf["local_vs_direct_4spp"])
+    keys = {t["key"] for t in smoke["targets"]}
+    assert "small_frame_vs_direct4" in keys

@@ -591,3 +591,41 @@ def test_more_samples_per_pixel_converge_to_the_box_filtered_pixel_integral(tmp_
         for n in (1, 32, 256)
     ]
     assert err[0] > 2 * err[1] > 0 and err[1] > err[2]
+
+
+def test_per_frame_setup_is_built_once_per_scene(monkeypatch):
+    """Found (issue 19): every frame re-created its sensor, uploaded its
+    material table and traversed the camera for the header — ~5 ms and three
+    kernel launches a frame, which a 48×48 frame (≈ Mitsuba ``direct`` at 4
+    spp) paid in full. Now built once per scene and resolution, same values."""
+    import localillum.gbuffer as gb
+    import localillum.renderer as rmod
+
+    calls = {"sensor": 0, "table": 0, "camera": 0}
+
+    def counted(name, fn):
+        def wrapper(*a, **k):
+            calls[name] += 1
+            return fn(*a, **k)
+
+        return wrapper
+
+    monkeypatch.setattr(gb, "make_sensor", counted("sensor", gb.make_sensor))
+    monkeypatch.setattr(rmod, "material_table", counted("table", rmod.material_table))
+    monkeypatch.setattr(gb, "camera_matrices", counted("camera", gb.camera_matrices))
+    loaded = load_scene("builtin:spheres")
+    cfg = RenderConfig(resolution=(48, 32))
+    a = render(loaded, cfg)
+    b = render(loaded, cfg)
+    c = render(loaded, RenderConfig(resolution=(48, 32), shading="gouraud", seed=3))
+    assert calls == {"sensor": 1, "table": 1, "camera": 1}, calls
+    fresh = render(load_scene("builtin:spheres"), cfg)
+    for k in fresh.layers:
+        np.testing.assert_array_equal(a.layers[k], fresh.layers[k])
+        np.testing.assert_array_equal(b.layers[k], fresh.layers[k])
+    assert c.attributes["worldToNDC"].tolist() == a.attributes["worldToNDC"].tolist()
+    # another resolution gets its own sensor and camera (not the cached ones)
+    before = calls["sensor"]  # (the fresh scene made its own)
+    d = render(loaded, RenderConfig(resolution=(24, 24)))
+    assert d.layers["beauty"].shape == (24, 24, 3) and calls["sensor"] == before + 1
+    assert d.attributes["worldToNDC"].tolist() != a.attributes["worldToNDC"].tolist()

@@ -56,6 +56,7 @@ from .sections import (
     _light_loop_rows,
     _memory_section,
     _scaling_rows,
+    _small_frame_section,
     _specialization_rows,
 )
 
@@ -168,6 +169,11 @@ def _targets(report: dict, cfg: BenchConfig) -> list[dict]:
                 f"{sw['jobs']} jobs at {sw['resolution']}; warm {sw['gain_warm']:.2f}x",
             )
         )
+    sf = report.get("small_frame")
+    if sf:
+        out.append(
+            _target("small_frame_vs_direct4", sf["local_vs_direct_4spp"], "bench scene at 48x48")
+        )
     loads = report.get("loads")
     if loads:
         worst = max(loads, key=lambda r: r["loads_per_scene"])
@@ -205,6 +211,7 @@ def run_bench(cfg: BenchConfig, variant: str | None = None, *, subprocesses: boo
         + 5
         + 4
         + len(cfg.load_commands)
+        + 1
     )
     bar = progress(total=n_steps, desc=f"bench ({cfg.mode})")
 
@@ -222,6 +229,7 @@ def run_bench(cfg: BenchConfig, variant: str | None = None, *, subprocesses: boo
         report["light_loops"] = _light_loop_rows(cfg, step)
         report["specialization"] = _specialization_rows(cfg, step)
         report["frame"] = _frame_section(cfg, step)
+        report["small_frame"] = _small_frame_section(cfg, step)
         report["scaling"] = {"pixel_light": _scaling_rows(cfg, report["kernel"], step)}
         report["spp_ladder"] = _spp_ladder_section(cfg, step)
         report["exr"] = _exr_section(cfg, step)

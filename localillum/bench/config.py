@@ -29,6 +29,12 @@ TARGETS = (
         4.0,
     ),
     ("loads_per_scene", "scene loads per scene and process, worst command", "<=", 1.0),
+    (
+        "small_frame_vs_direct4",
+        "48x48 local frame (render(), read-back) / Mitsuba direct 4 spp, same scene, warm",
+        "<=",
+        1.0,
+    ),
 )
 
 

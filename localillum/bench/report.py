@@ -146,6 +146,17 @@ def _frame_table(r: dict) -> list[str]:
             f"{a['local_vs_equal_max_rel']:.1e}; "
             f"Mitsuba 1-spp all lights: rel. RMSE {a['single_pass_rel_rmse']:.2f} (noise)"
         )
+    sf = r.get("small_frame")
+    if sf:
+        w, h = sf["resolution"]
+        out += ["", f"small frame {w}x{h} (per-frame fixed cost), warm, interleaved"]
+        out.append(f"{'':24} {'median':>10} {'IQR':>21} {'runs':>5} {'/ direct 4 spp':>15}")
+        for row in sf["rows"]:
+            iqr = f"{_fmt_t(row['q1_s'])}–{_fmt_t(row['q3_s'])}"
+            out.append(
+                f"{row['case']:24} {_fmt_t(row['median_s']):>10} {iqr:>21} {row['runs']:>5} "
+                f"{row['ratio_vs_direct_4spp']:>14.2f}x"
+            )
     return out
 
 

@@ -227,6 +227,36 @@ def _generic_visibility(render_module):
     return original, factory
 
 
+#: the small frame of the fixed-cost row (the size of Mitsuba's own test scenes)
+SMALL_FRAME = (48, 48)
+
+
+def _small_frame_section(cfg: BenchConfig, step) -> dict:
+    """The per-frame fixed cost: ``render()`` of a 48×48 frame of
+    :func:`bench_scene` (1 spp, shadows, default layers, read-back) against
+    Mitsuba ``direct`` (all emitters, ``mi.render``) at 1, 4 and 16 spp of the
+    same scene, warm, interleaved, each synchronized (``dr.sync_thread``)."""
+    from ..renderer import RenderConfig, render
+    from ..scene.loader import load_scene
+    from ..timing import time_interleaved
+    from ..validation.direct import user_render
+
+    loaded = load_scene(bench_scene(SMALL_FRAME))
+    cases = {"local": lambda: render(loaded, RenderConfig(shadows=True))}
+    for spp in (1, 4, 16):
+        cases[f"direct_{spp}spp"] = user_render(loaded, SMALL_FRAME, spp, 1)
+    t = time_interleaved(cases, max(cfg.frame_runs, 5) * 3)
+    step("small frame")
+    base = t["direct_4spp"].warm
+    return {
+        "resolution": list(SMALL_FRAME),
+        "rows": [
+            {"case": k, **v.to_dict(), "ratio_vs_direct_4spp": v.warm / base} for k, v in t.items()
+        ],
+        "local_vs_direct_4spp": t["local"].warm / base,
+    }
+
+
 def _frame_section(cfg: BenchConfig, step) -> dict:
     """Full frame: local model vs Mitsuba ``direct`` on :func:`bench_scene`."""
     import time

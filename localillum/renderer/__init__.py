@@ -231,7 +231,11 @@ def header_attributes(loaded: LoadedScene, cfg: RenderConfig, variant: str) -> d
         elif f.name == "layers":
             value = ",".join(value)
         a[f"localillum.{f.name}"] = value
-    a.update(camera_matrices(loaded.sensor, (w, h)))
+    # per scene and resolution (mi.traverse of the sensor launches kernels)
+    cams = loaded.caches.setdefault("camera_matrices", {})
+    if (w, h) not in cams:
+        cams[(w, h)] = camera_matrices(loaded.sensor, (w, h))
+    a.update({k: np.copy(v) if isinstance(v, np.ndarray) else v for k, v in cams[(w, h)].items()})
     return a
 
 
@@ -281,6 +285,16 @@ def _packed_lights(loaded: LoadedScene, cfg: RenderConfig) -> PackedLights:
     return cache[key]
 
 
+def _material_table(loaded: LoadedScene, cfg: RenderConfig) -> MaterialTable:
+    """The material table of ``cfg`` (cached per the settings it depends on:
+    building it uploads seven arrays, a fixed cost every frame would pay)."""
+    cache = loaded.caches.setdefault("material_table", {})
+    key = (cfg.model, cfg.exponent, cfg.materials)
+    if key not in cache:
+        cache[key] = material_table(loaded, cfg.model, cfg.exponent, cfg.materials)
+    return cache[key]
+
+
 def _prepare(loaded: LoadedScene, cfg: RenderConfig, frame: Frame) -> _Prepared:
     if cfg.shading != "phong":
         mesh_check(loaded, cfg.shading)
@@ -288,7 +302,7 @@ def _prepare(loaded: LoadedScene, cfg: RenderConfig, frame: Frame) -> _Prepared:
     prep = _Prepared(
         cfg,
         lights,
-        material_table(loaded, cfg.model, cfg.exponent, cfg.materials),
+        _material_table(loaded, cfg),
         (lights.has_ambient or lights.has_sh) and cfg.ao_samples > 0,
         emission=not loaded.hide_emitters and bool(loaded.light_kinds & set(VISIBLE_KINDS)),
     )

@@ -31,6 +31,7 @@ exit status 2) with the estimate.
 
 from __future__ import annotations
 
+import functools
 import re
 import resource
 from dataclasses import dataclass
@@ -152,12 +153,16 @@ def _read_int(path: Path) -> int | None:
     return int(text) if text.isdigit() else None
 
 
-def _cgroup_free() -> int | None:
-    """Limit minus usage of this process's cgroup (v2, else v1), if limited."""
+@functools.cache
+def _cgroup_files() -> tuple[tuple[Path, Path], ...]:
+    """(limit, usage) files of this process's memory cgroups (v2, v1), in
+    /proc/self/cgroup's order: a process stays in its cgroup, so this is read
+    once (the files' values are read at every call of :func:`_cgroup_free`)."""
     try:
         lines = Path("/proc/self/cgroup").read_text().splitlines()
     except OSError:
-        return None
+        return ()
+    out = []
     for line in lines:
         parts = line.split(":", 2)
         if len(parts) != 3:
@@ -165,13 +170,17 @@ def _cgroup_free() -> int | None:
         rel = parts[2].lstrip("/")
         if parts[1] == "":  # v2
             d = Path("/sys/fs/cgroup") / rel
-            limit, used = _read_int(d / "memory.max"), _read_int(d / "memory.current")
+            out.append((d / "memory.max", d / "memory.current"))
         elif "memory" in parts[1].split(","):
             d = Path("/sys/fs/cgroup/memory") / rel
-            limit = _read_int(d / "memory.limit_in_bytes")
-            used = _read_int(d / "memory.usage_in_bytes")
-        else:
-            continue
+            out.append((d / "memory.limit_in_bytes", d / "memory.usage_in_bytes"))
+    return tuple(out)
+
+
+def _cgroup_free() -> int | None:
+    """Limit minus usage of this process's cgroup (v2, else v1), if limited."""
+    for limit_file, used_file in _cgroup_files():
+        limit, used = _read_int(limit_file), _read_int(used_file)
         if limit is not None and used is not None and limit < 1 << 60:
             return max(limit - used, 0)
     return None

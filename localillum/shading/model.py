@@ -22,6 +22,7 @@ same structure.
 
 from __future__ import annotations
 
+import functools
 import inspect
 import math
 from collections.abc import Callable, Sequence
@@ -406,7 +407,24 @@ LOOP_CHUNK = 2
 
 
 def _takes_mask(visibility) -> bool:
-    """Whether ``visibility`` accepts a fifth argument: the lanes that need a ray."""
+    """Whether ``visibility`` accepts a fifth argument: the lanes that need a ray.
+
+    (Per code object for plain functions and closures, which renderers make
+    afresh every frame: ``inspect.signature`` costs ~0.4 ms a call.)"""
+    code = getattr(visibility, "__code__", None)
+    if code is not None and not hasattr(visibility, "__wrapped__"):
+        return _code_takes_mask(code, getattr(visibility, "__self__", None) is not None)
+    return _signature_takes_mask(visibility)
+
+
+@functools.lru_cache(maxsize=256)
+def _code_takes_mask(code, bound: bool) -> bool:
+    if code.co_flags & inspect.CO_VARARGS:
+        return True
+    return code.co_argcount - int(bound) >= 5
+
+
+def _signature_takes_mask(visibility) -> bool:
     try:
         params = list(inspect.signature(visibility).parameters.values())
     except (TypeError, ValueError):
