@@ -12,12 +12,14 @@ from .assets import (
     COLUMNS,
     LADDER_HEAD,
     MAP_SCALES,
+    TIES_HEAD,
     WHITE_POINT_TEXT,
     _fmt,
     _ladder_rows,
     _ms,
     _noise_text,
     _per_light_rows,
+    _ties,
     _verdict,
     merged_results,
     timing_text,
@@ -54,7 +56,7 @@ def _md_scene(s: dict, imgs: dict, bars: dict) -> str:
     key = [c for c in COLUMNS if c[0] in ("delta_e2000_mean", "flip_mean")]
     rest = [c for c in COLUMNS if c not in key]
     head = ["#", "time [ms] (min–max)"] + [h for _, h in key] + ["configuration", "kind", "Pareto"]
-    head += [h for _, h in rest] + ["check"]
+    head += [TIES_HEAD] + [h for _, h in rest] + ["check"]
     rows = []
     for group in merged_results(s["results"]):
         x = group[0]
@@ -65,6 +67,7 @@ def _md_scene(s: dict, imgs: dict, bars: dict) -> str:
                 "<br>".join(f"`{g['label']}`" for g in group),
                 _KIND_TEXT.get(x.get("kind"), x.get("kind")),
                 "★" if any(g.get("pareto") for g in group) else "",
+                _ties(s, x),
             ]
             + [_fmt(x["metrics"].get(k)) for k, _ in rest]
             + [_verdict(x)]

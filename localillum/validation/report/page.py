@@ -12,6 +12,7 @@ from .assets import (
     COLUMNS,
     LADDER_HEAD,
     MAP_SCALES,
+    TIES_HEAD,
     WHITE_POINT_TEXT,
     _colour_bar_html,
     _fmt,
@@ -19,6 +20,7 @@ from .assets import (
     _ms,
     _noise_text,
     _per_light_rows,
+    _ties,
     _timing,
     _verdict,
     merged_results,
@@ -114,7 +116,7 @@ def _html_scene(s: dict, sid: str, chart_uri: str, imgs: dict, data_uris: dict) 
     rest = [c for c in COLUMNS if c not in key]
     # key columns first (a phone shows them without scrolling); # stays in view
     head = ["#", "time [ms]<br><small>median (min–max)</small>"] + [h_ for _, h_ in key]
-    head += ["configuration", "kind", "Pareto"] + [h_ for _, h_ in rest] + ["check"]
+    head += ["configuration", "kind", "Pareto", TIES_HEAD] + [h_ for _, h_ in rest] + ["check"]
     rows = []
     for group in merged_results(s["results"]):
         x = group[0]
@@ -135,6 +137,7 @@ def _html_scene(s: dict, sid: str, chart_uri: str, imgs: dict, data_uris: dict) 
                 labels,
                 _KIND_TEXT.get(x.get("kind"), html.escape(str(x.get("kind")))),
                 "★" if any(g.get("pareto") for g in group) else "",
+                _ties(s, x),
             ]
             + [_fmt(x["metrics"].get(k)) for k, _ in rest]
             + [f"<span class={v.lower()}>{v}</span>" if v else ""]
