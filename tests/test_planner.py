@@ -250,7 +250,7 @@ def test_a_metric_given_twice_is_bad_input():
 
 #: loose enough that flat, Gouraud and Phong shading with shadows all pass on
 #: builtin:shadowed-sphere (ΔE2000 mean 2.0, 3.9 and 0; worst 2×2 10, 14, 0)
-LOOSE = {"delta_e2000_mean": 6.0, "delta_e2000_worst_2x2": 30.0}
+LOOSE = {"delta_e2000_mean": 6.0, "delta_e2000_worst_feature": 30.0}
 
 
 def _timings(times_of):
