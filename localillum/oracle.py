@@ -63,21 +63,21 @@ def half_vector(l, v, eps=1e-12):
     return np.where(n2 > eps, h, 0.0)
 
 
-def clamped_power(c, alpha):
+def clamped_power(c, exponent):
     """max(c, 0)^α with 0^0 = 1."""
     c = np.maximum(np.asarray(c, np.float64), 0.0)
-    alpha = np.asarray(alpha, np.float64)
+    exponent = np.asarray(exponent, np.float64)
     with np.errstate(divide="ignore", invalid="ignore", under="ignore"):
-        p = np.power(c, alpha)
-    return np.where(alpha == 0, 1.0, np.where(c > 0, p, 0.0))
+        p = np.power(c, exponent)
+    return np.where(exponent == 0, 1.0, np.where(c > 0, p, 0.0))
 
 
-def phong_lobe(n, l, v, alpha):
-    return clamped_power(dot(reflect(l, n), v), alpha)
+def phong_lobe(n, l, v, exponent):
+    return clamped_power(dot(reflect(l, n), v), exponent)
 
 
-def blinn_phong_lobe(n, l, v, alpha):
-    return clamped_power(dot(n, half_vector(l, v)), alpha)
+def blinn_phong_lobe(n, l, v, exponent):
+    return clamped_power(dot(n, half_vector(l, v)), exponent)
 
 
 def attenuation(d, a, b, c):
@@ -104,18 +104,18 @@ def spot_cosine(cos_theta, cos_cutoff, exponent, has_cone=True):
     return np.where(has_cone, s, 1.0)
 
 
-def shade_light(n, v, l, E, k_d, k_s, alpha, is_phong, normalization="energy"):
+def shade_light(n, v, l, E, k_d, k_s, exponent, is_phong, normalization="energy"):
     """(L_d, L_s) of one light with light term E, as docs/design.md §5."""
     cos_l = dot(n, l)
     lit = (cos_l > 0)[..., None]
     c = np.maximum(cos_l, 0.0)[..., None]
     E = np.asarray(E, np.float64)
-    alpha = np.asarray(alpha, np.float64)
+    exponent = np.asarray(exponent, np.float64)
     is_phong = np.asarray(is_phong, bool)
-    lobe = np.where(is_phong, phong_lobe(n, l, v, alpha), blinn_phong_lobe(n, l, v, alpha))
+    lobe = np.where(is_phong, phong_lobe(n, l, v, exponent), blinn_phong_lobe(n, l, v, exponent))
     L_d = E / np.pi * k_d * c
     if normalization == "energy":
-        norm = np.where(is_phong, (alpha + 2) / (2 * np.pi), (alpha + 8) / (8 * np.pi))
+        norm = np.where(is_phong, (exponent + 2) / (2 * np.pi), (exponent + 8) / (8 * np.pi))
         L_s = k_s * (norm * lobe)[..., None] * E * c
     else:
         L_s = E / np.pi * k_s * lobe[..., None]
@@ -167,7 +167,7 @@ def shade_points(
     k_a,
     k_d,
     k_s,
-    alpha,
+    exponent,
     is_phong,
     lights,
     normalization="energy",
@@ -216,7 +216,7 @@ def shade_points(
                         ct, np.cos(light["cutoff"]), light["exponent"], light.get("has_cone", True)
                     )
             E = att[..., None] * light["intensity"]
-        d_i, s_i = shade_light(n, v, l, E, k_d, k_s, alpha, is_phong, normalization)
+        d_i, s_i = shade_light(n, v, l, E, k_d, k_s, exponent, is_phong, normalization)
         L_d += d_i
         L_s += s_i
     m = front[..., None]

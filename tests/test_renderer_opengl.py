@@ -157,11 +157,11 @@ def _mitsuba_xml(tmp: Path, meshes) -> Path:
     shapes = []
     for name, (V, F, N) in meshes.items():
         ply = write_ply(tmp / f"{name}.ply", V, F, N)
-        k_d, k_s, alpha, two = MATERIALS[name]
+        k_d, k_s, exponent, two = MATERIALS[name]
         bsdf = (
             f'<bsdf type="blinnphong"><rgb name="diffuse_reflectance" value="{_v(k_d)}"/>'
             f'<rgb name="specular_reflectance" value="{_v(k_s)}"/>'
-            f'<float name="exponent" value="{alpha!r}"/></bsdf>'
+            f'<float name="exponent" value="{exponent!r}"/></bsdf>'
         )
         if two:
             bsdf = f'<bsdf type="twosided">{bsdf}</bsdf>'
@@ -245,8 +245,8 @@ def _gl_lights() -> list[dict]:
 
 
 def _gl_material(name: str) -> tuple[dict, dict]:
-    k_d, k_s, alpha, two = MATERIALS[name]
-    front = {"ambient": k_d, "diffuse": k_d, "specular": k_s, "shininess": alpha}
+    k_d, k_s, exponent, two = MATERIALS[name]
+    front = {"ambient": k_d, "diffuse": k_d, "specular": k_s, "shininess": exponent}
     black = {"ambient": [0.0] * 3, "diffuse": [0.0] * 3, "specular": [0.0] * 3, "shininess": 0.0}
     return front, (front if two else black)
 
@@ -401,7 +401,7 @@ def test_gouraud_equals_opengl_fixed_function(gl_case):
     gl = gl["smooth"]
     local = _render_local(xml, tmp, "gouraud")
     # coverage agrees away from edges, and the comparison sees every kind of surface
-    assert np.all(np.abs(gl[..., 3][inner] - 1) < 1e-6)  # GL alpha = d_cm's alpha, 1
+    assert np.all(np.abs(gl[..., 3][inner] - 1) < 1e-6)  # GL exponent = d_cm's exponent, 1
     shapes = np.unique(tri[inner] >> 32)
     assert len(shapes) == len(meshes), shapes
     want = gl[..., :3].astype(np.float64)

@@ -62,11 +62,11 @@ def smooth():
     return em, pf, fine
 
 
-def _lookup(pf, r_world, alpha):
+def _lookup(pf, r_world, exponent):
     packed = M.pack_prefiltered(pf)
     r = np.ascontiguousarray(r_world, np.float32)
     R = mi.Vector3f(r[:, 0], r[:, 1], r[:, 2])
-    out = M.prefiltered_lookup(packed, R, mi.Float(np.asarray(alpha, np.float32)))
+    out = M.prefiltered_lookup(packed, R, mi.Float(np.asarray(exponent, np.float32)))
     return np.asarray(out.numpy(), np.float64).reshape(3, -1).T
 
 
@@ -136,7 +136,7 @@ def test_a_constant_map_is_its_value_at_every_level():
     assert np.allclose(pf.data, np.float32(0.7), rtol=2.5e-7, atol=0)
 
 
-def _weight_mc_free(alpha, mu, is_phong, energy, n=600):
+def _weight_mc_free(exponent, mu, is_phong, energy, n=600):
     """W by a product rule over the sphere about n (θ, φ), the lobe in ω directly."""
     t = (np.arange(n) + 0.5) / n * (np.pi / 2)
     p = (np.arange(2 * n) + 0.5) / (2 * n) * (2 * np.pi)
@@ -146,13 +146,13 @@ def _weight_mc_free(alpha, mu, is_phong, energy, n=600):
     v = np.array([math.sqrt(1 - mu * mu), 0, mu])
     if is_phong:
         rl = 2 * w[..., 2:3] * np.array([0, 0, 1]) - w
-        lobe = np.maximum(rl @ v, 0) ** alpha
-        norm = (alpha + 2) / (2 * np.pi)
+        lobe = np.maximum(rl @ v, 0) ** exponent
+        norm = (exponent + 2) / (2 * np.pi)
     else:
         h = w + v
         h /= np.linalg.norm(h, axis=-1, keepdims=True)
-        lobe = np.maximum(h[..., 2], 0) ** alpha
-        norm = (alpha + 8) / (8 * np.pi)
+        lobe = np.maximum(h[..., 2], 0) ** exponent
+        norm = (exponent + 8) / (8 * np.pi)
     f = norm * lobe * w[..., 2] if energy else lobe / np.pi
     return float(np.sum(f * dA))
 
@@ -171,8 +171,8 @@ def test_lobe_weights_match_a_second_integration(is_phong, normalization):
 
 
 @pytest.mark.slow
-@pytest.mark.parametrize("bsdf, alpha", [("phong", 30.0), ("blinnphong", 200.0), ("phong", 3.0)])
-def test_uniform_envmap_on_a_glossy_sphere_matches_mitsuba_direct(tmp_path, bsdf, alpha):
+@pytest.mark.parametrize("bsdf, exponent", [("phong", 30.0), ("blinnphong", 200.0), ("phong", 3.0)])
+def test_uniform_envmap_on_a_glossy_sphere_matches_mitsuba_direct(tmp_path, bsdf, exponent):
     """Under uniform radiance the split is exact: the render equals Mitsuba's
     ``direct`` up to its noise (and SH9 alone, with no specular, does not)."""
     exr = tmp_path / "flat.exr"
@@ -183,7 +183,7 @@ def test_uniform_envmap_on_a_glossy_sphere_matches_mitsuba_direct(tmp_path, bsdf
         "type": "scene",
         "cam": {"type": "perspective", "to_world": look,
                 "film": {"type": "hdrfilm", "width": 24, "height": 24}},
-        "ball": {"type": "sphere", "bsdf": {"type": bsdf, "exponent": alpha,
+        "ball": {"type": "sphere", "bsdf": {"type": bsdf, "exponent": exponent,
                  "diffuse_reflectance": rgb([0.3, 0.2, 0.1]),
                  "specular_reflectance": rgb([0.5, 0.5, 0.5])}},
         "sky": {"type": "envmap", "filename": str(exr), "scale": 2.0},

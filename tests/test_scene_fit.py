@@ -29,10 +29,10 @@ EXACT_RESIDUAL = 2e-3
 S2 = 1 / math.sqrt(2)
 
 
-def synthetic(pairs, k_d, k_s, alpha, lobe, t=None):
+def synthetic(pairs, k_d, k_s, exponent, lobe, t=None):
     """Targets of the local model itself, (M, N, 3)."""
     t = np.ones((1, 3)) if t is None else np.asarray(t, np.float64)
-    spec = F.lobe_basis(lobe, alpha, pairs.wi, pairs.wo)
+    spec = F.lobe_basis(lobe, exponent, pairs.wi, pairs.wo)
     cd = pairs.wo[:, 2] / np.pi
     return (
         np.asarray(k_d)[None, None, :] * t[:, None, :] * cd[None, :, None]
@@ -94,9 +94,9 @@ def test_lobe_basis_equals_the_render_kernel(rng, lobe):
     # the fit must optimise the model the renderer evaluates: energy_brdf × n·l
     n = 2000
     v, l = unit(rng, n, hemisphere=True), unit(rng, n, hemisphere=True)
-    alpha = rng.uniform(0, 300, n)
+    exponent = rng.uniform(0, 300, n)
     ours = np.concatenate(
-        [F.lobe_basis(lobe, a, v[i : i + 1], l[i : i + 1]) for i, a in enumerate(alpha)]
+        [F.lobe_basis(lobe, a, v[i : i + 1], l[i : i + 1]) for i, a in enumerate(exponent)]
     )
     _, f_s = K.energy_brdf(
         vec(np.tile([0, 0, 1.0], (n, 1))),
@@ -104,14 +104,14 @@ def test_lobe_basis_equals_the_render_kernel(rng, lobe):
         vec(v),
         col(np.zeros((n, 3))),
         col(np.ones((n, 3))),
-        flt(alpha),
+        flt(exponent),
         lobe == "phong",
     )
     kernel = np3(f_s)[:, 0] * l[:, 2]
     assert np.allclose(ours, kernel, rtol=KERNEL_RTOL, atol=1e-6)
 
 
-# (lobe, alpha, v, l) -> N(α)·max(x,0)^α·cos θ_l, hand-computed
+# (lobe, exponent, v, l) -> N(α)·max(x,0)^α·cos θ_l, hand-computed
 LOBE_TABLE = [
     # Blinn-Phong at l = v = n: (α+8)/8π
     (("blinn-phong", 10.0, (0, 0, 1), (0, 0, 1)), 18 / (8 * math.pi)),
@@ -132,8 +132,8 @@ LOBE_TABLE = [
 
 @pytest.mark.parametrize("args,expected", LOBE_TABLE)
 def test_lobe_basis_spot_values(args, expected):
-    lobe, alpha, v, l = args
-    got = F.lobe_basis(lobe, alpha, np.array([v], float), np.array([l], float))[0]
+    lobe, exponent, v, l = args
+    got = F.lobe_basis(lobe, exponent, np.array([v], float), np.array([l], float))[0]
     assert math.isfinite(got)
     assert got == pytest.approx(expected, rel=1e-9, abs=1e-12)
 
@@ -147,8 +147,10 @@ def test_lobe_basis_rejects_an_unknown_lobe():
 def test_the_precomputed_lobe_basis_matches_the_direct_one(rng, lobe):
     p = F.direction_pairs(SMALL)
     b = F._LobeBasis(lobe, p.wi, p.wo)
-    for alpha in (0.0, 1.0, 37.5, 1e4):
-        assert np.allclose(b(alpha), F.lobe_basis(lobe, alpha, p.wi, p.wo), rtol=1e-10, atol=0)
+    for exponent in (0.0, 1.0, 37.5, 1e4):
+        assert np.allclose(
+            b(exponent), F.lobe_basis(lobe, exponent, p.wi, p.wo), rtol=1e-10, atol=0
+        )
 
 
 # ----------------------------------------------------------------- the solver
@@ -178,21 +180,21 @@ def test_golden_section_finds_a_parabola_minimum():
 
 @pytest.mark.parametrize("loss", F.LOSSES)
 @pytest.mark.parametrize(
-    "lobe,k_d,k_s,alpha",
+    "lobe,k_d,k_s,exponent",
     [
         ("blinn-phong", (0.5, 0.3, 0.1), (0.04, 0.05, 0.06), 120.0),
         ("phong", (0.2, 0.2, 0.2), (0.5, 0.4, 0.3), 12.0),
         ("blinn-phong", (0.0, 0.0, 0.0), (0.9, 0.6, 0.3), 2000.0),  # a conductor's k_d = 0
     ],
 )
-def test_fit_recovers_the_parameters_of_a_local_model_target(loss, lobe, k_d, k_s, alpha):
+def test_fit_recovers_the_parameters_of_a_local_model_target(loss, lobe, k_d, k_s, exponent):
     p = F.direction_pairs(F.ISOTROPIC_GRID)
-    S = F.fit_samples(synthetic(p, k_d, k_s, alpha, lobe), np.ones((1, 3)), p, loss)
+    S = F.fit_samples(synthetic(p, k_d, k_s, exponent, lobe), np.ones((1, 3)), p, loss)
     fit = F.fit_from_samples(S, "constant", 1)
     got = fit.lobes[lobe]
     assert fit.best == lobe
     assert got.residual < 1e-4
-    assert got.alpha == pytest.approx(alpha, rel=RECOVER_RTOL)
+    assert got.exponent == pytest.approx(exponent, rel=RECOVER_RTOL)
     assert np.allclose(got.k_d, k_d, rtol=RECOVER_RTOL, atol=1e-4)
     assert np.allclose(got.k_s, k_s, rtol=RECOVER_RTOL, atol=1e-4)
 
@@ -256,7 +258,7 @@ def test_fit_of_localillums_own_plugins_is_exact(plugin, tmp_path, monkeypatch):
     got = fit.lobes[lobe]
     assert fit.best == lobe
     assert got.residual < EXACT_RESIDUAL
-    assert got.alpha == pytest.approx(40.0, rel=RECOVER_RTOL)
+    assert got.exponent == pytest.approx(40.0, rel=RECOVER_RTOL)
     assert np.allclose(got.k_d, 1.0, rtol=RECOVER_RTOL)  # a scale of the texture
     assert np.allclose(got.k_s, [0.2, 0.25, 0.3], rtol=RECOVER_RTOL)
 
@@ -294,8 +296,8 @@ def test_plastic_coating_is_invisible_to_eval():
 # ----------------------------------------------------------------- the cache
 
 
-def _rough(alpha=0.2):
-    return mi.load_dict({"type": "roughconductor", "alpha": alpha, "material": "Cu"})
+def _rough(exponent=0.2):
+    return mi.load_dict({"type": "roughconductor", "alpha": exponent, "material": "Cu"})
 
 
 def test_fit_is_cached_on_disk_and_keyed_by_the_parameters(tmp_path, monkeypatch):
@@ -307,7 +309,7 @@ def test_fit_is_cached_on_disk_and_keyed_by_the_parameters(tmp_path, monkeypatch
     assert again.cached and again.lobes == first.lobes and again.best == first.best
     other = F.fit_bsdf(_rough(0.4), **kw)
     assert not other.cached and other.key != first.key
-    assert other.lobes["blinn-phong"].alpha < first.lobes["blinn-phong"].alpha
+    assert other.lobes["blinn-phong"].exponent < first.lobes["blinn-phong"].exponent
     # the hand rule's parameters are part of the key too
     mapped = F.fit_bsdf(_rough(), mapped=((0, 0, 0), (0.9, 0.6, 0.5), 48.0, "blinn-phong"), **kw)
     assert not mapped.cached and mapped.mapped_residual is not None
@@ -321,7 +323,10 @@ def test_fit_is_cached_on_disk_and_keyed_by_the_parameters(tmp_path, monkeypatch
         lambda d: json.dumps({**d, "key": "0" * 32}),
         lambda d: json.dumps({**d, "version": "fit-v0"}),
         lambda d: json.dumps(
-            {**d, "lobes": {**d["lobes"], "phong": {**d["lobes"]["phong"], "alpha": float("nan")}}}
+            {
+                **d,
+                "lobes": {**d["lobes"], "phong": {**d["lobes"]["phong"], "exponent": float("nan")}},
+            }
         ),
         lambda d: json.dumps({**d, "lobes": {"phong": d["lobes"]["phong"]}}),
     ],

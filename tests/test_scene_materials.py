@@ -29,7 +29,7 @@ def material(**kw) -> ShapeMaterial:
         bsdf_type="blinnphong",
         lobe="blinn-phong",
         k_s=[0.2] * 3,
-        alpha=30.0,
+        exponent=30.0,
         two_sided=False,
         mapped_from="exact (plugin)",
     )
@@ -38,9 +38,9 @@ def material(**kw) -> ShapeMaterial:
 
 BAD = [
     # (kwargs, words the message must contain)
-    (dict(alpha=-1), ["ball", "red", "exponent", "-1"]),
-    (dict(alpha=math.nan), ["exponent", "nan"]),
-    (dict(alpha=math.inf), ["exponent", "inf"]),
+    (dict(exponent=-1), ["ball", "red", "exponent", "-1"]),
+    (dict(exponent=math.nan), ["exponent", "nan"]),
+    (dict(exponent=math.inf), ["exponent", "inf"]),
     (dict(k_s=[0.5, math.nan, 0.5]), ["specular_reflectance", "nan"]),
     (dict(k_s=-0.1), ["specular_reflectance", "-0.1"]),
     (dict(lobe="cook-torrance"), ["lobe", "cook-torrance"]),
@@ -60,7 +60,7 @@ def test_bad_parameters_are_rejected_with_a_clear_message(kwargs, words):
 
 
 def test_extreme_but_valid_values_are_accepted():
-    assert material(alpha=0).alpha == 0 and material(alpha=1e4).alpha == 1e4
+    assert material(exponent=0).exponent == 0 and material(exponent=1e4).exponent == 1e4
     assert material(k_s=0).has_specular is False
     assert material(k_s=[0, 0, 0.1]).has_specular is True
     assert material(kd_scale=0).kd_zero and not material().kd_zero
@@ -92,7 +92,7 @@ def signature(m: ShapeMaterial) -> np.ndarray:
     t = np.asarray(m.bsdf.eval_diffuse_reflectance(si), np.float64).reshape(-1)
     t = np.broadcast_to(t if t.size != 1 else np.full(3, t[0]), 3)[:3]
     k_d = np.where(m.kd_scale > 0, m.kd_scale * t, 0) + m.kd_offset
-    return np.concatenate([k_d, m.k_s, [m.alpha, m.lobe == "phong", m.two_sided]])
+    return np.concatenate([k_d, m.k_s, [m.exponent, m.lobe == "phong", m.two_sided]])
 
 
 def changed(a: ShapeMaterial, b: ShapeMaterial) -> bool:
@@ -112,16 +112,16 @@ CHECKER = {"type": "checkerboard", "color0": 0.1, "color1": 0.3}
 
 
 def test_roughconductor_roughness_is_read_under_mitsubas_names():
-    # Mitsuba 3.9 traverses it as alpha.value: the base commit looked for
+    # Mitsuba 3.9 traverses it as exponent.value: the base commit looked for
     # "alpha" and silently used α_b = 0.1 (α = 198) whatever the scene said
     walter = lambda a: 2 / a**2 - 2  # noqa: E731
-    assert mapped({"type": "roughconductor", "alpha": 0.3}).alpha == pytest.approx(walter(0.3))
-    assert mapped({"type": "roughconductor", "alpha": 0.05}).alpha == pytest.approx(walter(0.05))
+    assert mapped({"type": "roughconductor", "alpha": 0.3}).exponent == pytest.approx(walter(0.3))
+    assert mapped({"type": "roughconductor", "alpha": 0.05}).exponent == pytest.approx(walter(0.05))
     aniso = mapped({"type": "roughconductor", "alpha_u": 0.1, "alpha_v": 0.4})
-    assert aniso.alpha == pytest.approx(walter(0.2))
+    assert aniso.exponent == pytest.approx(walter(0.2))
     assert names(aniso, "alpha_u") and names(aniso, "alpha_v")
     tex = mapped({"type": "roughconductor", "alpha": CHECKER})
-    assert tex.alpha == pytest.approx(walter(0.2))  # the checkerboard's mean
+    assert tex.exponent == pytest.approx(walter(0.2))  # the checkerboard's mean
     assert names(tex, "alpha")
 
 
@@ -352,22 +352,22 @@ def test_delta_only_bsdfs_are_exactly_black_and_say_what_is_not_modelled():
 def test_hand_rules_spot_values():
     # roughplastic defaults: η = 1.49/1.000277 (polypropylene/air), α_b = 0.1
     m = mapped({"type": "roughplastic", "int_ior": 1.5, "ext_ior": 1.0, "alpha": 0.2})
-    assert np.allclose(m.k_s, 0.04) and m.alpha == pytest.approx(48.0)
+    assert np.allclose(m.k_s, 0.04) and m.exponent == pytest.approx(48.0)
     assert np.allclose(m.kd_scale, 1) and np.allclose(m.kd_offset, 0)
     # roughconductor: F0 = ((η−1)² + k²)/((η+1)² + k²) = (1 + 1)/(1 + 1) = 1 for η = 0, k = 1
     c = mapped({"type": "roughconductor", "eta": 0.0, "k": 1.0, "alpha": 0.1})
-    assert np.allclose(c.k_s, 1.0) and c.kd_zero and c.alpha == pytest.approx(198.0)
+    assert np.allclose(c.k_s, 1.0) and c.kd_zero and c.exponent == pytest.approx(198.0)
     # η = 2, k = 0: F0 = 1/9; specular_reflectance scales it
     c = mapped({"type": "roughconductor", "eta": 2.0, "k": 0.0, "specular_reflectance": 0.5})
     assert np.allclose(c.k_s, 0.5 / 9)
     # α_b below 0.01 is clamped, and says so
     s = mapped({"type": "roughconductor", "alpha": 0.001})
-    assert s.alpha == pytest.approx(19998.0) and names(s, "alpha")
+    assert s.exponent == pytest.approx(19998.0) and names(s, "alpha")
 
 
 def test_twosided_and_wrappers_carry_the_nested_material():
     m = mapped({"type": "twosided", "bsdf": {"type": "roughplastic", "alpha": 0.2}})
-    assert m.two_sided and m.bsdf_type == "roughplastic" and m.alpha == pytest.approx(48.0)
+    assert m.two_sided and m.bsdf_type == "roughplastic" and m.exponent == pytest.approx(48.0)
     d = mapped({"type": "twosided", "a": {"type": "diffuse"}, "b": {"type": "roughplastic"}})
     assert d.two_sided and d.bsdf_type == "diffuse"
     assert "back BSDF (roughplastic)" in " ".join(d.approximations)
@@ -395,14 +395,14 @@ def test_fitted_material_records_its_fit_and_lobes():
     # --model phong / blinn-phong: that lobe's own fit
     other = "phong" if f.lobe == "blinn-phong" else "blinn-phong"
     g = f.with_lobe(other)
-    assert g.lobe == other and g.alpha == pytest.approx(f.fit.lobes[other].alpha)
+    assert g.lobe == other and g.exponent == pytest.approx(f.fit.lobes[other].exponent)
     assert np.allclose(g.k_s, f.fit.lobes[other].k_s)
     # a hand-mapped material keeps k_s and α under a forced lobe
     m = mapped({"type": "roughplastic", "alpha": 0.2}).with_lobe("phong")
-    assert m.lobe == "phong" and m.alpha == pytest.approx(48.0)
+    assert m.lobe == "phong" and m.exponent == pytest.approx(48.0)
     d = f.report_dict()
     for key in ("shape", "bsdf", "mode", "mapping", "lobe", "k_d_scale", "k_d_offset", "k_s",
-                "alpha", "approximations", "fit", "mapped_residual"):  # fmt: skip
+                "exponent", "approximations", "fit", "mapped_residual"):  # fmt: skip
         assert key in d
     assert d["fit"]["residual"] == f.fit.residual and set(d["fit"]["lobes"]) == set(M.LOBES)
 

@@ -102,11 +102,11 @@ def _rgb(value) -> dict:
     return {"type": "rgb", "value": list(value)}
 
 
-def _bsdf(mi, plugin: str, alpha: float, k_d=K_D, k_s=K_S):
+def _bsdf(mi, plugin: str, exponent: float, k_d=K_D, k_s=K_S):
     return mi.load_dict(
         {
             "type": plugin,
-            "exponent": float(alpha),
+            "exponent": float(exponent),
             "diffuse_reflectance": _rgb(k_d),
             "specular_reflectance": _rgb(k_s),
         }
@@ -123,7 +123,7 @@ def _si(mi, dr, wi):
 # -- NumPy oracles (float64, docs/design.md §4) -----------------------------------
 
 
-def np_brdf_cos(plugin, wi, wo, k_d, k_s, alpha):
+def np_brdf_cos(plugin, wi, wo, k_d, k_s, exponent):
     """f·cos θ_o of ``phong``/``blinnphong`` in the local frame, one-sided."""
     wi, wo = np.asarray(wi, np.float64), np.asarray(wo, np.float64)
     k_d, k_s = np.asarray(k_d, np.float64), np.asarray(k_s, np.float64)
@@ -131,13 +131,13 @@ def np_brdf_cos(plugin, wi, wo, k_d, k_s, alpha):
     if plugin == "phong":
         r = wo * [-1, -1, 1]  # mirror of wo about n = z
         c = np.sum(r * wi, axis=1)
-        norm = (alpha + 2) / (2 * np.pi)
+        norm = (exponent + 2) / (2 * np.pi)
     else:
         s = wi + wo
         length = np.linalg.norm(s, axis=1)
         c = np.where(length > 0, s[:, 2] / np.where(length > 0, length, 1), 0)
-        norm = (alpha + 8) / (8 * np.pi)
-    lobe = np.maximum(c, 0) ** alpha  # 0^0 = 1
+        norm = (exponent + 8) / (8 * np.pi)
+    lobe = np.maximum(c, 0) ** exponent  # 0^0 = 1
     f = k_d / np.pi + k_s * (norm * lobe)[:, None]
     front = (cos_i > 0) & (cos_o > 0)
     return np.where(front[:, None], f * np.maximum(cos_o, 0)[:, None], 0)
@@ -340,8 +340,8 @@ def test_traverse_exposes_and_updates_parameters(mi, dr):
 
 
 @pytest.mark.parametrize("plugin", ["phong", "blinnphong"])
-@pytest.mark.parametrize("alpha", [0.0, 1.0, 30.0, 500.0])
-def test_eval_matches_numpy_oracle(mi, dr, plugin, alpha):
+@pytest.mark.parametrize("exponent", [0.0, 1.0, 30.0, 500.0])
+def test_eval_matches_numpy_oracle(mi, dr, plugin, exponent):
     rng = np.random.default_rng(12345)
     n = 1 << 14
     wi, wo = _unit(rng, n), _unit(rng, n)
@@ -355,13 +355,13 @@ def test_eval_matches_numpy_oracle(mi, dr, plugin, alpha):
     wo[: n // 2] = near / np.linalg.norm(near, axis=1, keepdims=True)
     wi, wo = wi.astype(np.float32), wo.astype(np.float32)  # what the plugin sees
 
-    bsdf = _bsdf(mi, plugin, alpha)
+    bsdf = _bsdf(mi, plugin, exponent)
     ctx = mi.BSDFContext()
     si = _si(mi, dr, wi)
     got = _np3(bsdf.eval(ctx, si, _vec(mi, wo)))
     value_pdf, _ = bsdf.eval_pdf(ctx, si, _vec(mi, wo))
-    ref = np_brdf_cos(plugin, wi, wo, K_D, K_S, alpha)
-    rtol = EVAL_RTOL + EVAL_RTOL_PER_ALPHA * alpha
+    ref = np_brdf_cos(plugin, wi, wo, K_D, K_S, exponent)
+    rtol = EVAL_RTOL + EVAL_RTOL_PER_ALPHA * exponent
     np.testing.assert_allclose(got, ref, rtol=rtol, atol=1e-7 * ref.max())
     np.testing.assert_array_equal(_np3(value_pdf), got)
     assert np.count_nonzero(ref[:, 0]) > n // 8  # the test saw lit pairs
@@ -374,9 +374,9 @@ def test_eval_hand_computed(mi, dr, plugin):
     up = [[0.0, 0.0, 1.0]]
     k_d, k_s = 0.5, 0.25
     # Normal incidence and exitance: f = k_d/π + k_s·N(α), cos θ_o = 1.
-    alpha = 10.0
-    norm = (alpha + 2) / (2 * math.pi) if plugin == "phong" else (alpha + 8) / (8 * math.pi)
-    bsdf = _bsdf(mi, plugin, alpha, (k_d,) * 3, (k_s,) * 3)
+    exponent = 10.0
+    norm = (exponent + 2) / (2 * math.pi) if plugin == "phong" else (exponent + 8) / (8 * math.pi)
+    bsdf = _bsdf(mi, plugin, exponent, (k_d,) * 3, (k_s,) * 3)
     got = _np3(bsdf.eval(ctx, _si(mi, dr, up), _vec(mi, up)))[0, 0]
     assert got == pytest.approx(k_d / math.pi + k_s * norm, rel=1e-6)
     # α = 0: both lobes are constant, N(0) = 1/π; cos θ_o = 0.6.
@@ -459,15 +459,15 @@ CHI2_CASES = [
 ]
 
 
-@pytest.mark.parametrize("plugin,alpha,theta_i,k_d", CHI2_CASES)
-def test_sampling_chi2(mi, plugin, alpha, theta_i, k_d):
+@pytest.mark.parametrize("plugin,exponent,theta_i,k_d", CHI2_CASES)
+def test_sampling_chi2(mi, plugin, exponent, theta_i, k_d):
     from mitsuba.chi2 import BSDFAdapter, ChiSquareTest, SphericalDomain
 
     t = math.radians(theta_i)
     wi = [math.sin(t), 0.0, math.cos(t)]
     extra = {
         "type": plugin,
-        "exponent": alpha,
+        "exponent": exponent,
         "diffuse_reflectance": _rgb(k_d),
         "specular_reflectance": _rgb(K_S),
     }
@@ -483,7 +483,7 @@ def test_sampling_chi2(mi, plugin, alpha, theta_i, k_d):
         seed=3,
     )
     ok = chi2.run(CHI2_SIGNIFICANCE)
-    label = f"{plugin} α={alpha:g} θi={theta_i:g}° k_d={k_d[0]:g}"
+    label = f"{plugin} α={exponent:g} θi={theta_i:g}° k_d={k_d[0]:g}"
     P_VALUES[label] = chi2.p_value
     print(f"χ² {label}: p = {chi2.p_value:.4g}")
     assert ok, chi2.messages
@@ -533,14 +533,14 @@ ALBEDO_CASES = [
 
 
 @pytest.mark.parametrize("plugin", ["phong", "blinnphong"])
-@pytest.mark.parametrize("alpha,theta_i,k_d,component", ALBEDO_CASES)
-def test_albedo_and_pdf_normalization(mi, dr, plugin, alpha, theta_i, k_d, component):
+@pytest.mark.parametrize("exponent,theta_i,k_d,component", ALBEDO_CASES)
+def test_albedo_and_pdf_normalization(mi, dr, plugin, exponent, theta_i, k_d, component):
     """E[weight] = ∫ f cos dω; ∫ pdf over the sphere <= 1 and = P(sample is valid)."""
     rng = np.random.default_rng(99)
     n = 1 << 18
     t = math.radians(theta_i)
     wi = np.tile([math.sin(t), 0.0, math.cos(t)], (n, 1))
-    bsdf = _bsdf(mi, plugin, alpha, k_d=k_d)
+    bsdf = _bsdf(mi, plugin, exponent, k_d=k_d)
     ctx = mi.BSDFContext()
     if component is not None:
         ctx.component = component
@@ -575,8 +575,8 @@ def test_albedo_and_pdf_normalization(mi, dr, plugin, alpha, theta_i, k_d, compo
 
 
 @pytest.mark.parametrize("plugin", ["phong", "blinnphong"])
-@pytest.mark.parametrize("alpha", [0.0, 1e4])
-def test_edge_cases_are_finite(mi, dr, plugin, alpha):
+@pytest.mark.parametrize("exponent", [0.0, 1e4])
+def test_edge_cases_are_finite(mi, dr, plugin, exponent):
     """α = 0, α = 10⁴, grazing wi, wo = −wi (|l + v| = 0), mirror directions."""
     g = 1e-4
     wis = np.array(
@@ -594,7 +594,7 @@ def test_edge_cases_are_finite(mi, dr, plugin, alpha):
             wi_list.append(wi)
             wo_list.append(wo)
     wi, wo = np.array(wi_list), np.array(wo_list)
-    bsdf = _bsdf(mi, plugin, alpha)
+    bsdf = _bsdf(mi, plugin, exponent)
     ctx = mi.BSDFContext()
     si = _si(mi, dr, wi)
     value = _np3(bsdf.eval(ctx, si, _vec(mi, wo)))
@@ -610,8 +610,10 @@ def test_edge_cases_are_finite(mi, dr, plugin, alpha):
         assert np.all(np.isfinite(_np3(w))) and np.all(np.isfinite(_np1(bs.pdf)))
         assert np.all(np.isfinite(_np3(bs.wo)))
     # α = 10⁴ exactly at the peak: f = k_d/π + k_s·N(α) is large but finite.
-    if alpha == 1e4:
-        norm = (alpha + 2) / (2 * math.pi) if plugin == "phong" else (alpha + 8) / (8 * math.pi)
+    if exponent == 1e4:
+        norm = (
+            (exponent + 2) / (2 * math.pi) if plugin == "phong" else (exponent + 8) / (8 * math.pi)
+        )
         got = _np3(bsdf.eval(ctx, _si(mi, dr, [[0, 0, 1]]), _vec(mi, [[0, 0, 1]])))[0]
         np.testing.assert_allclose(got, np.array(K_D) / math.pi + np.array(K_S) * norm, rtol=1e-2)
 
@@ -797,17 +799,17 @@ def _closed_form(light_name, plugin, p, n, v):
         s = np.where(cos_t >= cos_c, np.maximum(cos_t, 0) ** cfg["exponent"], 0)
         E = E * s[:, None]
         edge |= np.abs(cos_t - cos_c) < EDGE_EPS
-    alpha = MATERIALS[plugin]
+    exponent = MATERIALS[plugin]
     cos_o, cos_i = np.sum(n * l, 1), np.sum(n * v, 1)
     if plugin == "phong":
         r = 2 * cos_o[:, None] * n - l
         c = np.sum(r * v, 1)
-        norm = (alpha + 2) / (2 * np.pi)
+        norm = (exponent + 2) / (2 * np.pi)
     else:
         h = (l + v) / np.linalg.norm(l + v, axis=1, keepdims=True)
         c = np.sum(n * h, 1)
-        norm = (alpha + 8) / (8 * np.pi)
-    f = np.array(K_D) / np.pi + np.array(K_S) * (norm * np.maximum(c, 0) ** alpha)[:, None]
+        norm = (exponent + 8) / (8 * np.pi)
+    f = np.array(K_D) / np.pi + np.array(K_S) * (norm * np.maximum(c, 0) ** exponent)[:, None]
     lit = (cos_o > 0) & (cos_i > 0)
     edge |= np.abs(cos_o) < EDGE_EPS
     return np.where(lit[:, None], f * cos_o[:, None] * E, 0), edge, lit

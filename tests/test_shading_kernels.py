@@ -27,7 +27,7 @@ S2 = 1 / math.sqrt(2)
 S3 = math.sqrt(3) / 2
 
 
-def _shade(n, v, l, E=1.0, k_d=0.0, k_s=0.0, alpha=10.0, phong=False, norm="energy"):
+def _shade(n, v, l, E=1.0, k_d=0.0, k_s=0.0, exponent=10.0, phong=False, norm="energy"):
     d, s = K.shade_light(
         vec([n]),
         vec([v]),
@@ -35,14 +35,14 @@ def _shade(n, v, l, E=1.0, k_d=0.0, k_s=0.0, alpha=10.0, phong=False, norm="ener
         col([[E] * 3]),
         col([[k_d] * 3]),
         col([[k_s] * 3]),
-        flt([alpha]),
+        flt([exponent]),
         is_phong=phong,
         normalization=norm,
     )
     return float(np3(d)[0, 0]), float(np3(s)[0, 0])
 
 
-# (n, v, l, E, k_d, k_s, alpha, phong, normalization) -> (L_d, L_s)
+# (n, v, l, E, k_d, k_s, exponent, phong, normalization) -> (L_d, L_s)
 SHADE_TABLE = [
     # Lambert at normal incidence: k_d/pi * E * 1
     (((0, 0, 1), (0, 0, 1), (0, 0, 1), 1, 1, 0, 10, False, "energy"), (INV_PI, 0)),
@@ -74,15 +74,15 @@ SHADE_TABLE = [
     (((0, 0, 1), (0, 0, 1), (0, 0, -1), 1, 1, 1, 10, True, "classic"), (0, 0)),
     # Grazing light (n.l = 0): nothing
     (((0, 0, 1), (0, 0, 1), (1, 0, 0), 1, 1, 1, 0, False, "classic"), (0, 0)),
-    # alpha = 0: the lobe is 1 everywhere above the horizon; Phong energy 2/2pi * cos60
+    # exponent = 0: the lobe is 1 everywhere above the horizon; Phong energy 2/2pi * cos60
     (((0, 0, 1), (1, 0, 0), (S3, 0, 0.5), 1, 0, 1, 0, True, "energy"), (0, INV_PI * 0.5)),
 ]
 
 
 @pytest.mark.parametrize("args,expected", SHADE_TABLE)
 def test_shade_light_spot_values(args, expected):
-    n, v, l, E, k_d, k_s, alpha, phong, norm = args
-    got = _shade(n, v, l, E, k_d, k_s, alpha, phong, norm)
+    n, v, l, E, k_d, k_s, exponent, phong, norm = args
+    got = _shade(n, v, l, E, k_d, k_s, exponent, phong, norm)
     assert got == pytest.approx(expected, rel=SPOT_RTOL, abs=1e-7)
 
 
@@ -140,23 +140,23 @@ def test_spot_cosine_spot_values(ct, cutoff, e, cone, expected):
     assert got == pytest.approx(expected, rel=SPOT_RTOL, abs=1e-7)
 
 
-# (c, alpha) -> max(c, 0)^alpha with 0^0 = 1
+# (c, exponent) -> max(c, 0)^exponent with 0^0 = 1
 POWER_TABLE = [
     (0.5, 2.0, 0.25),  # plain power
-    (0.0, 0.0, 1.0),  # 0^0 = 1 (limit in alpha)
-    (-0.5, 0.0, 1.0),  # alpha = 0: constant lobe
+    (0.0, 0.0, 1.0),  # 0^0 = 1 (limit in exponent)
+    (-0.5, 0.0, 1.0),  # exponent = 0: constant lobe
     (-0.5, 2.0, 0.0),  # negative cosine clamps to 0
     (1.0, 1e4, 1.0),  # peak of a mirror-like lobe
     (0.99, 1e4, 0.0),  # 0.99^1e4 = 2e-44 underflows in float32
-    (0.0, 1e4, 0.0),  # 0^alpha = 0
+    (0.0, 1e4, 0.0),  # 0^exponent = 0
 ]
 
 
-@pytest.mark.parametrize("c,alpha,expected", POWER_TABLE)
-def test_clamped_power_spot_values(c, alpha, expected):
-    got = np1(K.clamped_power(flt([c]), flt([alpha])))[0]
+@pytest.mark.parametrize("c,exponent,expected", POWER_TABLE)
+def test_clamped_power_spot_values(c, exponent, expected):
+    got = np1(K.clamped_power(flt([c]), flt([exponent])))[0]
     assert got == pytest.approx(expected, rel=SPOT_RTOL, abs=1e-30)
-    assert float(O.clamped_power(c, alpha)) == pytest.approx(expected, rel=1e-12, abs=1e-30)
+    assert float(O.clamped_power(c, exponent)) == pytest.approx(expected, rel=1e-12, abs=1e-30)
 
 
 def test_reflect_and_half_vector_spot_values():
@@ -181,9 +181,9 @@ def random_inputs():
     n, l, v = unit(rng, N_RANDOM), unit(rng, N_RANDOM), unit(rng, N_RANDOM)
     E = rng.uniform(0, 10, (N_RANDOM, 3))
     k_d, k_s = rng.uniform(0, 1, (N_RANDOM, 3)), rng.uniform(0, 1, (N_RANDOM, 3))
-    alpha = np.exp(rng.uniform(np.log(0.1), np.log(1e3), N_RANDOM))
-    alpha[:1000] = 0.0
-    return [_f32(x) for x in (n, v, l, E, k_d, k_s, alpha)]
+    exponent = np.exp(rng.uniform(np.log(0.1), np.log(1e3), N_RANDOM))
+    exponent[:1000] = 0.0
+    return [_f32(x) for x in (n, v, l, E, k_d, k_s, exponent)]
 
 
 @pytest.mark.parametrize("normalization", ["energy", "classic"])
@@ -191,10 +191,10 @@ def random_inputs():
 def test_shade_light_matches_oracle(random_inputs, normalization, phong):
     """1e5 seeded inputs: relative error within RTOL plus float32 conditioning.
 
-    The condition number of c^alpha in c is alpha/c and that of cos(l) is
-    1/cos, so the tolerance is RTOL + DOT_EPS (1/cos_l + alpha/c).
+    The condition number of c^exponent in c is exponent/c and that of cos(l) is
+    1/cos, so the tolerance is RTOL + DOT_EPS (1/cos_l + exponent/c).
     """
-    n, v, l, E, k_d, k_s, alpha = random_inputs
+    n, v, l, E, k_d, k_s, exponent = random_inputs
     d, s = K.shade_light(
         vec(n),
         vec(v),
@@ -202,16 +202,16 @@ def test_shade_light_matches_oracle(random_inputs, normalization, phong):
         col(E),
         col(k_d),
         col(k_s),
-        flt(alpha),
+        flt(exponent),
         is_phong=phong,
         normalization=normalization,
     )
     d, s = np3(d), np3(s)
-    od, os_ = O.shade_light(n, v, l, E, k_d, k_s, alpha, phong, normalization)
+    od, os_ = O.shade_light(n, v, l, E, k_d, k_s, exponent, phong, normalization)
     cos_l = np.abs(O.dot(n, l))
     c = np.abs(O.dot(O.reflect(l, n), v) if phong else O.dot(n, O.half_vector(l, v)))
     tol_d = RTOL + DOT_EPS / np.maximum(cos_l, 1e-12)
-    tol_s = RTOL + DOT_EPS * (1 / np.maximum(cos_l, 1e-12) + alpha / np.maximum(c, 1e-12))
+    tol_s = RTOL + DOT_EPS * (1 / np.maximum(cos_l, 1e-12) + exponent / np.maximum(c, 1e-12))
     assert np.all(np.abs(d - od) <= tol_d[:, None] * np.abs(od) + 1e-12)
     assert np.all(np.abs(s - os_) <= tol_s[:, None] * np.abs(os_) + 1e-12)
     assert (od > 0).mean() > 0.4 and (os_ > 0).mean() > 0.2  # the test sees lit points
@@ -222,10 +222,10 @@ def test_shade_light_matches_oracle(random_inputs, normalization, phong):
 
 
 def test_lobes_match_oracle(random_inputs):
-    n, v, l, *_, alpha = random_inputs
+    n, v, l, *_, exponent = random_inputs
     for kern, orac in ((K.phong_lobe, O.phong_lobe), (K.blinn_phong_lobe, O.blinn_phong_lobe)):
-        got = np1(kern(vec(n), vec(l), vec(v), flt(alpha)))
-        ref = orac(n, l, v, alpha)
+        got = np1(kern(vec(n), vec(l), vec(v), flt(exponent)))
+        ref = orac(n, l, v, exponent)
         assert np.all(np.isfinite(got))
         assert np.allclose(got, ref, rtol=1e-3, atol=1e-6)
 
@@ -260,7 +260,7 @@ def test_attenuation_matches_oracle(rng):
 # ---------------------------------------------------------------- edge cases
 
 
-def _shade_all(n, v, l, E=(1, 1, 1), alpha=10.0, two_sided=False, norm="energy", phong=True):
+def _shade_all(n, v, l, E=(1, 1, 1), exponent=10.0, two_sided=False, norm="energy", phong=True):
     nn, front = K.orient_normal(vec(n), vec(v), two_sided)
     d, s = K.shade_light(
         nn,
@@ -269,7 +269,7 @@ def _shade_all(n, v, l, E=(1, 1, 1), alpha=10.0, two_sided=False, norm="energy",
         col(E),
         col([(0.5, 0.5, 0.5)] * len(n)),
         col([(0.5, 0.5, 0.5)] * len(n)),
-        flt(np.broadcast_to(alpha, len(n))),
+        flt(np.broadcast_to(exponent, len(n))),
         is_phong=phong,
         normalization=norm,
         active=front,
@@ -290,8 +290,8 @@ def test_edge_cases_finite(norm, phong):
         (z, (0, 0, -1), z),  # back face
     ]
     n, v, l = (np.array([c[i] for c in cases], float) for i in range(3))
-    for alpha in (0.0, 1e4):
-        d, s = _shade_all(n, v, l, alpha=alpha, norm=norm, phong=phong)
+    for exponent in (0.0, 1e4):
+        d, s = _shade_all(n, v, l, exponent=exponent, norm=norm, phong=phong)
         assert np.all(np.isfinite(d)) and np.all(np.isfinite(s))
         # every case except the grazing view contributes nothing
         assert np.all(d[[0, 1, 3, 4, 5]] == 0) and np.all(s[[0, 1, 3, 4, 5]] == 0)

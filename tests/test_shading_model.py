@@ -49,10 +49,10 @@ def test_shade_matches_oracle_with_every_light_type(rng, normalization):
     n = unit(rng, N_POINTS)
     v = O.normalize(np.array([0.2, -0.3, 4.0]) - p)
     k_d, k_s = rng.uniform(0, 1, (N_POINTS, 3)), rng.uniform(0, 1, (N_POINTS, 3))
-    alpha = rng.uniform(1, 60, N_POINTS)
+    exponent = rng.uniform(1, 60, N_POINTS)
     is_phong = rng.uniform(size=N_POINTS) < 0.5
     f = lambda a: np.asarray(a, np.float32).astype(np.float64)  # noqa: E731
-    p, n, v, k_d, k_s, alpha = map(f, (p, n, v, k_d, k_s, alpha))
+    p, n, v, k_d, k_s, exponent = map(f, (p, n, v, k_d, k_s, exponent))
     pts = M.ShadingPoints(
         p=vec(p, mi.Point3f),
         n=vec(n),
@@ -60,7 +60,7 @@ def test_shade_matches_oracle_with_every_light_type(rng, normalization):
         k_a=col(k_d),
         k_d=col(k_d),
         k_s=col(k_s),
-        alpha=flt(alpha),
+        exponent=flt(exponent),
         is_phong=mi.Bool(is_phong),
     )
     out = M.shade(pts, M.pack_lights(LIGHTS), normalization=normalization)
@@ -71,7 +71,7 @@ def test_shade_matches_oracle_with_every_light_type(rng, normalization):
         k_d,
         k_d,
         k_s,
-        alpha,
+        exponent,
         is_phong,
         _oracle_lights(),
         normalization,
@@ -84,7 +84,7 @@ def test_shade_matches_oracle_with_every_light_type(rng, normalization):
     assert np.mean(ref[2] > 0) > 0.2
 
 
-def _point(n=(0, 0, 1), k_s=0.0, alpha=1.0, **extra) -> M.ShadingPoints:
+def _point(n=(0, 0, 1), k_s=0.0, exponent=1.0, **extra) -> M.ShadingPoints:
     """Shading points at the origin seen from +z, k_a = k_d = 0.5 (``n``: one
     normal, or a tuple of per-lane component lists)."""
     return M.ShadingPoints(
@@ -94,7 +94,7 @@ def _point(n=(0, 0, 1), k_s=0.0, alpha=1.0, **extra) -> M.ShadingPoints:
         k_a=mi.Color3f(0.5),
         k_d=mi.Color3f(0.5),
         k_s=mi.Color3f(k_s),
-        alpha=mi.Float(alpha),
+        exponent=mi.Float(exponent),
         **extra,
     )
 
@@ -122,7 +122,7 @@ def test_per_light_ambient_only_in_classic():
 
 
 def test_back_face_and_missed_pixels_are_black():
-    pts = _point(n=([0, 0], [0, 0], [1, -1]), k_s=0.5, alpha=10, valid=mi.Bool([False, True]))
+    pts = _point(n=([0, 0], [0, 0], [1, -1]), k_s=0.5, exponent=10, valid=mi.Bool([False, True]))
     out = M.shade(pts, M.pack_lights([PointLight([0, 0, 2], [1, 1, 1]), AmbientLight([1, 1, 1])]))
     assert np.all(np3(out.total) == 0)
 
@@ -145,7 +145,7 @@ def test_unoriented_shading_lights_every_point_with_its_normal(rng, light_loop):
         k_a=col(k_d),
         k_d=col(k_d),
         k_s=col(k_s),
-        alpha=mi.Float(20.0),
+        exponent=mi.Float(20.0),
         two_sided=True,
     )
     lights = M.pack_lights(LIGHTS)
@@ -172,7 +172,7 @@ def test_unoriented_shading_lights_every_point_with_its_normal(rng, light_loop):
     flipped = M.shade(pts, lights, normalization="classic")
     assert not np.allclose(np3(flipped.diffuse)[away], ref[1][away], rtol=RTOL, atol=ATOL)
     # a zero normal is lit by nothing, not even the ambient
-    zero = _point(n=(0, 0, 0), k_s=0.5, alpha=10)
+    zero = _point(n=(0, 0, 0), k_s=0.5, exponent=10)
     assert np.all(np3(M.shade(zero, lights, orient=False).total) == 0)
 
 
@@ -215,10 +215,10 @@ def _random_points(rng, count=20_000, static_lobe=False):
     n = unit(rng, count)
     v = O.normalize(np.array([0.2, -0.3, 4.0]) - p)
     k_d, k_s = rng.uniform(0, 1, (count, 3)), rng.uniform(0, 1, (count, 3))
-    alpha = rng.uniform(1, 60, count)
+    exponent = rng.uniform(1, 60, count)
     is_phong = rng.uniform(size=count) < 0.5
     f = lambda a: np.asarray(a, np.float32).astype(np.float64)  # noqa: E731
-    p, n, v, k_d, k_s, alpha = map(f, (p, n, v, k_d, k_s, alpha))
+    p, n, v, k_d, k_s, exponent = map(f, (p, n, v, k_d, k_s, exponent))
 
     def v3(a, cls=mi.Vector3f):  # aligned buffers: the same kernel in every process
         return cls(*(_aligned(a[:, k]) for k in range(3)))
@@ -230,10 +230,10 @@ def _random_points(rng, count=20_000, static_lobe=False):
         k_a=v3(k_d, mi.Color3f),
         k_d=v3(k_d, mi.Color3f),
         k_s=v3(k_s, mi.Color3f),
-        alpha=mi.Float(_aligned(alpha)),
+        exponent=mi.Float(_aligned(exponent)),
         is_phong=False if static_lobe else mi.Bool(_aligned(is_phong)),
     )
-    return pts, (p, n, v, k_d, k_s, alpha, np.zeros(count, bool) if static_lobe else is_phong)
+    return pts, (p, n, v, k_d, k_s, exponent, np.zeros(count, bool) if static_lobe else is_phong)
 
 
 def _parts(out):
@@ -251,9 +251,9 @@ def test_symbolic_loop_equals_unrolled_and_oracle(rng, count, normalization):
     loop = _parts(M.shade(pts, packed, normalization=normalization, light_loop="loop"))
     unrolled = _parts(M.shade(pts, packed, normalization=normalization, light_loop="unroll"))
     auto = _parts(M.shade(pts, packed, normalization=normalization))
-    p, n, v, k_d, k_s, alpha, is_phong = arrays
+    p, n, v, k_d, k_s, exponent, is_phong = arrays
     ref = O.shade_points(
-        p, n, v, k_d, k_d, k_s, alpha, is_phong, _oracle_lights(lights), normalization
+        p, n, v, k_d, k_d, k_s, exponent, is_phong, _oracle_lights(lights), normalization
     )
     for a, b, c, want, part in zip(loop, unrolled, auto, ref, ("ambient", "diffuse", "specular")):
         # the same operations summed in the same order: bit for bit
@@ -414,12 +414,12 @@ def _many_light_scene(w=48, h=36):
     def rgb(v):
         return {"type": "rgb", "value": [float(x) for x in np.broadcast_to(v, 3)]}
 
-    def bp(k_d, k_s, alpha):
+    def bp(k_d, k_s, exponent):
         return {
             "type": "blinnphong",
             "diffuse_reflectance": rgb(k_d),
             "specular_reflectance": rgb(k_s),
-            "exponent": float(alpha),
+            "exponent": float(exponent),
         }
 
     def look_at(o, t):

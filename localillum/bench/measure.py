@@ -119,7 +119,7 @@ def _synthetic_points(width: int, height: int, *, diffuse_only=False, static_lob
         k_a=v3(g.k_d, mi.Color3f),
         k_d=v3(g.k_d, mi.Color3f),
         k_s=v3(g.k_s, mi.Color3f),
-        alpha=mi.Float(_aligned(g.alpha)),
+        exponent=mi.Float(_aligned(g.exponent)),
         is_phong=False if static_lobe else mi.Bool(_aligned(g.is_phong)),
         valid=mi.Bool(_aligned(g.valid)),
     )
@@ -134,11 +134,11 @@ def _oracle(g, lights, idx=None):
     from .. import oracle
 
     sel = (lambda a: a) if idx is None else (lambda a: a[idx])
-    p, n, v, k_d, k_s, alpha = (
-        sel(x).astype(np.float64) for x in (g.p, g.n, g.v, g.k_d, g.k_s, g.alpha)
+    p, n, v, k_d, k_s, exponent = (
+        sel(x).astype(np.float64) for x in (g.p, g.n, g.v, g.k_d, g.k_s, g.exponent)
     )
     return oracle.shade_points(
-        p, n, v, k_d, k_d, k_s, alpha, sel(g.is_phong), oracle.from_lights(lights)
+        p, n, v, k_d, k_d, k_s, exponent, sel(g.is_phong), oracle.from_lights(lights)
     )
 
 

@@ -24,7 +24,7 @@ class SyntheticGBuffer:
     v: np.ndarray
     k_d: np.ndarray
     k_s: np.ndarray
-    alpha: np.ndarray
+    exponent: np.ndarray
     is_phong: np.ndarray
     valid: np.ndarray
 
@@ -56,10 +56,10 @@ def synthetic_gbuffer(width: int = 1024, height: int = 1024, seed: int = 0) -> S
     N = p.shape[0]
     k_d = np.where(sphere[:, None], [0.8, 0.3, 0.2], [0.6, 0.6, 0.6]) * rng.uniform(0.9, 1, (N, 1))
     k_s = np.where(sphere[:, None], [0.4, 0.4, 0.4], [0.05, 0.05, 0.05])
-    alpha = np.where(sphere, 60.0, 8.0)
+    exponent = np.where(sphere, 60.0, 8.0)
     f32 = lambda a: np.ascontiguousarray(a, dtype=np.float32)  # noqa: E731
     return SyntheticGBuffer(
-        width, height, f32(p), f32(n), f32(-d), f32(k_d), f32(k_s), f32(alpha), sphere, valid
+        width, height, f32(p), f32(n), f32(-d), f32(k_d), f32(k_s), f32(exponent), sphere, valid
     )
 
 

@@ -38,11 +38,11 @@ def kernel_table(width: int = 1024, height: int = 1024, n_lights: int = 8, runs:
         k_a=V3(g.k_d, mi.Color3f),
         k_d=V3(g.k_d, mi.Color3f),
         k_s=V3(g.k_s, mi.Color3f),
-        alpha=mi.Float(g.alpha),
+        exponent=mi.Float(g.exponent),
         is_phong=mi.Bool(g.is_phong),
         valid=mi.Bool(g.valid),
     )
-    dr.eval(pts.p, pts.n, pts.v, pts.k_d, pts.k_s, pts.alpha, pts.is_phong, pts.valid)
+    dr.eval(pts.p, pts.n, pts.v, pts.k_d, pts.k_s, pts.exponent, pts.is_phong, pts.valid)
     packed = pack_lights(lights)
     result = {}
 
@@ -52,7 +52,7 @@ def kernel_table(width: int = 1024, height: int = 1024, n_lights: int = 8, runs:
 
     t_jit = time_jit(run_jit, runs)
     olights = oracle.from_lights(lights)
-    p64 = [x.astype(np.float64) for x in (g.p, g.n, g.v, g.k_d, g.k_s, g.alpha)]
+    p64 = [x.astype(np.float64) for x in (g.p, g.n, g.v, g.k_d, g.k_s, g.exponent)]
 
     def run_np():
         result["np"] = oracle.shade_points(

@@ -28,7 +28,7 @@ __all__ = ["MaterialTable", "material_table", "point_materials", "PLUGIN_BSDFS"]
 @dataclass
 class MaterialTable:
     k_s: Any  # Color3f, one entry per shape
-    alpha: Any
+    exponent: Any
     is_phong: Any  # Bool per shape
     two_sided: Any
     kd_scale: Any  # Color3f: factor of eval_diffuse_reflectance (0: conductors)
@@ -58,21 +58,23 @@ def material_table(
     ks = np.array([m.k_s for m in mats], np.float32).reshape(-1, 3)
     kd_s = np.array([m.kd_scale for m in mats], np.float32).reshape(-1, 3)
     kd_o = np.array([m.kd_offset for m in mats], np.float32).reshape(-1, 3)
-    alpha = [m.alpha for m in mats]
+    exponents = [m.exponent for m in mats]
     if exponent is not None:
         if not any(m.bsdf_type in PLUGIN_BSDFS for m in mats):
             raise BadInputError(
                 f"{loaded.label}: exponent = {exponent:g} overrides phong/blinnphong BSDFs, "
                 "but the scene has none"
             )
-        alpha = [float(exponent) if m.bsdf_type in PLUGIN_BSDFS else a for m, a in zip(mats, alpha)]
+        exponents = [
+            float(exponent) if m.bsdf_type in PLUGIN_BSDFS else a for m, a in zip(mats, exponents)
+        ]
 
     def static(values):
         return values[0] if len(set(values)) == 1 else None
 
     return MaterialTable(
         k_s=mi.Color3f(ks[:, 0], ks[:, 1], ks[:, 2]),
-        alpha=mi.Float(np.array(alpha, np.float32)),
+        exponent=mi.Float(np.array(exponents, np.float32)),
         is_phong=mi.Bool(np.array(phong)),
         two_sided=mi.Bool(np.array(two)),
         kd_scale=mi.Color3f(kd_s[:, 0], kd_s[:, 1], kd_s[:, 2]),
@@ -102,7 +104,7 @@ def point_materials(table: MaterialTable, shape_index, k_d, si, active) -> dict:
         k_d=k_d,
         k_a=k_a,
         k_s=k_s,
-        alpha=g(mi.Float, table.alpha),
+        exponent=g(mi.Float, table.exponent),
         is_phong=table.static_phong
         if table.static_phong is not None
         else g(mi.Bool, table.is_phong),

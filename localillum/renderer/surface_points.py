@@ -88,12 +88,12 @@ def surface_points(loaded, si, v, shape_index, valid, two_sided) -> SurfacePoint
         out.perturbed = any_pert
         out.terminator_a2 = a2
     if opaque:
-        alpha = mi.Float(1.0)
+        opacity = mi.Float(1.0)
         for i, s in opaque:
             m = valid & (shape_index == i)
             a = mi.Float(0.0) if s.null else mi.Float(1.0)
             for tex in s.opacity:
                 a = a * dr.clip(tex.eval_1(si, m), 0.0, 1.0)
-            alpha = dr.select(m, a, alpha)
-        out.opacity = alpha
+            opacity = dr.select(m, a, opacity)
+        out.opacity = opacity
     return out

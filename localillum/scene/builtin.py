@@ -92,13 +92,13 @@ def _rgb(value: float | Sequence[float]) -> dict:
     return {"type": "rgb", "value": v}
 
 
-def _phong(k_d, k_s, alpha: float, lobe: str = "blinnphong") -> dict:
+def _phong(k_d, k_s, exponent: float, lobe: str = "blinnphong") -> dict:
     """A ``phong`` / ``blinnphong`` plugin BSDF dict."""
     return {
         "type": lobe,
         "diffuse_reflectance": _rgb(k_d),
         "specular_reflectance": _rgb(k_s),
-        "exponent": float(alpha),
+        "exponent": float(exponent),
     }
 
 

@@ -110,7 +110,7 @@ __all__ = [
 ]
 
 #: changes whenever the fit's method changes (part of the disk cache key)
-FIT_VERSION = "fit-v3"
+FIT_VERSION = "fit-v4"  # v4: the exponent is "exponent" (was "alpha")
 LOSSES = ("cbrt", "linear")
 DEFAULT_LOSS = "cbrt"
 LOBES = ("blinn-phong", "phong")
@@ -259,7 +259,7 @@ def lobe_cosine(lobe: str, wi: np.ndarray, wo: np.ndarray) -> np.ndarray:
     raise ValueError(f"lobe {lobe!r}: one of {', '.join(LOBES)}")
 
 
-def lobe_basis(lobe: str, alpha: float, wi: np.ndarray, wo: np.ndarray) -> np.ndarray:
+def lobe_basis(lobe: str, exponent: float, wi: np.ndarray, wo: np.ndarray) -> np.ndarray:
     r"""The specular basis :math:`N(\alpha)\max(x,0)^\alpha\cos\theta_o` of the fit [1/sr].
 
     The same formula as the render's kernels (:func:`localillum.shading.kernels.energy_brdf`
@@ -267,11 +267,13 @@ def lobe_basis(lobe: str, alpha: float, wi: np.ndarray, wo: np.ndarray) -> np.nd
     or r·v with r = 2(n·l)n − l (``"phong"``, N = (α+2)/2π); 0^0 = 1.
     """
     x = lobe_cosine(lobe, wi, wo)
-    N = (alpha + 8) / (8 * np.pi) if lobe == "blinn-phong" else (alpha + 2) / (2 * np.pi)
+    N = (exponent + 8) / (8 * np.pi) if lobe == "blinn-phong" else (exponent + 2) / (2 * np.pi)
     cos_o = wo[:, 2]
     pos = x > 0
     with np.errstate(divide="ignore", over="ignore", under="ignore"):
-        p = np.where(pos, np.exp(alpha * np.log(np.where(pos, x, 1.0))), 0.0 if alpha > 0 else 1.0)
+        p = np.where(
+            pos, np.exp(exponent * np.log(np.where(pos, x, 1.0))), 0.0 if exponent > 0 else 1.0
+        )
     return N * p * cos_o
 
 
@@ -285,10 +287,14 @@ class _LobeBasis:
         self.log_x = np.log(np.where(self.pos, x, 1.0))
         self.cos_o = wo[:, 2]
 
-    def __call__(self, alpha: float) -> np.ndarray:
-        N = (alpha + 8) / (8 * np.pi) if self.lobe == "blinn-phong" else (alpha + 2) / (2 * np.pi)
+    def __call__(self, exponent: float) -> np.ndarray:
+        N = (
+            (exponent + 8) / (8 * np.pi)
+            if self.lobe == "blinn-phong"
+            else (exponent + 2) / (2 * np.pi)
+        )
         with np.errstate(under="ignore"):
-            p = np.where(self.pos, np.exp(alpha * self.log_x), 0.0 if alpha > 0 else 1.0)
+            p = np.where(self.pos, np.exp(exponent * self.log_x), 0.0 if exponent > 0 else 1.0)
         return N * p * self.cos_o
 
 
@@ -334,11 +340,11 @@ def _model(S: FitSamples, a, b, spec):
     )
 
 
-def residual(S: FitSamples, k_d, k_s, alpha: float, lobe: str) -> float:
+def residual(S: FitSamples, k_d, k_s, exponent: float, lobe: str) -> float:
     """The fit residual (module docs) of parameters ``k_d`` (factor of the
-    basis ``t``), ``k_s``, ``alpha`` and ``lobe`` on ``S``; 0 when the target is 0."""
+    basis ``t``), ``k_s``, ``exponent`` and ``lobe`` on ``S``; 0 when the target is 0."""
     g, _ = loss_transform(S.loss, S.y, S.pairs.weight)
-    spec = lobe_basis(lobe, float(alpha), S.pairs.wi, S.pairs.wo)
+    spec = lobe_basis(lobe, float(exponent), S.pairs.wi, S.pairs.wo)
     m = _model(S, np.asarray(k_d, np.float64), np.asarray(k_s, np.float64), spec)
     w = S.pairs.weight[None, :, None]
     gy = g(S.y)
@@ -436,14 +442,14 @@ class LobeFit:
     lobe: str
     k_d: tuple[float, float, float]
     k_s: tuple[float, float, float]
-    alpha: float
+    exponent: float
     residual: float
 
 
 def _search_alpha(S: FitSamples, basis: _LobeBasis, W: np.ndarray):
     """argmin over α of the weighted L2 with weights ``W``, each α with its
     best (k_d, k_s) ≥ 0: a log grid, then golden section around its best point.
-    Returns ``(alpha, k_d, k_s)``."""
+    Returns ``(exponent, k_d, k_s)``."""
     mo = _moments(S, W)
     memo: dict[float, float] = {}
 
@@ -491,19 +497,19 @@ def fit_lobe(S: FitSamples, lobe: str) -> LobeFit:
         return LobeFit(lobe, (0.0,) * 3, (0.0,) * 3, 0.0, 0.0)
     basis = _LobeBasis(lobe, S.pairs.wi, S.pairs.wo)
     W = np.broadcast_to(S.pairs.weight[None, :, None], S.y.shape)
-    alpha, a, b = _search_alpha(S, basis, W)
-    best = (residual(S, a, b, alpha, lobe), alpha, a, b)
+    exponent, a, b = _search_alpha(S, basis, W)
+    best = (residual(S, a, b, exponent, lobe), exponent, a, b)
     if S.loss != "linear":
         for _ in range(IRLS_ITERATIONS):
-            W = _secant_weights(S, _model(S, a, b, basis(alpha)))
-            alpha, a, b = _search_alpha(S, basis, W)
-            r = residual(S, a, b, alpha, lobe)
+            W = _secant_weights(S, _model(S, a, b, basis(exponent)))
+            exponent, a, b = _search_alpha(S, basis, W)
+            r = residual(S, a, b, exponent, lobe)
             if r < best[0]:
-                best = (r, alpha, a, b)
-    r, alpha, a, b = best
+                best = (r, exponent, a, b)
+    r, exponent, a, b = best
     k_d = tuple(float(v) for v in a)
     k_s = tuple(float(v) for v in b)
-    return LobeFit(lobe, k_d, k_s, float(alpha), float(r))
+    return LobeFit(lobe, k_d, k_s, float(exponent), float(r))
 
 
 @dataclass
@@ -560,10 +566,10 @@ class MaterialFit:
                 str(v["lobe"]),
                 tuple(float(x) for x in v["k_d"]),
                 tuple(float(x) for x in v["k_s"]),
-                float(v["alpha"]),
+                float(v["exponent"]),
                 float(v["residual"]),
             )
-            vals = [*lf.k_d, *lf.k_s, lf.alpha, lf.residual]
+            vals = [*lf.k_d, *lf.k_s, lf.exponent, lf.residual]
             if (
                 lf.lobe != k
                 or len(lf.k_d) != 3
@@ -658,11 +664,11 @@ def cache_key(bsdf, diffuse_basis: str, grid, uv_side: int, loss: str, mapped=No
 
 
 def _mapped_json(mapped) -> list:
-    k_d, k_s, alpha, lobe = mapped
+    k_d, k_s, exponent, lobe = mapped
     return [
         [float(x) for x in np.broadcast_to(k_d, 3)],
         [float(x) for x in np.broadcast_to(k_s, 3)],
-        float(alpha),
+        float(exponent),
         str(lobe),
     ]
 
@@ -722,7 +728,7 @@ def fit_bsdf(
     anisotropic
         Sample the azimuth φ_h of the half vector too (else one φ_h).
     mapped
-        ``(k_d, k_s, alpha, lobe)`` of a hand rule (k_d the factor of the
+        ``(k_d, k_s, exponent, lobe)`` of a hand rule (k_d the factor of the
         diffuse basis): its residual on the same samples is recorded.
     """
     if diffuse_basis not in ("texture", "constant"):

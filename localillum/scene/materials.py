@@ -189,7 +189,7 @@ class ShapeMaterial:
     bsdf_type: str  # the XML plugin name of the BSDF (inside twosided & co.)
     lobe: str  # "phong" | "blinn-phong"
     k_s: np.ndarray
-    alpha: float
+    exponent: float
     two_sided: bool
     mapped_from: str
     bsdf: Any = field(repr=False, default=None)  # the mi.BSDF (the twosided inner one if wrapped)
@@ -214,7 +214,7 @@ class ShapeMaterial:
         self.k_s = check_rgb(owner, "specular_reflectance", self.k_s)
         self.kd_scale = check_rgb(owner, "diffuse scale", self.kd_scale)
         self.kd_offset = check_rgb(owner, "diffuse offset", self.kd_offset)
-        self.alpha = check_scalar(owner, "exponent", self.alpha)
+        self.exponent = check_scalar(owner, "exponent", self.exponent)
         if self.lobe not in LOBES:
             raise BadInputError(f"{owner}: lobe = {self.lobe!r} must be one of {', '.join(LOBES)}")
         self.two_sided = bool(self.two_sided)
@@ -252,7 +252,7 @@ class ShapeMaterial:
             "k_d_scale": [float(x) for x in self.kd_scale],
             "k_d_offset": [float(x) for x in self.kd_offset],
             "k_s": [float(x) for x in self.k_s],
-            "alpha": float(self.alpha),
+            "exponent": float(self.exponent),
             "two_sided": self.two_sided,
             "approximations": list(self.approximations),
             "fit": None if self.fit is None else self.fit.report_dict(),
@@ -543,9 +543,9 @@ def _wrapped_material(label: str, shape, bsdf, two_sided: bool = False) -> Shape
     bid = inner.id() or bsdf.id() or "bsdf"
     kind = plugin_name(inner)
 
-    def make(lobe, k_s, alpha, mapped_from, mode="mapped", **kw):
+    def make(lobe, k_s, exponent, mapped_from, mode="mapped", **kw):
         return ShapeMaterial(
-            sid, bid, kind, lobe, k_s, alpha, two_sided, mapped_from, inner,
+            sid, bid, kind, lobe, k_s, exponent, two_sided, mapped_from, inner,
             mode=mode, approximations=notes + kw.pop("extra", []), **kw,
         )  # fmt: skip
 
@@ -699,7 +699,7 @@ def _lobe_params(fit, lobe: str, basis: str) -> dict:
     return dict(
         lobe=lobe,
         k_s=np.asarray(lf.k_s, np.float64),
-        alpha=float(lf.alpha),
+        exponent=float(lf.exponent),
         kd_scale=k_d if basis == "texture" else np.zeros(3),
         kd_offset=np.zeros(3) if basis == "texture" else k_d,
     )
@@ -718,7 +718,7 @@ def _from_lobe_fit(base: ShapeMaterial, fit, lobe: str) -> ShapeMaterial:
         k_s_texture=None,
         mapped_from=(
             f"{base.bsdf_type} fitted → {lobe} (k_d = {np.round(lf.k_d, 4).tolist()} "
-            f"[{basis}], k_s = {np.round(lf.k_s, 4).tolist()}, α = {lf.alpha:.4g}; "
+            f"[{basis}], k_s = {np.round(lf.k_s, 4).tolist()}, α = {lf.exponent:.4g}; "
             f"residual {lf.residual:.4f})"
         ),
         **p,
@@ -735,7 +735,7 @@ def fitted_material(
     varying = _spatially_varying(bsdf)
     mapped = None
     if not m.needs_fit:
-        mapped = (m.kd_scale if basis == "texture" else m.kd_offset, m.k_s, m.alpha, m.lobe)
+        mapped = (m.kd_scale if basis == "texture" else m.kd_offset, m.k_s, m.exponent, m.lobe)
     try:
         fit = _fit.fit_bsdf(
             bsdf, diffuse_basis=basis, spatially_varying=varying, use_cache=use_cache,

@@ -111,56 +111,56 @@ def half_vector(l: ArrayT, v: ArrayT) -> ArrayT:
     return dr.select(ok, s * dr.rsqrt(dr.select(ok, n2, 1)), 0)
 
 
-def clamped_power(c: ArrayT, alpha: ArrayT) -> ArrayT:
+def clamped_power(c: ArrayT, exponent: ArrayT) -> ArrayT:
     r"""``max(c, 0)^α`` for α >= 0, with :math:`0^0 = 1` (the limit in α).
 
     Computed as ``exp2(α·log2 c)`` for ``c > 0``; exact 0 for ``c <= 0``
     and α > 0; 1 for α = 0. Finite for α = 10⁴ (underflows to 0).
     """
     pos = c > 0
-    p = dr.exp2(alpha * dr.log2(dr.select(pos, c, 1)))
-    return dr.select(pos, p, dr.select(alpha == 0, 1, 0))
+    p = dr.exp2(exponent * dr.log2(dr.select(pos, c, 1)))
+    return dr.select(pos, p, dr.select(exponent == 0, 1, 0))
 
 
-def phong_lobe(n: ArrayT, l: ArrayT, v: ArrayT, alpha) -> Any:
+def phong_lobe(n: ArrayT, l: ArrayT, v: ArrayT, exponent) -> Any:
     r"""Phong's specular lobe :math:`\max(\mathbf r\cdot\mathbf v, 0)^\alpha` (Phong 1975)."""
-    return clamped_power(dr.dot(reflect(l, n), v), alpha)
+    return clamped_power(dr.dot(reflect(l, n), v), exponent)
 
 
-def blinn_phong_lobe(n: ArrayT, l: ArrayT, v: ArrayT, alpha) -> Any:
+def blinn_phong_lobe(n: ArrayT, l: ArrayT, v: ArrayT, exponent) -> Any:
     r"""Blinn's lobe :math:`\max(\mathbf n\cdot\mathbf h, 0)^\alpha` (Blinn 1977)."""
-    return clamped_power(dr.dot(n, half_vector(l, v)), alpha)
+    return clamped_power(dr.dot(n, half_vector(l, v)), exponent)
 
 
-def specular_lobe(n, l, v, alpha, is_phong) -> Any:
+def specular_lobe(n, l, v, exponent, is_phong) -> Any:
     """Phong lobe where ``is_phong`` else Blinn-Phong.
 
     ``is_phong`` is a Python bool (only one lobe is built: the kernel stays
     specialized) or a per-lane Dr.Jit ``Bool`` (both are built and selected).
     """
     if isinstance(is_phong, bool):
-        return phong_lobe(n, l, v, alpha) if is_phong else blinn_phong_lobe(n, l, v, alpha)
-    return dr.select(is_phong, phong_lobe(n, l, v, alpha), blinn_phong_lobe(n, l, v, alpha))
+        return phong_lobe(n, l, v, exponent) if is_phong else blinn_phong_lobe(n, l, v, exponent)
+    return dr.select(is_phong, phong_lobe(n, l, v, exponent), blinn_phong_lobe(n, l, v, exponent))
 
 
-def phong_normalization(alpha):
+def phong_normalization(exponent):
     r"""Energy normalization of the Phong lobe, :math:`(\alpha+2)/(2\pi)` [1/sr]."""
-    return (alpha + 2) * (0.5 * dr.inv_pi)
+    return (exponent + 2) * (0.5 * dr.inv_pi)
 
 
-def blinn_phong_normalization(alpha):
+def blinn_phong_normalization(exponent):
     r"""Energy normalization of the Blinn-Phong lobe, :math:`(\alpha+8)/(8\pi)` [1/sr]."""
-    return (alpha + 8) * (0.125 * dr.inv_pi)
+    return (exponent + 8) * (0.125 * dr.inv_pi)
 
 
-def lobe_normalization(alpha, is_phong):
+def lobe_normalization(exponent, is_phong):
     """:func:`phong_normalization` where ``is_phong`` else Blinn-Phong's."""
     if isinstance(is_phong, bool):
-        return phong_normalization(alpha) if is_phong else blinn_phong_normalization(alpha)
-    return dr.select(is_phong, phong_normalization(alpha), blinn_phong_normalization(alpha))
+        return phong_normalization(exponent) if is_phong else blinn_phong_normalization(exponent)
+    return dr.select(is_phong, phong_normalization(exponent), blinn_phong_normalization(exponent))
 
 
-def energy_brdf(n, l, v, k_d, k_s, alpha, is_phong):
+def energy_brdf(n, l, v, k_d, k_s, exponent, is_phong):
     r"""The energy-normalized BRDF of the ``phong``/``blinnphong`` plugins [1/sr].
 
     .. math:: f = \frac{k_d}{\pi} + k_s\,\frac{\alpha+2}{2\pi}\max(\mathbf r\cdot\mathbf v,0)^\alpha
@@ -169,7 +169,9 @@ def energy_brdf(n, l, v, k_d, k_s, alpha, is_phong):
     Returns ``(f_d, f_s)``; no cosine and no horizon test here.
     """
     f_d = k_d * dr.inv_pi
-    f_s = k_s * (lobe_normalization(alpha, is_phong) * specular_lobe(n, l, v, alpha, is_phong))
+    f_s = k_s * (
+        lobe_normalization(exponent, is_phong) * specular_lobe(n, l, v, exponent, is_phong)
+    )
     return f_d, f_s
 
 
@@ -253,7 +255,7 @@ def shade_light(
     E,
     k_d,
     k_s,
-    alpha,
+    exponent,
     *,
     is_phong=False,
     normalization: str = "energy",
@@ -286,9 +288,9 @@ def shade_light(
     L_d = finite_or_zero(dr.select(lit, e_pi * (k_d * cos_c), 0))
     if not specular:
         return L_d, full_like(L_d, 0.0)
-    lobe = specular_lobe(n, l, v, alpha, is_phong)
+    lobe = specular_lobe(n, l, v, exponent, is_phong)
     if normalization == "energy":
-        s = lobe_normalization(alpha, is_phong) * lobe * cos_c
+        s = lobe_normalization(exponent, is_phong) * lobe * cos_c
         L_s = E * (k_s * s)
     elif normalization == "classic":
         L_s = e_pi * (k_s * lobe)

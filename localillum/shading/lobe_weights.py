@@ -30,11 +30,11 @@ LEVEL_EXPONENTS = tuple(
 W_ANGLES = 65
 
 
-def _phong_weight(alpha: float, mu: np.ndarray, energy: bool, n: int = 2000) -> np.ndarray:
+def _phong_weight(exponent: float, mu: np.ndarray, energy: bool, n: int = 2000) -> np.ndarray:
     """∫_{Ω+(n)} f·cos of the Phong lobe about r (energy: (α+2)/2π (ω·r)^α (n·ω);
     classic: (ω·r)^α / π), for n·v = n·r = μ."""
     u = (np.arange(n) + 0.5) / n  # u = c^(α+1): ∫ c^α g(c) dc = ∫ g du / (α+1)
-    c = u ** (1.0 / (alpha + 1.0))
+    c = u ** (1.0 / (exponent + 1.0))
     s = np.sqrt(np.maximum(1 - c * c, 0))
     mu = np.asarray(mu, np.float64)[:, None]
     a = mu * c[None, :]
@@ -47,18 +47,18 @@ def _phong_weight(alpha: float, mu: np.ndarray, energy: bool, n: int = 2000) -> 
             2 * math.pi * a,
             2 * (a * np.arccos(ratio) + np.sqrt(np.maximum(b * b - a * a, 0))),
         )
-        return (alpha + 2) / (2 * math.pi) / (alpha + 1) * g.mean(axis=1)
+        return (exponent + 2) / (2 * math.pi) / (exponent + 1) * g.mean(axis=1)
     g = np.where(inside, 2 * math.pi, 2 * np.arccos(ratio))  # ∫ [a + b cos φ > 0] dφ
-    return g.mean(axis=1) / (math.pi * (alpha + 1))
+    return g.mean(axis=1) / (math.pi * (exponent + 1))
 
 
 def _blinn_weight(
-    alpha: float, mu: np.ndarray, energy: bool, nu: int = 256, nphi: int = 128
+    exponent: float, mu: np.ndarray, energy: bool, nu: int = 256, nphi: int = 128
 ) -> np.ndarray:
     """∫_{Ω+(n)} f·cos of the Blinn-Phong lobe, integrated over the half vector h
     (dω = 4 (v·h) dω_h), for n·v = μ."""
     u = (np.arange(nu) + 0.5) / nu  # u = cos^(α+1) θ_h
-    ch = u ** (1.0 / (alpha + 1.0))
+    ch = u ** (1.0 / (exponent + 1.0))
     sh = np.sqrt(np.maximum(1 - ch * ch, 0))
     phi = (np.arange(nphi) + 0.5) * (math.pi / nphi)  # symmetric in φ: [0, π] × 2
     out = []
@@ -67,9 +67,9 @@ def _blinn_weight(
         vh = sv * sh[:, None] * np.cos(phi)[None, :] + m * ch[:, None]
         cos_o = 2 * vh * ch[:, None] - m  # n·ω, ω = 2(v·h)h − v
         ok = (vh > 0) & (cos_o > 0)
-        f = (alpha + 8) / (8 * math.pi) * cos_o if energy else np.full_like(cos_o, 1 / math.pi)
+        f = (exponent + 8) / (8 * math.pi) * cos_o if energy else np.full_like(cos_o, 1 / math.pi)
         val = np.where(ok, f * 4 * vh, 0.0)
-        out.append(val.mean() * 2 * math.pi / (alpha + 1))
+        out.append(val.mean() * 2 * math.pi / (exponent + 1))
     return np.array(out)
 
 

@@ -68,7 +68,7 @@ class ShadingPoints:
 
     ``p`` position [m], ``n`` shading normal (unit, before orientation),
     ``v`` unit direction to the viewer, reflectances ``k_a, k_d, k_s``
-    (``Color3f``), exponent ``alpha``, ``is_phong`` (Python bool or ``Bool``:
+    (``Color3f``), the Phong exponent ``exponent`` (α), ``is_phong`` (Python bool or ``Bool``:
     Phong lobe, else Blinn-Phong), ``two_sided`` (bool or ``Bool``) and
     ``valid`` (``Bool``: the primary ray hit a surface).
     """
@@ -79,7 +79,7 @@ class ShadingPoints:
     k_a: Any
     k_d: Any
     k_s: Any
-    alpha: Any
+    exponent: Any
     is_phong: Any = False
     two_sided: Any = False
     valid: Any = True
@@ -310,22 +310,22 @@ def _prefiltered_level(pf, j, theta, phi):
     return _lerp(top, bottom, fy)
 
 
-def _level_coordinate(alpha, n_levels: int):
+def _level_coordinate(exponent, n_levels: int):
     """(j0, j1, t): the ladder levels bracketing exponent α and the blend (log₂(1+α) steps)."""
     import mitsuba as mi
 
-    u = dr.clip(dr.log2(1 + dr.maximum(alpha, 0)) * LEVELS_PER_OCTAVE, 0, n_levels - 1)
+    u = dr.clip(dr.log2(1 + dr.maximum(exponent, 0)) * LEVELS_PER_OCTAVE, 0, n_levels - 1)
     j0 = mi.UInt32(dr.minimum(dr.floor(u), n_levels - 2))
     return j0, j0 + 1, u - mi.Float(j0)
 
 
-def _lobe_weight(table, alpha, cos_v):
+def _lobe_weight(table, exponent, cos_v):
     """W(α, n·v) from a (levels, angles) table, bilinear in (log₂(1+α), θ_v)."""
     import mitsuba as mi
 
     n_levels, n_angles = table.shape
     flat = _arr(mi.Float, table.reshape(-1))
-    j0, j1, t = _level_coordinate(alpha, n_levels)
+    j0, j1, t = _level_coordinate(exponent, n_levels)
     a = dr.acos(dr.clip(cos_v, 0, 1)) * ((n_angles - 1) * 2 * dr.inv_pi)
     k0 = mi.UInt32(dr.clip(dr.floor(a), 0, n_angles - 2))
     s = dr.clip(a - mi.Float(k0), 0, 1)
@@ -338,7 +338,7 @@ def _lobe_weight(table, alpha, cos_v):
     return _lerp(w0, w1, t)
 
 
-def prefiltered_lookup(pf, r, alpha):
+def prefiltered_lookup(pf, r, exponent):
     """P(r, α): the prefiltered map along world directions ``r`` for Phong exponent α."""
     import mitsuba as mi
 
@@ -349,7 +349,7 @@ def prefiltered_lookup(pf, r, alpha):
     theta = dr.acos(dr.clip(local.y, -1, 1))
     phi = dr.atan2(local.x, -local.z)
     phi = dr.select(phi < 0, phi + 2 * dr.pi, phi)
-    j0, j1, t = _level_coordinate(alpha, pf["n_levels"])
+    j0, j1, t = _level_coordinate(exponent, pf["n_levels"])
     return _lerp(_prefiltered_level(pf, j0, theta, phi), _prefiltered_level(pf, j1, theta, phi), t)
 
 
@@ -359,18 +359,18 @@ def prefiltered_specular(pts: ShadingPoints, n, pf, normalization: str, active):
     Phong lobe, α/4 for Blinn-Phong (its Phong-equivalent width about r)."""
     cos_v = dr.dot(n, pts.v)
     r = K.reflect(pts.v, n)
-    alpha = pts.alpha
+    exponent = pts.exponent
     is_phong = pts.is_phong
     if isinstance(is_phong, bool):
-        W = _lobe_weight(lobe_weight_table(is_phong, normalization), alpha, cos_v)
-        a_p = alpha if is_phong else alpha * 0.25
+        W = _lobe_weight(lobe_weight_table(is_phong, normalization), exponent, cos_v)
+        a_p = exponent if is_phong else exponent * 0.25
     else:
         W = dr.select(
             is_phong,
-            _lobe_weight(lobe_weight_table(True, normalization), alpha, cos_v),
-            _lobe_weight(lobe_weight_table(False, normalization), alpha, cos_v),
+            _lobe_weight(lobe_weight_table(True, normalization), exponent, cos_v),
+            _lobe_weight(lobe_weight_table(False, normalization), exponent, cos_v),
         )
-        a_p = dr.select(is_phong, alpha, alpha * 0.25)
+        a_p = dr.select(is_phong, exponent, exponent * 0.25)
     P = prefiltered_lookup(pf, r, a_p)
     L_s = pts.k_s * (P * W)
     return K.finite_or_zero(dr.select(active & (cos_v > 0), L_s, 0))
@@ -470,7 +470,7 @@ def light_terms(pts: ShadingPoints, n, l, E, *, normalization: str, specular: bo
         E,
         pts.k_d,
         pts.k_s,
-        pts.alpha,
+        pts.exponent,
         is_phong=pts.is_phong,
         normalization=normalization,
         specular=specular,

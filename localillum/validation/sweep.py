@@ -168,8 +168,8 @@ def reference_spp(delta_only: bool, *, quick: bool = False, override: int | None
 
 def exact_tolerance(loaded: LoadedScene) -> float:
     """Relative tolerance of the delta-light equality test for this scene."""
-    alpha_max = max((m.alpha for m in loaded.materials if m.has_specular), default=0.0)
-    return EXACT_RTOL + FLOAT32_DOT_ULPS * FLOAT32_EPS * alpha_max
+    exponent_max = max((m.exponent for m in loaded.materials if m.has_specular), default=0.0)
+    return EXACT_RTOL + FLOAT32_DOT_ULPS * FLOAT32_EPS * exponent_max
 
 
 # ----------------------------------------------------------------------------- analysis
@@ -256,11 +256,11 @@ class SceneAnalysis:
         }
 
 
-def _lobe_halfwidth_deg(alpha: float) -> float:
+def _lobe_halfwidth_deg(exponent: float) -> float:
     """Half-width at half maximum of cos^α [deg] (180 for α = 0)."""
-    if alpha <= 0:
+    if exponent <= 0:
         return 180.0
-    return math.degrees(math.acos(0.5 ** (1.0 / alpha)))
+    return math.degrees(math.acos(0.5 ** (1.0 / exponent)))
 
 
 def _normal_step_deg(shape) -> float:
@@ -300,7 +300,7 @@ def analyze(
     bsdfs = tuple(m.bsdf_type for m in loaded.materials if m.bsdf_type != "instance")
     all_meshes = all(s.is_mesh() for s in loaded.shapes)
     spec = [m for m in loaded.materials if m.has_specular]
-    lobe = min((_lobe_halfwidth_deg(m.alpha) for m in spec), default=180.0)
+    lobe = min((_lobe_halfwidth_deg(m.exponent) for m in spec), default=180.0)
     step = max(
         (
             _normal_step_deg(s)

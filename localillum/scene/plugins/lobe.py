@@ -35,7 +35,7 @@ LOBE_PROBABILITY_FLOOR = 0.1
 INV_TWO_PI = 0.5 * dr.inv_pi
 
 
-def lobe_fraction(m, k_d, k_s, alpha, has_diffuse: bool, has_glossy: bool, is_phong: bool):
+def lobe_fraction(m, k_d, k_s, exponent, has_diffuse: bool, has_glossy: bool, is_phong: bool):
     """Probability of the lobe strategy (the other one is cosine sampling).
 
     Both components: the luminance ratio k_s/(k_d + k_s), clamped to
@@ -47,7 +47,7 @@ def lobe_fraction(m, k_d, k_s, alpha, has_diffuse: bool, has_glossy: bool, is_ph
         return m.Float(0.0)
     if not has_diffuse:
         if is_phong:
-            return dr.select(alpha == 0, 1 - LOBE_PROBABILITY_FLOOR, m.Float(1.0))
+            return dr.select(exponent == 0, 1 - LOBE_PROBABILITY_FLOOR, m.Float(1.0))
         return m.Float(1.0)
     w_d = m.luminance(k_d)
     w_s = m.luminance(k_s)
@@ -79,8 +79,8 @@ class LobeBSDF:
         else:
             self.ambient_reflectance = self.diffuse_reflectance
         self.exponent = get_float(props, owner, "exponent", 30.0)
-        self.m_alpha = m.Float(self.exponent)
-        dr.make_opaque(self.m_alpha)
+        self.m_exponent = m.Float(self.exponent)
+        dr.make_opaque(self.m_exponent)
         diffuse_flags = m.BSDFFlags.DiffuseReflection | m.BSDFFlags.FrontSide
         glossy_flags = m.BSDFFlags.GlossyReflection | m.BSDFFlags.FrontSide
         self.m_components = [diffuse_flags, glossy_flags]
@@ -105,7 +105,7 @@ class LobeBSDF:
         """f·cos θ_o, 0 unless both directions are above the horizon."""
         m = self.m
         n = m.Vector3f(0, 0, 1)
-        f_d, f_s = energy_brdf(n, wo, wi, k_d, k_s, self.m_alpha, self.IS_PHONG)
+        f_d, f_s = energy_brdf(n, wo, wi, k_d, k_s, self.m_exponent, self.IS_PHONG)
         f = f_d if has_diffuse else 0.0
         if has_glossy:
             f = f + f_s
@@ -116,14 +116,14 @@ class LobeBSDF:
     def _lobe_pdf(self, wi, wo):
         """Solid-angle density of the lobe sampler [1/sr]."""
         m = self.m
-        alpha = self.m_alpha
-        norm = (alpha + 1) * INV_TWO_PI
+        exponent = self.m_exponent
+        norm = (exponent + 1) * INV_TWO_PI
         if self.IS_PHONG:
             c = dr.dot(reflect(wi, m.Vector3f(0, 0, 1)), wo)
-            return dr.select(c > 0, finite_or_zero(norm * clamped_power(c, alpha)), 0)
+            return dr.select(c > 0, finite_or_zero(norm * clamped_power(c, exponent)), 0)
         h = half_vector(wo, wi)
         c = h.z
-        pdf_h = dr.select(c > 0, norm * clamped_power(c, alpha), 0)
+        pdf_h = dr.select(c > 0, norm * clamped_power(c, exponent), 0)
         dot_oh = dr.abs(dr.dot(wo, h))
         ok = dot_oh > 0
         return dr.select(ok, finite_or_zero(pdf_h * dr.rcp(4 * dr.select(ok, dot_oh, 1))), 0)
@@ -131,8 +131,8 @@ class LobeBSDF:
     def _lobe_sample(self, wi, sample2):
         """A direction from the lobe sampler (cos^α around the axis)."""
         m = self.m
-        alpha = self.m_alpha
-        cos_t = dr.exp2(dr.log2(sample2.x) * dr.rcp(alpha + 1))
+        exponent = self.m_exponent
+        cos_t = dr.exp2(dr.log2(sample2.x) * dr.rcp(exponent + 1))
         sin_t = dr.safe_sqrt(1 - cos_t * cos_t)
         sin_p, cos_p = dr.sincos(2 * dr.pi * sample2.y)
         local = m.Vector3f(sin_t * cos_p, sin_t * sin_p, cos_t)
@@ -151,7 +151,9 @@ class LobeBSDF:
         return dr.select(active, finite_or_zero(pdf), 0)
 
     def _fraction(self, k_d, k_s, has_diffuse, has_glossy):
-        return lobe_fraction(self.m, k_d, k_s, self.m_alpha, has_diffuse, has_glossy, self.IS_PHONG)
+        return lobe_fraction(
+            self.m, k_d, k_s, self.m_exponent, has_diffuse, has_glossy, self.IS_PHONG
+        )
 
     # -- mi.BSDF interface --------------------------------------------
 
@@ -228,12 +230,12 @@ class LobeBSDF:
         if self.ambient_reflectance is not self.diffuse_reflectance:
             non_differentiable = +self.m.ParamFlags.NonDifferentiable
             callback.put("ambient_reflectance", self.ambient_reflectance, non_differentiable)
-        callback.put("exponent", self.m_alpha, differentiable)
+        callback.put("exponent", self.m_exponent, differentiable)
 
     def parameters_changed(self, keys=()):
         m = self.m
-        self.exponent = to_float(self.m_alpha)
-        dr.make_opaque(self.m_alpha)
+        self.exponent = to_float(self.m_exponent)
+        dr.make_opaque(self.m_exponent)
         m.BSDF.parameters_changed(self, keys)
 
     def to_string(self):
