@@ -11,12 +11,25 @@ from __future__ import annotations
 import sys
 from contextlib import contextmanager
 
-__all__ = ["progress", "stages", "write", "enabled"]
+__all__ = ["progress", "stages", "write", "enabled", "set_verbosity", "verbosity"]
+
+#: -1 quiet (``-q``: no bars, no notes; errors still print), 0 normal, 1 verbose
+#: (``-v``: tracebacks of internal errors, as ``LOCALILLUM_DEBUG=1``)
+_VERBOSITY = [0]
+
+
+def set_verbosity(level: int) -> None:
+    """The command line's ``-q`` (-1) / ``-v`` (1) for this process."""
+    _VERBOSITY[0] = int(level)
+
+
+def verbosity() -> int:
+    return _VERBOSITY[0]
 
 
 def enabled() -> bool:
-    """Bars are drawn only when stderr is a terminal."""
-    return sys.stderr.isatty()
+    """Bars are drawn only when stderr is a terminal and ``-q`` was not given."""
+    return _VERBOSITY[0] >= 0 and sys.stderr.isatty()
 
 
 def progress(iterable=None, total=None, desc: str = "", unit: str = "it"):
@@ -58,7 +71,11 @@ def stages(names: list[str], desc: str = ""):
 
 
 def write(message: str) -> None:
-    """Print ``message`` on stderr, above any active bar (``tqdm.write``)."""
+    """Print ``message`` on stderr, above any active bar (``tqdm.write``);
+    nothing under ``-q``."""
     from tqdm import tqdm
+
+    if _VERBOSITY[0] < 0:
+        return
 
     tqdm.write(message, file=sys.stderr)

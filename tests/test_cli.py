@@ -133,3 +133,43 @@ def test_every_help_option_appears_in_the_readme():
                 if not re.search(rf"(?<![\w-]){re.escape(flag)}(?![\w-])", readme):
                     missing.append(f"{command} {flag}")
     assert not missing, f"README.md does not mention: {', '.join(missing)}"
+
+
+def test_quiet_verbose_and_threads_are_global_options(tmp_path, capsys):
+    """``-q`` drops notes and progress lines, ``--threads N`` sets Dr.Jit's
+    worker count (at least 2 on LLVM: the calling thread computes denormals
+    differently), and ``-q`` with ``-v`` contradict each other."""
+    import drjit as dr
+
+    from localillum.progress import set_verbosity
+
+    import mitsuba as mi
+    import numpy as np
+
+    out = tmp_path / "a.exr"
+    scene = str(EXAMPLE)
+    import shutil
+
+    shutil.copytree(EXAMPLE.parent, tmp_path, dirs_exist_ok=True)  # the scene's meshes
+    mi.Bitmap(np.full((4, 8, 3), 0.5, np.float32)).write(str(tmp_path / "sky.exr"))
+    sky = tmp_path / "sky.xml"  # an envmap: render notes how the local model represents it
+    sky.write_text(
+        EXAMPLE.read_text().replace(
+            "</scene>",
+            '<emitter type="envmap"><string name="filename" value="sky.exr"/></emitter></scene>',
+        )
+    )
+    try:
+        assert main(["render", str(sky), "-o", str(out), "--resolution", "8x6"]) == 0
+        assert "note:" in capsys.readouterr().err
+        assert main(["-q", "--threads", "3", "render", str(sky), "-o", str(out)]) == 0
+        err = capsys.readouterr().err
+        assert "note:" not in err and out.exists()
+        assert dr.thread_count() == 3
+        assert main(["--threads", "1", "render", scene, "-o", str(out)]) == 0
+        assert dr.thread_count() == 2
+    finally:
+        set_verbosity(0)
+    with pytest.raises(SystemExit) as e:
+        main(["-q", "-v", "render", scene, "-o", str(out)])
+    assert e.value.code == 2

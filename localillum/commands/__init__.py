@@ -54,7 +54,7 @@ from collections.abc import Iterator, Sequence
 
 from ..errors import RECEIVED_SIGNALS
 from . import batch, bench, demo, diff, mitsuba, reference, render, scenes, validate
-from .arguments import Parser
+from .arguments import Parser, int_at_least
 
 __all__ = ["main", "build_parser", "interruptible", "COMMANDS", "GRACE_S", "SIGNALS"]
 
@@ -92,6 +92,25 @@ def build_parser() -> Parser:
         prog="localillum", description="Classic local illumination validated against Mitsuba 3."
     )
     p.add_argument("--version", action="version", version=f"localillum {__version__}")
+    loud = p.add_mutually_exclusive_group()
+    loud.add_argument(
+        "-q", "--quiet", action="store_true", help="no progress bars or progress lines [off]"
+    )
+    loud.add_argument(
+        "-v",
+        "--verbose",
+        action="store_true",
+        help="a traceback with an internal error, as LOCALILLUM_DEBUG=1 [off]",
+    )
+    p.add_argument(
+        "--threads",
+        type=int_at_least("--threads", 1),
+        default=None,
+        metavar="N",
+        help="Dr.Jit worker threads (as Mitsuba's -t); results do not depend on it; "
+        "at least 2 run on the LLVM backend, whose calling thread computes denormals "
+        "differently [all cores]",
+    )
     sub = p.add_subparsers(dest="command", required=True, parser_class=Parser)
     for module in COMMANDS.values():
         module.add_parser(sub)
@@ -241,6 +260,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         with interruptible(command, own_process=own_process):
             args = build_parser().parse_args(argv)
             args.argv = argv  # the command line, for report provenance
+            _apply_global_options(args)
             command = args.command
             status = COMMANDS[args.command].run(args)
             check_interrupt()  # an Interrupted that code below caught and went on
@@ -260,6 +280,21 @@ def main(argv: Sequence[str] | None = None) -> int:
         return 128 + signum
     finally:
         del _RECEIVED[:]  # library code run after this command is not interrupted
+
+
+def _apply_global_options(args) -> None:
+    """``-q`` / ``-v`` and ``--threads`` for this process."""
+    from ..progress import set_verbosity
+
+    set_verbosity(-1 if args.quiet else (1 if args.verbose else 0))
+    if args.verbose:
+        os.environ["LOCALILLUM_DEBUG"] = "1"
+    if args.threads is not None:
+        import drjit as dr
+
+        from ..variant import MIN_KERNEL_THREADS
+
+        dr.set_thread_count(max(args.threads, MIN_KERNEL_THREADS))
 
 
 def _interrupt_of(e: BaseException) -> int | None:

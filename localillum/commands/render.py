@@ -116,7 +116,9 @@ def run(args) -> int:
         img.save(out)
         if args.preview:
             img.save(args.preview)
-    for note in scene.loaded.notes:  # what the local model approximates in this scene
+    from ..progress import verbosity
+
+    for note in scene.loaded.notes if verbosity() >= 0 else ():  # what is approximated here
         print(f"localillum render: note: {note}", file=sys.stderr)
     w, h = img.resolution
     print(f"{out}: {w}x{h}, {cfg.label()}, {img.timings['total_s'] * 1e3:.1f} ms", file=sys.stderr)
