@@ -140,11 +140,10 @@ def test_quiet_verbose_and_threads_are_global_options(tmp_path, capsys):
     worker count (at least 2 on LLVM: the calling thread computes denormals
     differently), and ``-q`` with ``-v`` contradict each other."""
     import drjit as dr
-
-    from localillum.progress import set_verbosity
-
     import mitsuba as mi
     import numpy as np
+
+    from localillum.progress import set_verbosity
 
     out = tmp_path / "a.exr"
     scene = str(EXAMPLE)
