@@ -54,7 +54,7 @@ def test_identical_images_are_zero_and_exit_0(tmp_path, capsys):
     errors = {k: v for k, v in rows.items() if not k.startswith("mean_")}
     flip = {f"flip_{k}" for k in ("weighted_median", "weighted_q1", "weighted_q3")}
     flip |= {f"flip_{k}" for k in ("median", "q1", "q3", "min", "max")}
-    assert set(errors) == (set(ALL_METRICS) - {"ztest_pass_fraction"}) | flip
+    assert set(errors) == (set(ALL_METRICS) - {"ztest_pass_fraction", "mean_ratio"}) | flip
     assert all(v == 0 for v in errors.values()), rows
     assert rows["mean_a"] == rows["mean_b"] == pytest.approx(BASE + SHIFT)
     assert rows["mean_ratio"] == 1
@@ -93,7 +93,7 @@ def test_non_colour_layer_gets_pixel_metrics_only(tmp_path, capsys):
     pa, pb = _pair(tmp_path)
     assert main(["diff", str(pa), str(pb), "--layer", "depth"]) == 0
     rows = _table(capsys.readouterr().out)
-    assert set(rows) == {"rmse", "relmse", "smape"} and rows["rmse"] == 0
+    assert set(rows) == {"rmse", "relmse", "smape", "mean_ratio"} and rows["rmse"] == 0
 
 
 def test_ztest_when_the_reference_has_a_variance_layer(tmp_path, capsys):
@@ -158,8 +158,9 @@ def test_diff_of_two_renders(two_renders, capsys):
     tolerance → 1."""
     d = two_renders
     assert main(["diff", str(d / "phong.exr"), str(d / "phong2.exr"), "--tolerance", "rmse=0"]) == 0
-    same = capsys.readouterr().out
-    assert all(v == 0 for v in _table(same).values())
+    same = _table(capsys.readouterr().out)
+    assert same.pop("mean_ratio") == 1  # the bias of identical images
+    assert all(v == 0 for v in same.values())
     tight = ["--tolerance", "delta_e2000_mean=0.5"]
     assert main(["diff", str(d / "flat.exr"), str(d / "phong.exr"), *tight]) == 1
     rows = _table(capsys.readouterr().out)
