@@ -336,7 +336,7 @@ li.use_variant("llvm_ad_rgb")
 dr.set_thread_count(int(sys.argv[1]))
 scenes = (("builtin:spheres", 0), ("builtin:spheres-ambient", 4), ("builtin:cornell-box", 0))
 for scene, ao in scenes:
-    img = li.render(scene, spp=4, ao_samples=ao, resolution=(64, 48), seed=3)
+    img = li.render(scene, spp=4, ao_samples=ao, resolution=(64, 48), seed=3, layers="all")
     for k, a in sorted(img.layers.items()):
         print(scene, k, hashlib.sha256(a.tobytes()).hexdigest())
     ref = get_reference(li.load(scene).loaded, 4, 1, resolution=(32, 24), use_cache=False)
