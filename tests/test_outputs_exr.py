@@ -583,7 +583,10 @@ def test_world_to_ndc_projects_each_hit_onto_its_pixel(tmp_path: Path) -> None:
 
     out = tmp_path / "c.exr"
     scene = Path(__file__).resolve().parents[1] / "examples" / "phong_spheres.xml"
-    assert main(["render", str(scene), "-o", str(out), "--resolution", "40x30"]) == 0
+    assert (
+        main(["render", str(scene), "-o", str(out), "--resolution", "40x30", "--layers", "all"])
+        == 0
+    )
     layers, attrs = read_exr(out)
     hit = layers["coverage"] > 0.5
     i, j = np.nonzero(hit)
