@@ -18,7 +18,6 @@ from __future__ import annotations
 
 import argparse
 import json
-import math
 import sys
 from pathlib import Path
 
@@ -121,26 +120,9 @@ def parse_crop(text: str | None) -> tuple[int, int, int, int] | None:
 
 def parse_tolerances(items) -> dict[str, float]:
     """``["rmse=1e-3", ...]`` → ``{"rmse": 0.001}``; malformed items are bad input."""
-    from ..validation.metrics import ALL_METRICS
+    from ..validation.metrics import parse_bound
 
-    out: dict[str, float] = {}
-    for item in items or ():
-        metric, sep, text = str(item).partition("=")
-        metric = metric.strip()
-        if not sep:
-            raise BadInputError(f"--tolerance {item!r}: expected METRIC=VALUE")
-        if metric not in ALL_METRICS:
-            raise BadInputError(
-                f"--tolerance {item!r}: unknown metric {metric!r} (known: {', '.join(ALL_METRICS)})"
-            )
-        try:
-            value = float(text)
-        except ValueError:
-            raise BadInputError(f"--tolerance {item!r}: {text!r} is not a number") from None
-        if not math.isfinite(value) or value < 0:
-            raise BadInputError(f"--tolerance {item!r}: the value must be finite and >= 0")
-        out[metric] = value
-    return out
+    return dict(parse_bound(item, "--tolerance") for item in items or ())
 
 
 def format_table(result, name_a: str, name_b: str) -> str:

@@ -35,7 +35,6 @@ from __future__ import annotations
 
 import hashlib
 import json
-import math
 from collections.abc import Iterable, Mapping
 from dataclasses import dataclass
 
@@ -43,7 +42,7 @@ from ..errors import BadInputError
 from ..scene.loader import LoadedScene, load_scene
 from ..timing import Resolve, Timing
 from . import sweep
-from .metrics import ALL_METRICS, LOWER_IS_BETTER
+from .metrics import ALL_METRICS, LOWER_IS_BETTER, parse_bound
 
 __all__ = [
     "TOLERANCE_METRICS",
@@ -100,19 +99,7 @@ def parse_tolerances(texts: Iterable[str] | str | None) -> dict[str, float]:
         texts = [texts]
     out: dict[str, float] = {}
     for text in texts:
-        metric, sep, value = str(text).partition("=")
-        metric = metric.strip()
-        if not sep or metric not in TOLERANCE_METRICS:
-            raise BadInputError(
-                f"--tolerance {text!r}: expected METRIC=VALUE with METRIC one of "
-                f"{', '.join(TOLERANCE_METRICS)}"
-            )
-        try:
-            v = float(value)
-        except ValueError:
-            raise BadInputError(f"--tolerance {text!r}: {value!r} is not a number") from None
-        if not (math.isfinite(v) and v > 0):
-            raise BadInputError(f"--tolerance {text!r}: the value must be finite and > 0")
+        metric, v = parse_bound(text, "--tolerance", TOLERANCE_METRICS, positive=True)
         if metric in out:
             raise BadInputError(f"--tolerance {text!r}: {metric} is given twice")
         out[metric] = v

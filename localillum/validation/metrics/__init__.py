@@ -102,6 +102,7 @@ __all__ = [
     "EXACT_RTOL",
     "METRIC_NAMES",
     "ALL_METRICS",
+    "parse_bound",
     "TAIL_METRICS",
     "METRICS",
     "LOWER_IS_BETTER",
@@ -169,6 +170,36 @@ ALL_METRICS = (*METRIC_NAMES, *TAIL_METRICS, BIAS_METRIC)
 LOWER_IS_BETTER: Mapping[str, bool] = types.MappingProxyType(
     {name: name != "ztest_pass_fraction" for name in ALL_METRICS if name != BIAS_METRIC}
 )
+
+
+def parse_bound(text: str, flag: str, allowed=None, *, positive: bool = False) -> tuple[str, float]:
+    """``"METRIC=VALUE"`` → ``(metric, value)``: the one parser of the metric
+    bounds of ``diff --tolerance``, ``render --model auto --tolerance`` and
+    ``validate --recommend`` (``allowed``: the metrics the caller accepts,
+    default :data:`ALL_METRICS`; ``positive``: the value must be > 0, else
+    >= 0). Bad input names ``flag`` and the text."""
+    import math
+
+    from ...errors import BadInputError
+
+    allowed = ALL_METRICS if allowed is None else tuple(allowed)
+    metric, sep, value = str(text).partition("=")
+    metric = metric.strip()
+    if not sep:
+        raise BadInputError(f"{flag} {text!r}: expected METRIC=VALUE")
+    if metric not in allowed:
+        raise BadInputError(
+            f"{flag} {text!r}: unknown metric {metric!r} (known: {', '.join(allowed)})"
+        )
+    try:
+        v = float(value)
+    except ValueError:
+        raise BadInputError(f"{flag} {text!r}: {value!r} is not a number") from None
+    if not math.isfinite(v) or v < 0 or (positive and v == 0):
+        raise BadInputError(
+            f"{flag} {text!r}: the value must be finite and {'>' if positive else '>='} 0"
+        )
+    return metric, v
 
 
 def metrics_and_maps(

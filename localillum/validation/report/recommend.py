@@ -30,7 +30,7 @@ import math
 from collections.abc import Iterable, Mapping, Sequence
 from typing import Any
 
-from ...errors import BadInputError
+from ..metrics import parse_bound
 
 __all__ = [
     "DEFAULT_RECOMMEND_TOLERANCES",
@@ -156,7 +156,6 @@ def recommend(
 def parse_recommend(items: Iterable[str] | None) -> list[dict[str, float]] | None:
     """``["delta_e2000_mean=0.5", "flip_mean=0.05,delta_e2000_mean=2"]`` → one
     tolerance per item (comma-separated bounds all hold); None: the defaults."""
-    from ..metrics import ALL_METRICS
 
     if not items:
         return None
@@ -164,19 +163,7 @@ def parse_recommend(items: Iterable[str] | None) -> list[dict[str, float]] | Non
     for item in items:
         tol: dict[str, float] = {}
         for part in str(item).split(","):
-            metric, sep, text = part.partition("=")
-            metric = metric.strip()
-            if not sep or metric not in ALL_METRICS:
-                raise BadInputError(
-                    f"--recommend {item!r}: expected METRIC=VALUE[,METRIC=VALUE] with METRIC one "
-                    f"of {', '.join(ALL_METRICS)}"
-                )
-            try:
-                v = float(text)
-            except ValueError:
-                raise BadInputError(f"--recommend {item!r}: {text!r} is not a number") from None
-            if not (math.isfinite(v) and v >= 0):
-                raise BadInputError(f"--recommend {item!r}: the value must be finite and >= 0")
+            metric, v = parse_bound(part, "--recommend")
             tol[metric] = v
         out.append(tol)
     return out
