@@ -94,7 +94,7 @@ def test_parse_recommend():
     assert parse_recommend(["delta_e2000_mean=0.5,flip_p99=0.2"]) == [
         {"delta_e2000_mean": 0.5, "flip_p99": 0.2}
     ]
-    with pytest.raises(BadInputError, match="unknown metric .delta_e. \(known: rmse"):
+    with pytest.raises(BadInputError, match=r"unknown metric .delta_e. \(known: rmse"):
         parse_recommend(["delta_e=1"])
     with pytest.raises(BadInputError, match="not a number"):
         parse_recommend(["rmse=x"])
