@@ -326,7 +326,8 @@ def test_registry_and_directions(rng):
     ref = _image(rng, side=16)
     img = ref * 1.1
     assert tuple(V.METRICS) == V.METRIC_NAMES == V.ALL_METRICS[: len(V.METRIC_NAMES)]
-    assert tuple(V.LOWER_IS_BETTER) == V.ALL_METRICS
+    # every metric has a direction but the bias (mean_ratio), which is better closer to 1
+    assert (*V.LOWER_IS_BETTER, V.BIAS_METRIC) == V.ALL_METRICS
     assert [k for k, low in V.LOWER_IS_BETTER.items() if not low] == ["ztest_pass_fraction"]
     m = V.compute_metrics(img, ref)
     for name, fn in V.METRICS.items():
