@@ -140,3 +140,22 @@ def test_chart_y_axis_spans_the_model_points_not_the_implementation_check():
     plt.close(layout["figure"])
     assert lo > 0.1 and hi > 8.0  # the models and the ladder fill the axis
     assert layout["clipped"] == [1]  # the check sits on the floor, its value in the title
+
+
+def test_terminal_summary_shows_the_bias_next_to_delta_e():
+    from localillum.validation.report.terminal import scene_summary
+
+    entry = {
+        "scene": "s",
+        "resolution": [8, 6],
+        "results": [_result("a", 0.01, 2.0, mean_ratio=1.386), _result("b", 0.02, 1.0)],
+        "mitsuba_ladder": [{"spp": 1, "time_s": 0.01, "metrics": {"delta_e2000_mean": 9.0,
+                                                                   "flip_mean": 0.5,
+                                                                   "mean_ratio": 0.97}}],
+    }  # fmt: skip
+    lines = scene_summary(entry)
+    head = next(x for x in lines if "configuration" in x)
+    assert head.index("ΔE2000") < head.index("ratio") < head.index("ꟻLIP")
+    assert "1.386" in next(x for x in lines if " a " in x)
+    assert "–" in next(x for x in lines if " b " in x)  # no bias recorded: a dash
+    assert "0.970" in next(x for x in lines if "Mitsuba direct 1 spp" in x)
