@@ -155,7 +155,7 @@ def test_terminal_summary_shows_the_bias_next_to_delta_e():
     }  # fmt: skip
     lines = scene_summary(entry)
     head = next(x for x in lines if "configuration" in x)
-    assert head.index("ΔE2000") < head.index("ratio") < head.index("ꟻLIP")
+    assert head.index("ΔE2000") < head.index(" ratio ") < head.index("ꟻLIP")
     assert "1.386" in next(x for x in lines if " a " in x)
     assert "–" in next(x for x in lines if " b " in x)  # no bias recorded: a dash
     assert "0.970" in next(x for x in lines if "Mitsuba direct 1 spp" in x)
