@@ -139,9 +139,8 @@ def _worst(de, significant=None):
     import numpy as np
 
     sig = de > 0 if significant is None else significant
-    return sweep.TAIL_METRICS["delta_e2000_worst_feature"](
-        {"delta_e": de, "ztest_pass": ~np.asarray(sig, bool)}
-    )
+    _, stat = sweep.TAIL_METRICS["delta_e2000_worst_feature"]  # (map it needs, statistic)
+    return stat({"delta_e": de, "ztest_pass": ~np.asarray(sig, bool)})
 
 
 def test_worst_feature_ignores_lone_pixels_and_keeps_small_features():
