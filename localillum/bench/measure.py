@@ -97,11 +97,9 @@ def _aligned(a):
 def _synthetic_points(width: int, height: int, *, diffuse_only=False, static_lobe=False):
     """ShadingPoints of the synthetic G-buffer (evaluated) and its NumPy arrays."""
     import drjit as dr
-    import mitsuba as mi
     import numpy as np
 
-    from ..shading.model import ShadingPoints
-    from .synthetic import synthetic_gbuffer
+    from .synthetic import shading_points, synthetic_gbuffer
 
     g = synthetic_gbuffer(width, height)
     if diffuse_only:
@@ -109,20 +107,7 @@ def _synthetic_points(width: int, height: int, *, diffuse_only=False, static_lob
     if static_lobe:
         g = replace(g, is_phong=np.zeros_like(g.is_phong))
 
-    def v3(a, cls=mi.Vector3f):
-        return cls(*(_aligned(a[:, k]) for k in range(3)))
-
-    pts = ShadingPoints(
-        p=v3(g.p, mi.Point3f),
-        n=v3(g.n),
-        v=v3(g.v),
-        k_a=v3(g.k_d, mi.Color3f),
-        k_d=v3(g.k_d, mi.Color3f),
-        k_s=v3(g.k_s, mi.Color3f),
-        exponent=mi.Float(_aligned(g.exponent)),
-        is_phong=False if static_lobe else mi.Bool(_aligned(g.is_phong)),
-        valid=mi.Bool(_aligned(g.valid)),
-    )
+    pts = shading_points(g, _aligned, static_lobe=static_lobe)
     dr.eval(*[x for x in _leaves(pts) if dr.is_array_v(x)])
     return pts, g
 

@@ -10,7 +10,7 @@ import numpy as np
 
 from ..shading.lights import DirectionalLight, PointLight, SpotLight
 
-__all__ = ["SyntheticGBuffer", "synthetic_gbuffer", "synthetic_lights"]
+__all__ = ["SyntheticGBuffer", "synthetic_gbuffer", "synthetic_lights", "shading_points"]
 
 
 @dataclass
@@ -91,3 +91,30 @@ def synthetic_lights(count: int = 8, seed: int = 1) -> list:
         else:
             out.append(DirectionalLight(-pos, col * 0.3, name=f"sun{i}"))
     return out
+
+
+def shading_points(g: SyntheticGBuffer, column=None, *, static_lobe: bool = False):
+    """The :class:`~localillum.shading.model.ShadingPoints` of ``g`` (k_a = k_d);
+    ``column(a)`` turns each NumPy column into the array Dr.Jit gets (default:
+    as it is; the bench aligns them); ``static_lobe``: one Python-bool lobe
+    (Blinn-Phong) instead of the per-point ``is_phong``."""
+    import mitsuba as mi
+
+    from ..shading.model import ShadingPoints
+
+    column = column or (lambda a: a)
+
+    def v3(a, cls=mi.Vector3f):
+        return cls(*(column(a[:, k]) for k in range(3)))
+
+    return ShadingPoints(
+        p=v3(g.p, mi.Point3f),
+        n=v3(g.n),
+        v=v3(g.v),
+        k_a=v3(g.k_d, mi.Color3f),
+        k_d=v3(g.k_d, mi.Color3f),
+        k_s=v3(g.k_s, mi.Color3f),
+        exponent=mi.Float(column(g.exponent)),
+        is_phong=False if static_lobe else mi.Bool(column(g.is_phong)),
+        valid=mi.Bool(column(g.valid)),
+    )

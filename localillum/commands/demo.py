@@ -21,27 +21,15 @@ def kernel_table(width: int = 1024, height: int = 1024, n_lights: int = 8, runs:
     (H, W, 3) NumPy arrays per part.
     """
     import drjit as dr
-    import mitsuba as mi
 
     from .. import oracle
-    from ..bench.synthetic import synthetic_gbuffer, synthetic_lights
-    from ..shading.model import ShadingPoints, pack_lights, shade
+    from ..bench.synthetic import shading_points, synthetic_gbuffer, synthetic_lights
+    from ..shading.model import pack_lights, shade
     from ..timing import time_jit, time_numpy
 
     g = synthetic_gbuffer(width, height)
     lights = synthetic_lights(n_lights)
-    V3 = lambda a, cls=mi.Vector3f: cls(a[:, 0], a[:, 1], a[:, 2])  # noqa: E731
-    pts = ShadingPoints(
-        p=V3(g.p, mi.Point3f),
-        n=V3(g.n),
-        v=V3(g.v),
-        k_a=V3(g.k_d, mi.Color3f),
-        k_d=V3(g.k_d, mi.Color3f),
-        k_s=V3(g.k_s, mi.Color3f),
-        exponent=mi.Float(g.exponent),
-        is_phong=mi.Bool(g.is_phong),
-        valid=mi.Bool(g.valid),
-    )
+    pts = shading_points(g)
     dr.eval(pts.p, pts.n, pts.v, pts.k_d, pts.k_s, pts.exponent, pts.is_phong, pts.valid)
     packed = pack_lights(lights)
     result = {}
@@ -178,8 +166,3 @@ def run(args) -> int:
 
     set_variant(args.variant)
     return run_demo(args.output, scene=args.scene)
-
-
-def _ratio(x) -> str:
-    """A mean ratio (local / reference mean luminance) in 7 columns."""
-    return f"{'–':>7s}" if x is None else f"{x:7.3f}"
