@@ -301,7 +301,9 @@ def render(
         ``ao_samples``, ``spp``, ``seed`` (int), ``vertex_normals``
         (``uniform`` | ``area`` | ``angle``), ``resolution`` ((w, h) or
         ``"WxH"``), ``area_samples``, ``exponent`` (float), ``materials``,
-        ``environment``, ``env_samples``, ``cutouts``, ``visibility``.
+        ``environment``, ``env_samples``, ``env_ao_samples``, ``cutouts``,
+        ``visibility``, ``layers`` (``"beauty,normal"``, a tuple or ``"all"``;
+        default beauty and coverage).
         Integer settings take integers only (2.5, ``"4"`` and ``True`` are
         bad input).
 
