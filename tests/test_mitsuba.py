@@ -33,6 +33,8 @@ def _one_emitter_copy(tmp: Path, key: str) -> Path:
     sampler = ET.SubElement(sensor, "sampler", type="stratified")
     ET.SubElement(sampler, "integer", name="sample_count", value="1")
     ET.SubElement(sampler, "boolean", name="jitter", value="false")
+    # float32 on disk (Mitsuba's default is float16): the comparison is exact
+    ET.SubElement(sensor.find("film"), "string", name="component_format", value="float32")
     path = tmp / f"only_{key}.xml"
     path.write_text(ET.tostring(root, encoding="unicode"))
     shutil.copy(EXAMPLE.parent / "sphere.ply", tmp / "sphere.ply")
@@ -136,3 +138,27 @@ def test_an_integrator_a_plugin_cannot_serve_is_bad_input_not_a_crash(tmp_path, 
     assert status in (0, 2), err
     if status == 2:
         assert "does not implement" in err and len(err.strip().splitlines()) == 1
+
+
+def _channel_types(path: Path) -> set[str]:
+    import OpenEXR
+
+    with OpenEXR.File(str(path), separate_channels=True) as f:
+        return {str(c.pixels.dtype) for c in f.channels().values()}
+
+
+def test_exr_component_format_is_mitsubas_and_half_forces_float16(tmp_path):
+    """Found: ``localillum mitsuba`` wrote float32 where Mitsuba writes the film's
+    ``component_format`` (float16 by default). Now it writes as Mitsuba does,
+    and ``--half`` gives float16 also for a film that asks for float32."""
+    size = ["-D", "width=8", "-D", "height=6"]
+    plain = tmp_path / "plain.xml"
+    plain.write_text(
+        EXAMPLE.read_text().replace('<string name="component_format" value="float32"/>', "")
+    )
+    shutil.copy(EXAMPLE.parent / "sphere.ply", tmp_path / "sphere.ply")
+    as_mitsuba, forced = tmp_path / "a.exr", tmp_path / "b.exr"
+    assert main(["mitsuba", str(plain), "-o", str(as_mitsuba), *size]) == 0
+    assert _channel_types(as_mitsuba) == {"float16"}
+    assert main(["mitsuba", str(EXAMPLE), "-o", str(forced), "--half", *size]) == 0
+    assert _channel_types(forced) == {"float16"}

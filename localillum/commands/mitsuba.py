@@ -16,7 +16,6 @@ import argparse
 import os
 import re
 import secrets
-import sys
 import time
 from pathlib import Path
 
@@ -80,6 +79,12 @@ def add_parser(sub):
         metavar="PATH",
         help="add a folder to Mitsuba's file search path (repeatable) [the scene's folder]",
     )
+    m.add_argument(
+        "--half",
+        action="store_true",
+        help="write the EXR in float16 whatever the film's component_format says "
+        "[off: as Mitsuba writes the film, float16 unless the scene asks for float32]",
+    )
     add_define_arg(m)
     add_variant_arg(m)
     return m
@@ -104,10 +109,19 @@ def render_with_mitsuba(
     sensor: int = 0,
     paths: list[str] | None = None,
     integrator: str | None = None,
+    half: bool = False,
+    stage=None,
 ) -> float:
     """Render ``scene`` with Mitsuba (``mi.load_file`` + ``mi.render``) and write the
     film to ``output`` atomically; returns the render time [s]. The variant must
-    be set (:func:`localillum.api.use_variant`)."""
+    be set (:func:`localillum.api.use_variant`).
+
+    An EXR is written as Mitsuba writes it (``film.write``: the film's
+    ``component_format``, float16 unless the scene says otherwise);
+    ``half`` converts to float16 whatever the film says. ``stage(name)`` is
+    called as loading, rendering and writing start (the progress bar)."""
+    stage = stage or (lambda name: None)
+    stage("load")
     import mitsuba as mi
 
     from ..scene.plugins import unwrap_plugin_error
@@ -141,6 +155,7 @@ def render_with_mitsuba(
     else:
         chosen = mi_scene.integrator()
     t0 = time.perf_counter()
+    stage("render")
     try:
         mi.render(mi_scene, sensor=sensor, spp=spp or 0, seed=seed, integrator=chosen)
     except RuntimeError as e:  # a plugin method this integrator needs is missing
@@ -151,15 +166,23 @@ def render_with_mitsuba(
             f"{scene}: integrator {chosen.class_name()} needs {missing.group(1)}, which "
             "localillum's plugin does not implement (use direct or path)"
         ) from None
-    bitmap = sensors[sensor].film().bitmap()
+    film = sensors[sensor].film()
+    bitmap = film.bitmap()
     elapsed = time.perf_counter() - t0
+    stage("write")
     out = Path(output)
-    if out.suffix.lower() == ".png":
+    png = out.suffix.lower() == ".png"
+    if png:
         bitmap = bitmap.convert(mi.Bitmap.PixelFormat.RGB, mi.Struct.Type.UInt8, srgb_gamma=True)
+    elif half:
+        bitmap = bitmap.convert(component_format=mi.Struct.Type.Float16)
     # atomic: a hidden temporary name with the same suffix (Mitsuba picks the format by it)
     tmp = out.parent / f".{out.stem}.{secrets.token_hex(6)}.tmp{out.suffix}"
     try:
-        bitmap.write(str(tmp))
+        if png or half:
+            bitmap.write(str(tmp))
+        else:  # as Mitsuba's own renderer writes its film (component_format)
+            film.write(str(tmp))
         os.replace(tmp, out)
     except BaseException:
         tmp.unlink(missing_ok=True)
@@ -186,18 +209,23 @@ def run(args: argparse.Namespace) -> int:
 
     for out in outs:  # -o a.xml.exr is fine; -o naming a scene given is not
         check_not_input(out, args.scenes)
+    from ..progress import stages, write
+
     variant = use_variant(args.variant)
     defines = defines_of(args)
     for scene, out in zip(args.scenes, outs):
-        t = render_with_mitsuba(
-            scene,
-            out,
-            defines=defines,
-            spp=args.spp,
-            seed=args.seed,
-            sensor=args.sensor,
-            paths=args.paths,
-            integrator=args.integrator,
-        )
-        print(f"{out}: Mitsuba {variant}, {t:.2f} s", file=sys.stderr)
+        with stages(["load", "render", "write"], desc=f"mitsuba {Path(scene).name}") as stage:
+            t = render_with_mitsuba(
+                scene,
+                out,
+                defines=defines,
+                spp=args.spp,
+                seed=args.seed,
+                sensor=args.sensor,
+                paths=args.paths,
+                integrator=args.integrator,
+                half=args.half,
+                stage=stage,
+            )
+        write(f"{out}: Mitsuba {variant}, {t:.2f} s")
     return 0
