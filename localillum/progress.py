@@ -11,7 +11,15 @@ from __future__ import annotations
 import sys
 from contextlib import contextmanager
 
-__all__ = ["progress", "stages", "write", "enabled", "set_verbosity", "verbosity"]
+__all__ = [
+    "progress",
+    "stages",
+    "write",
+    "enabled",
+    "set_verbosity",
+    "verbosity",
+    "short_label",
+]
 
 #: -1 quiet (``-q``: no bars, no notes; errors still print), 0 normal, 1 verbose
 #: (``-v``: tracebacks of internal errors, as ``LOCALILLUM_DEBUG=1``)
@@ -79,3 +87,11 @@ def write(message: str) -> None:
         return
 
     tqdm.write(message, file=sys.stderr)
+
+
+def short_label(label: str) -> str:
+    """A scene's name for a bar's prefix: ``builtin:NAME`` as it is, a file by
+    its name (an absolute path would fill a terminal line before the bar)."""
+    if label.startswith("builtin:") or "/" not in label:
+        return label
+    return label.rstrip("/").rsplit("/", 1)[-1]

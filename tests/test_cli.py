@@ -172,3 +172,13 @@ def test_quiet_verbose_and_threads_are_global_options(tmp_path, capsys):
     with pytest.raises(SystemExit) as e:
         main(["-q", "-v", "render", scene, "-o", str(out)])
     assert e.value.code == 2
+
+
+def test_progress_bars_name_a_scene_file_by_its_name():
+    """Found: validate's bars were prefixed with the absolute scene path, which
+    filled a terminal line before the bar began."""
+    from localillum.progress import short_label
+
+    assert short_label("/very/long/path/to/scenes/cbox.xml") == "cbox.xml"
+    assert short_label("builtin:spheres") == "builtin:spheres"
+    assert short_label("<dict>") == "<dict>"

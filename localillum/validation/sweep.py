@@ -38,7 +38,7 @@ from functools import partial
 
 import numpy as np
 
-from ..progress import progress
+from ..progress import progress, short_label
 from ..renderer import RenderConfig, RenderOutput, render, render_iter
 from ..scene.emitters import DELTA_KINDS
 from ..scene.loader import DEFAULT_AREA_SAMPLES, LoadedScene
@@ -701,4 +701,4 @@ def pareto_front(points: Sequence[tuple[float, float]]) -> list[bool]:
 
 def stage(label: str, name: str, total: int):
     """A progress bar for one named stage of one scene (silent off a terminal)."""
-    return progress(total=total, desc=f"{label}: {name}")
+    return progress(total=total, desc=f"{short_label(label)}: {name}")
