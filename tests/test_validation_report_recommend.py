@@ -159,3 +159,15 @@ def test_terminal_summary_shows_the_bias_next_to_delta_e():
     assert "1.386" in next(x for x in lines if " a " in x)
     assert "–" in next(x for x in lines if " b " in x)  # no bias recorded: a dash
     assert "0.970" in next(x for x in lines if "Mitsuba direct 1 spp" in x)
+
+
+def test_per_light_note_says_an_exact_scene_is_exact():
+    """Found: on an exact scene the per-light table said only "bias 0.0 %"."""
+    from localillum.validation.report.assets import _per_light_rows
+
+    light = {"emitter": "key", "kind": "point", "radiance_share": 1.0, "rmse": 1e-7,
+             "error_share": 1.0}  # fmt: skip
+    entry = {"per_light": {"label": "x", "additive": True, "lights": [{**light, "bias": 3e-7}]}}
+    assert "Every light is exact here" in _per_light_rows(entry)[0]
+    entry["per_light"]["lights"][0]["bias"] = 0.05
+    assert "exact" not in _per_light_rows(entry)[0]

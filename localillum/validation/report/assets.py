@@ -305,7 +305,18 @@ def _per_light_rows(s: dict) -> tuple[str, list[list[str]]] | None:
             f" Note: the per-light images plus emission add up to the full render only within "
             f"{pl['sum_residual']:.1e} (relative)."
         )
+    worst = max(abs(x["bias"]) for x in pl["lights"])
+    if worst <= EXACT_BIAS:
+        note += (
+            f" Every light is exact here (|bias| ≤ {worst:.1e}): the error of this "
+            "configuration is float rounding, no light's model error."
+        )
     return note, rows
+
+
+#: a per-light bias this small is float rounding (float32 sums of the lights'
+#: terms), not a model error: the breakdown says so instead of "0.0 %" rows
+EXACT_BIAS = 1e-4
 
 
 _PER_LIGHT_HEAD = (
