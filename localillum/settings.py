@@ -54,7 +54,6 @@ __all__ = [
     "LAYER_NAMES",
     "DEFAULT_LAYERS",
     "parse_layers",
-    "check_value",
     "check_applicable",
     "scene_warnings",
     "parse_resolution",
@@ -258,7 +257,7 @@ def _num(x: float) -> str:
 
 
 def _show(value: Any) -> str:
-    text = repr(value) if not isinstance(value, str) else repr(value)
+    text = repr(value)
     return text if len(text) <= 80 else text[:77] + "..."
 
 
@@ -426,14 +425,6 @@ VALIDATE_SETTINGS: dict[str, Setting] = {
                 help="add each light's share of the error of the most accurate configuration"),
     ]
 }  # fmt: skip
-
-
-def check_value(settings: Mapping[str, Setting], name: str, value: Any, caller: Caller) -> Any:
-    """``settings[name].check(value, caller)``; an unknown name is bad input
-    listing the known ones."""
-    if name not in settings:
-        raise unknown_keyword(caller.where or "settings", [name], settings)
-    return settings[name].check(value, caller)
 
 
 def unknown_keyword(function: str, names: Iterable[str], known: Iterable[str]) -> BadInputError:
@@ -622,16 +613,9 @@ def given_settings(args: argparse.Namespace, settings: Mapping[str, Setting]) ->
     return {name: getattr(args, name) for name in settings if name in seen}
 
 
-def apply_defaults(values: Mapping[str, Any], settings: Mapping[str, Setting]) -> dict[str, Any]:
-    """``values`` with every missing setting at its default."""
-    return {name: values.get(name, s.default) for name, s in settings.items()}
-
-
 def checked(
     values: Mapping[str, Any], settings: Mapping[str, Setting], caller: Caller
 ) -> dict[str, Any]:
-    """Every value of ``values`` checked (unknown names are bad input)."""
-    unknown = [k for k in values if k not in settings]
-    if unknown:
-        raise unknown_keyword(caller.where or "settings", unknown, settings)
+    """Every value of ``values`` checked; the names are the caller's to check
+    first (:func:`unknown_keyword`, with the keywords its function takes)."""
     return {k: settings[k].check(v, caller) for k, v in values.items()}

@@ -169,11 +169,6 @@ def load(args):
     return load_scene(args.scene, defines_of(args))
 
 
-def resolution_of(args):
-    """``--resolution`` parsed (None: the scene's film)."""
-    return getattr(args, "resolution", None)
-
-
 def add_memory_arg(p):
     """``--max-memory SIZE``: the memory budget of every render of the command."""
     p.add_argument(

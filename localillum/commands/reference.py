@@ -51,7 +51,6 @@ def run(args) -> int:
     from ..outputs.exr import write_exr
     from ..progress import progress
     from ..validation.references import get_reference, reference_attributes
-    from .arguments import resolution_of
 
     out = check_output_path(args.output)
     loaded = load(args)
@@ -69,7 +68,7 @@ def run(args) -> int:
     if keys:
         bar.set_description_str(f"reference: emitter {keys[0]!r}")
     try:
-        res = resolution_of(args)
+        res = args.resolution  # parsed by the option (None: the film)
         ref = get_reference(
             loaded,
             args.spp,

@@ -57,7 +57,7 @@ __all__ = [
 ]
 
 #: metrics a tolerance may bound (every lower-is-better sweep metric)
-TOLERANCE_METRICS = tuple(m for m in ALL_METRICS if m in LOWER_IS_BETTER and LOWER_IS_BETTER[m])
+TOLERANCE_METRICS = tuple(m for m in ALL_METRICS if LOWER_IS_BETTER.get(m, False))
 #: a mean and a tail criterion: ΔE2000 1 is about one just-noticeable
 #: difference on average; no feature (3 or more 8-connected pixels, each
 #: significantly different from the reference: a line one pixel wide is one)

@@ -43,6 +43,7 @@ from ..renderer import RenderConfig, RenderOutput, render, render_iter
 from ..scene.emitters import DELTA_KINDS
 from ..scene.loader import DEFAULT_AREA_SAMPLES, LoadedScene
 from ..scene.plugins import PLUGIN_BSDFS  # the registered plugins (docs/design.md §4)
+from ..settings import RENDER_SETTINGS
 from ..timing import Resolve, Timing, time_interleaved
 from .metrics import (
     ALL_METRICS,
@@ -482,7 +483,7 @@ def _label(an: SceneAnalysis, c: RenderConfig) -> str:
             else f"/env-{c.environment}"
         )
         if c.environment in ("sh9", "prefiltered") and c.ao_samples == 0:
-            default = RenderConfig().env_ao_samples  # the default needs no word
+            default = RENDER_SETTINGS["env_ao_samples"].default  # the default needs no word
             if c.env_ao_samples != default:
                 s += f"-ao{c.env_ao_samples}" if c.env_ao_samples else "-unoccluded"
     return s  # (RenderConfig.label() names --materials already where it is not auto)
