@@ -466,8 +466,10 @@ def validate(
         The validate settings (:data:`localillum.settings.VALIDATE_SETTINGS`,
         the flags of ``localillum validate``): ``quick`` (False),
         ``reference_spp`` (None: 1 for delta lights only, else 1024; 128
-        quick), ``runs`` (None: 5, 3 quick), ``seed`` (0), ``max_side``
-        (None: the film; 160 quick), ``cache`` (True: use cached references),
+        quick), ``runs`` (None: 5, 3 quick), ``seed`` (0), ``resolution``
+        ((w, h) or ``"WxH"``: the frame the timings are taken at, framed as
+        :func:`render` frames it; None: the film), ``max_side`` (None: that
+        frame; 160 quick), ``cache`` (True: use cached references),
         ``per_light`` (True: the per-light breakdown of the most accurate
         configuration).
 

@@ -415,6 +415,11 @@ VALIDATE_SETTINGS: dict[str, Setting] = {
                 "with --quick, else 5, more until each median is resolved to 5 %]"),
         Setting("seed", "int", 0, minimum=0, maximum=MAX_SEED, flag="seed", metavar="S",
                 help="random seed"),
+        Setting("resolution", "resolution", None, optional=True, flag="resolution",
+                metavar="WxH", unit="pixels",
+                help="the frame size the configurations and Mitsuba's ladder are timed at, "
+                "as a render at --resolution frames it (errors at --max-side of it) [the "
+                "film's size]"),
         Setting("max_side", "int", None, optional=True, minimum=1, maximum=MAX_SIDE,
                 flag="max-side", metavar="PIXELS", unit="pixels",
                 help="compute errors at most this many pixels on the long side [the film's "

@@ -402,3 +402,42 @@ def test_times_are_at_the_film_resolution_and_say_how(quick_report):
     assert "Times at 384×256 (the film's resolution; errors at 160×107)" in md
     assert "as fast as (95 % CIs overlap)" in md
     assert "Times at 384×256" in (quick_report / "report.html").read_text()
+
+
+def test_resolution_sets_the_timed_frame_at_another_aspect(tmp_path):
+    """``validate --resolution 48x64`` (taller than the 3:2 film) times every
+    configuration and ladder rung at 48×64, computes the errors on that frame
+    (framed as ``render --resolution`` frames it), and says so."""
+    out = tmp_path / "v"
+    args = ["validate", "builtin:spheres", "-o", str(out), "--quick", "--runs", "1"]
+    assert main(args + ["--resolution", "48x64", "--no-per-light"]) == 0
+    (s,) = json.loads((out / "report.json").read_text())["scenes"]
+    tm = s["timing_method"]
+    assert tm["resolution"] == [48, 64] and tm["frame"] == "--resolution"
+    assert s["resolution"] == [48, 64] == tm["error_resolution"]
+    from localillum.outputs.exr import read_exr
+
+    ref, _ = read_exr(out / s["scene"].replace(":", "_") / "reference.exr")
+    assert ref["beauty"].shape[:2] == (64, 48)
+    assert "Times at 48×64 (--resolution)" in (out / "report.md").read_text()
+
+
+def test_resolution_is_checked_like_renders(capsys, tmp_path):
+    with pytest.raises(SystemExit) as e:
+        main(["validate", "builtin:spheres", "-o", str(tmp_path / "v"), "--resolution", "0x5"])
+    assert e.value.code == 2 and not (tmp_path / "v").exists()
+    assert "--resolution 0x5" in capsys.readouterr().err
+
+
+def test_manifest_resolution_of_a_validate_job(tmp_path):
+    """A ``[[validate]]`` job's ``resolution = "WxH"`` is the timed frame too."""
+    m = tmp_path / "m.toml"
+    m.write_text(
+        '[[validate]]\nscene = "builtin:spheres"\nquick = true\nruns = 1\n'
+        'per_light = false\nresolution = "40x30"\n'
+    )
+    assert main(["-q", "batch", str(m), "-o", str(tmp_path / "out")]) == 0
+    (report,) = (tmp_path / "out").rglob("report.json")
+    data = json.loads(report.read_text())
+    assert data["settings"]["resolution"] == [40, 30]
+    assert data["scenes"][0]["timing_method"]["resolution"] == [40, 30]

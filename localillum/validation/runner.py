@@ -57,8 +57,8 @@ RESOLVE = Resolve(rel_ci=0.05, max_runs=30, budget_s=60.0)
 RESOLVE_QUICK = Resolve(rel_ci=0.05, max_runs=15, budget_s=12.0)
 #: how report.json says everything was timed
 TIMING_METHOD = (
-    "at the scene's film resolution; one cold run, then warm runs interleaved "
-    "round-robin with every configuration and ladder rung, repeated (for the "
+    "at the scene's film resolution (or validate's --resolution); one cold run, "
+    "then warm runs interleaved round-robin with every configuration and ladder rung, repeated (for the "
     "cases not yet resolved) until the median's distribution-free 95 % confidence "
     "interval is within rel_ci of it, max_runs or the budget; time_s is the median, "
     "timing gives min/max, quartiles and the interval; time_overlaps names the "
@@ -98,20 +98,23 @@ def validate_scene(
     seed: int = 0,
     use_cache: bool = True,
     max_side: int | None = None,
+    resolution: tuple[int, int] | None = None,
     log=None,
 ) -> dict[str, Any]:
     """Validate one scene; writes EXRs under ``out_dir`` and returns its
-    report.json entry (docs/design.md §7 schema plus extra keys)."""
+    report.json entry (docs/design.md §7 schema plus extra keys).
+
+    ``resolution``: the frame the timings are taken at (None: the film's), as
+    ``render --resolution`` frames it; errors are computed at that frame scaled
+    to ``max_side``."""
     log = log or (lambda msg: None)
     loaded = spec if isinstance(spec, LoadedScene) else load_scene(spec)
     label = loaded.label
-    res = sweep.downscale(
-        loaded.film_resolution, max_side or (sweep.QUICK_MAX_SIDE if quick else None)
-    )
+    time_res = tuple(int(x) for x in (resolution or loaded.film_resolution))
+    res = sweep.downscale(time_res, max_side or (sweep.QUICK_MAX_SIDE if quick else None))
     # --runs N: exactly N warm runs; otherwise at least RUNS, more until resolved
     resolve = None if runs else (RESOLVE_QUICK if quick else RESOLVE)
     runs = runs or (RUNS_QUICK if quick else RUNS)
-    time_res = tuple(int(x) for x in loaded.film_resolution)
     an = sweep.analyze(loaded, res)
     candidates = [c.at(res, seed) for c in sweep.validate_candidates(an, quick)]
     deterministic = an.delta_only
@@ -128,7 +131,7 @@ def validate_scene(
         loaded, ref_spp, seed, res, use_cache, deterministic, exact_rtol, scene_dir
     )
 
-    # 2. timing at the film's resolution: local configurations and Mitsuba's ladder
+    # 2. timing at the film's resolution (or --resolution): local configurations and Mitsuba's ladder
     ladder_cases = {
         f"mitsuba {spp} spp": user_render(loaded, time_res, spp, seed + 1000 + spp) for spp in spps
     }
@@ -315,6 +318,7 @@ def _scene_entry(
             "min_runs": int(runs),
             "resolve": None if resolve is None else resolve.to_dict(),
             "resolution": [int(time_res[0]), int(time_res[1])],
+            "frame": "film" if time_res == tuple(loaded.film_resolution) else "--resolution",
             "error_resolution": [int(res[0]), int(res[1])],
             "statistic": "median",
             "spread": "min_s/max_s, quartiles q1_s/q3_s",

@@ -116,7 +116,8 @@ def _timing_text(s: dict) -> str:
         else str(runs[0] if runs else "?")
     )
     text = (
-        f"Times at {res[0]}×{res[1]} (the film's resolution"
+        f"Times at {res[0]}×{res[1]} ("
+        + ("--resolution" if tm.get("frame") == "--resolution" else "the film's resolution")
         + (
             f"; errors at {tm['error_resolution'][0]}×{tm['error_resolution'][1]}"
             if tm.get("error_resolution") and tm["error_resolution"] != res

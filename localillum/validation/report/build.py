@@ -15,7 +15,7 @@ from collections.abc import Callable, Mapping, Sequence
 from pathlib import Path
 from typing import Any
 
-from ...settings import VALIDATE_SETTINGS
+from ...settings import PYTHON, VALIDATE_SETTINGS
 from .provenance import provenance, scene_provenance
 from .schema import check_report
 
@@ -51,6 +51,8 @@ def build_report(
     from .recommend import recommend
 
     o = {name: settings.get(name, s.default) for name, s in VALIDATE_SETTINGS.items()}
+    if o["resolution"] is not None:  # a manifest keeps the "WxH" it was given
+        o["resolution"] = VALIDATE_SETTINGS["resolution"].check(o["resolution"], PYTHON)
     entries = []
     for loaded in scenes:
         entry = validate_scene(
@@ -62,6 +64,7 @@ def build_report(
             seed=o["seed"],
             use_cache=o["cache"],
             max_side=o["max_side"],
+            resolution=o["resolution"],
             log=log,
         )
         entry.update(scene_provenance(loaded, o["seed"]))
