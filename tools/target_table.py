@@ -19,7 +19,11 @@ against the reference. From its report.json this prints one row per scene:
 
 Usage::
 
-    python tools/target_table.py SCENE.xml ... -o DIR [--json OUT] [-- VALIDATE ARGS]
+    python tools/target_table.py SCENE.xml ... -o DIR [--side N] [--json OUT] [-- VALIDATE ARGS]
+
+``--side N`` times and validates each scene at its film scaled (aspect kept)
+to N pixels on the long side (``validate --resolution``), as a user who
+renders it smaller would; without it, at the film's size.
 
 Scenes are Mitsuba XML files or ``builtin:NAME``; the validate outputs go to
 ``DIR/<scene name>/``. Scenes that validate refuses (exit 2) are listed with
@@ -118,10 +122,24 @@ def markdown(rows: list[dict]) -> str:
     return "\n".join(out)
 
 
-def run_scene(scene: str, out: Path, extra: list[str]) -> dict:
+def scaled_resolution(scene: str, side: int) -> str | None:
+    """``"WxH"``: the scene's film scaled to ``side`` on its long side."""
+    import localillum as li
+
+    try:
+        w, h = li.load(scene).resolution
+    except li.BadInputError:
+        return None  # validate names the problem
+    s = min(1.0, side / max(w, h))
+    return f"{max(1, round(w * s))}x{max(1, round(h * s))}"
+
+
+def run_scene(scene: str, out: Path, extra: list[str], side: int | None = None) -> dict:
     """Validate one scene in its own process; its row (or its refusal)."""
     name = Path(scene).stem if not scene.startswith("builtin:") else scene.split(":", 1)[1]
     folder = out / name
+    res = scaled_resolution(scene, side) if side else None
+    extra = extra + (["--resolution", res] if res else [])
     cmd = [sys.executable, "-m", "localillum", "-q", "validate", scene, "--quick", "-o", str(folder)]
     proc = subprocess.run(cmd + extra, capture_output=True, text=True, env=os.environ.copy())
     report = folder / "report.json"
@@ -136,11 +154,12 @@ def main(argv=None) -> int:
     ap.add_argument("scenes", nargs="+")
     ap.add_argument("-o", "--output", required=True, type=Path)
     ap.add_argument("--json", type=Path)
+    ap.add_argument("--side", type=int, help="time at the film scaled to this long side")
     args, extra = ap.parse_known_args(argv)
     extra = [a for a in extra if a != "--"]
     rows = []
     for scene in args.scenes:
-        rows.append(run_scene(scene, args.output, extra))
+        rows.append(run_scene(scene, args.output, extra, args.side))
         print(f"{rows[-1]['scene']}: {rows[-1].get('dominates', rows[-1].get('refused'))}", file=sys.stderr)
     if args.json:
         args.json.write_text(json.dumps(rows, indent=2))
