@@ -140,12 +140,14 @@ def run_scene(scene: str, out: Path, extra: list[str], side: int | None = None) 
     folder = out / name
     res = scaled_resolution(scene, side) if side else None
     extra = extra + (["--resolution", res] if res else [])
-    cmd = [sys.executable, "-m", "localillum", "-q", "validate", scene, "--quick", "-o", str(folder)]
+    cmd = [sys.executable, "-m", "localillum", "-q", "validate", scene, "--quick"]
+    cmd += ["-o", str(folder)]
     proc = subprocess.run(cmd + extra, capture_output=True, text=True, env=os.environ.copy())
     report = folder / "report.json"
     if proc.returncode not in (0, 1) or not report.is_file():
         lines = (proc.stderr or proc.stdout).strip().splitlines()
-        return {"scene": Path(scene).name, "refused": lines[-1] if lines else f"exit {proc.returncode}"}
+        why = lines[-1] if lines else f"exit {proc.returncode}"
+        return {"scene": Path(scene).name, "refused": why}
     return scene_row(json.loads(report.read_text()))
 
 
@@ -160,7 +162,8 @@ def main(argv=None) -> int:
     rows = []
     for scene in args.scenes:
         rows.append(run_scene(scene, args.output, extra, args.side))
-        print(f"{rows[-1]['scene']}: {rows[-1].get('dominates', rows[-1].get('refused'))}", file=sys.stderr)
+        r = rows[-1]
+        print(f"{r['scene']}: {r.get('dominates', r.get('refused'))}", file=sys.stderr)
     if args.json:
         args.json.write_text(json.dumps(rows, indent=2))
     print(markdown(rows))
