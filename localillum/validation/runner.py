@@ -60,7 +60,8 @@ TIMING_METHOD = (
     "at the scene's film resolution (or validate's --resolution); one cold run, "
     "then warm runs interleaved round-robin with every configuration and ladder "
     "rung, repeated (for the cases not yet resolved) until the median's "
-    "distribution-free 95 % confidence interval is within rel_ci of it, max_runs or the budget; time_s is the median, "
+    "distribution-free 95 % confidence interval is within rel_ci of it, max_runs "
+    "or the budget; time_s is the median, "
     "timing gives min/max, quartiles and the interval; time_overlaps names the "
     "configurations whose intervals overlap (not resolved as faster or slower)"
 )
