@@ -9,6 +9,7 @@ under the configuration's ``materials`` mode (``auto`` / ``mapped`` /
 
 from __future__ import annotations
 
+import itertools
 from dataclasses import dataclass
 from typing import Any
 
@@ -20,7 +21,13 @@ from ..errors import BadInputError
 from ..scene.materials import scene_materials
 from ..scene.plugins import PLUGIN_BSDFS
 
-__all__ = ["MaterialTable", "material_table", "point_materials", "PLUGIN_BSDFS"]
+__all__ = [
+    "MaterialTable",
+    "material_table",
+    "point_materials",
+    "interpolate_table",
+    "PLUGIN_BSDFS",
+]
 
 #: BSDFs whose exponent ``RenderConfig.exponent`` overrides
 
@@ -40,6 +47,7 @@ class MaterialTable:
     ka_textures: list  # (shape index, texture): plugin ambient_reflectance
     ks_textures: list  # (shape index, texture): spatially varying specular_reflectance
     materials: list = None  # the ShapeMaterials the table was built from
+    point_fits: list = None  # (shape index, PointFit): fits interpolated per point
 
 
 def material_table(
@@ -69,6 +77,8 @@ def material_table(
             float(exponent) if m.bsdf_type in PLUGIN_BSDFS else a for m, a in zip(mats, exponents)
         ]
 
+    point_fits = [(i, m.point_fit) for i, m in enumerate(mats) if m.point_fit is not None]
+
     def static(values):
         return values[0] if len(set(values)) == 1 else None
 
@@ -79,13 +89,14 @@ def material_table(
         two_sided=mi.Bool(np.array(two)),
         kd_scale=mi.Color3f(kd_s[:, 0], kd_s[:, 1], kd_s[:, 2]),
         kd_offset=mi.Color3f(kd_o[:, 0], kd_o[:, 1], kd_o[:, 2]),
-        static_phong=static(phong),
+        static_phong=None if point_fits else static(phong),
         static_two_sided=static(two),
         specular=any(m.has_specular for m in mats),
         kd_identity=bool(np.all(kd_s == 1) and np.all(kd_o == 0)),
         ka_textures=[(i, m.k_a_texture) for i, m in enumerate(mats) if m.k_a_texture is not None],
         ks_textures=[(i, m.k_s_texture) for i, m in enumerate(mats) if m.k_s_texture is not None],
         materials=mats,
+        point_fits=point_fits,
     )
 
 
@@ -95,25 +106,97 @@ def point_materials(table: MaterialTable, shape_index, k_d, si, active) -> dict:
     shape), k_a and k_s from their textures where a plugin BSDF has them, the
     rest gathered from the per-shape table."""
     g = lambda t, v: dr.gather(t, v, shape_index)  # noqa: E731
+    basis = k_d
     if not table.kd_identity:
         scale = g(mi.Color3f, table.kd_scale)  # 0 × a non-finite default reflectance is 0
         k_d = dr.select(scale > 0, scale * k_d, 0) + g(mi.Color3f, table.kd_offset)
+    k_s = g(mi.Color3f, table.k_s)
+    exponent = g(mi.Float, table.exponent)
+    is_phong = table.static_phong if table.static_phong is not None else g(mi.Bool, table.is_phong)
+    for i, pf in table.point_fits or ():
+        m = active & (shape_index == i)
+        p = _point_fit(pf, basis, si, m)
+        k_d = dr.select(m, p["k_d"], k_d)
+        k_s = dr.select(m, p["k_s"], k_s)
+        exponent = dr.select(m, p["exponent"], exponent)
+        is_phong = dr.select(m, p["is_phong"], is_phong)
     k_a = _textured(k_d, table.ka_textures, si, shape_index, active)
-    k_s = _textured(g(mi.Color3f, table.k_s), table.ks_textures, si, shape_index, active)
+    k_s = _textured(k_s, table.ks_textures, si, shape_index, active)
     return dict(
         k_d=k_d,
         k_a=k_a,
         k_s=k_s,
-        exponent=g(mi.Float, table.exponent),
-        is_phong=table.static_phong
-        if table.static_phong is not None
-        else g(mi.Bool, table.is_phong),
+        exponent=exponent,
+        is_phong=is_phong,
         two_sided=(
             table.static_two_sided
             if table.static_two_sided is not None
             else g(mi.Bool, table.two_sided)
         ),
     )
+
+
+def interpolate_table(nodes, table: np.ndarray, xs: list) -> list:
+    """Multilinear interpolation of ``table`` (one row per node of the grid
+    ``nodes``, C order: the last axis fastest; one column per quantity) at
+    the points ``xs`` (one ``mi.Float`` per axis), clamped to each axis's
+    range; an axis of one node is constant. Returns one ``mi.Float`` per column."""
+    shape = [len(n) for n in nodes]
+    strides = [int(np.prod(shape[a + 1 :])) for a in range(len(shape))]
+    lower, frac = [], []
+    for a, n in enumerate(nodes):
+        n = np.asarray(n, np.float32)
+        if len(n) == 1:
+            lower.append(mi.UInt32(0))
+            frac.append(None)
+            continue
+        x = dr.clip(mi.Float(xs[a]), float(n[0]), float(n[-1]))
+        i = mi.UInt32(0)
+        for z in n[1:-1]:
+            i += dr.select(x >= float(z), mi.UInt32(1), mi.UInt32(0))
+        z0 = dr.gather(mi.Float, mi.Float(n), i)
+        z1 = dr.gather(mi.Float, mi.Float(n), i + 1)
+        lower.append(i)
+        frac.append((x - z0) / (z1 - z0))
+    cols = [mi.Float(np.ascontiguousarray(table[:, c], np.float32)) for c in range(table.shape[1])]
+    out = [mi.Float(0.0) for _ in cols]
+    for corner in itertools.product((0, 1), repeat=len(nodes)):
+        if any(c and f is None for c, f in zip(corner, frac)):
+            continue
+        idx = mi.UInt32(0)
+        w = mi.Float(1.0)
+        for c, i, f, s in zip(corner, lower, frac, strides):
+            idx += (i + c) * s
+            if f is not None:
+                w *= f if c else 1.0 - f
+        for k, col in enumerate(cols):
+            out[k] += w * dr.gather(mi.Float, col, idx)
+    return out
+
+
+def _point_fit(pf, basis, si, active) -> dict:
+    """k_d, k_s, exponent and lobe of a :class:`~localillum.scene.point_fit.PointFit`
+    at each point: its axis textures evaluated at ``si``, the table interpolated,
+    the lobe with the smaller interpolated residual (or the forced one)."""
+    xs = [a.texture.eval_1(si, active) for a in pf.axes]
+    nodes = [a.nodes for a in pf.axes]
+    per_lobe = {}
+    for lobe in pf.lobes:
+        v = interpolate_table(nodes, pf.table(lobe), xs)
+        kd = mi.Color3f(v[0], v[1], v[2])
+        per_lobe[lobe] = dict(
+            k_d=kd * basis if pf.diffuse_basis == "texture" else kd,
+            k_s=mi.Color3f(v[3], v[4], v[5]),
+            exponent=dr.maximum(dr.exp(v[6]) - 1.0, 0.0),
+            residual=v[7],
+        )
+    if len(per_lobe) == 1:
+        ((lobe, p),) = per_lobe.items()
+        return dict(p, is_phong=mi.Bool(lobe == "phong"))
+    bp, ph = per_lobe["blinn-phong"], per_lobe["phong"]
+    phong = ph["residual"] < bp["residual"]
+    out = {k: dr.select(phong, ph[k], bp[k]) for k in ("k_d", "k_s", "exponent")}
+    return dict(out, is_phong=phong)
 
 
 def _textured(base, textures, si, shape_index, active):

@@ -80,6 +80,10 @@ from ..checks import check_rgb, check_scalar
 from ..errors import BadInputError
 from ..settings import CHOICES
 from . import fit as _fit
+from . import point_fit as _point_fits
+from .bsdf_tree import children as _children
+from .bsdf_tree import printed as _printed
+from .bsdf_tree import spatially_varying as _spatially_varying
 from .names import location_of
 from .names import plugin_name as _registered_plugin_name
 from .plugins import PLUGIN_BSDFS
@@ -208,6 +212,8 @@ class ShapeMaterial:
     #: the adapters around the leaf BSDF (mask, normal/bump map, null), evaluated
     #: per point by the renderer (:mod:`localillum.scene.surfaces`)
     surface: Surface = field(repr=False, default_factory=Surface)
+    #: textured scalar parameters: the fit interpolated per point (:mod:`.point_fit`)
+    point_fit: Any = field(repr=False, default=None)
 
     def __post_init__(self) -> None:
         owner = f"{shape_ref(self.shape_id)}, BSDF '{self.bsdf_id}'"
@@ -224,6 +230,8 @@ class ShapeMaterial:
     def has_specular(self) -> bool:
         if self.needs_fit:
             return self.glossy
+        if self.point_fit is not None and self.point_fit.has_specular:
+            return True
         return bool(np.any(self.k_s > 0)) or self.k_s_texture is not None
 
     @property
@@ -237,7 +245,10 @@ class ShapeMaterial:
         if lobe == self.lobe:
             return self
         if self.mode == "fitted" and self.fit is not None:
-            return _from_lobe_fit(self, self.fit, lobe)
+            out = _from_lobe_fit(self, self.fit, lobe)
+            if self.point_fit is not None:
+                out.point_fit = self.point_fit.with_lobe(lobe)
+            return out
         return dataclasses.replace(self, lobe=lobe)
 
     def report_dict(self) -> dict:
@@ -257,6 +268,7 @@ class ShapeMaterial:
             "approximations": list(self.approximations),
             "fit": None if self.fit is None else self.fit.report_dict(),
             "mapped_residual": self.mapped_residual,
+            "point_fit": None if self.point_fit is None else self.point_fit.report_dict(),
         }
 
 
@@ -266,30 +278,6 @@ class ShapeMaterial:
 def _rgb(value) -> np.ndarray:
     a = np.asarray(value, dtype=np.float64).reshape(-1)
     return np.full(3, a[0]) if a.size == 1 else a[:3]
-
-
-def _children(obj) -> dict[str, Any]:
-    """The child objects (textures, nested BSDFs) ``obj`` traverses, by name."""
-    import mitsuba as mi
-
-    class _Children(mi.TraversalCallback):
-        def __init__(self):
-            super().__init__()
-            self.found: dict[str, Any] = {}
-
-        def put(self, name, obj, *rest):
-            if isinstance(obj, (mi.Texture, mi.BSDF)):
-                self.found[name] = obj
-
-        def put_value(self, *args):
-            pass
-
-        def put_object(self, name, obj, *rest):
-            self.put(name, obj)
-
-    cb = _Children()
-    obj.traverse(cb)
-    return cb.found
 
 
 def _nested_bsdfs(bsdf) -> list:
@@ -307,12 +295,6 @@ def _texture_rgb(tex) -> tuple[np.ndarray, bool]:
         return np.full(3, float(np.asarray(tex.mean()).reshape(-1)[0])), True
     si = mi.SurfaceInteraction3f()
     return _rgb(np.asarray(tex.eval(si)).reshape(-1)), False
-
-
-def _printed(bsdf, name: str, default: str) -> str:
-    """A value Mitsuba prints but does not traverse (``distribution``, ``nonlinear``)."""
-    m = re.search(rf"\b{name} = ([A-Za-z0-9_.+-]+)", str(bsdf))
-    return m.group(1) if m else default
 
 
 def _scalar(v) -> float:
@@ -465,18 +447,6 @@ def _mesh_attributes(obj) -> list[str]:
         elif isinstance(child, mi.BSDF):
             out += _mesh_attributes(child)
     return out
-
-
-def _spatially_varying(obj) -> bool:
-    """Any texture below ``obj`` varies over the surface."""
-    import mitsuba as mi
-
-    for child in _children(obj).values():
-        if isinstance(child, mi.Texture) and child.is_spatially_varying():
-            return True
-        if isinstance(child, mi.BSDF) and _spatially_varying(child):
-            return True
-    return False
 
 
 def _anisotropic(bsdf) -> bool:
@@ -664,8 +634,9 @@ def _transmission_notes(bsdf) -> list[str]:
     ]
 
 
-def _fit_notes(bsdf) -> list[str]:
-    """What a fit cannot honour, from the BSDF's lobes and parameters."""
+def _fit_notes(bsdf, point_fit=None) -> list[str]:
+    """What a fit cannot honour, from the BSDF's lobes and parameters
+    (``point_fit``: the textured parameters fitted per point, if any)."""
     import mitsuba as mi
 
     kind = plugin_name(bsdf)
@@ -676,21 +647,39 @@ def _fit_notes(bsdf) -> list[str]:
     notes += _transmission_notes(bsdf)
     if flags & int(mi.BSDFFlags.Anisotropic):
         notes.append(f"{kind} is anisotropic: fitted by one isotropic lobe")
-    if _mesh_attributes(bsdf):
+    tabled = [] if point_fit is None else [a.name for a in point_fit.axes]
+    attrs = [] if point_fit is None else _point_fits.attribute_names(point_fit.axes)
+    if point_fit is not None:
+        notes.append(point_fit.describe())
+    if len(_mesh_attributes(bsdf)) > len(attrs):
         notes.append(
             f"{kind}'s mesh_attribute texture(s) {', '.join(_mesh_attributes(bsdf))} are read "
             "per point only through the diffuse texture; the fit of k_s, α and the k_d scale "
             "samples the BSDF off the mesh, where they are 0"
         )
-    if _spatially_varying(bsdf):
+    if _spatially_varying(bsdf) and not _only_tabled(bsdf, tabled):
         notes.append(
-            "textured parameters: k_d is a scale of the diffuse texture; k_s and α are "
-            "one value per material, fitted over the texture"
+            "textured parameters"
+            + (f" other than {', '.join(tabled)}" if tabled else "")
+            + ": k_d is a scale of the diffuse texture; k_s and α are "
+            "one value per material (per node), fitted over the texture"
         )
     if kind in ("roughplastic", "plastic") and _printed(bsdf, "nonlinear", "0") in ("1", "true"):
         if _spatially_varying(bsdf):
             notes.append("nonlinear = true with a texture: k_d is a linear scale of it")
     return notes
+
+
+def _only_tabled(bsdf, tabled: list[str]) -> bool:
+    """Every spatially varying texture of ``bsdf`` is a per-point axis."""
+    import mitsuba as mi
+
+    for name, child in _children(bsdf).items():
+        if isinstance(child, mi.Texture) and child.is_spatially_varying() and name not in tabled:
+            return False
+        if isinstance(child, mi.BSDF) and _spatially_varying(child):
+            return False
+    return True
 
 
 def _lobe_params(fit, lobe: str, basis: str) -> dict:
@@ -748,7 +737,9 @@ def fitted_material(
         ) from None
     out = _from_lobe_fit(m, fit, fit.best)
     lf = fit.lobes[fit.best]
-    notes = [n for n in m.approximations if not _is_rule_note(n)] + _fit_notes(bsdf)
+    pf, pf_notes = _point_fit(label, m, basis, use_cache)
+    notes = [n for n in m.approximations if not _is_rule_note(n)]
+    notes += _fit_notes(bsdf, pf) + pf_notes
     if lf.residual > 0:
         notes.append(
             f"{m.bsdf_type} is approximated by k_d and a {fit.best} lobe fitted to its eval: "
@@ -756,7 +747,25 @@ def fitted_material(
         )
     if m.needs_fit:
         notes.insert(0, f"{m.bsdf_type}: no hand rule; fitted")
-    return dataclasses.replace(out, approximations=notes, mapped_residual=fit.mapped_residual)
+    return dataclasses.replace(
+        out, approximations=notes, mapped_residual=fit.mapped_residual, point_fit=pf
+    )
+
+
+def _point_fit(label: str, m: ShapeMaterial, basis: str, use_cache: bool):
+    """The per-point fit of ``m``'s BSDF where it has textured scalar parameters."""
+    if not _spatially_varying(m.bsdf):
+        return None, []
+    try:
+        return _point_fits.build_point_fit(
+            m.bsdf, plugin_name(m.bsdf), diffuse_basis=basis,
+            anisotropic=_anisotropic(m.bsdf), use_cache=use_cache,
+        )  # fmt: skip
+    except RuntimeError as e:  # Mitsuba could not rebuild or evaluate a node
+        raise BadInputError(
+            f"{label}: {object_name('BSDF', m.bsdf)} ({m.bsdf_type}): the per-point fit "
+            f"failed: {' '.join(str(e).split())}"
+        ) from None
 
 
 def _is_rule_note(note: str) -> bool:
@@ -784,7 +793,8 @@ def scene_materials(loaded, mode: str = "auto", use_cache: bool = True) -> list[
         if key not in fits:
             fits[key] = (m.bsdf, fitted_material(loaded.label, m, use_cache))
         f = dataclasses.replace(fits[key][1], shape_id=m.shape_id, two_sided=m.two_sided)
-        if mode == "auto" and not m.needs_fit and (f.mapped_residual or 0.0) <= f.fit.residual:
+        fitted = f.fit.residual if f.point_fit is None else f.point_fit.mean_residual
+        if mode == "auto" and not m.needs_fit and (f.mapped_residual or 0.0) <= fitted:
             out.append(dataclasses.replace(m, mapped_residual=f.mapped_residual, fit=f.fit))
             continue
         out.append(f)
