@@ -4,6 +4,8 @@ interpolation against SciPy, and the checkerboard test of the issue."""
 
 from __future__ import annotations
 
+import dataclasses
+
 import mitsuba as mi
 import numpy as np
 import pytest
@@ -189,3 +191,66 @@ def test_untextured_materials_take_the_per_material_path(small_fits, monkeypatch
         table = material_table(loaded, "scene", materials=mode)
         assert table.point_fits == []
         render(loaded, RenderConfig(resolution=(24, 12), materials=mode))
+
+
+def _face_weight_sphere(tmp_path):
+    from scenes import uv_sphere
+
+    V, F_, N = uv_sphere(12, 24)
+    mesh = mi.Mesh("m", len(V), len(F_), has_vertex_normals=True)
+    p = mi.traverse(mesh)
+    p["vertex_positions"] = mi.Float(V.ravel())
+    p["faces"] = mi.UInt32(F_.ravel())
+    p["vertex_normals"] = mi.Float(N.ravel())
+    p.update()
+    w = np.random.default_rng(3).choice([0.0, 1.0], len(F_)).astype(np.float32)
+    mesh.add_attribute("face_weight", 1, mi.Float(w))
+    path = tmp_path / "w.ply"
+    mesh.write_ply(str(path))
+    return path
+
+
+def test_a_mesh_attribute_blend_of_glossy_bsdfs_is_fitted_per_face(tmp_path, small_fits):
+    """Issue 18 item 3 for fitted BSDFs: a ``blendbsdf`` of a red roughplastic
+    and a roughconductor weighted by a face ``mesh_attribute`` (0 or 1 per
+    face). One fit per material fitted it off the mesh, where the attribute
+    reads 0 (the plastic everywhere: measured ΔE 4.5 vs Mitsuba direct); per
+    point each face takes its own lobe (measured ΔE 0.32)."""
+    from localillum.renderer import RenderConfig, render
+    from localillum.scene.loader import load_scene
+    from localillum.validation.direct import render_direct_centres
+    from localillum.validation.metrics.colour import delta_e2000_mean
+
+    ply = _face_weight_sphere(tmp_path)
+    path = tmp_path / "blend.xml"
+    path.write_text(f"""<scene version="3.0.0">
+ <sensor type="perspective"><float name="fov" value="40"/>
+  <transform name="to_world"><lookat origin="0,0,4" target="0,0,0" up="0,1,0"/></transform>
+  <film type="hdrfilm"><integer name="width" value="40"/><integer name="height" value="40"/></film>
+ </sensor>
+ <emitter type="point"><point name="position" x="2" y="2" z="3"/><rgb name="intensity" value="20"/>
+ </emitter>
+ <shape type="ply"><string name="filename" value="{ply}"/>
+  <bsdf type="blendbsdf"><texture type="mesh_attribute" name="weight">
+   <string name="name" value="face_weight"/></texture>
+   <bsdf type="roughplastic"><rgb name="diffuse_reflectance" value="0.8,0.1,0.1"/>
+    <float name="alpha" value="0.2"/></bsdf>
+   <bsdf type="roughconductor"><string name="material" value="Au"/>
+    <float name="alpha" value="0.15"/></bsdf>
+  </bsdf>
+ </shape>
+</scene>""")
+    loaded = load_scene(str(path))
+    (m,) = M.scene_materials(loaded, "fitted")
+    assert m.point_fit is not None
+    assert m.point_fit.report_dict()["axes"][0]["nodes_from"] == "[0, 1]"
+    assert P.attribute_names(m.point_fit.axes) == ["face_weight"]
+    assert not any("read per point only through" in n for n in m.approximations)
+    cfg = RenderConfig(shadows=True, materials="fitted")
+    ref = render_direct_centres(loaded, 1, 0).image
+    per_point = delta_e2000_mean(render(loaded, cfg).beauty, ref)
+    loaded.caches["materials"]["fitted"] = [dataclasses.replace(m, point_fit=None)]
+    loaded.caches.pop("material_table", None)
+    per_material = delta_e2000_mean(render(loaded, cfg).beauty, ref)
+    print(f"ΔE per point {per_point:.3f}, per material {per_material:.3f}")
+    assert per_point <= 1.0 and per_material >= 3.0

@@ -8,7 +8,7 @@ from __future__ import annotations
 import re
 from typing import Any
 
-__all__ = ["children", "printed", "spatially_varying"]
+__all__ = ["children", "printed", "spatially_varying", "varies_per_point"]
 
 
 def children(obj) -> dict[str, Any]:
@@ -51,3 +51,10 @@ def spatially_varying(obj) -> bool:
         if isinstance(child, mi.BSDF) and spatially_varying(child):
             return True
     return False
+
+
+def varies_per_point(tex) -> bool:
+    """``tex`` takes different values at different shading points: spatially
+    varying, or a ``mesh_attribute`` (whose ``is_spatially_varying()`` is
+    False in Mitsuba 3.9)."""
+    return bool(tex.is_spatially_varying()) or tex.class_name() == "MeshAttribute"

@@ -754,8 +754,6 @@ def fitted_material(
 
 def _point_fit(label: str, m: ShapeMaterial, basis: str, use_cache: bool):
     """The per-point fit of ``m``'s BSDF where it has textured scalar parameters."""
-    if not _spatially_varying(m.bsdf):
-        return None, []
     try:
         return _point_fits.build_point_fit(
             m.bsdf, plugin_name(m.bsdf), diffuse_basis=basis,

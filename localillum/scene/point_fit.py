@@ -44,7 +44,7 @@ from typing import Any
 import numpy as np
 
 from . import fit as _fit
-from .bsdf_tree import children, printed, spatially_varying
+from .bsdf_tree import children, printed, spatially_varying, varies_per_point
 
 __all__ = [
     "SCALAR_PARAMETERS",
@@ -171,7 +171,7 @@ def textured_axes(bsdf, kind: str) -> tuple[list[tuple[str, Any]], list[str]]:
     found = [
         (k, v)
         for k, v in children(bsdf).items()
-        if k in names and isinstance(v, mi.Texture) and v.is_spatially_varying()
+        if k in names and isinstance(v, mi.Texture) and varies_per_point(v)
     ]
     notes = []
     if len(found) > MAX_AXES:
