@@ -59,8 +59,9 @@ varying. The diffuse term of every texture-reflectance BSDF in Mitsuba is
 linear in that texture (except ``nonlinear`` plastics), so one factor keeps
 the texture's detail exactly while fitting the BSDF's Fresnel transmission;
 a fit per texel range would multiply the fits by the number of ranges and
-quantize the texture. k_s and α are one value per material (the local model's
-are per shape): a textured roughness or specular map is averaged by the fit.
+quantize the texture. k_s and α are one value per fit: a textured roughness,
+metallic or blend weight is averaged by this fit, and fitted per point by a
+table of such fits over its values instead (:mod:`localillum.scene.point_fit`).
 
 References
 ----------

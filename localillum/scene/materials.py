@@ -47,7 +47,9 @@ the BSDF has no diffuse texture), k_s, α and the lobe by least squares of
 the local BRDF × cos θ to Mitsuba's ``bsdf.eval``
 (:mod:`localillum.scene.fit`, Ngan et al. 2005), for every BSDF Mitsuba
 can evaluate; exact materials stay exact. ``--model phong`` /
-``blinn-phong`` then use that lobe's own fit.
+``blinn-phong`` then use that lobe's own fit. Textured scalar parameters
+(``metallic``, ``alpha``, a blend ``weight``, …) are fitted per point
+(:attr:`ShapeMaterial.point_fit`, :mod:`localillum.scene.point_fit`).
 
 ``auto`` (the default) — per material, the one of the two with the smaller
 fit residual (a hand rule that is exact has residual 0).
