@@ -158,8 +158,12 @@ class PointFit:
         }
 
     def describe(self) -> str:
-        axes = ", ".join(f"{a.name} ({len(a.nodes)} nodes: {a.source})" for a in self.axes)
-        return f"fitted per point: a table of {len(self.fits)} fits over {axes}, interpolated"
+        names = ", ".join(a.name for a in self.axes)
+        axes = ", ".join(f"{a.name}: {len(a.nodes)} nodes ({a.source})" for a in self.axes)
+        return (
+            f"textured {names}: fitted per point, a table of {len(self.fits)} fits ({axes}) "
+            "interpolated at each shading point"
+        )
 
 
 def textured_axes(bsdf, kind: str) -> tuple[list[tuple[str, Any]], list[str]]:
