@@ -347,6 +347,8 @@ def test_delta_only_bsdfs_are_exactly_black_and_say_what_is_not_modelled():
         m = mapped({"type": kind})
         assert m.mode == "exact" and m.kd_zero and not m.has_specular
         assert "mirror image of area and environment lights" in " ".join(m.approximations)
+        if kind != "conductor":  # issue 20 item 4: the transmission note carries its error
+            assert "ΔE2000 6.4 / 7.1 / 7.5 vs Mitsuba direct" in " ".join(m.approximations)
 
 
 def test_hand_rules_spot_values():

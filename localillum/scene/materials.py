@@ -625,15 +625,31 @@ def _wrapped_material(label: str, shape, bsdf, two_sided: bool = False) -> Shape
 # ----------------------------------------------------------------- fitted materials
 
 
+#: the measured error of what a smooth dielectric's local material leaves out
+#: (tools/delta_environment.py on the documentation envmap scenes, 120×90,
+#: default environment, against a 256-spp Mitsuba direct reference)
+_DIELECTRIC_MEASURED = (
+    "measured under an environment (documentation scenes glass, thin glass, diamond): "
+    "ΔE2000 6.4 / 7.1 / 7.5 vs Mitsuba direct, 4.6 / 4.6 / 4.3 with the environment's "
+    "Fresnel mirror reflection, which is the missing part; Mitsuba direct shows no "
+    "transmission through these closed meshes (the transmitted ray meets the object), "
+    "and adding the environment along the transmitted direction unoccluded (a "
+    "thin-surface approximation) would raise ΔE2000 to 17 / 21 / 9"
+)
+
+
 def _transmission_notes(bsdf) -> list[str]:
     import mitsuba as mi
 
     if not int(bsdf.flags()) & int(mi.BSDFFlags.Transmission):
         return []
-    return [
+    note = (
         f"{plugin_name(bsdf)} transmits light (specular_transmittance, the far side's "
         "light): only its reflection is modelled"
-    ]
+    )
+    if plugin_name(bsdf) in ("dielectric", "thindielectric"):
+        note += f"; {_DIELECTRIC_MEASURED}"
+    return [note]
 
 
 def _fit_notes(bsdf, point_fit=None) -> list[str]:
