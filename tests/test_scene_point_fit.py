@@ -254,3 +254,41 @@ def test_a_mesh_attribute_blend_of_glossy_bsdfs_is_fitted_per_face(tmp_path, sma
     per_material = delta_e2000_mean(render(loaded, cfg).beauty, ref)
     print(f"ΔE per point {per_point:.3f}, per material {per_material:.3f}")
     assert per_point <= 1.0 and per_material >= 3.0
+
+
+def test_point_fit_in_reports_forced_lobes_and_vertex_shading(tmp_path, small_fits):
+    # report.json's materials carry the table (and the schema checks it); a
+    # forced lobe (--model phong) takes that lobe's fits at every point; Gouraud
+    # shading evaluates the textures at the vertices through the same code
+    import jsonschema
+
+    from localillum.renderer import RenderConfig, render
+    from localillum.scene.loader import load_scene
+    from localillum.validation.report.schema import schema
+
+    loaded = load_scene(_plane_scene(tmp_path / "checker.xml", _CHECKER_XML))
+    (m,) = M.scene_materials(loaded, "fitted")
+    d = m.report_dict()["point_fit"]
+    assert d["axes"] == [
+        {"parameter": "metallic", "nodes": [0.0, 1.0], "nodes_from": "texture values"}
+    ]
+    item = schema()["$defs"]["scene"]["properties"]["materials"]["items"]
+    jsonschema.validate(m.report_dict(), item)
+    bad = dict(m.report_dict(), point_fit=dict(d, axes=[dict(d["axes"][0], nodes_from="guess")]))
+    with pytest.raises(jsonschema.ValidationError):
+        jsonschema.validate(bad, item)
+    forced = m.with_lobe("phong")
+    assert forced.point_fit.lobes == ("phong",) and m.point_fit.lobes == F.LOBES
+    for model in ("phong", "blinn-phong"):
+        img = render(loaded, RenderConfig(model=model, materials="fitted")).beauty
+        assert np.all(np.isfinite(img)) and img.max() > 0
+    # the plane's 4 vertices all lie on checker corners of one value: per vertex,
+    # the checker material is the uniform material of that value, exactly
+    gouraud = RenderConfig(materials="fitted", shading="gouraud")
+    img = render(loaded, gouraud).beauty
+    uniform = [
+        render(load_scene(_plane_scene(tmp_path / f"g{v}.xml", f'<float name="metallic" '
+                                      f'value="{v}"/>')), gouraud).beauty
+        for v in (0.0, 1.0)
+    ]  # fmt: skip
+    assert sum(np.allclose(img, u, rtol=1e-5, atol=1e-7) for u in uniform) == 1

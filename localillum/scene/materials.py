@@ -244,14 +244,19 @@ class ShapeMaterial:
     def with_lobe(self, lobe: str) -> ShapeMaterial:
         """This material with ``lobe`` forced (``--model phong`` / ``blinn-phong``):
         a fitted material takes that lobe's own fit, any other keeps k_s and α."""
+        if self.point_fit is not None and self.point_fit.lobe != lobe:
+            # per point the lobe varies: force it there too, whatever the per-material lobe
+            out = self if lobe == self.lobe else self.with_lobe_of_fit(lobe)
+            return dataclasses.replace(out, point_fit=self.point_fit.with_lobe(lobe))
         if lobe == self.lobe:
             return self
         if self.mode == "fitted" and self.fit is not None:
-            out = _from_lobe_fit(self, self.fit, lobe)
-            if self.point_fit is not None:
-                out.point_fit = self.point_fit.with_lobe(lobe)
-            return out
+            return _from_lobe_fit(self, self.fit, lobe)
         return dataclasses.replace(self, lobe=lobe)
+
+    def with_lobe_of_fit(self, lobe: str) -> ShapeMaterial:
+        """This fitted material with ``lobe``'s own per-material fit."""
+        return _from_lobe_fit(self, self.fit, lobe)
 
     def report_dict(self) -> dict:
         """What reports show of this material (JSON-ready)."""
