@@ -210,6 +210,7 @@ def _face_weight_sphere(tmp_path):
     return path
 
 
+@pytest.mark.slow  # 9 fits and 3 renders: ~20 s on a shared 2-core machine
 def test_a_mesh_attribute_blend_of_glossy_bsdfs_is_fitted_per_face(tmp_path, small_fits):
     """Issue 18 item 3 for fitted BSDFs: a ``blendbsdf`` of a red roughplastic
     and a roughconductor weighted by a face ``mesh_attribute`` (0 or 1 per
