@@ -247,6 +247,7 @@ def test_a_mesh_attribute_blend_of_glossy_bsdfs_is_fitted_per_face(tmp_path, sma
     assert m.point_fit.report_dict()["axes"][0]["nodes_from"] == "[0, 1]"
     assert P.attribute_names(m.point_fit.axes) == ["face_weight"]
     assert not any("read per point only through" in n for n in m.approximations)
+    assert any("table spans [0, 1]" in n for n in m.approximations)
     cfg = RenderConfig(shadows=True, materials="fitted")
     ref = render_direct_centres(loaded, 1, 0).image
     per_point = delta_e2000_mean(render(loaded, cfg).beauty, ref)

@@ -301,6 +301,12 @@ def build_point_fit(
                 use_cache=use_cache,
             )
         )
+    for a in axes:
+        if a.source == "[0, 1]":
+            notes.append(
+                f"{a.name} is a mesh_attribute, which has no values off its mesh: its "
+                "table spans [0, 1], and a value outside is clamped to it"
+            )
     return PointFit(axes, fits, diffuse_basis), notes
 
 
