@@ -294,3 +294,20 @@ def test_point_fit_in_reports_forced_lobes_and_vertex_shading(tmp_path, small_fi
         for v in (0.0, 1.0)
     ]  # fmt: skip
     assert sum(np.allclose(img, u, rtol=1e-5, atol=1e-7) for u in uniform) == 1
+
+
+def test_validate_reports_name_the_per_point_fit(tmp_path, small_fits):
+    # report.json's materials carry the table where a configuration fitted one
+    # (before: only the placeholder mapping "principled: no hand rule (fitted)")
+    import jsonschema
+
+    from localillum.scene.loader import load_scene
+    from localillum.validation.report.schema import schema
+    from localillum.validation.runner import materials_report
+
+    loaded = load_scene(_plane_scene(tmp_path / "checker.xml", _CHECKER_XML))
+    assert "point_fit" not in materials_report(loaded)[0]  # nothing fitted yet
+    M.scene_materials(loaded, "auto")
+    (entry,) = materials_report(loaded)
+    assert entry["point_fit"]["axes"][0]["parameter"] == "metallic"
+    jsonschema.validate(entry, schema()["$defs"]["scene"]["properties"]["materials"]["items"])

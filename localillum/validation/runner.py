@@ -38,7 +38,7 @@ from .direct import ladder_spps, render_direct_centres, user_render
 from .metrics import ZTEST_REQUIRED_PASS_FRACTION
 from .references import get_reference, reference_attributes
 
-__all__ = ["validate_scene", "ZTEST_PASS", "LADDER_MAX_DELTA", "timing_entry"]
+__all__ = ["validate_scene", "ZTEST_PASS", "LADDER_MAX_DELTA", "timing_entry", "materials_report"]
 
 #: docs/design.md §8: the z-test passes when >= 99.75 % of pixels pass
 ZTEST_PASS = ZTEST_REQUIRED_PASS_FRACTION
@@ -330,10 +330,7 @@ def _scene_entry(
         },
         "results": results,
         "mitsuba_ladder": ladder,
-        "materials": [
-            {"shape": mt.shape_id, "bsdf": mt.bsdf_type, "mapping": mt.mapped_from}
-            for mt in loaded.materials
-        ],
+        "materials": materials_report(loaded),
         "lights": sorted(loaded.light_kinds),
         # what the local model approximates or ignores (envmaps, media, ...)
         "notes": list(loaded.notes),
@@ -349,3 +346,18 @@ def _scene_entry(
         entry["failure_case"] = b.failure_case
         entry["expectation"] = b.expectation
     return entry
+
+
+def materials_report(loaded) -> list[dict]:
+    """report.json's materials: each shape's BSDF and hand mapping, and the
+    per-point fit table (``point_fit``) where a configuration fitted one
+    (the materials the run computed, ``loaded.caches``; nothing is fitted here)."""
+    computed = loaded.caches.get("materials", {})
+    out = []
+    for i, mt in enumerate(loaded.materials):
+        d = {"shape": mt.shape_id, "bsdf": mt.bsdf_type, "mapping": mt.mapped_from}
+        fits = [ms[i].point_fit for ms in computed.values() if ms[i].point_fit is not None]
+        if fits:
+            d["point_fit"] = fits[0].report_dict()
+        out.append(d)
+    return out
