@@ -182,3 +182,32 @@ def test_progress_bars_name_a_scene_file_by_its_name():
     assert short_label("/very/long/path/to/scenes/cbox.xml") == "cbox.xml"
     assert short_label("builtin:spheres") == "builtin:spheres"
     assert short_label("<dict>") == "<dict>"
+
+
+#: modules a ``localillum render`` process must not import: colour-science
+#: pulls in Matplotlib and SciPy (seconds of start-up; only the metrics need it)
+HEAVY_MODULES = ("colour", "matplotlib", "scipy")
+
+
+def test_render_process_does_not_import_the_metrics_stack(tmp_path):
+    import json
+    import os
+    import subprocess
+    import sys
+
+    code = (
+        "import sys, json, localillum.commands as c; c.build_parser(); "
+        f"print(json.dumps([m for m in {HEAVY_MODULES!r} if m in sys.modules]))"
+    )
+    env = {**os.environ, "PYTHONPATH": str(Path(__file__).resolve().parents[1])}
+    out = subprocess.run(
+        [sys.executable, "-c", code], env=env, capture_output=True, text=True, check=True
+    )
+    assert json.loads(out.stdout.strip().splitlines()[-1]) == []
+    # and a metric still works (colour-science imported on first use)
+    import numpy as np
+
+    from localillum.validation.metrics import delta_e2000_mean
+
+    a = np.full((4, 4, 3), 0.5)
+    assert delta_e2000_mean(a, a) == 0.0 and delta_e2000_mean(a * 0.5, a) > 1.0

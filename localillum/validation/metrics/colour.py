@@ -13,35 +13,49 @@ References
 
 from __future__ import annotations
 
+import functools
 import warnings
 
 import numpy as np
 
 from .inputs import _mask, _mean, _normalized, _pair, _select
 
-with warnings.catch_warnings():
-    # colour-science announces, once, that SciPy is missing; nothing used here needs it.
-    warnings.filterwarnings("ignore", message=r'.*"SciPy" related API features.*')
-    import colour
-
 __all__ = ["delta_e2000_map", "delta_e2000_mean", "delta_e2000_p95"]
 
-# sRGB with the RGB → XYZ matrix derived from its primaries and D65 white point, so
-# linear (1, 1, 1) maps exactly to the D65 white used for CIELAB and neutral greys get
-# a* = b* = 0 (the IEC 61966-2-1 4-decimal matrix misses D65 by ~1e-4).
-_SRGB = colour.RGB_COLOURSPACES["sRGB"].copy()
-_SRGB.use_derived_matrix_RGB_to_XYZ = True
-_D65 = np.asarray(_SRGB.whitepoint, dtype=np.float64)
+
+@functools.cache
+def _colour():
+    """``(colour, sRGB, D65)``: colour-science, imported on first use.
+
+    ``import colour`` imports Matplotlib and SciPy (seconds), and every
+    command's parser reads this package's metric names: importing it at the
+    top would make ``localillum render`` pay for it (``localillum bench``,
+    start-up section).
+
+    sRGB has the RGB → XYZ matrix derived from its primaries and D65 white
+    point, so linear (1, 1, 1) maps exactly to the D65 white used for CIELAB
+    and neutral greys get a* = b* = 0 (the IEC 61966-2-1 4-decimal matrix
+    misses D65 by ~1e-4).
+    """
+    with warnings.catch_warnings():
+        # colour-science announces, once, that SciPy is missing; nothing used here needs it.
+        warnings.filterwarnings("ignore", message=r'.*"SciPy" related API features.*')
+        import colour
+    srgb = colour.RGB_COLOURSPACES["sRGB"].copy()
+    srgb.use_derived_matrix_RGB_to_XYZ = True
+    return colour, srgb, np.asarray(srgb.whitepoint, dtype=np.float64)
+
 
 # flip-evaluator aborts the whole process (not an exception) when its exposure range is
 # empty, i.e. when the reference's maximum luminance is below its median floor (~1.2e-7).
 
 
 def _lab(rgb: np.ndarray) -> np.ndarray:
+    colour, srgb, d65 = _colour()
     xyz = colour.RGB_to_XYZ(
-        rgb, _SRGB, illuminant=_D65, chromatic_adaptation_transform=None, apply_cctf_decoding=False
+        rgb, srgb, illuminant=d65, chromatic_adaptation_transform=None, apply_cctf_decoding=False
     )
-    return colour.XYZ_to_Lab(xyz, _D65)
+    return colour.XYZ_to_Lab(xyz, d65)
 
 
 def delta_e2000_map(img, ref, *, white: float | None = None) -> np.ndarray:
@@ -74,6 +88,7 @@ def delta_e2000_map(img, ref, *, white: float | None = None) -> np.ndarray:
     """
     a, r = _pair(img, ref)
     a, r = _normalized(a, r, white)
+    colour = _colour()[0]
     d = np.asarray(colour.delta_E(_lab(a), _lab(r), method="CIE 2000"), dtype=np.float64)
     return np.where(np.isfinite(d), d, 0.0)
 
