@@ -168,3 +168,43 @@ def test_a_shared_gbuffer_that_does_not_fit_is_not_shared():
     for a, b in zip(tight, roomy):
         for k in a.layers:
             assert np.array_equal(a.layers[k], b.layers[k]), k
+
+
+def test_a_sweep_traces_its_shadow_rays_once_with_the_same_values():
+    """Configurations on one shared G-buffer with the same lights and shadows
+    on read one shadow table (the rays do not depend on the material); each
+    is bit-identical to render() alone, which traces its own shadow rays.
+    A configuration without shadows, or with Gouraud shading (its shadow
+    rays are per fragment of its own elements), does not use the table."""
+    from localillum.scene.loader import load_scene
+
+    loaded = load_scene("builtin:spheres")  # point, attenuated point, spot, sun, ...
+    cfgs = [RenderConfig(layers="all", resolution=(48, 32), exponent=e) for e in (2.0, 30.0, 900.0)]
+    cfgs += [
+        RenderConfig(layers="all", resolution=(48, 32), shadows=False),
+        RenderConfig(layers="all", resolution=(48, 32), normalization="classic"),
+    ]
+    counters.reset()
+    many = render_many(loaded, cfgs)
+    assert counters.counts()["trace"] == 1 and counters.counts()["shadow_table"] == 1
+    for cfg, got in zip(cfgs, many):
+        want = render(loaded, cfg)
+        for k in want.layers:
+            assert np.array_equal(got.layers[k], want.layers[k]), (cfg.label(), k)
+    # the scene has shadows: the shared answers are not all "visible"
+    unshadowed = render(
+        loaded, RenderConfig(layers="all", resolution=(48, 32), exponent=2.0, shadows=False)
+    )
+    assert not np.array_equal(many[0].beauty, unshadowed.beauty)
+
+
+def test_one_configuration_makes_no_shadow_table():
+    from localillum.scene.loader import load_scene
+
+    loaded = load_scene("builtin:spheres")
+    counters.reset()
+    render_many(
+        loaded,
+        [RenderConfig(resolution=(16, 12)), RenderConfig(resolution=(16, 12), shadows=False)],
+    )
+    assert counters.counts().get("shadow_table", 0) == 0

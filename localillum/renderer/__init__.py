@@ -52,6 +52,7 @@ from .elements import (
 from .environment import environment_lights
 from .occlusion import ambient_occlusion, ao_variance, lane_rng, visibility
 from .point_materials import MaterialTable, material_table, point_materials
+from .shadow_table import ShadowTable, table_bytes
 from .surface_points import surface_points
 from .tiles import (
     INITIAL_LANE_SAMPLES,
@@ -261,6 +262,9 @@ class _Prepared:
     elements: ElementShade | None = None
     #: primary rays see emitters: the ``emission`` layer is computed
     emission: bool = False
+    #: shadow rays traced once for a sweep's configurations on a shared
+    #: G-buffer (:mod:`.shadow_table`; used only with that G-buffer)
+    shadow_table: ShadowTable | None = None
 
 
 def _packed_lights(loaded: LoadedScene, cfg: RenderConfig) -> PackedLights:
@@ -405,7 +409,11 @@ def _surface_values(loaded: LoadedScene, prep: _Prepared, hit: Hit, rng):
             **mat,
         )
         n_used, _ = K.orient_normal(pts.n, pts.v, pts.two_sided)
-        vis = visibility(loaded.mi_scene, si, lights, valid) if cfg.shadows else None
+        vis = None
+        if cfg.shadows:
+            st = prep.shadow_table
+            shared = st is not None and st.hit is hit and st.lights is lights
+            vis = (st.visibility if shared else visibility)(loaded.mi_scene, si, lights, valid)
         A = None
         if prep.use_ao:
             A, rng = ambient_occlusion(loaded.mi_scene, si, n_used, prep.ao_samples, rng, valid)
@@ -809,6 +817,35 @@ def render_many(
     return out  # type: ignore[return-value]
 
 
+def _share_shadows(loaded, frame: Frame, hit: Hit, preps: list, max_memory) -> int:
+    """Give the configurations on the shared ``hit`` that cast the same shadow
+    rays (shadows on, Phong shading, the same lights) one
+    :class:`~.shadow_table.ShadowTable` per light set, where two or more
+    share it and the tables fit next to the G-buffer and a frame; the tables'
+    bytes (0: none made)."""
+    users: dict[int, list] = {}
+    for prep, types in preps:
+        if prep.cfg.shadows and prep.elements is None:
+            users.setdefault(id(prep.lights), []).append((prep, types))
+    groups = [g for g in users.values() if len(g) > 1]
+    extra = sum(table_bytes(g[0][0].lights, frame.pixels) for g in groups)
+    if extra == 0:
+        return 0
+    shared = _hit_lane_bytes(loaded, frame) * frame.pixels + extra
+    for g in groups:  # every configuration's frame fits beside the tables
+        for prep, types in g:
+            if _plan(loaded, prep, frame, types, shared, max_memory).max_lanes < frame.pixels:
+                return 0
+    for g in groups:
+        if table_bytes(g[0][0].lights, frame.pixels) == 0:
+            continue
+        table = ShadowTable(loaded.mi_scene, hit, g[0][0].lights)
+        count("shadow_table")
+        for prep, _ in g:
+            prep.shadow_table = table
+    return extra
+
+
 def render_iter(
     loaded: LoadedScene,
     cfgs: Sequence[RenderConfig],
@@ -822,8 +859,10 @@ def render_iter(
     Configurations with the same camera (:meth:`RenderConfig.camera_key`)
     and one sample per pixel trace the primary rays once (an evaluated
     G-buffer of the whole frame, when it fits the memory budget next to one
-    frame's layers) and shade N times; otherwise each configuration traces its
-    own tiles. At ``spp > 1`` each configuration traces its own samples: the
+    frame's layers) and shade N times; those of them with shadows, Phong
+    shading and the same lights also trace their shadow rays once
+    (:mod:`.shadow_table`); otherwise each configuration traces its own
+    tiles. At ``spp > 1`` each configuration traces its own samples: the
     primary rays are about a quarter of a 16-spp frame with shadows
     (``localillum bench``, sweep section: the most sharing could save) while a
     G-buffer of P × spp samples costs ~200 B per sample to write and read. The
@@ -861,7 +900,7 @@ def render_iter(
             except Exception as e:  # noqa: BLE001 - reported per configuration
                 failed(i, e)
         idx = [i for i in idx if i in preps]
-        hit = None
+        hit, shared = None, 0
         if c0.spp == 1 and len(idx) > 1:
             shared = _hit_lane_bytes(loaded, frame) * frame.pixels
             prep0, types0 = preps[idx[0]]
@@ -870,12 +909,12 @@ def render_iter(
                 hit = trace(loaded.mi_scene, frame, _pixels(0, frame.pixels), _lookup(loaded))
                 dr.eval(hit.ray, hit.si, hit.pi, hit.valid, hit.shape_index)
                 count("trace")
+                shared += _share_shadows(loaded, frame, hit, [preps[i] for i in idx], max_memory)
         for i in idx:
             t0 = time.perf_counter()
             prep, types = preps[i]
             own = hit
             if hit is not None:  # the shared G-buffer needs the frame in one tile
-                shared = _hit_lane_bytes(loaded, frame) * frame.pixels
                 plan = _plan(loaded, prep, frame, types, shared, max_memory)
                 if plan.max_lanes < frame.pixels:
                     own = None
