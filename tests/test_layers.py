@@ -266,3 +266,29 @@ def test_sigint_to_a_batch_process_leaves_complete_files_only(tmp_path):
     assert proc.returncode == 128 + signal.SIGINT, err.decode()
     assert not [p for p in out.rglob("*") if TEMPORARY_NAME.match(p.name)]
     assert all(is_complete_exr(p, ()) for p in out.rglob("*.exr"))
+
+
+def test_the_beauty_alone_is_summed_in_the_kernel_with_the_same_values():
+    """With the beauty asked for and none of its parts (the default layers),
+    the kernel sums the parts itself and the frame reads back 3 channels, not
+    3 per part; the beauty is bit-identical to the read-back sum of the parts
+    (layers = "all"), at 1 spp and with the film filter's samples."""
+    from localillum import renderer as R
+    from localillum.gbuffer import make_frame
+    from localillum.renderer import RenderConfig, render
+    from localillum.scene.loader import load_scene
+
+    loaded = load_scene("builtin:spheres-ambient")  # ambient, diffuse, AO variance
+    for spp in (1, 3):
+        kw = dict(resolution=(40, 30), spp=spp, ao_samples=2)
+        frame = make_frame(loaded, (40, 30), spp, 0)
+        prep = R._prepare(loaded, RenderConfig(**kw), frame)
+        assert set(R._frame_values(loaded, prep, frame)) == {"beauty", "coverage", "variance"}
+        alone, every = (
+            render(loaded, RenderConfig(**kw)),
+            render(loaded, RenderConfig(layers="all", **kw)),
+        )
+        assert np.array_equal(alone.beauty, every.beauty) and np.array_equal(
+            alone.variance, every.variance
+        )
+        assert np.array_equal(alone.layers["coverage"], every.layers["coverage"])

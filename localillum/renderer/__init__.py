@@ -617,16 +617,39 @@ def _normalized(frame: Frame, types: dict, state) -> dict:
     return out
 
 
+def _fuses_beauty(cfg: RenderConfig) -> bool:
+    """The beauty is summed in the kernel: it is asked for and none of its
+    parts is (read back 3 channels, not 3 per part)."""
+    return "beauty" in cfg.layers and not set(BEAUTY_PARTS) & set(cfg.layers)
+
+
+def _fused(prep: _Prepared, values: dict) -> dict:
+    """Per-pixel ``values`` with the beauty parts replaced by their sum where
+    :func:`_fuses_beauty`: the same float32 additions, in the same order
+    (:data:`BEAUTY_PARTS`), as the read-back sums them otherwise, so the
+    values are bit-identical either way."""
+    if not _fuses_beauty(prep.cfg):
+        return values
+    parts = [k for k in BEAUTY_PARTS if k in values]
+    out = {k: v for k, v in values.items() if k not in parts}
+    beauty = values[parts[0]]
+    for k in parts[1:]:
+        beauty = beauty + values[k]
+    out["beauty"] = beauty
+    return out
+
+
 def _frame_values(loaded: LoadedScene, prep: _Prepared, frame: Frame, hit: Hit | None = None):
     """Per-pixel values of every layer of the whole frame in one launch
     (Dr.Jit arrays, not yet evaluated; ``hit``: a traced G-buffer to reuse
     at ``spp = 1``). :func:`render` runs the same kernels in tiles."""
     pixel = _pixels(0, frame.pixels)
     if frame.spp == 1:
-        return _centre_values(loaded, prep, frame, pixel, hit)
+        return _fused(prep, _centre_values(loaded, prep, frame, pixel, hit))
     types = _layer_types(loaded, prep, frame)
     state = _initial_state(frame, types, pixel, frame.pixels)
-    return _normalized(frame, types, _advance(loaded, prep, frame, types, pixel, state, frame.spp))
+    state = _advance(loaded, prep, frame, types, pixel, state, frame.spp)
+    return _fused(prep, _normalized(frame, types, state))
 
 
 def _cost(prep: _Prepared) -> float:
@@ -666,7 +689,10 @@ def _render_frame(
 
     sched = Schedule(plan, LaunchLimits.one_launch() if hit is not None else limits, _cost(prep))
     p, spp = plan.pixels, frame.spp
-    out = {k: np.empty((_channels(t), p), np.float32) for k, t in types.items()}
+    kept = {k: t for k, t in types.items() if not (_fuses_beauty(prep.cfg) and k in BEAUTY_PARTS)}
+    if _fuses_beauty(prep.cfg):
+        kept["beauty"] = mi.Color3f
+    out = {k: np.empty((_channels(t), p), np.float32) for k, t in kept.items()}
     parts = [k for k in BEAUTY_PARTS if k in out] if "beauty" in prep.cfg.layers else []
     beauty = np.empty((3, p if parts else 0), np.float32)
     t_kernel = t_read = 0.0
@@ -676,7 +702,7 @@ def _render_frame(
             pixel = _pixels(start, lanes)
             t0 = time.perf_counter()
             if spp == 1:
-                values = _centre_values(loaded, prep, frame, pixel, hit)
+                values = _fused(prep, _centre_values(loaded, prep, frame, pixel, hit))
                 _evaluate(values)
                 sched.timed(lanes, time.perf_counter() - t0)
             else:
@@ -685,7 +711,7 @@ def _render_frame(
                     t1 = time.perf_counter()
                     state = _advance(loaded, prep, frame, types, pixel, state, s1)
                     if s1 == spp:  # the last batch: normalize in the same launch
-                        state = values = _normalized(frame, types, state)
+                        state = values = _fused(prep, _normalized(frame, types, state))
                     _evaluate(state)
                     sched.timed(lanes * (s1 - s0), time.perf_counter() - t1)
                     if bar is not None:
