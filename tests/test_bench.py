@@ -105,6 +105,8 @@ def test_spp_ladder_against_mitsuba(smoke):
     for r in lad["rows"]:
         for key in ("local_s", "mitsuba_s", "speedup", "local_readback_s", "local_cold_s"):
             assert _finite(r[key]) and r[key] > 0, key
+        # the floor: the frame's primary and shadow rays alone
+        assert _finite(r["rays_s"]) and r["local_over_rays"] == r["local_s"] / r["rays_s"]
     # both estimate the same Gaussian-filtered image: the means agree (noise
     # of 2 spp over 768 pixels is ~1 %; a wrong filter weight is far more)
     assert lad["mean_rel_diff_at_top_spp"] < 0.05
@@ -166,6 +168,10 @@ def test_table_is_printed(smoke):
         "sweep",
         "scene loads",
         "EXR write",
+        "whole processes",
+        "sweep in whole processes",
+        "start-up to the first pixel",
+        "per layer set",
     ):
         assert words in text
 
@@ -210,3 +216,74 @@ def test_small_frame_section_against_mitsuba_direct(smoke):
     assert _finite(sf["local_vs_direct_4spp"])
     keys = {t["key"] for t in smoke["targets"]}
     assert "small_frame_vs_direct4" in keys
+
+
+def test_process_rows_render_and_mitsuba_side_by_side(smoke):
+    pr = smoke["process"]
+    cfg = bench.BENCH_CONFIGS["smoke"]
+    assert pr["resolution"] == list(cfg.process_size) and pr["small_resolution"] == [8, 8]
+    assert pr["spp"] == cfg.process_spp and pr["lights"] == 4
+    rows = {r["case"]: r for r in pr["rows"]}
+    assert set(rows) == {"local", "mitsuba_equal", "mitsuba_all"}
+    for r in rows.values():
+        assert _finite(r["full_s"]) and r["full_s"] > 0 and _finite(r["small_s"])
+        assert r["net_s"] == r["full_s"] - r["small_s"] and r["exr_bytes"] > 0
+        assert r["full"]["runs"] == r["small"]["runs"] == cfg.process_runs
+    # the same image in all three processes: the per-emitter sum is the scene
+    # (a missing emitter is ~10 % or more), localillum's within its material fit
+    means = {k: r["mean_beauty"] for k, r in rows.items()}
+    assert abs(means["mitsuba_equal"] / means["mitsuba_all"] - 1) < 0.1, means
+    assert abs(means["local"] / means["mitsuba_equal"] - 1) < 0.1, means
+    assert _finite(pr["ratios"]["whole_mitsuba_equal_over_local"])
+    assert "net =" in pr["method"] and "interleaved" in pr["method"]
+
+
+def test_process_scene_files_hold_one_emitter_each(tmp_path):
+    from localillum.bench.process import process_scene
+
+    full, singles = process_scene(tmp_path)
+    assert full.read_text().count("<emitter") == 4
+    assert [p.read_text().count("<emitter") for p in singles] == [1, 1, 1, 1]
+    kinds = sorted(p.read_text().split('<emitter type="')[1].split('"')[0] for p in singles)
+    assert kinds == ["directional", "point", "point", "spot"]
+
+
+def test_batch_process_rows(smoke):
+    bp = smoke["batch_process"]
+    cfg = bench.BENCH_CONFIGS["smoke"]
+    assert bp["jobs"] == cfg.sweep_jobs == len(bp["exponents"]) and bp["runs"] == cfg.process_runs
+    assert bp["render_s"]["runs"] == bp["jobs"]
+    for key in ("batch_s", "batch_one_job_s", "renders_total_s", "render_small_s", "gain"):
+        assert _finite(bp[key]) and bp[key] > 0, key
+    assert bp["gain"] == bp["renders_total_s"] / bp["batch_s"]
+    n = bp["jobs"]
+    assert bp["marginal_per_job_s"] == (bp["batch_s"] - bp["batch_one_job_s"]) / (n - 1)
+    assert bp["marginal_over_single"] is None or _finite(bp["marginal_over_single"])
+
+
+def test_startup_stages_to_the_first_pixel(smoke):
+    st = smoke["startup"]
+    names = [s["stage"] for s in st["stages"]]
+    for words in (
+        "import numpy",
+        "import drjit",
+        "import mitsuba",
+        "localillum.commands",
+        "variant",
+        "plugin registration",
+        "scene load",
+        "first frame",
+    ):
+        assert any(words in n for n in names), words
+    assert names[-1].startswith("second frame")
+    assert all(s["median_s"] >= 0 and s["runs"] == st["runs"] for s in st["stages"])
+    assert st["to_first_pixel_s"] == sum(s["median_s"] for s in st["stages"][:-1]) > 0
+
+
+def test_exr_size_per_layer_set(smoke):
+    sets = {r["layers"]: r for r in smoke["exr"]["layer_sets"]}
+    assert list(sets) == ["default", "default,normal,depth", "all"]
+    # beauty + coverage; + normal, depth; every layer
+    assert [r["channels"] for r in sets.values()] == [4, 8, 26]
+    assert sets["default"]["bytes"] < sets["default,normal,depth"]["bytes"] < sets["all"]["bytes"]
+    assert all(r["lossless"] and _finite(r["write_s_per_mp"]) for r in sets.values())

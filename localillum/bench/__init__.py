@@ -26,6 +26,10 @@ writes JSON (``-o BENCH.json``); it never fails on a slow result. Sections:
   ``render()`` vs Mitsuba ``direct`` at 1, 4, 16, 64 spp with the film
   filter; a 12-job sweep in one batch vs 12 single-job batches; scene loads
   per command; read-back and EXR write per megapixel and compression.
+- **process**, **batch process**, **start-up** (:mod:`localillum.bench.process`):
+  whole ``localillum render`` / ``batch`` processes against plain-Mitsuba
+  processes, net of an 8×8 run; a sweep in one batch process against as many
+  render processes; the stages of a process up to its first pixel.
 - **cuda**: the same on ``cuda_ad_rgb`` when a GPU is present (skipped with
   a note otherwise; no section needs one).
 
@@ -47,6 +51,7 @@ from typing import Any
 from .config import BENCH_CONFIGS, TARGETS, BenchConfig
 from .measure import _proc_kib
 from .pipeline import _exr_section, _loads_section, _spp_ladder_section, _sweep_section
+from .process import _batch_process_section, _process_section, _startup_section
 from .report import format_report
 from .sections import (
     _compile_section,
@@ -160,6 +165,15 @@ def _targets(report: dict, cfg: BenchConfig) -> list[dict]:
         row = next((r for r in lad["rows"] if r["spp"] == 16), None)
         size = "" if tuple(lad["resolution"]) == (1024, 768) else f"at {lad['resolution']}"
         out.append(_target("spp16_vs_mitsuba", row["speedup"] if row else None, size or "1024x768"))
+        for spp in (1, 16):
+            row = next((r for r in lad["rows"] if r["spp"] == spp), None)
+            out.append(
+                _target(
+                    f"render_over_rays_{spp}spp",
+                    row["local_over_rays"] if row else None,
+                    size or "1024x768",
+                )
+            )
     sw = report.get("sweep")
     if sw:
         out.append(
@@ -168,6 +182,25 @@ def _targets(report: dict, cfg: BenchConfig) -> list[dict]:
                 sw["gain_cold"] if sw["jobs"] == 12 else None,
                 f"{sw['jobs']} jobs at {sw['resolution']}; warm {sw['gain_warm']:.2f}x",
             )
+        )
+    pr = report.get("process")
+    if pr:
+        w, h = pr["resolution"]
+        out.append(
+            _target(
+                "process_render_vs_mitsuba_equal",
+                pr["ratios"]["mitsuba_equal_over_local"] if pr["spp"] == 16 else None,
+                f"{w}x{h}, {pr['spp']} spp, median of {pr['runs']}",
+            )
+        )
+    bp = report.get("batch_process")
+    if bp:
+        w, h = bp["resolution"]
+        note = f"{bp['jobs']} jobs at {w}x{h}, median of {bp['runs']}"
+        full = bp["jobs"] == 12
+        out.append(_target("process_sweep_gain", bp["gain"] if full else None, note))
+        out.append(
+            _target("process_sweep_marginal", bp["marginal_over_single"] if full else None, note)
         )
     sf = report.get("small_frame")
     if sf:
@@ -212,6 +245,8 @@ def run_bench(cfg: BenchConfig, variant: str | None = None, *, subprocesses: boo
         + 4
         + len(cfg.load_commands)
         + 1
+        + 3  # process, batch process, start-up
+        + 3  # EXR layer sets
     )
     bar = progress(total=n_steps, desc=f"bench ({cfg.mode})")
 
@@ -241,6 +276,9 @@ def run_bench(cfg: BenchConfig, variant: str | None = None, *, subprocesses: boo
                 r for r in report["compile"]["rows"] if r["light_loop"] == "auto"
             ]
             report["memory"] = _memory_section(cfg, variant, step)
+            report["process"] = _process_section(cfg, variant, step)
+            report["batch_process"] = _batch_process_section(cfg, variant, step)
+            report["startup"] = _startup_section(cfg, variant, step)
             report["cuda"] = _cuda_section(cfg, variant)
     finally:
         bar.close()

@@ -28,6 +28,26 @@ TARGETS = (
         ">=",
         4.0,
     ),
+    (
+        "process_render_vs_mitsuba_equal",
+        "localillum render process vs Mitsuba direct per emitter process, 16 spp, net of 8x8",
+        ">=",
+        3.0,
+    ),
+    (
+        "process_sweep_gain",
+        "12-job sweep in one batch process vs 12 render processes (whole processes)",
+        ">=",
+        6.0,
+    ),
+    (
+        "process_sweep_marginal",
+        "sweep's marginal cost per job / a single job's net cost (whole processes)",
+        "<=",
+        0.4,
+    ),
+    ("render_over_rays_1spp", "render() / its primary + shadow rays alone, 1 spp", "<=", 1.3),
+    ("render_over_rays_16spp", "render() / its primary + shadow rays alone, 16 spp", "<=", 1.15),
     ("loads_per_scene", "scene loads per scene and process, worst command", "<=", 1.0),
     (
         "small_frame_vs_direct4",
@@ -69,6 +89,13 @@ class BenchConfig:
     load_commands: tuple[str, ...] = ("render", "render --model auto", "validate", "demo", "batch")
     #: read-back / EXR write table: frame size
     exr_size: tuple[int, int] = (1024, 1024)
+    #: whole processes (bench.process): film size, spp, interleaved runs of
+    #: each command after one warm-up run (0 warm-ups in smoke), start-up probe size
+    process_size: tuple[int, int] = (1024, 768)
+    process_spp: int = 16
+    process_runs: int = 3
+    process_warmup: bool = True
+    startup_size: tuple[int, int] = (1024, 768)
     #: render refused (or not) under a memory limit: size and limit [B]
     refusal_size: tuple[int, int] | None = (16384, 16384)
     refusal_limit: int = 8 << 30
@@ -105,6 +132,9 @@ BENCH_CONFIGS = {
         ladder_spp=(1, 4, 16),
         sweep_size=(256, 192),
         exr_size=(512, 512),
+        process_size=(512, 384),
+        process_runs=2,
+        startup_size=(256, 192),
     ),
     # a few seconds: the schema test (tests/test_bench.py); numbers mean nothing
     "smoke": BenchConfig(
@@ -129,5 +159,10 @@ BENCH_CONFIGS = {
         load_commands=("render", "batch"),
         exr_size=(32, 32),
         refusal_size=(16384, 16384),
+        process_size=(32, 24),
+        process_spp=2,
+        process_runs=1,
+        process_warmup=False,
+        startup_size=(32, 24),
     ),
 }

@@ -82,7 +82,8 @@ def _spp_ladder_section(cfg: BenchConfig, step) -> dict:
             images[("mitsuba", spp)] = img
             return img
 
-        m = _measure({"local": local, "mitsuba": mitsuba}, cfg.ladder_runs)
+        rays = _rays_only(loaded, spp)
+        m = _measure({"local": local, "mitsuba": mitsuba, "rays": rays}, cfg.ladder_runs)
         lo, mt = m["local"], m["mitsuba"]
         rows.append(
             {
@@ -95,6 +96,8 @@ def _spp_ladder_section(cfg: BenchConfig, step) -> dict:
                 "mitsuba_s": mt["median_s"],
                 "mitsuba_cold_s": mt["cold_s"],
                 "speedup": mt["median_s"] / lo["median_s"],
+                "rays_s": m["rays"]["median_s"],
+                "local_over_rays": lo["median_s"] / m["rays"]["median_s"],
                 "speedup_cold": mt["cold_s"] / lo["cold_s"],
                 "local_ns_per_pixel_sample": lo["median_s"] / (w * h * spp) * 1e9,
                 "local_times_s": lo["times_s"],
@@ -116,6 +119,54 @@ def _spp_ladder_section(cfg: BenchConfig, step) -> dict:
             str(r["spp"]): r["local_s"] / (t1["local_s"] * r["spp"] / t1["spp"]) for r in rows
         },
     }
+
+
+def _rays_only(loaded, spp: int):
+    """The rays of a local frame alone: per sample the primary ray (film
+    sample, ``ray_intersect``, surface interaction) and one ``ray_test`` per
+    light, as :func:`~localillum.renderer.occlusion.visibility` casts them
+    (every valid lane; no shading, no layers, no read-back) — the floor a
+    ``render()`` at ``spp`` cannot go under."""
+    import drjit as dr
+    import mitsuba as mi
+
+    from .. import renderer as R
+    from ..gbuffer import make_frame, trace
+    from ..renderer.occlusion import lane_rng, visibility
+    from ..shading.model import light_sample
+
+    cfg = R.RenderConfig(spp=spp, shadows=True)
+    frame = make_frame(loaded, None, spp, 0)
+    lights = R._packed_lights(loaded, cfg)
+    lookup = R._lookup(loaded)
+    groups = list(lights.groups())
+
+    def sample(pixel, rng):
+        h = trace(loaded.mi_scene, frame, pixel, lookup, rng if spp > 1 else None)
+        vis = visibility(loaded.mi_scene, h.si, lights, h.valid)
+        hits = dr.select(h.valid, 1.0, 0.0)
+        for kind, count in groups:
+            for i in range(count):
+                l, d, _, _ = light_sample(lights, kind, mi.UInt32(i), h.si.p)
+                hits += dr.select(vis(kind, i, l, d, h.valid), 1.0, 0.0)
+        return h.weight * hits
+
+    def run():
+        pixel = dr.arange(mi.UInt32, frame.pixels)
+        if spp == 1:
+            return sample(pixel, None)
+
+        def body(s, rng, acc):
+            return s + 1, rng, acc + sample(pixel, rng)
+
+        state = (
+            dr.zeros(mi.UInt32, frame.pixels),
+            lane_rng(0, pixel),
+            dr.zeros(mi.Float, frame.pixels),
+        )
+        return dr.while_loop(state, lambda s, *_: s < spp, body)[2]
+
+    return run
 
 
 def _exponents(n: int) -> list[float]:
@@ -379,4 +430,48 @@ def _exr_section(cfg: BenchConfig, step) -> dict:
         "readback_s_per_mp": rb["median_s"] / mp,
         "rows": rows,
         "default": DEFAULT_COMPRESSION,
+        "layer_sets": _layer_set_rows(cfg, loaded, res["out"], step),
     }
+
+
+def _layer_set_rows(cfg: BenchConfig, loaded, everything, step) -> list[dict]:
+    """EXR size and write time (default compression) per layer set: the
+    default, the default + normal and depth, and every layer."""
+    import numpy as np
+
+    from ..outputs.exr import read_exr, write_exr
+    from ..settings import DEFAULT_LAYERS, parse_layers
+
+    w, h = cfg.exr_size
+    mp = w * h / 1e6
+    sets = {
+        "default": parse_layers(DEFAULT_LAYERS),
+        "default,normal,depth": parse_layers([*parse_layers(DEFAULT_LAYERS), "normal", "depth"]),
+        "all": parse_layers("all"),
+    }
+    rows = []
+    with tempfile.TemporaryDirectory(prefix="localillum-exr-layers-") as tmp:
+        for name, chosen in sets.items():
+            step(f"exr: layers {name}")
+            layers = {k: everything.layers[k] for k in chosen}
+            path = Path(tmp) / f"{len(rows)}.exr"
+
+            def write(path=path, layers=layers) -> dict:
+                write_exr(path, layers, everything.attributes)
+                return {}
+
+            m = _measure({"write": write}, cfg.runs)["write"]
+            back, _ = read_exr(path)
+            rows.append(
+                {
+                    "layers": name,
+                    "names": list(chosen),
+                    "channels": sum(1 if a.ndim == 2 else a.shape[2] for a in layers.values()),
+                    "bytes": path.stat().st_size,
+                    "mb_per_mp": path.stat().st_size / 1e6 / mp,
+                    "write_s": m["median_s"],
+                    "write_s_per_mp": m["median_s"] / mp,
+                    "lossless": all(np.array_equal(back[k], layers[k]) for k in layers),
+                }
+            )
+    return rows

@@ -22,6 +22,7 @@ def format_report(r: dict) -> str:
         _scaling_table,
         _memory_table,
         _pipeline_tables,
+        _process_tables,
         _targets_table,
     ):
         out += table(r)
@@ -192,6 +193,63 @@ def _scaling_table(r: dict) -> list[str]:
     return out
 
 
+def _process_tables(r: dict) -> list[str]:
+    """Whole processes: render vs Mitsuba, the sweep in one batch, start-up stages."""
+    out: list[str] = []
+    pr = r.get("process")
+    if pr:
+        w, h = pr["resolution"]
+        sw, sh = pr["small_resolution"]
+        out += [
+            "",
+            f"whole processes: {w}x{h}, {pr['spp']} spp, {pr['lights']} delta lights, shadows, "
+            f"default layers; net = full minus {sw}x{sh}; median of {pr['runs']} interleaved runs",
+        ]
+        out.append(f"{'process':34} {'full':>9} {f'{sw}x{sh}':>9} {'net':>9} {'EXR':>9}")
+        names = {
+            "local": "localillum render",
+            "mitsuba_equal": "Mitsuba direct, one emitter a time",
+            "mitsuba_all": "Mitsuba direct, all emitters",
+        }
+        for x in pr["rows"]:
+            out.append(
+                f"{names[x['case']]:34} {_fmt_t(x['full_s']):>9} {_fmt_t(x['small_s']):>9} "
+                f"{_fmt_t(x['net_s']):>9} {x['exr_bytes'] / 1e6:>7.2f}MB"
+            )
+        ra = pr["ratios"]
+
+        def ratio(v):
+            return "-" if v is None else f"{v:.2f}x"
+
+        out.append(
+            "  net: Mitsuba one emitter at a time / localillum "
+            f"{ratio(ra['mitsuba_equal_over_local'])}, Mitsuba all emitters / localillum "
+            f"{ratio(ra['mitsuba_all_over_local'])}; whole processes "
+            f"{ratio(ra['whole_mitsuba_equal_over_local'])}"
+        )
+    bp = r.get("batch_process")
+    if bp:
+        w, h = bp["resolution"]
+        mos = bp["marginal_over_single"]
+        out += [
+            "",
+            f"sweep in whole processes: {bp['jobs']} exponents at {w}x{h}, shadows, median of "
+            f"{bp['runs']}",
+            f"  one batch {_fmt_t(bp['batch_s'])} (1 job: {_fmt_t(bp['batch_one_job_s'])}) vs "
+            f"{bp['jobs']} render processes {_fmt_t(bp['renders_total_s'])}: {bp['gain']:.2f}x",
+            f"  marginal per job {_fmt_t(bp['marginal_per_job_s'])} vs a single job's net "
+            f"{_fmt_t(bp['single_job_net_s'])}: " + ("-" if mos is None else f"{mos:.2f}x"),
+        ]
+    st = r.get("startup")
+    if st:
+        w, h = st["resolution"]
+        out += ["", f"start-up to the first pixel ({w}x{h}), median of {st['runs']} processes"]
+        for s in st["stages"]:
+            out.append(f"  {s['stage']:64} {_fmt_t(s['median_s']):>9}")
+        out.append(f"  {'to the first pixel':64} {_fmt_t(st['to_first_pixel_s']):>9}")
+    return out
+
+
 def _memory_table(r: dict) -> list[str]:
     """Peak memory of a render, the refusal under --max-memory, the tiling."""
     out: list[str] = []
@@ -252,15 +310,19 @@ def _pipeline_tables(r: dict) -> list[str]:
         ]
         out.append(
             f"{'spp':>5} {'local':>10} {'kernel':>10} {'read-back':>10} {'Mitsuba':>10} "
-            f"{'speed-up':>9} {'cold':>7} {'ns/px·s':>8}"
+            f"{'speed-up':>9} {'cold':>7} {'ns/px·s':>8} {'rays':>10} {'local/rays':>10}"
         )
         for x in lad["rows"]:
             out.append(
                 f"{x['spp']:>5} {_fmt_t(x['local_s']):>10} {_fmt_t(x['local_kernel_s']):>10} "
                 f"{_fmt_t(x['local_readback_s']):>10} {_fmt_t(x['mitsuba_s']):>10} "
                 f"{x['speedup']:>8.2f}x {x['speedup_cold']:>6.2f}x "
-                f"{x['local_ns_per_pixel_sample']:>8.1f}"
+                f"{x['local_ns_per_pixel_sample']:>8.1f} {_fmt_t(x['rays_s']):>10} "
+                f"{x['local_over_rays']:>9.2f}x"
             )
+        out.append(
+            "  rays: the primary rays and one ray_test per light alone (no shading, no layers)"
+        )
         out.append(
             f"  image means agree to {lad['mean_rel_diff_at_top_spp']:.1e} (relative) at the "
             "top spp; time / (1-spp time x spp): "
@@ -325,4 +387,12 @@ def _pipeline_tables(r: dict) -> list[str]:
                 f"{_fmt_t(x['read_s_per_mp']):>10} {x['mb_per_mp']:>7.1f} {x['ratio']:>5.1f}x "
                 f"{'yes' if x['lossless'] else 'no':>8}{mark}"
             )
+        if ex.get("layer_sets"):
+            out.append(f"  per layer set ({ex['default']}): size and write time")
+            for x in ex["layer_sets"]:
+                out.append(
+                    f"  {x['layers']:>22} {x['channels']:>3} ch {x['mb_per_mp']:>7.2f} MB/MP "
+                    f"{_fmt_t(x['write_s_per_mp']):>10}/MP  lossless "
+                    f"{'yes' if x['lossless'] else 'no'}"
+                )
     return out
