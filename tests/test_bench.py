@@ -287,3 +287,15 @@ def test_exr_size_per_layer_set(smoke):
     assert [r["channels"] for r in sets.values()] == [4, 8, 26]
     assert sets["default"]["bytes"] < sets["default,normal,depth"]["bytes"] < sets["all"]["bytes"]
     assert all(r["lossless"] and _finite(r["write_s_per_mp"]) for r in sets.values())
+
+
+def test_process_children_run_this_checkout(tmp_path):
+    """``python -m`` puts the working folder first on ``sys.path``: the bench's
+    children start in this checkout's root, or a ``localillum`` folder where
+    the bench was started from would be what they time."""
+    from pathlib import Path
+
+    import localillum
+    from localillum.bench import process
+
+    assert Path(process._CWD) / "localillum" / "__init__.py" == Path(localillum.__file__)

@@ -144,10 +144,16 @@ mi.Bitmap(img).write(out)
 """
 
 
+#: the children's working folder: this checkout's root, so that ``python -m``
+#: and ``python -c`` (which put the working folder first on ``sys.path``)
+#: import this localillum, not one in the folder the bench was started from
+_CWD = str(Path(__file__).resolve().parents[2])
+
+
 def _wall(cmd: list[str], env: dict) -> float:
     """Wall time [s] of ``cmd`` (a child process; a failure is an error of the bench)."""
     t0 = time.perf_counter()
-    p = subprocess.run(cmd, env=env, capture_output=True, text=True)
+    p = subprocess.run(cmd, env=env, capture_output=True, text=True, cwd=_CWD)
     t = time.perf_counter() - t0
     if p.returncode != 0:
         tail = " ".join(p.stderr.strip().splitlines()[-2:])[:300]
@@ -411,7 +417,7 @@ def _startup_section(cfg: BenchConfig, variant: str, step) -> dict:
         warm = 1 if cfg.process_warmup else 0
         for r in range(cfg.process_runs + warm):
             t0 = time.time()
-            p = subprocess.run(cmd, env=env, capture_output=True, text=True)
+            p = subprocess.run(cmd, env=env, capture_output=True, text=True, cwd=_CWD)
             walls.append(time.time() - t0)
             if p.returncode != 0:
                 raise RuntimeError(f"bench start-up probe failed: {p.stderr.strip()[-300:]}")
