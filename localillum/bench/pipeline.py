@@ -28,7 +28,7 @@ from pathlib import Path
 
 from .config import BenchConfig
 from .measure import _measure, _stats, bench_scene
-from .probes import STARTUP_CODE, cli, python_env
+from .probes import CHECKOUT, STARTUP_CODE, cli, python_env
 
 #: Mitsuba ``direct`` as the references use it (docs/design.md §3)
 _DIRECT = {"type": "direct", "hide_emitters": True, "emitter_samples": 1, "bsdf_samples": 1}
@@ -184,7 +184,7 @@ def _manifest(scene: str, resolution: tuple[int, int], exponents: list[float]) -
 
 def _wall(cmd: list[str], env: dict) -> float:
     t0 = time.perf_counter()
-    p = subprocess.run(cmd, env=env, capture_output=True, text=True)
+    p = subprocess.run(cmd, env=env, capture_output=True, text=True, cwd=CHECKOUT)
     t = time.perf_counter() - t0
     if p.returncode != 0:
         tail = " ".join(p.stderr.strip().splitlines()[-2:])[:300]

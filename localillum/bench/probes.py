@@ -27,11 +27,16 @@ STARTUP_CODE = (
 )
 
 
+#: this checkout's root: the children's working folder (``python -m`` and
+#: ``python -c`` put the working folder first on ``sys.path``, so started
+#: elsewhere they could import another checkout's localillum)
+CHECKOUT = str(Path(__file__).resolve().parent.parent.parent)
+
+
 def python_env() -> dict:
     """The environment of a child process: this checkout first on ``PYTHONPATH``."""
     env = dict(os.environ)
-    pkg_root = str(Path(__file__).resolve().parent.parent.parent)
-    env["PYTHONPATH"] = pkg_root + os.pathsep + env.get("PYTHONPATH", "")
+    env["PYTHONPATH"] = CHECKOUT + os.pathsep + env.get("PYTHONPATH", "")
     return env
 
 
@@ -42,7 +47,9 @@ def _run_child(cmd: list[str], env: dict, tmp: str) -> tuple[int, str, str, int]
     does not count.
     """
     with open(Path(tmp) / "stderr.txt", "w+") as err:
-        p = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=err, env=env, text=True)
+        p = subprocess.Popen(
+            cmd, stdout=subprocess.PIPE, stderr=err, env=env, text=True, cwd=CHECKOUT
+        )
         out = p.stdout.read()
         p.stdout.close()
         _, status, usage = os.wait4(p.pid, 0)

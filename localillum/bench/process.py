@@ -36,7 +36,7 @@ from pathlib import Path
 
 from .config import BenchConfig
 from .measure import _stats
-from .probes import python_env
+from .probes import CHECKOUT, python_env
 
 #: the film size the start-up of a process is measured at ("net of an 8×8 run")
 SMALL = (8, 8)
@@ -144,10 +144,8 @@ mi.Bitmap(img).write(out)
 """
 
 
-#: the children's working folder: this checkout's root, so that ``python -m``
-#: and ``python -c`` (which put the working folder first on ``sys.path``)
-#: import this localillum, not one in the folder the bench was started from
-_CWD = str(Path(__file__).resolve().parents[2])
+#: the children's working folder (:data:`~localillum.bench.probes.CHECKOUT`)
+_CWD = CHECKOUT
 
 
 def _wall(cmd: list[str], env: dict) -> float:
