@@ -52,6 +52,7 @@ from .elements import (
 from .environment import environment_lights
 from .occlusion import ambient_occlusion, ao_variance, lane_rng, visibility
 from .point_materials import MaterialTable, material_table, point_materials
+from .shadow_table import ShadowTable, table_bytes
 from .surface_points import surface_points
 from .tiles import (
     INITIAL_LANE_SAMPLES,
@@ -261,6 +262,9 @@ class _Prepared:
     elements: ElementShade | None = None
     #: primary rays see emitters: the ``emission`` layer is computed
     emission: bool = False
+    #: shadow rays traced once for a sweep's configurations on a shared
+    #: G-buffer (:mod:`.shadow_table`; used only with that G-buffer)
+    shadow_table: ShadowTable | None = None
 
 
 def _packed_lights(loaded: LoadedScene, cfg: RenderConfig) -> PackedLights:
@@ -405,7 +409,11 @@ def _surface_values(loaded: LoadedScene, prep: _Prepared, hit: Hit, rng):
             **mat,
         )
         n_used, _ = K.orient_normal(pts.n, pts.v, pts.two_sided)
-        vis = visibility(loaded.mi_scene, si, lights, valid) if cfg.shadows else None
+        vis = None
+        if cfg.shadows:
+            st = prep.shadow_table
+            shared = st is not None and st.hit is hit and st.lights is lights
+            vis = (st.visibility if shared else visibility)(loaded.mi_scene, si, lights, valid)
         A = None
         if prep.use_ao:
             A, rng = ambient_occlusion(loaded.mi_scene, si, n_used, prep.ao_samples, rng, valid)
@@ -609,16 +617,39 @@ def _normalized(frame: Frame, types: dict, state) -> dict:
     return out
 
 
+def _fuses_beauty(cfg: RenderConfig) -> bool:
+    """The beauty is summed in the kernel: it is asked for and none of its
+    parts is (read back 3 channels, not 3 per part)."""
+    return "beauty" in cfg.layers and not set(BEAUTY_PARTS) & set(cfg.layers)
+
+
+def _fused(prep: _Prepared, values: dict) -> dict:
+    """Per-pixel ``values`` with the beauty parts replaced by their sum where
+    :func:`_fuses_beauty`: the same float32 additions, in the same order
+    (:data:`BEAUTY_PARTS`), as the read-back sums them otherwise, so the
+    values are bit-identical either way."""
+    if not _fuses_beauty(prep.cfg):
+        return values
+    parts = [k for k in BEAUTY_PARTS if k in values]
+    out = {k: v for k, v in values.items() if k not in parts}
+    beauty = values[parts[0]]
+    for k in parts[1:]:
+        beauty = beauty + values[k]
+    out["beauty"] = beauty
+    return out
+
+
 def _frame_values(loaded: LoadedScene, prep: _Prepared, frame: Frame, hit: Hit | None = None):
     """Per-pixel values of every layer of the whole frame in one launch
     (Dr.Jit arrays, not yet evaluated; ``hit``: a traced G-buffer to reuse
     at ``spp = 1``). :func:`render` runs the same kernels in tiles."""
     pixel = _pixels(0, frame.pixels)
     if frame.spp == 1:
-        return _centre_values(loaded, prep, frame, pixel, hit)
+        return _fused(prep, _centre_values(loaded, prep, frame, pixel, hit))
     types = _layer_types(loaded, prep, frame)
     state = _initial_state(frame, types, pixel, frame.pixels)
-    return _normalized(frame, types, _advance(loaded, prep, frame, types, pixel, state, frame.spp))
+    state = _advance(loaded, prep, frame, types, pixel, state, frame.spp)
+    return _fused(prep, _normalized(frame, types, state))
 
 
 def _cost(prep: _Prepared) -> float:
@@ -658,7 +689,10 @@ def _render_frame(
 
     sched = Schedule(plan, LaunchLimits.one_launch() if hit is not None else limits, _cost(prep))
     p, spp = plan.pixels, frame.spp
-    out = {k: np.empty((_channels(t), p), np.float32) for k, t in types.items()}
+    kept = {k: t for k, t in types.items() if not (_fuses_beauty(prep.cfg) and k in BEAUTY_PARTS)}
+    if _fuses_beauty(prep.cfg):
+        kept["beauty"] = mi.Color3f
+    out = {k: np.empty((_channels(t), p), np.float32) for k, t in kept.items()}
     parts = [k for k in BEAUTY_PARTS if k in out] if "beauty" in prep.cfg.layers else []
     beauty = np.empty((3, p if parts else 0), np.float32)
     t_kernel = t_read = 0.0
@@ -668,7 +702,7 @@ def _render_frame(
             pixel = _pixels(start, lanes)
             t0 = time.perf_counter()
             if spp == 1:
-                values = _centre_values(loaded, prep, frame, pixel, hit)
+                values = _fused(prep, _centre_values(loaded, prep, frame, pixel, hit))
                 _evaluate(values)
                 sched.timed(lanes, time.perf_counter() - t0)
             else:
@@ -677,7 +711,7 @@ def _render_frame(
                     t1 = time.perf_counter()
                     state = _advance(loaded, prep, frame, types, pixel, state, s1)
                     if s1 == spp:  # the last batch: normalize in the same launch
-                        state = values = _normalized(frame, types, state)
+                        state = values = _fused(prep, _normalized(frame, types, state))
                     _evaluate(state)
                     sched.timed(lanes * (s1 - s0), time.perf_counter() - t1)
                     if bar is not None:
@@ -809,6 +843,35 @@ def render_many(
     return out  # type: ignore[return-value]
 
 
+def _share_shadows(loaded, frame: Frame, hit: Hit, preps: list, max_memory) -> int:
+    """Give the configurations on the shared ``hit`` that cast the same shadow
+    rays (shadows on, Phong shading, the same lights) one
+    :class:`~.shadow_table.ShadowTable` per light set, where two or more
+    share it and the tables fit next to the G-buffer and a frame; the tables'
+    bytes (0: none made)."""
+    users: dict[int, list] = {}
+    for prep, types in preps:
+        if prep.cfg.shadows and prep.elements is None:
+            users.setdefault(id(prep.lights), []).append((prep, types))
+    groups = [g for g in users.values() if len(g) > 1]
+    extra = sum(table_bytes(g[0][0].lights, frame.pixels) for g in groups)
+    if extra == 0:
+        return 0
+    shared = _hit_lane_bytes(loaded, frame) * frame.pixels + extra
+    for g in groups:  # every configuration's frame fits beside the tables
+        for prep, types in g:
+            if _plan(loaded, prep, frame, types, shared, max_memory).max_lanes < frame.pixels:
+                return 0
+    for g in groups:
+        if table_bytes(g[0][0].lights, frame.pixels) == 0:
+            continue
+        table = ShadowTable(loaded.mi_scene, hit, g[0][0].lights)
+        count("shadow_table")
+        for prep, _ in g:
+            prep.shadow_table = table
+    return extra
+
+
 def render_iter(
     loaded: LoadedScene,
     cfgs: Sequence[RenderConfig],
@@ -822,8 +885,10 @@ def render_iter(
     Configurations with the same camera (:meth:`RenderConfig.camera_key`)
     and one sample per pixel trace the primary rays once (an evaluated
     G-buffer of the whole frame, when it fits the memory budget next to one
-    frame's layers) and shade N times; otherwise each configuration traces its
-    own tiles. At ``spp > 1`` each configuration traces its own samples: the
+    frame's layers) and shade N times; those of them with shadows, Phong
+    shading and the same lights also trace their shadow rays once
+    (:mod:`.shadow_table`); otherwise each configuration traces its own
+    tiles. At ``spp > 1`` each configuration traces its own samples: the
     primary rays are about a quarter of a 16-spp frame with shadows
     (``localillum bench``, sweep section: the most sharing could save) while a
     G-buffer of P × spp samples costs ~200 B per sample to write and read. The
@@ -861,7 +926,7 @@ def render_iter(
             except Exception as e:  # noqa: BLE001 - reported per configuration
                 failed(i, e)
         idx = [i for i in idx if i in preps]
-        hit = None
+        hit, shared = None, 0
         if c0.spp == 1 and len(idx) > 1:
             shared = _hit_lane_bytes(loaded, frame) * frame.pixels
             prep0, types0 = preps[idx[0]]
@@ -870,12 +935,12 @@ def render_iter(
                 hit = trace(loaded.mi_scene, frame, _pixels(0, frame.pixels), _lookup(loaded))
                 dr.eval(hit.ray, hit.si, hit.pi, hit.valid, hit.shape_index)
                 count("trace")
+                shared += _share_shadows(loaded, frame, hit, [preps[i] for i in idx], max_memory)
         for i in idx:
             t0 = time.perf_counter()
             prep, types = preps[i]
             own = hit
             if hit is not None:  # the shared G-buffer needs the frame in one tile
-                shared = _hit_lane_bytes(loaded, frame) * frame.pixels
                 plan = _plan(loaded, prep, frame, types, shared, max_memory)
                 if plan.max_lanes < frame.pixels:
                     own = None
