@@ -30,6 +30,7 @@ from typing import Any
 
 import numpy as np
 
+from ..counters import count
 from ..errors import BadInputError
 from ..settings import RENDER_SETTINGS
 from ..shading.lights import (
@@ -122,8 +123,12 @@ class SceneEmitter:
         return self._cache[k]
 
 
-def scene_emitter(label: str, emitter, key: str) -> SceneEmitter:
-    """Read one ``mi.Emitter`` (bad input names the scene and the emitter)."""
+def scene_emitter(label: str, emitter, key: str, params: dict | None = None) -> SceneEmitter:
+    """Read one ``mi.Emitter`` (bad input names the scene and the emitter).
+
+    ``params``: the emitter's own parameters from the scene's one traversal
+    (:class:`localillum.scene.parameters.SceneParameters`), used where they
+    are complete (:func:`_own_params`); else the emitter is traversed."""
     eid = emitter.id() or key
     where = f"{label}: emitter '{eid}'"
     kind = _EMITTER_CLASS.get(emitter.class_name())
@@ -142,7 +147,7 @@ def scene_emitter(label: str, emitter, key: str) -> SceneEmitter:
             "nor here"
         )
         return SceneEmitter(key, "directionalarea", emitter, area_where=where, note=note)
-    out = _emitter_lights(label, emitter, key)
+    out = _emitter_lights(label, emitter, key, params)
     if out == "area":
         return SceneEmitter(key, "area", emitter, area_where=where)
     if kind == "projector":
@@ -244,14 +249,31 @@ def _rgb(value) -> np.ndarray:
 def _params(obj) -> dict:
     import mitsuba as mi
 
+    count("traverse_emitter")
     return {k: v for k, v in mi.traverse(obj).items()}
+
+
+#: the parameters ``mi.traverse`` gives for an emitter class whose lights are
+#: read from the scene's traversal: exactly these keys, or the emitter's own
+#: traversal (a ``<ref>``'d intensity appears in the scene's under its first
+#: owner only; a textured one has other keys)
+_SCENE_KEYS = {"PointLight": frozenset({"sampling_weight", "position", "intensity.value"})}
+
+
+def _own_params(emitter, params: dict | None) -> dict:
+    """``params`` when they are what ``mi.traverse(emitter)`` would give (see
+    :data:`_SCENE_KEYS`), else the emitter's own traversal."""
+    expected = _SCENE_KEYS.get(emitter.class_name())
+    if params is not None and expected is not None and params.keys() == expected:
+        return params
+    return _params(emitter)
 
 
 def _scalar(v) -> float:
     return float(np.asarray(v).reshape(-1)[0])
 
 
-def _emitter_lights(label: str, emitter, key: str) -> list | str:
+def _emitter_lights(label: str, emitter, key: str, params: dict | None = None) -> list | str:
     """The lights of one emitter: a list, or ``"area"`` for an area emitter
     (sampled at render time, :meth:`SceneEmitter.lights`)."""
     where = f"{label}: {object_name('emitter', emitter)}"
@@ -288,7 +310,7 @@ def _emitter_lights(label: str, emitter, key: str) -> list | str:
         ]
     cls = emitter.class_name()
     kind = _EMITTER_CLASS.get(cls)
-    p = _params(emitter)
+    p = _own_params(emitter, params)
     if kind == "projector" or (kind in ("point", "spot") and not _plain(p, kind)):
         return [_mitsuba_evaluated(where, emitter, p)]
     if kind == "point":

@@ -20,6 +20,7 @@ value.
 from __future__ import annotations
 
 import dataclasses
+import math
 import os
 from dataclasses import dataclass, field
 from typing import Any
@@ -32,6 +33,7 @@ from .emitters import DEFAULT_AREA_SAMPLES, SceneEmitter, scene_emitter
 from .materials import ShapeMaterial, instance_material, shape_material
 from .names import object_key_name, object_name
 from .names import plugin_name as _plugin_name
+from .parameters import read_parameters, snapshot
 from .source import SceneSource, instantiate, read_source
 
 __all__ = [
@@ -144,8 +146,16 @@ def load_scene(spec: str | os.PathLike | dict, defines: dict | None = None) -> L
     """
     count("load_scene")
     source = read_source(spec, defines)
-    scene = instantiate(source)
-    return _read_scene(source, scene)
+    if len(source.parse.emitters) < PROGRESS_EMITTERS:
+        return _read_scene(source, instantiate(source))
+    from ..progress import short_label, stages
+
+    # a large scene: its stages on a terminal (10,000 lights: seconds)
+    with stages(["instantiate", "read"], f"load {short_label(source.label)}") as stage:
+        stage("instantiate")
+        scene = instantiate(source)
+        stage("read")  # emitters (their own bar), materials, checks
+        return _read_scene(source, scene)
 
 
 def _read_scene(source: SceneSource, scene, edited: tuple = ()) -> LoadedScene:
@@ -165,6 +175,7 @@ def _read_scene(source: SceneSource, scene, edited: tuple = ()) -> LoadedScene:
     if not emitters:
         raise BadInputError(f"{label}: the scene has no emitters (lights)")
     key_of = {j: key for key, j in source.parse.emitters}
+    params = read_parameters(scene)  # one traversal for emitters, checks and the snapshot
     infos = []
     # a bar on a terminal for large scenes (reading an emitter takes ~1 ms)
     shown = emitters if len(emitters) < PROGRESS_EMITTERS else _bar(emitters, label)
@@ -172,7 +183,7 @@ def _read_scene(source: SceneSource, scene, edited: tuple = ()) -> LoadedScene:
         node = source.parse.objects.get(int(e.ptr))
         if node not in key_of:  # every emitter comes from a node of the parse
             raise RuntimeError(f"{label}: {object_name('emitter', e)} is not in the parse")
-        infos.append(scene_emitter(label, e, key_of[node]))
+        infos.append(scene_emitter(label, e, key_of[node], params.objects.get(int(e.ptr))))
         infos[-1].index = len(infos) - 1
     shapes = list(scene.shapes())
     if not shapes:
@@ -189,7 +200,7 @@ def _read_scene(source: SceneSource, scene, edited: tuple = ()) -> LoadedScene:
         if b is None:
             raise BadInputError(f"{label}: {object_name('shape', sh)} has no BSDF")
         materials.append(shape_material(label, sh, b))
-    _check_finite_parameters(label, scene)
+    _check_finite_parameters(label, params.values)
     notes = [e.note for e in infos if e.note] + _media_notes(shapes)
     notes += _seen_through_notes(infos, shapes)
     integrator = scene.integrator()
@@ -204,30 +215,15 @@ def _read_scene(source: SceneSource, scene, edited: tuple = ()) -> LoadedScene:
         film_res,
         notes=notes,
         hide_emitters=hide,
-        snapshot=parameter_snapshot(scene),
+        snapshot=params.snapshot(),
         edited=edited,
     )
-
-
-def _digest(value) -> str:
-    """A short hash of one ``mi.traverse`` value (arrays, transforms, numbers)."""
-    import hashlib
-
-    v = getattr(value, "matrix", value)  # transforms: their matrix
-    try:
-        a = np.ascontiguousarray(np.asarray(v))
-        data = a.dtype.str.encode() + str(a.shape).encode() + a.tobytes()
-    except Exception:  # an object NumPy cannot read: its text
-        data = repr(v).encode()
-    return hashlib.blake2b(data, digest_size=16).hexdigest()
 
 
 def parameter_snapshot(scene) -> dict[str, str]:
     """``{key: digest}`` of every parameter ``mi.traverse(scene)`` exposes: what
     a user edits with ``params[key] = …; params.update()``."""
-    import mitsuba as mi
-
-    return {k: _digest(v) for k, v in mi.traverse(scene).items()}
+    return snapshot(scene)
 
 
 def edited_parameters(loaded: LoadedScene) -> list[str]:
@@ -273,9 +269,10 @@ PROGRESS_EMITTERS = 500
 
 
 def _bar(emitters: list, label: str):
-    from ..progress import progress
+    from ..progress import progress, short_label
 
-    return progress(emitters, total=len(emitters), desc=f"load {label}: emitters", unit="light")
+    desc = f"load {short_label(label)}: emitters"
+    return progress(emitters, total=len(emitters), desc=desc, unit="light")
 
 
 def is_instance(shape) -> bool:
@@ -350,19 +347,18 @@ def _check_meshes(source: SceneSource, shapes) -> None:
             )
 
 
-def _check_finite_parameters(label: str, scene) -> None:
-    """Every numeric parameter Mitsuba exposes (``mi.traverse``) must be finite.
+def _check_finite_parameters(label: str, values: dict) -> None:
+    """Every numeric parameter Mitsuba exposes (``mi.traverse``; ``values``
+    from :func:`~localillum.scene.parameters.read_parameters`) must be finite.
 
     Catches what the light and material readers do not look at (a sensor's
     field of view, a ``diffuse`` reflectance, a shape's transform or vertex
     buffer, a texture's pixels) for XML, dict and builtin scenes alike.
     """
-    import mitsuba as mi
-
-    params = mi.traverse(scene)
-    for key in params.keys():
-        value = params[key]
+    for key, value in values.items():
         if isinstance(value, (bool, int, str)) or value is None:
+            continue
+        if isinstance(value, float) and math.isfinite(value):
             continue
         if "Transform" in type(value).__name__:  # (hasattr would match a swizzle)
             value = value.matrix
@@ -370,7 +366,7 @@ def _check_finite_parameters(label: str, scene) -> None:
             a = np.asarray(value, dtype=np.float64)
         except (TypeError, ValueError, RuntimeError):
             continue  # not numeric (objects, strings)
-        if a.size and not np.all(np.isfinite(a)):
+        if a.size and not np.isfinite(a).all():
             obj, _, name = key.partition(".")
             owner = object_key_name(obj)
             shown = a.tolist() if a.size <= 16 else f"an array of {a.size} values with NaN/Inf"

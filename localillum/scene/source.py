@@ -31,6 +31,7 @@ import contextlib
 import functools
 import hashlib
 import json
+import math
 import os
 import re
 import stat
@@ -403,14 +404,17 @@ def _check_nodes(source: SceneSource, parse: _Parse) -> None:
     for j, node in enumerate(state.nodes):
         props = node.props
         for key in props.keys():
-            if props.type(key) not in numeric:
+            kind = props.type(key)
+            if kind not in numeric:
                 continue
             try:
                 value = props[key]
             except Exception:  # a type Python cannot see without a variant
                 continue
-            a = _numbers(value, props.type(key))
-            if a is not None and a.size and not np.all(np.isfinite(a)):
+            if kind == T.Float and math.isfinite(float(value)):
+                continue  # the common case without NumPy (10,000 lights: 30,000 values)
+            a = _numbers(value, kind)
+            if a is not None and a.size and not np.isfinite(a).all():
                 shown = a.tolist() if a.size <= 16 else f"{a.size} values with NaN/Inf"
                 raise BadInputError(
                     f"{label}: {_describe(parse, state, j)}: parameter '{key}' = "
