@@ -25,7 +25,7 @@ import mitsuba as mi
 import numpy as np
 
 from ..gbuffer import make_sensor
-from ..scene.loader import LoadedScene, scene_copy_with_emitter
+from ..scene.loader import EmitterScenes, LoadedScene
 from ..variant import ensure_kernel_threads
 
 __all__ = ["DirectRender", "render_direct", "render_direct_centres", "user_render", "ladder_spps"]
@@ -68,17 +68,22 @@ def render_direct(
     w, h = res
     total = np.zeros((h, w, 3), np.float64)
     per = {}
-    for j, key in enumerate(keys):
-        scene = scene_copy_with_emitter(loaded, key)
-        sensor = make_sensor(loaded.sensor, res, spp, seed + 7919 * j, loaded.label)
-        integrator = _direct(hide_emitters=loaded.hide_emitters)
-        img = mi.render(scene, sensor=sensor, integrator=integrator, spp=spp, seed=seed + 7919 * j)
-        mean = np.asarray(img, np.float64)[..., :3]
-        per[key] = mean.astype(np.float32)
-        total += mean
-        if progress is not None:
-            progress(key)
+    with EmitterScenes(loaded) as scenes:
+        for j, key in enumerate(keys):
+            img = _direct_one(loaded, scenes.scene(key), res, spp, seed + 7919 * j)
+            mean = np.asarray(img, np.float64)[..., :3]
+            per[key] = mean.astype(np.float32)
+            total += mean
+            if progress is not None:
+                progress(key)
     return DirectRender(total.astype(np.float32), None, per, spp, seed)
+
+
+def _direct_one(loaded: LoadedScene, scene, res, spp: int, seed: int):
+    """``mi.render`` of ``scene`` with ``direct`` through ``loaded``'s camera."""
+    sensor = make_sensor(loaded.sensor, res, spp, seed, loaded.label)
+    integrator = _direct(hide_emitters=loaded.hide_emitters)
+    return mi.render(scene, sensor=sensor, integrator=integrator, spp=spp, seed=seed)
 
 
 #: Largest wavefront (pixels × samples) traced in one pass.
@@ -227,20 +232,18 @@ def render_direct_centres(
     total = np.zeros((w * h, 3))
     var = np.zeros((w * h, 3))
     per = {}
-    for j, key in enumerate(keys):
-        if key is None:
-            scene = loaded.mi_scene
-        else:
-            scene = scene_copy_with_emitter(loaded, key)
-        integrator = _direct(hide_emitters=loaded.hide_emitters)
-        mean, v = sample_direct(scene, rays, spp, seed + 7919 * j, integrator, jitter=jitter)
-        total += mean
-        var += v
-        if key is not None:
-            per[key] = _float32(loaded, "image", mean.reshape(h, w, 3), key)
-            _float32(loaded, "variance", v, key)
-        if progress is not None:
-            progress(str(key))
+    with EmitterScenes(loaded) as scenes:  # one instantiation where it can
+        for j, key in enumerate(keys):
+            scene = loaded.mi_scene if key is None else scenes.scene(key)
+            integrator = _direct(hide_emitters=loaded.hide_emitters)
+            mean, v = sample_direct(scene, rays, spp, seed + 7919 * j, integrator, jitter=jitter)
+            total += mean
+            var += v
+            if key is not None:
+                per[key] = _float32(loaded, "image", mean.reshape(h, w, 3), key)
+                _float32(loaded, "variance", v, key)
+            if progress is not None:
+                progress(str(key))
     return DirectRender(
         _float32(loaded, "image", total.reshape(h, w, 3), None),
         _float32(loaded, "variance", var.reshape(h, w, 3), None),
