@@ -64,6 +64,10 @@ def _scene(tmp_path: Path, body: str, name: str = "s.xml"):
     return load_scene(p)
 
 
+def _alone(self, key):
+    return loader.scene_copy_with_emitter(self.loaded, key)
+
+
 def _points(n: int) -> str:
     rng = np.random.default_rng(n)
     return "".join(
@@ -75,28 +79,35 @@ def _points(n: int) -> str:
     )
 
 
-@pytest.mark.parametrize("spp", [1, 4])
-def test_each_emitter_of_the_shared_scene_is_bit_identical_to_it_alone(spp, tmp_path):
-    loaded = _scene(tmp_path, DELTA)
+BACKGROUND = """
+  <emitter type="constant" id="sky"><rgb name="radiance" value="0.2,0.3,0.4"/></emitter>
+"""
+
+
+@pytest.mark.parametrize(("spp", "body"), [(1, "delta"), (4, "delta+background")])
+def test_each_emitter_of_the_shared_scene_is_bit_identical_to_it_alone(spp, body, tmp_path):
+    loaded = _scene(tmp_path, DELTA + (BACKGROUND if "background" in body else ""))
     rays = pixel_centre_rays(loaded, loaded.film_resolution)
-    with EmitterScenes(loaded) as scenes:
-        assert scenes.shared  # point, spot (textured too), directional, projector
-        for j, key in enumerate(loaded.emitter_keys):
-            shared = sample_direct(scenes.scene(key), rays, spp, 11 + j, _direct())
-            alone = sample_direct(
-                loader.scene_copy_with_emitter(loaded, key), rays, spp, 11 + j, _direct()
-            )
-            assert np.array_equal(shared[0], alone[0]), key
-            assert np.array_equal(shared[1], alone[1]), key
-            assert shared[0].max() > 0, key  # every emitter lights something
-    # the scene's own weights (p2: 3) are back: nothing looks edited
+    scenes = EmitterScenes(loaded)
+    assert scenes.shared  # point, spot (textured too), directional, projector, constant
+    for j, key in enumerate(loaded.emitter_keys):
+        integrator = _direct(hide_emitters=loaded.hide_emitters)
+        shared = sample_direct(scenes.scene(key), rays, spp, 11 + j, integrator)
+        alone = loader.scene_copy_with_emitter(loaded, key)
+        alone = sample_direct(alone, rays, spp, 11 + j, integrator)
+        assert np.array_equal(shared[0], alone[0]), key
+        assert np.array_equal(shared[1], alone[1]), key
+        assert shared[0].max() > 0, key  # every emitter lights something
+    # the loaded scene itself is untouched (load_dict renames the objects it
+    # is given: their names are back, so no parameter looks edited)
     assert edited_parameters(loaded) == []
+    assert len(loaded.mi_scene.emitters()) == len(loaded.emitter_keys)
 
 
 def test_render_direct_of_the_shared_scene_equals_it_alone(tmp_path, monkeypatch):
     loaded = _scene(tmp_path, DELTA)
     shared = render_direct(loaded, 2, 5)
-    monkeypatch.setattr(EmitterScenes, "__enter__", lambda self: self)  # the old path
+    monkeypatch.setattr(EmitterScenes, "scene", _alone)  # the path before
     alone = render_direct(loaded, 2, 5)
     assert np.array_equal(shared.image, alone.image)
     for key in loaded.emitter_keys:
@@ -107,9 +118,9 @@ def test_a_scene_with_an_area_light_keeps_one_instantiation_per_emitter(tmp_path
     """An area light is hit by BSDF and primary rays whatever its weight: such
     a scene is not shared (each emitter instantiated alone, as before)."""
     loaded = _scene(tmp_path, DELTA + AREA)
-    with EmitterScenes(loaded) as scenes:
-        assert not scenes.shared
-        assert len(scenes.scene(loaded.emitter_keys[0]).emitters()) == 1
+    scenes = EmitterScenes(loaded)
+    assert not scenes.shared
+    assert len(scenes.scene(loaded.emitter_keys[0]).emitters()) == 1
 
 
 def test_a_reference_instantiates_the_scene_once_whatever_the_number_of_lights(
@@ -139,7 +150,7 @@ def test_a_cached_reference_of_the_shared_scene_equals_a_fresh_one(tmp_path, mon
     monkeypatch.setenv("LOCALILLUM_CACHE", str(tmp_path / "cache"))
     loaded = _scene(tmp_path, _points(8))
     fresh = get_reference(loaded, 1, 0, use_cache=False)
-    monkeypatch.setattr(EmitterScenes, "__enter__", lambda self: self)
+    monkeypatch.setattr(EmitterScenes, "scene", _alone)
     old = get_reference(loaded, 1, 0, use_cache=False)
     assert np.array_equal(fresh.image, old.image)
     assert np.array_equal(fresh.variance, old.variance)

@@ -379,77 +379,42 @@ def scene_copy_with_emitter(loaded: LoadedScene, key: str | None):
     return instantiate(loaded.source, loaded.source.with_only_emitter(key))
 
 
-#: emitter kinds that no ray can hit (delta position or direction): a scene
-#: holding only these renders one of them alone by its sampling weight
-_UNHITTABLE = frozenset({"point", "spot", "directional", "projector"})
-
-
 class EmitterScenes:
-    """``with EmitterScenes(loaded) as scenes: scenes.scene(key)``: a Mitsuba
-    scene lit by emitter ``key`` alone, for the per-emitter references.
+    """``EmitterScenes(loaded).scene(key)``: a Mitsuba scene lit by emitter
+    ``key`` alone, for the per-emitter references.
 
-    When every emitter of the scene is one no ray hits (point, spot,
-    directional, projector; :data:`_UNHITTABLE`) and exposes Mitsuba's
-    ``sampling_weight``, that scene is ``loaded.mi_scene`` itself with every
-    other emitter's sampling weight 0 and this one's 1 (two parameters and
-    one ``params.update()`` per emitter: the scene is instantiated once, and
-    each emitter's render costs what a one-emitter scene's does). Mitsuba's
-    ``direct`` then picks emitter ``key`` with probability 1, as in a scene
-    that holds it alone, and a delta emitter's direction sample ignores the
-    random number: the images are bit-identical to
-    :func:`scene_copy_with_emitter`'s (tests/test_reference.py). On leaving,
-    the weights are the scene's own again. Any other scene (area lights,
-    backgrounds: hit by BSDF and primary rays whatever their weights):
-    :func:`scene_copy_with_emitter`, one instantiation per emitter.
+    When no shape carries an emitter (no ``area`` light: point, spot,
+    directional, projector, constant and envmap emitters only), that scene is
+    made of ``loaded.mi_scene``'s own objects — its shapes, in order, and the
+    one emitter — by ``mi.load_dict`` (:attr:`shared`): nothing is
+    instantiated or read again, no kernel is compiled again, and each
+    emitter's render costs what a one-emitter scene's does, whatever the
+    number of emitters. Its images are bit-identical to
+    :func:`scene_copy_with_emitter`'s (tests/test_reference_per_emitter.py).
+    A scene with area lights (a shape and its emitter are one object: the
+    shape cannot be shared without its light): :func:`scene_copy_with_emitter`,
+    the source instantiated again per emitter.
     """
 
     def __init__(self, loaded: LoadedScene):
         self.loaded = loaded
-        self._params = None
-        self._keys: dict[str, str] = {}  # emitter key → its sampling_weight key
-        self._own: dict[str, float] = {}
-        self._current: str | None = None
-
-    def __enter__(self) -> EmitterScenes:
-        import mitsuba as mi
-
-        if not all(e.kind in _UNHITTABLE for e in self.loaded.emitters):
-            return self
-        params = mi.traverse(self.loaded.mi_scene)
-        by_ptr = {}
-        for k, (_, _, node, _) in params.properties.items():
-            if k.rsplit(".", 1)[-1] == "sampling_weight" and isinstance(node, mi.Emitter):
-                by_ptr[int(node.ptr)] = k
-        keys = {e.key: by_ptr.get(int(e.emitter.ptr)) for e in self.loaded.emitters}
-        if None in keys.values() or len(set(keys.values())) != len(keys):
-            return self  # an emitter without its own weight (a Python plugin)
-        self._params, self._keys = params, keys
-        self._own = {k: float(params[w]) for k, w in keys.items()}
-        return self
-
-    @property
-    def shared(self) -> bool:
-        """Whether every emitter's scene is ``loaded.mi_scene`` (one instantiation)."""
-        return self._params is not None
+        shapes = list(loaded.mi_scene.shapes())
+        self.shared = all(sh.emitter() is None for sh in shapes)
+        self._shapes = shapes
+        self._emitters = {e.key: e.emitter for e in loaded.emitters}
 
     def scene(self, key: str):
-        if self._params is None:
+        if not self.shared:
             return scene_copy_with_emitter(self.loaded, key)
-        p = self._params
-        if self._current is None:  # first: every other emitter off
-            for k, w in self._keys.items():
-                p[w] = 1.0 if k == key else 0.0
-        elif self._current != key:
-            p[self._keys[self._current]] = 0.0
-            p[self._keys[key]] = 1.0
-        self._current = key
-        p.update()
-        return self.loaded.mi_scene
+        import mitsuba as mi
 
-    def __exit__(self, *exc) -> None:
-        if self._params is None or self._current is None:
-            return
-        for k, w in self._keys.items():
-            self._params[w] = self._own[k]
-        self._params.update()
-        self._current = None
+        d: dict = {"type": "scene"}
+        for i, sh in enumerate(self._shapes):
+            d[f"shape{i:06d}"] = sh
+        d["emitter"] = self._emitters[key]
+        ids = [(obj, obj.id()) for obj in d.values() if isinstance(obj, mi.Object)]
+        try:
+            return mi.load_dict(d)
+        finally:  # load_dict names each object by its dict key: their own names back
+            for obj, oid in ids:
+                obj.set_id(oid)

@@ -68,14 +68,14 @@ def render_direct(
     w, h = res
     total = np.zeros((h, w, 3), np.float64)
     per = {}
-    with EmitterScenes(loaded) as scenes:
-        for j, key in enumerate(keys):
-            img = _direct_one(loaded, scenes.scene(key), res, spp, seed + 7919 * j)
-            mean = np.asarray(img, np.float64)[..., :3]
-            per[key] = mean.astype(np.float32)
-            total += mean
-            if progress is not None:
-                progress(key)
+    scenes = EmitterScenes(loaded)  # one instantiation where it can
+    for j, key in enumerate(keys):
+        img = _direct_one(loaded, scenes.scene(key), res, spp, seed + 7919 * j)
+        mean = np.asarray(img, np.float64)[..., :3]
+        per[key] = mean.astype(np.float32)
+        total += mean
+        if progress is not None:
+            progress(key)
     return DirectRender(total.astype(np.float32), None, per, spp, seed)
 
 
@@ -232,18 +232,18 @@ def render_direct_centres(
     total = np.zeros((w * h, 3))
     var = np.zeros((w * h, 3))
     per = {}
-    with EmitterScenes(loaded) as scenes:  # one instantiation where it can
-        for j, key in enumerate(keys):
-            scene = loaded.mi_scene if key is None else scenes.scene(key)
-            integrator = _direct(hide_emitters=loaded.hide_emitters)
-            mean, v = sample_direct(scene, rays, spp, seed + 7919 * j, integrator, jitter=jitter)
-            total += mean
-            var += v
-            if key is not None:
-                per[key] = _float32(loaded, "image", mean.reshape(h, w, 3), key)
-                _float32(loaded, "variance", v, key)
-            if progress is not None:
-                progress(str(key))
+    scenes = EmitterScenes(loaded)  # one instantiation where it can
+    for j, key in enumerate(keys):
+        scene = loaded.mi_scene if key is None else scenes.scene(key)
+        integrator = _direct(hide_emitters=loaded.hide_emitters)
+        mean, v = sample_direct(scene, rays, spp, seed + 7919 * j, integrator, jitter=jitter)
+        total += mean
+        var += v
+        if key is not None:
+            per[key] = _float32(loaded, "image", mean.reshape(h, w, 3), key)
+            _float32(loaded, "variance", v, key)
+        if progress is not None:
+            progress(str(key))
     return DirectRender(
         _float32(loaded, "image", total.reshape(h, w, 3), None),
         _float32(loaded, "variance", var.reshape(h, w, 3), None),
