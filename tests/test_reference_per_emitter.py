@@ -92,7 +92,8 @@ def test_each_emitter_of_the_shared_scene_is_bit_identical_to_it_alone(spp, body
     assert scenes.shared  # point, spot (textured too), directional, projector, constant
     for j, key in enumerate(loaded.emitter_keys):
         integrator = _direct(hide_emitters=loaded.hide_emitters)
-        shared = sample_direct(scenes.scene(key), rays, spp, 11 + j, integrator)
+        with scenes.calls():
+            shared = sample_direct(scenes.scene(key), rays, spp, 11 + j, integrator)
         alone = loader.scene_copy_with_emitter(loaded, key)
         alone = sample_direct(alone, rays, spp, 11 + j, integrator)
         assert np.array_equal(shared[0], alone[0]), key

@@ -389,7 +389,7 @@ class EmitterScenes:
     one emitter — by ``mi.load_dict`` (:attr:`shared`): nothing is
     instantiated or read again, no kernel is compiled again, and each
     emitter's render costs what a one-emitter scene's does, whatever the
-    number of emitters. Its images are bit-identical to
+    number of emitters (renders under :meth:`calls`). Its images are bit-identical to
     :func:`scene_copy_with_emitter`'s (tests/test_reference_per_emitter.py).
     A scene with area lights (a shape and its emitter are one object: the
     shape cannot be shared without its light): :func:`scene_copy_with_emitter`,
@@ -402,6 +402,20 @@ class EmitterScenes:
         self.shared = all(sh.emitter() is None for sh in shapes)
         self._shapes = shapes
         self._emitters = {e.key: e.emitter for e in loaded.emitters}
+
+    def calls(self):
+        """Where its renders run: a shared scene's with Dr.Jit's evaluated
+        (wavefront) calls, which run only the emitters a call reaches, where a
+        symbolic call traces every emitter alive in the process — the loaded
+        scene's N — on every render (1000 lights: 190 ms per emitter, 26 ms
+        evaluated; the images are bit-identical, tests/test_reference_per_emitter.py)."""
+        import contextlib
+
+        import drjit as dr
+
+        if not self.shared:
+            return contextlib.nullcontext()
+        return dr.scoped_set_flag(dr.JitFlag.SymbolicCalls, False)
 
     def scene(self, key: str):
         if not self.shared:

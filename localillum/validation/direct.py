@@ -18,6 +18,7 @@ references (and their exactness) do not change.
 
 from __future__ import annotations
 
+import contextlib
 from collections.abc import Callable
 from dataclasses import dataclass
 
@@ -70,7 +71,8 @@ def render_direct(
     per = {}
     scenes = EmitterScenes(loaded)  # one instantiation where it can
     for j, key in enumerate(keys):
-        img = _direct_one(loaded, scenes.scene(key), res, spp, seed + 7919 * j)
+        with scenes.calls():
+            img = _direct_one(loaded, scenes.scene(key), res, spp, seed + 7919 * j)
         mean = np.asarray(img, np.float64)[..., :3]
         per[key] = mean.astype(np.float32)
         total += mean
@@ -236,7 +238,8 @@ def render_direct_centres(
     for j, key in enumerate(keys):
         scene = loaded.mi_scene if key is None else scenes.scene(key)
         integrator = _direct(hide_emitters=loaded.hide_emitters)
-        mean, v = sample_direct(scene, rays, spp, seed + 7919 * j, integrator, jitter=jitter)
+        with scenes.calls() if key is not None else contextlib.nullcontext():
+            mean, v = sample_direct(scene, rays, spp, seed + 7919 * j, integrator, jitter=jitter)
         total += mean
         var += v
         if key is not None:
