@@ -48,6 +48,7 @@ from .config import BENCH_CONFIGS, TARGETS, BenchConfig
 from .measure import _proc_kib
 from .pipeline import _exr_section, _loads_section, _spp_ladder_section, _sweep_section
 from .report import format_report
+from .scale import scale_section
 from .sections import (
     _compile_section,
     _cuda_section,
@@ -212,6 +213,7 @@ def run_bench(cfg: BenchConfig, variant: str | None = None, *, subprocesses: boo
         + 4
         + len(cfg.load_commands)
         + 1
+        + 7  # scale_section
     )
     bar = progress(total=n_steps, desc=f"bench ({cfg.mode})")
 
@@ -233,6 +235,7 @@ def run_bench(cfg: BenchConfig, variant: str | None = None, *, subprocesses: boo
         report["scaling"] = {"pixel_light": _scaling_rows(cfg, report["kernel"], step)}
         report["spp_ladder"] = _spp_ladder_section(cfg, step)
         report["exr"] = _exr_section(cfg, step)
+        report["scale"] = scale_section(cfg, step)  # lights: load and per-emitter references
         if subprocesses:
             report["sweep"] = _sweep_section(cfg, variant, step)
             report["loads"] = _loads_section(cfg, variant, step)

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from .scale import scale_tables
+
 __all__ = ["format_report"]
 
 
@@ -22,6 +24,7 @@ def format_report(r: dict) -> str:
         _scaling_table,
         _memory_table,
         _pipeline_tables,
+        scale_tables,
         _targets_table,
     ):
         out += table(r)
