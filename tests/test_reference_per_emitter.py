@@ -155,3 +155,18 @@ def test_a_cached_reference_of_the_shared_scene_equals_a_fresh_one(tmp_path, mon
     old = get_reference(loaded, 1, 0, use_cache=False)
     assert np.array_equal(fresh.image, old.image)
     assert np.array_equal(fresh.variance, old.variance)
+
+
+def test_the_bench_scale_rows_time_both_paths(tmp_path):
+    """The bench's per-emitter rows (tiny counts here): both paths timed,
+    the same scene generator as the load rows."""
+    from localillum.bench.scale import _load_rows, _reference_rows, scale_tables
+
+    steps = []
+    refs = _reference_rows(tmp_path, (3, 6), steps.append)
+    loads = _load_rows(tmp_path, (5,), steps.append)
+    assert [r["lights"] for r in refs] == [3, 6] and len(steps) == 3
+    assert all(r["instantiated_per_emitter_s"] > 0 and r["speedup"] > 0 for r in refs)
+    assert loads[0]["load_s"] > 0 and loads[0]["mitsuba_load_file_s"] > 0
+    text = "\n".join(scale_tables({"scale": {"load": loads, "per_emitter_reference": refs}}))
+    assert "per-emitter reference" in text and "mi.load_file" in text
