@@ -84,8 +84,15 @@ BACKGROUND = """
 """
 
 
-@pytest.mark.parametrize(("spp", "body"), [(1, "delta"), (4, "delta+background")])
-def test_each_emitter_of_the_shared_scene_is_bit_identical_to_it_alone(spp, body, tmp_path):
+@pytest.mark.parametrize(
+    ("spp", "body", "calls"),
+    [(1, "delta", "symbolic"), (1, "delta", "evaluated"), (4, "delta+background", "evaluated")],
+)
+def test_each_emitter_of_the_shared_scene_is_bit_identical_to_it_alone(
+    spp, body, calls, tmp_path, monkeypatch
+):
+    if calls == "evaluated":  # as a scene of EVALUATED_CALLS_MIN or more emitters
+        monkeypatch.setattr(loader, "EVALUATED_CALLS_MIN", 0)
     loaded = _scene(tmp_path, DELTA + (BACKGROUND if "background" in body else ""))
     rays = pixel_centre_rays(loaded, loaded.film_resolution)
     scenes = EmitterScenes(loaded)
@@ -170,3 +177,15 @@ def test_the_bench_scale_rows_time_both_paths(tmp_path):
     assert loads[0]["load_s"] > 0 and loads[0]["mitsuba_load_file_s"] > 0
     text = "\n".join(scale_tables({"scale": {"load": loads, "per_emitter_reference": refs}}))
     assert "per-emitter reference" in text and "mi.load_file" in text
+
+
+def test_evaluated_calls_on_a_mesh_print_nothing(monkeypatch, capfd):
+    """Dr.Jit's notice that it kept a mesh's nested calls symbolic, printed
+    on every launch, is not shown (it filled validate's terminal)."""
+    monkeypatch.setattr(loader, "EVALUATED_CALLS_MIN", 0)
+    loaded = load_scene("builtin:coarse-sphere")
+    assert EmitterScenes(loaded).shared
+    capfd.readouterr()
+    ref = render_direct_centres(loaded, 1, 0, resolution=(8, 8))
+    assert ref.image.max() > 0
+    assert capfd.readouterr().err == ""

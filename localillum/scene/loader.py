@@ -19,6 +19,7 @@ value.
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
 import math
 import os
@@ -404,18 +405,19 @@ class EmitterScenes:
         self._emitters = {e.key: e.emitter for e in loaded.emitters}
 
     def calls(self):
-        """Where its renders run: a shared scene's with Dr.Jit's evaluated
-        (wavefront) calls, which run only the emitters a call reaches, where a
+        """Where its renders run: a shared scene of :data:`EVALUATED_CALLS_MIN`
+        or more emitters with Dr.Jit's evaluated (wavefront) calls, where a
         symbolic call traces every emitter alive in the process — the loaded
-        scene's N — on every render (1000 lights: 190 ms per emitter, 26 ms
-        evaluated; the images are bit-identical, tests/test_reference_per_emitter.py)."""
+        scene's N — on every emitter's render (1000 lights: 190 ms per emitter,
+        26 ms evaluated); the images are bit-identical
+        (tests/test_reference_per_emitter.py). Dr.Jit keeps the calls nested in
+        other symbolic operations (a mesh's) symbolic and says so on every
+        launch: a notice, silenced here."""
         import contextlib
 
-        import drjit as dr
-
-        if not self.shared:
+        if not self.shared or len(self.loaded.emitters) < EVALUATED_CALLS_MIN:
             return contextlib.nullcontext()
-        return dr.scoped_set_flag(dr.JitFlag.SymbolicCalls, False)
+        return _evaluated_calls()
 
     def scene(self, key: str):
         if not self.shared:
@@ -432,3 +434,21 @@ class EmitterScenes:
         finally:  # load_dict names each object by its dict key: their own names back
             for obj, oid in ids:
                 obj.set_id(oid)
+
+
+#: shared per-emitter scenes of this many emitters render with evaluated calls
+#: (:meth:`EmitterScenes.calls`); below, symbolic ones cost no more
+EVALUATED_CALLS_MIN = 64
+
+
+@contextlib.contextmanager
+def _evaluated_calls():
+    import drjit as dr
+
+    level = dr.log_level()
+    dr.set_log_level(dr.LogLevel.Error if level.value > dr.LogLevel.Error.value else level)
+    try:
+        with dr.scoped_set_flag(dr.JitFlag.SymbolicCalls, False):
+            yield
+    finally:
+        dr.set_log_level(level)
