@@ -210,3 +210,12 @@ def test_small_frame_section_against_mitsuba_direct(smoke):
     assert _finite(sf["local_vs_direct_4spp"])
     keys = {t["key"] for t in smoke["targets"]}
     assert "small_frame_vs_direct4" in keys
+
+
+def test_scale_rows_of_loads_and_per_emitter_references(smoke):
+    s = smoke["scale"]
+    assert [r["lights"] for r in s["load"]] == [50, 100]
+    assert all(_finite(r["load_s"]) and _finite(r["ratio_to_mitsuba"]) for r in s["load"])
+    refs = s["per_emitter_reference"]
+    assert [r["lights"] for r in refs] == [4, 8]
+    assert all(_finite(r["per_light_ms"]) and _finite(r["speedup"]) for r in refs)

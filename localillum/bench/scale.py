@@ -55,6 +55,14 @@ def lights_scene_xml(n: int, seed: int = 0, size: int = 16) -> str:
 """
 
 
+#: (load row light counts, per-emitter reference light counts) per bench mode
+SIZES = {
+    "full": ((1000, 3000, 10000), (50, 100, 200, 400, 1000)),
+    "quick": ((500, 1000), (50, 100)),
+    "smoke": ((50, 100), (4, 8)),
+}
+
+
 def _best(fn, runs: int = 2) -> float:
     times = []
     for _ in range(runs):
@@ -131,9 +139,7 @@ def _null():
 
 def scale_section(cfg, step) -> dict:
     """The two tables (see module docs); sizes by ``cfg.mode``."""
-    quick = cfg.mode == "quick"
-    loads = (500, 1000) if quick else (1000, 3000, 10000)
-    refs = (50, 100) if quick else (50, 100, 200, 400, 1000)
+    loads, refs = SIZES.get(cfg.mode, SIZES["full"])
     with tempfile.TemporaryDirectory(prefix="localillum-bench-scale-") as d:
         return {
             "load": _load_rows(Path(d), loads, step),
