@@ -222,7 +222,7 @@ def _read_scene(source: SceneSource, scene, edited: tuple = ()) -> LoadedScene:
     )
 
 
-def parameter_snapshot(scene) -> dict[str, str]:
+def parameter_snapshot(scene) -> dict[str, bytes | str]:
     """``{key: digest}`` of every parameter ``mi.traverse(scene)`` exposes: what
     a user edits with ``params[key] = …; params.update()``."""
     return snapshot(scene)

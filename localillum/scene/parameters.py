@@ -41,39 +41,56 @@ def _dtypes() -> dict:
     }
 
 
-_DTYPES: dict = {}
+#: per Dr.Jit array type: (NumPy dtype or None, depth, size, JIT) — its
+#: one-element fast path, or None for np.asarray
+_FAST: dict = {}
+
+
+def _fast_path(tp):
+    import drjit as dr
+
+    if tp not in _FAST:
+        fast = None
+        dtype = _dtypes().get(dr.type_v(tp))
+        if dtype is not None and dr.is_jit_v(tp) and dr.depth_v(tp) in (1, 2):
+            if dr.depth_v(tp) == 1 or dr.size_v(tp) > 0:
+                fast = (dtype, dr.depth_v(tp))
+        _FAST[tp] = fast
+    return _FAST[tp]
 
 
 def numeric(value) -> Any:
     """``value`` (one ``mi.traverse`` value) as NumPy where it is a Dr.Jit
     array — the array ``np.asarray(value)`` gives, shape and dtype — and
     unchanged otherwise (numbers, strings, transforms, objects)."""
+    if value is None or isinstance(value, (bool, int, float, str, np.ndarray)):
+        return value
     import drjit as dr
 
-    if value is None or isinstance(value, (bool, int, float, str)):
-        return value
     tp = type(value)
     if not dr.is_array_v(tp):
         return value
-    if not _DTYPES:
-        _DTYPES.update(_dtypes())
-    dtype = _DTYPES.get(dr.type_v(tp))
-    if dtype is not None and dr.is_jit_v(tp) and dr.width(value) == 1:
-        if dr.depth_v(tp) == 1:  # Float: (1,)
+    fast = _fast_path(tp)
+    if fast is not None and dr.width(value) == 1:
+        dtype, depth = fast
+        if depth == 1:  # Float: (1,)
             return np.array([value[0]], dtype)
-        if dr.depth_v(tp) == 2 and dr.size_v(tp) > 0:  # Color3f, Point3f: (3, 1)
-            return np.array([[c[0]] for c in value], dtype)
+        return np.array([[c[0]] for c in value], dtype)  # Color3f, Point3f: (3, 1)
     return np.asarray(value)
 
 
-def digest(value) -> str:
-    """A short hash of one ``mi.traverse`` value (arrays, transforms, numbers)."""
+def digest(value) -> bytes | str:
+    """What identifies one ``mi.traverse`` value (arrays, transforms,
+    numbers): its dtype, shape and bytes when small (≤ 64 bytes: a colour, a
+    position), else a hash of them; equal values, equal digests."""
     v = getattr(value, "matrix", value)  # transforms: their matrix
     try:
         a = np.ascontiguousarray(np.asarray(numeric(v)))
         data = a.dtype.str.encode() + str(a.shape).encode() + a.tobytes()
     except Exception:  # an object NumPy cannot read: its text
         data = repr(v).encode()
+    if len(data) <= 64:
+        return data
     return hashlib.blake2b(data, digest_size=16).hexdigest()
 
 
@@ -89,7 +106,7 @@ class SceneParameters:
     values: dict[str, Any]
     objects: dict[int, dict[str, Any]] = field(default_factory=dict)
 
-    def snapshot(self) -> dict[str, str]:
+    def snapshot(self) -> dict[str, bytes | str]:
         return {k: digest(v) for k, v in self.values.items()}
 
 
@@ -102,8 +119,10 @@ def read_parameters(scene) -> SceneParameters:
     hierarchy = params.hierarchy
     values: dict[str, Any] = {}
     objects: dict[int, dict[str, Any]] = {}
-    for key, (_, _, node, _) in params.properties.items():
-        value = numeric(params[key])
+    for key, (ptr, value_type, node, _) in params.properties.items():
+        # params[key] without its update bookkeeping (a JIT-id hash per key)
+        raw = ptr if value_type is None else params.get_property(ptr, value_type, node)
+        value = numeric(raw)
         values[key] = value
         # the key is <owner's name>.<child>...<node's name>.<parameter> (a
         # parameter name has no dot); each level up strips one name
@@ -125,6 +144,6 @@ def read_parameters(scene) -> SceneParameters:
     return SceneParameters(values, objects)
 
 
-def snapshot(scene) -> dict[str, str]:
+def snapshot(scene) -> dict[str, bytes | str]:
     """``{key: digest}`` of every parameter ``mi.traverse(scene)`` exposes."""
     return read_parameters(scene).snapshot()
