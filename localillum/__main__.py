@@ -41,5 +41,16 @@ def _main_counted(path: str) -> int:
             json.dump(data, f)
 
 
+def _finished(status: int) -> int:
+    """The command has returned and its outputs are final: from now on SIGINT,
+    SIGTERM and SIGHUP are ignored. Python's finalization resets every signal
+    with a Python handler to the default action, so a SIGTERM in the shutdown
+    that follows (Dr.Jit's and Mitsuba's teardown) ended a complete run as
+    killed (exit -15, no line); an ignored signal is not reset."""
+    for s in (signal.SIGINT, signal.SIGTERM, signal.SIGHUP):
+        signal.signal(s, signal.SIG_IGN)
+    return status
+
+
 _COUNTS_FILE = os.environ.get("LOCALILLUM_COUNTS_FILE")
-sys.exit(_main_counted(_COUNTS_FILE) if _COUNTS_FILE else main())
+sys.exit(_finished(_main_counted(_COUNTS_FILE) if _COUNTS_FILE else main()))

@@ -685,3 +685,25 @@ def test_a_lost_dask_worker_or_scheduler_is_one_line_and_resume_is_identical(tmp
     finally:
         for proc in procs:
             _stop(proc)
+
+
+def test_a_signal_after_the_command_returned_keeps_its_exit_status(tmp_path):
+    """SIGTERM in the shutdown after a complete run (Python's finalization
+    resets handled signals to the default action): the run's own status, not
+    -15 with no line. The signal is sent right after ``python -m localillum``
+    returned, where the shutdown begins."""
+    code = (
+        "import os, runpy, signal, sys\n"
+        "sys.argv = ['localillum', 'scenes']\n"
+        "try:\n"
+        "    runpy.run_module('localillum', run_name='__main__')\n"
+        "except SystemExit as e:\n"
+        "    status = e.code\n"
+        "os.kill(os.getpid(), signal.SIGTERM)\n"
+        "sys.exit(status)\n"
+    )
+    p = subprocess.run(
+        [sys.executable, "-c", code], capture_output=True, text=True, env=_env(), timeout=TIMEOUT_S
+    )
+    assert p.returncode == 0, (p.returncode, p.stderr)
+    assert "interrupted" not in p.stderr and "Traceback" not in p.stderr, p.stderr
