@@ -185,3 +185,15 @@ def test_scenes_we_did_not_write_read_the_same_both_ways(name, doc_scenes, monke
     bulk = _lights(loaded)
     monkeypatch.setattr(emitters_module, "_SCENE_KEYS", {})
     assert _lights(load_scene(doc_scenes / name)) == bulk
+
+
+def test_a_large_scene_shows_its_load_stages_by_file_name(tmp_path, monkeypatch, capsys):
+    from localillum import progress
+    from localillum.scene.loader import PROGRESS_EMITTERS
+
+    monkeypatch.setattr(progress, "enabled", lambda: True)  # as on a terminal
+    load_scene(_write(tmp_path, PROGRESS_EMITTERS))
+    err = capsys.readouterr().err
+    name = f"lights{PROGRESS_EMITTERS}.xml"
+    assert f"load {name}: instantiate" in err and f"load {name}: emitters" in err, err[-500:]
+    assert str(tmp_path) not in err  # the file's name, not its absolute path
