@@ -299,3 +299,12 @@ def test_process_children_run_this_checkout(tmp_path):
     from localillum.bench import process
 
     assert Path(process._CWD) / "localillum" / "__init__.py" == Path(localillum.__file__)
+
+
+def test_scale_rows_of_loads_and_per_emitter_references(smoke):
+    s = smoke["scale"]
+    assert [r["lights"] for r in s["load"]] == [50, 100]
+    assert all(_finite(r["load_s"]) and _finite(r["ratio_to_mitsuba"]) for r in s["load"])
+    refs = s["per_emitter_reference"]
+    assert [r["lights"] for r in refs] == [4, 8]
+    assert all(_finite(r["per_light_ms"]) and _finite(r["speedup"]) for r in refs)

@@ -19,7 +19,9 @@ value.
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
+import math
 import os
 from dataclasses import dataclass, field
 from typing import Any
@@ -32,6 +34,7 @@ from .emitters import DEFAULT_AREA_SAMPLES, SceneEmitter, scene_emitter
 from .materials import ShapeMaterial, instance_material, shape_material
 from .names import object_key_name, object_name
 from .names import plugin_name as _plugin_name
+from .parameters import read_parameters, snapshot
 from .source import SceneSource, instantiate, read_source
 
 __all__ = [
@@ -39,6 +42,7 @@ __all__ = [
     "load_scene",
     "DEFAULT_AREA_SAMPLES",
     "scene_copy_with_emitter",
+    "EmitterScenes",
     "parameter_snapshot",
     "edited_parameters",
     "follow_edits",
@@ -144,8 +148,16 @@ def load_scene(spec: str | os.PathLike | dict, defines: dict | None = None) -> L
     """
     count("load_scene")
     source = read_source(spec, defines)
-    scene = instantiate(source)
-    return _read_scene(source, scene)
+    if len(source.parse.emitters) < PROGRESS_EMITTERS:
+        return _read_scene(source, instantiate(source))
+    from ..progress import short_label, stages
+
+    # a large scene: its stages on a terminal (10,000 lights: seconds)
+    with stages(["instantiate", "read"], f"load {short_label(source.label)}") as stage:
+        stage("instantiate")
+        scene = instantiate(source)
+        stage("read")  # emitters (their own bar), materials, checks
+        return _read_scene(source, scene)
 
 
 def _read_scene(source: SceneSource, scene, edited: tuple = ()) -> LoadedScene:
@@ -165,6 +177,7 @@ def _read_scene(source: SceneSource, scene, edited: tuple = ()) -> LoadedScene:
     if not emitters:
         raise BadInputError(f"{label}: the scene has no emitters (lights)")
     key_of = {j: key for key, j in source.parse.emitters}
+    params = read_parameters(scene)  # one traversal for emitters, checks and the snapshot
     infos = []
     # a bar on a terminal for large scenes (reading an emitter takes ~1 ms)
     shown = emitters if len(emitters) < PROGRESS_EMITTERS else _bar(emitters, label)
@@ -172,7 +185,7 @@ def _read_scene(source: SceneSource, scene, edited: tuple = ()) -> LoadedScene:
         node = source.parse.objects.get(int(e.ptr))
         if node not in key_of:  # every emitter comes from a node of the parse
             raise RuntimeError(f"{label}: {object_name('emitter', e)} is not in the parse")
-        infos.append(scene_emitter(label, e, key_of[node]))
+        infos.append(scene_emitter(label, e, key_of[node], params.objects.get(int(e.ptr))))
         infos[-1].index = len(infos) - 1
     shapes = list(scene.shapes())
     if not shapes:
@@ -189,7 +202,7 @@ def _read_scene(source: SceneSource, scene, edited: tuple = ()) -> LoadedScene:
         if b is None:
             raise BadInputError(f"{label}: {object_name('shape', sh)} has no BSDF")
         materials.append(shape_material(label, sh, b))
-    _check_finite_parameters(label, scene)
+    _check_finite_parameters(label, params.values)
     notes = [e.note for e in infos if e.note] + _media_notes(shapes)
     notes += _seen_through_notes(infos, shapes)
     integrator = scene.integrator()
@@ -204,30 +217,15 @@ def _read_scene(source: SceneSource, scene, edited: tuple = ()) -> LoadedScene:
         film_res,
         notes=notes,
         hide_emitters=hide,
-        snapshot=parameter_snapshot(scene),
+        snapshot=params.snapshot(),
         edited=edited,
     )
 
 
-def _digest(value) -> str:
-    """A short hash of one ``mi.traverse`` value (arrays, transforms, numbers)."""
-    import hashlib
-
-    v = getattr(value, "matrix", value)  # transforms: their matrix
-    try:
-        a = np.ascontiguousarray(np.asarray(v))
-        data = a.dtype.str.encode() + str(a.shape).encode() + a.tobytes()
-    except Exception:  # an object NumPy cannot read: its text
-        data = repr(v).encode()
-    return hashlib.blake2b(data, digest_size=16).hexdigest()
-
-
-def parameter_snapshot(scene) -> dict[str, str]:
+def parameter_snapshot(scene) -> dict[str, bytes | str]:
     """``{key: digest}`` of every parameter ``mi.traverse(scene)`` exposes: what
     a user edits with ``params[key] = …; params.update()``."""
-    import mitsuba as mi
-
-    return {k: _digest(v) for k, v in mi.traverse(scene).items()}
+    return snapshot(scene)
 
 
 def edited_parameters(loaded: LoadedScene) -> list[str]:
@@ -273,9 +271,10 @@ PROGRESS_EMITTERS = 500
 
 
 def _bar(emitters: list, label: str):
-    from ..progress import progress
+    from ..progress import progress, short_label
 
-    return progress(emitters, total=len(emitters), desc=f"load {label}: emitters", unit="light")
+    desc = f"load {short_label(label)}: emitters"
+    return progress(emitters, total=len(emitters), desc=desc, unit="light")
 
 
 def is_instance(shape) -> bool:
@@ -350,19 +349,18 @@ def _check_meshes(source: SceneSource, shapes) -> None:
             )
 
 
-def _check_finite_parameters(label: str, scene) -> None:
-    """Every numeric parameter Mitsuba exposes (``mi.traverse``) must be finite.
+def _check_finite_parameters(label: str, values: dict) -> None:
+    """Every numeric parameter Mitsuba exposes (``mi.traverse``; ``values``
+    from :func:`~localillum.scene.parameters.read_parameters`) must be finite.
 
     Catches what the light and material readers do not look at (a sensor's
     field of view, a ``diffuse`` reflectance, a shape's transform or vertex
     buffer, a texture's pixels) for XML, dict and builtin scenes alike.
     """
-    import mitsuba as mi
-
-    params = mi.traverse(scene)
-    for key in params.keys():
-        value = params[key]
+    for key, value in values.items():
         if isinstance(value, (bool, int, str)) or value is None:
+            continue
+        if isinstance(value, float) and math.isfinite(value):
             continue
         if "Transform" in type(value).__name__:  # (hasattr would match a swizzle)
             value = value.matrix
@@ -370,7 +368,7 @@ def _check_finite_parameters(label: str, scene) -> None:
             a = np.asarray(value, dtype=np.float64)
         except (TypeError, ValueError, RuntimeError):
             continue  # not numeric (objects, strings)
-        if a.size and not np.all(np.isfinite(a)):
+        if a.size and not np.isfinite(a).all():
             obj, _, name = key.partition(".")
             owner = object_key_name(obj)
             shown = a.tolist() if a.size <= 16 else f"an array of {a.size} values with NaN/Inf"
@@ -380,3 +378,77 @@ def _check_finite_parameters(label: str, scene) -> None:
 def scene_copy_with_emitter(loaded: LoadedScene, key: str | None):
     """A new ``mi.Scene`` of the same source with only emitter ``key``."""
     return instantiate(loaded.source, loaded.source.with_only_emitter(key))
+
+
+class EmitterScenes:
+    """``EmitterScenes(loaded).scene(key)``: a Mitsuba scene lit by emitter
+    ``key`` alone, for the per-emitter references.
+
+    When no shape carries an emitter (no ``area`` light: point, spot,
+    directional, projector, constant and envmap emitters only), that scene is
+    made of ``loaded.mi_scene``'s own objects — its shapes, in order, and the
+    one emitter — by ``mi.load_dict`` (:attr:`shared`): nothing is
+    instantiated or read again, no kernel is compiled again, and each
+    emitter's render costs what a one-emitter scene's does, whatever the
+    number of emitters (renders under :meth:`calls`). Its images are bit-identical to
+    :func:`scene_copy_with_emitter`'s (tests/test_reference_per_emitter.py).
+    A scene with area lights (a shape and its emitter are one object: the
+    shape cannot be shared without its light): :func:`scene_copy_with_emitter`,
+    the source instantiated again per emitter.
+    """
+
+    def __init__(self, loaded: LoadedScene):
+        self.loaded = loaded
+        shapes = list(loaded.mi_scene.shapes())
+        self.shared = all(sh.emitter() is None for sh in shapes)
+        self._shapes = shapes
+        self._emitters = {e.key: e.emitter for e in loaded.emitters}
+
+    def calls(self):
+        """Where its renders run: a shared scene of :data:`EVALUATED_CALLS_MIN`
+        or more emitters with Dr.Jit's evaluated (wavefront) calls, where a
+        symbolic call traces every emitter alive in the process — the loaded
+        scene's N — on every emitter's render (1000 lights: 190 ms per emitter,
+        26 ms evaluated); the images are bit-identical
+        (tests/test_reference_per_emitter.py). Dr.Jit keeps the calls nested in
+        other symbolic operations (a mesh's) symbolic and says so on every
+        launch: a notice, silenced here."""
+        import contextlib
+
+        if not self.shared or len(self.loaded.emitters) < EVALUATED_CALLS_MIN:
+            return contextlib.nullcontext()
+        return _evaluated_calls()
+
+    def scene(self, key: str):
+        if not self.shared:
+            return scene_copy_with_emitter(self.loaded, key)
+        import mitsuba as mi
+
+        d: dict = {"type": "scene"}
+        for i, sh in enumerate(self._shapes):
+            d[f"shape{i:06d}"] = sh
+        d["emitter"] = self._emitters[key]
+        ids = [(obj, obj.id()) for obj in d.values() if isinstance(obj, mi.Object)]
+        try:
+            return mi.load_dict(d)
+        finally:  # load_dict names each object by its dict key: their own names back
+            for obj, oid in ids:
+                obj.set_id(oid)
+
+
+#: shared per-emitter scenes of this many emitters render with evaluated calls
+#: (:meth:`EmitterScenes.calls`); below, symbolic ones cost no more
+EVALUATED_CALLS_MIN = 64
+
+
+@contextlib.contextmanager
+def _evaluated_calls():
+    import drjit as dr
+
+    level = dr.log_level()
+    dr.set_log_level(dr.LogLevel.Error if level.value > dr.LogLevel.Error.value else level)
+    try:
+        with dr.scoped_set_flag(dr.JitFlag.SymbolicCalls, False):
+            yield
+    finally:
+        dr.set_log_level(level)
