@@ -336,12 +336,19 @@ def _spread(tmp_path, name, shape, k=16, seeds=20):
 
 
 def test_mesh_area_light_is_stratified_in_space_and_unbiased(tmp_path):
-    """A sphere-mesh lamp (radius 0.5, 2 above the receiver) at K = 16: the
-    relative spread over 20 seeds is that of Mitsuba's analytic ``sphere``
-    with a stratified grid (both ≈ 0.23; the triangle-order stratification
-    it replaces: 0.41, from 0.39× to 2.07× the value), the mean is the
-    analytic E = π L (r/D)² (the mesh's facets are 0.3 % smaller) and at
-    K = 256 the spread falls to 0.03 (was 0.10)."""
+    """A sphere-mesh lamp (radius 0.5, 2 above the receiver): the relative
+    spread of the receiver's irradiance over seeds 0-19, with the k-d strata
+    (measured 0.22 / 0.045 / 0.017 at K = 16 / 64 / 256), against the Morton
+    order of centroids they replace (0.23 / 0.100 / 0.030) and Mitsuba's
+    analytic ``sphere`` on a stratified grid (0.23 / 0.066 / 0.021); the
+    mean is the analytic E = π L (r/D)² (the mesh's facets are 0.3 % smaller).
+
+    The rectangle of the same area facing the receiver spreads 0.018 at
+    K = 16: the sphere's 12× is its shape (a stratum of 1/16 of the sphere
+    spans head-on to edge-on views of the receiver; the number of points that
+    face the receiver, 6.0 ± 1.2 of 16, explains a quarter of the variance),
+    so K = 16 is bounded by the analytic sphere's spread, and K = 64, 256,
+    where compact strata pay, by bounds the Morton order fails."""
     mesh = '<shape type="ply"><string name="filename" value="{ply}"/>'
     mesh += '<transform name="to_world"><translate y="2"/></transform>'
     analytic = '<shape type="sphere"><float name="radius" value="0.5"/>'
@@ -349,18 +356,41 @@ def test_mesh_area_light_is_stratified_in_space_and_unbiased(tmp_path):
     side = math.sqrt(math.pi)  # the same area, facing the receiver
     rect = f'<shape type="rectangle"><transform name="to_world"><scale value="{side / 2}"/>'
     rect += '<rotate x="1" angle="90"/><translate y="2"/></transform>'
+    exact = math.pi * (0.5 / 2.0) ** 2
     m16 = _spread(tmp_path, "mesh", mesh)
     a16 = _spread(tmp_path, "analytic", analytic)
     r16 = _spread(tmp_path, "rect", rect)
     rel = {n: v.std() / v.mean() for n, v in (("mesh", m16), ("analytic", a16), ("rect", r16))}
     assert rel["mesh"] < 0.3 and rel["mesh"] < 1.25 * rel["analytic"], rel
     assert rel["rect"] < 0.03, rel
-    exact = math.pi * (0.5 / 2.0) ** 2
-    m256 = _spread(tmp_path, "mesh", mesh, k=256, seeds=10)
-    assert m256.std() / m256.mean() < 0.05
-    # unbiased: 20 seeds at K = 16 within 3 standard errors, K = 256 within 2 %
-    assert abs(m16.mean() / exact - 1) < 3 * rel["mesh"] / math.sqrt(20) + 0.005
-    assert abs(m256.mean() / exact - 1) < 0.02
+    m64 = _spread(tmp_path, "mesh", mesh, k=64)
+    m256 = _spread(tmp_path, "mesh", mesh, k=256)
+    #: spread bounds between the k-d strata's and the Morton order's (above)
+    assert m64.std() / m64.mean() < 0.075, m64.std() / m64.mean()
+    assert m256.std() / m256.mean() < 0.024, m256.std() / m256.mean()
+    # unbiased: the 20-seed means within 3 standard errors (+ the facets' 0.3 %)
+    for v in (m16, m64, m256):
+        assert abs(v.mean() / exact - 1) < 3 * v.std() / v.mean() / math.sqrt(20) + 0.005
+
+
+def test_mesh_strata_partition_the_area_equally(rng):
+    """The k-d strata (NumPy, no Mitsuba): for random triangle soups and
+    counts, every stratum has area A/K (to float64 rounding) and together
+    they cover each triangle's remainder range [0, 1) exactly once."""
+    from localillum.scene.emitters import _kd_strata
+
+    for n, k in ((1, 1), (1, 7), (5, 16), (300, 16), (300, 13), (1000, 256)):
+        centroid = rng.normal(size=(n, 3))
+        area = rng.uniform(0.0, 1.0, n) ** 3  # small and large triangles
+        strata = _kd_strata(centroid, area, k)
+        assert len(strata) == k
+        got = [float((area[f] * (hi - lo)).sum()) for f, lo, hi in strata]
+        np.testing.assert_allclose(got, area.sum() / k, rtol=1e-9)
+        covered = np.zeros(n)
+        for f, lo, hi in strata:
+            assert np.all(hi >= lo) and np.all(lo >= 0) and np.all(hi <= 1)
+            np.add.at(covered, f, hi - lo)
+        np.testing.assert_allclose(covered, 1.0, rtol=1e-9)
 
 
 @pytest.mark.parametrize(

@@ -179,34 +179,64 @@ def stratified_unit_square(k: int, seed: int) -> np.ndarray:
     return np.stack([rows, cols], axis=1) / k + rng.uniform(0, 1, (k, 2)) / k
 
 
-def _morton3(q: np.ndarray) -> np.ndarray:
-    """Morton (Z-order) codes of (N, 3) integer coordinates in [0, 1024)."""
+def _kd_strata(centroid: np.ndarray, area: np.ndarray, k: int) -> list[tuple]:
+    """K strata of equal area of a triangle set: ``(face, lo, hi)`` arrays per
+    stratum, each piece the part ``lo <= rem < hi`` of triangle ``face`` (``rem``
+    the remainder of ``u.y`` that Mitsuba's ``sample_position`` maps into the
+    triangle, uniform in area within it).
 
-    def spread(x):
-        x = x.astype(np.uint64) & np.uint64(0x3FF)
-        x = (x | (x << np.uint64(16))) & np.uint64(0x030000FF)
-        x = (x | (x << np.uint64(8))) & np.uint64(0x0300F00F)
-        x = (x | (x << np.uint64(4))) & np.uint64(0x030C30C3)
-        return (x | (x << np.uint64(2))) & np.uint64(0x09249249)
-
-    return spread(q[:, 0]) | (spread(q[:, 1]) << np.uint64(1)) | (spread(q[:, 2]) << np.uint64(2))
+    Recursive area-weighted bisection (a k-d tree, e.g. Pharr et al., *PBRT*
+    4th ed. §7.3.2, on the triangles' centroids): a set of area ``a`` that is
+    to give ``k`` strata is cut across the longest axis of its centroids' box
+    where the area sorted along that axis reaches ``a·⌊k/2⌋/k`` (the triangle
+    the cut falls in is shared, by its remainder), and each side is cut into
+    ``⌊k/2⌋`` and ``k − ⌊k/2⌋`` strata. Every stratum has area exactly
+    ``A/K`` and is compact in position (on a curved lamp also in normal).
+    """
+    strata: list[tuple] = []
+    todo = [(np.arange(len(area)), np.zeros(len(area)), np.ones(len(area)), int(k))]
+    while todo:
+        face, lo, hi, n = todo.pop()
+        if n == 1:
+            strata.append((face, lo, hi))
+            continue
+        c = centroid[face]
+        order = np.argsort(c[:, int(np.argmax(np.ptp(c, axis=0)))], kind="stable")
+        face, lo, hi = face[order], lo[order], hi[order]
+        piece = area[face] * (hi - lo)
+        cum = np.cumsum(piece)
+        left = n // 2
+        target = cum[-1] * left / n
+        i = min(int(np.searchsorted(cum, target, side="left")), len(face) - 1)
+        f = (target - (cum[i] - piece[i])) / piece[i] if piece[i] > 0 else 0.0
+        cut = lo[i] + min(max(f, 0.0), 1.0) * (hi[i] - lo[i])
+        # right first, so that strata come out in the tree's left-to-right order
+        todo.append((face[i:], np.r_[cut, lo[i + 1 :]], hi[i:], n - left))
+        todo.append((face[: i + 1], lo[: i + 1], np.r_[hi[:i], cut], left))
+    return strata
 
 
 def mesh_strata(mesh, k: int, seed: int) -> np.ndarray:
     """K points of Mitsuba's ``[0, 1)²`` of ``mesh.sample_position``, (K, 2),
-    that fall in K spatially compact strata of equal area.
+    one uniform point in each of K spatially compact strata of equal area.
 
     A mesh's ``sample_position`` picks the triangle from ``u.y`` in the
     order of its faces (and reuses the remainder), so a 2-D grid of the
     square stratifies nothing in space: on a sphere mesh at K = 16 the
     irradiance of one receiver ranged 0.24–1.47× the analytic value over 20
-    seeds. Here the triangles are ordered along a space-filling curve (Morton
-    order of their centroids), the area CDF in that order is cut into K
-    equal parts with one uniform point in each (its triangle, and the
-    remainder inside it: ``u.y`` in Mitsuba's face order), and ``u.x`` is
-    uniform: each point is uniform on its own stratum, a patch of area A/K,
-    so the equal-weight sum is unbiased and its error falls as stratified
-    sampling's on a rectangle.
+    seeds. The strata here are the leaves of an area-weighted k-d bisection
+    of the triangles (:func:`_kd_strata`); each point is a uniform point of
+    its stratum (the stratum's piece by area, ``rem`` uniform in the piece:
+    ``u.y`` in Mitsuba's face order) with ``u.x`` uniform, so each point is
+    uniform on a patch of area A/K and the equal-weight sum is unbiased.
+
+    Measured (issue 18, the receiver 2 below a sphere-mesh lamp of radius
+    0.5, relative spread of its irradiance over 200 seeds): 0.30 at K = 16
+    (the Morton order of centroids this replaces: 0.31), 0.059 at K = 64
+    (0.10). At K = 16 each stratum is 1/16 of the sphere, across which the
+    receiver's view of the surface goes from head-on to edge-on: that spread
+    is the lamp's shape, not the strata's (Mitsuba's analytic ``sphere`` on a
+    4 × 4 grid: 0.23).
     """
     import mitsuba as mi
 
@@ -216,23 +246,22 @@ def mesh_strata(mesh, k: int, seed: int) -> np.ndarray:
     a = 0.5 * np.linalg.norm(np.cross(V[F[:, 1]] - V[F[:, 0]], V[F[:, 2]] - V[F[:, 0]]), axis=1)
     total = float(a.sum())
     rng = np.random.default_rng(seed)
-    t = (np.arange(k) + rng.uniform(0, 1, k)) / k  # one point per stratum
+    t = rng.uniform(0, 1, k)  # where in its stratum's area each point lies
     ux = rng.uniform(0, 1, k)
     if not (total > 0 and np.isfinite(total)):
-        return np.stack([ux, t], axis=1)
-    c = V[F].mean(axis=1)
-    lo, span = c.min(axis=0), np.ptp(c, axis=0)
-    q = np.floor((c - lo) / np.where(span > 0, span, 1.0) * 1023.999).astype(np.int64)
-    order = np.argsort(_morton3(q), kind="stable")
+        return np.stack([ux, (np.arange(k) + t) / k], axis=1)
     w = a / total
-    cdf_sorted = np.concatenate([[0.0], np.cumsum(w[order])])
-    j = np.clip(np.searchsorted(cdf_sorted, t, side="right") - 1, 0, len(order) - 1)
-    face = order[j]
-    rem = np.clip((t - cdf_sorted[j]) / np.where(w[face] > 0, w[face], 1.0), 0.0, 1.0)
     cdf_mitsuba = np.concatenate([[0.0], np.cumsum(w)])
-    # keep the remainder off the face's ends so float32 rounding of u.y stays in it
-    eps = 1e-6
-    uy = cdf_mitsuba[face] + np.clip(rem, eps, 1 - eps) * w[face]
+    uy = np.empty(k)
+    for s, (face, lo, hi) in enumerate(_kd_strata(V[F].mean(axis=1), a, k)):
+        piece = a[face] * (hi - lo)
+        cum = np.concatenate([[0.0], np.cumsum(piece)])
+        x = t[s] * cum[-1]
+        j = min(int(np.searchsorted(cum, x, side="right")) - 1, len(face) - 1)
+        frac = (x - cum[j]) / piece[j] if piece[j] > 0 else 0.5
+        rem = lo[j] + min(max(frac, 0.0), 1.0) * (hi[j] - lo[j])
+        # keep the remainder off the face's ends so float32 rounding of u.y stays in it
+        uy[s] = cdf_mitsuba[face[j]] + min(max(rem, 1e-6), 1 - 1e-6) * w[face[j]]
     return np.stack([ux, np.clip(uy, 0.0, np.nextafter(1.0, 0.0))], axis=1)
 
 
