@@ -85,3 +85,18 @@ def test_per_light_images_plus_emission_sum_to_the_render(breakdown):
     _, pl = breakdown
     assert pl["emission_excluded"] is True
     assert pl["additive"] and pl["sum_residual"] <= 1e-5
+
+
+@pytest.mark.parametrize("config", [{"ao_samples": 4, "spp": 2}, {"ao_samples": 1, "spp": 3}])
+def test_breakdown_with_ambient_occlusion_at_several_spp_adds_up(breakdown, config):
+    """Ambient occlusion draws rays only where there is an ambient term (the
+    sky here), so with one random stream per pixel the film samples of the
+    render with the sky and of the lamps alone fell elsewhere: the per-light
+    images summed to the render only within 9.3 % / 4.7 % of its peak here
+    (18 % on the docs' ``shape_sphere_light_mesh.xml``) instead of float
+    rounding, and each light's bias mixed its error with other samples'
+    noise. The film and the AO rays draw from separate streams now."""
+    loaded, _ = breakdown
+    entry = {"resolution": [24, 18], "reference": {"spp": SPP}, "results": []}
+    pl = light_breakdown(loaded, entry, use_cache=False, config={**CONFIG, **config})
+    assert pl["additive"] and pl["sum_residual"] <= 1e-5, pl["sum_residual"]

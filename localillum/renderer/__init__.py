@@ -50,7 +50,7 @@ from .elements import (
     shade_elements,
 )
 from .environment import environment_lights
-from .occlusion import ambient_occlusion, ao_variance, lane_rng, visibility
+from .occlusion import AO_STREAM, ambient_occlusion, ao_variance, lane_rng, visibility
 from .point_materials import MaterialTable, material_table, point_materials
 from .surface_points import surface_points
 from .tiles import (
@@ -540,10 +540,14 @@ def _centre_values(loaded: LoadedScene, prep: _Prepared, frame: Frame, pixel, hi
 
 
 def _initial_state(frame: Frame, types: dict, pixel, lanes: int) -> tuple:
-    """Loop state before sample 0: ``(s, rng, wsum, *acc[, wsum64, *acc64])``."""
+    """Loop state before sample 0: ``(s, (film_rng, ao_rng), wsum, *acc[,
+    wsum64, *acc64])``: the film's and the AO rays' numbers are separate
+    streams (:data:`~localillum.renderer.occlusion.AO_STREAM`), so the
+    primary samples are the same whatever the lights (the per-light images
+    of a breakdown add up to the render)."""
     state = (
         dr.opaque(mi.UInt32, 0, lanes),
-        lane_rng(frame.seed, pixel),
+        (lane_rng(frame.seed, pixel), lane_rng(frame.seed, pixel, AO_STREAM)),
         dr.zeros(mi.Float, lanes),
         *(dr.zeros(t, lanes) for t in types.values()),
     )
@@ -567,13 +571,15 @@ def _advance(loaded: LoadedScene, prep: _Prepared, frame: Frame, types: dict, pi
     wide = _wide(frame)
     end = dr.opaque(mi.UInt32, s1)
 
-    def cond(s, rng, *rest):
+    def cond(s, rngs, *rest):
         return s < end
 
-    def body(s, rng, wsum, *rest):
+    def body(s, rngs, wsum, *rest):
         acc = rest[:n]
-        h = trace(scene, frame, pixel, lookup, rng)
-        vals, rng = _sample_values(loaded, prep, h, rng)
+        film, ao = rngs
+        h = trace(scene, frame, pixel, lookup, film)
+        vals, ao = _sample_values(loaded, prep, h, ao)
+        rng = (film, ao)
         acc = tuple(a + h.weight * vals[k] for a, k in zip(acc, names))
         wsum = wsum + h.weight
         s = s + 1

@@ -7,7 +7,7 @@ import mitsuba as mi
 
 from ..shading.model import PackedLights
 
-__all__ = ["visibility", "ambient_occlusion", "ao_variance", "lane_rng"]
+__all__ = ["visibility", "ambient_occlusion", "ao_variance", "lane_rng", "AO_STREAM", "FILM_STREAM"]
 
 
 def visibility(scene, si, lights: PackedLights, active):
@@ -44,10 +44,21 @@ def ao_variance(k_a, L_a, A, samples: int):
     return c * c * (p * (1.0 - p) / samples)
 
 
-def lane_rng(seed: int, index):
-    """A ``PCG32`` per lane, a function of ``(seed, index)`` only (``index``:
-    the pixel or element), so a pixel's numbers do not depend on the tile it
-    is rendered in: ``seed(initstate = seed + index, initseq = 2 index)``.
+#: ``lane_rng`` stream of the film and aperture samples of ``spp > 1`` renders
+FILM_STREAM = 0
+#: ``lane_rng`` stream of the ambient-occlusion rays of ``spp > 1`` renders:
+#: apart from the film's, so that where the primary samples land does not
+#: depend on whether the scene (or the emitter subset a per-light breakdown
+#: renders) has an ambient term that draws AO rays
+AO_STREAM = 1
+
+
+def lane_rng(seed: int, index, stream: int = FILM_STREAM):
+    """A ``PCG32`` per lane, a function of ``(seed, index, stream)`` only
+    (``index``: the pixel or element), so a pixel's numbers do not depend on
+    the tile it is rendered in: ``seed(initstate = seed + index, initseq =
+    2 index + stream)``; streams 0 and 1 of a lane are PCG's distinct
+    sequences (O'Neill 2014: the increment ``2·initseq + 1`` selects one).
 
     (``PCG32(size, initstate, initseq)`` adds the lane's position in the array
     to both; over a whole frame that is the pixel index, hence these values,
@@ -55,7 +66,7 @@ def lane_rng(seed: int, index):
     """
     index = mi.UInt64(index)
     rng = mi.PCG32(size=dr.width(index))
-    rng.seed(initstate=mi.UInt64(seed) + index, initseq=index + index)
+    rng.seed(initstate=mi.UInt64(seed) + index, initseq=index + index + int(stream))
     return rng
 
 
