@@ -61,3 +61,38 @@ def test_reference_cache_and_cli(tmp_path, ambient, monkeypatch, capsys):
     assert "(cached)" in capsys.readouterr().err
     layers, attrs = read_exr(out)
     assert {"beauty", "variance"} <= set(layers) and attrs["localillum.reference"] == "box-filter"
+
+
+_THINLENS = """<scene version="3.0.0">
+ <sensor type="thinlens"><float name="fov" value="40"/>
+  <float name="aperture_radius" value="0.3"/><float name="focus_distance" value="10"/>
+  <transform name="to_world"><lookat origin="0,1,4" target="0,0,0" up="0,1,0"/></transform>
+  <film type="hdrfilm"><integer name="width" value="32"/><integer name="height" value="24"/>
+   <rfilter type="box"/></film>
+ </sensor>
+ <emitter type="point"><point name="position" x="1" y="3" z="2"/>
+  <rgb name="intensity" value="20"/></emitter>
+ <shape type="sphere"><float name="radius" value="0.6"/><bsdf type="diffuse"/></shape>
+ <shape type="rectangle"><transform name="to_world"><scale value="3"/><rotate x="1" angle="-90"/>
+  <translate y="-0.6"/></transform><bsdf type="diffuse"/></shape>
+</scene>"""
+
+
+def test_box_filter_reference_of_a_thinlens_camera_has_its_depth_of_field(tmp_path):
+    """A thinlens camera focused 10 away from a sphere 4 away (aperture 0.3):
+    the box-filter reference (``localillum reference`` without
+    ``--pixel-centres``) agrees with Mitsuba ``direct`` through the sensor
+    with its aperture sampled, in each block of a 4 × 4 grid (|z| < 5; it
+    traced through the aperture's centre, a pinhole: |z| up to 9.8, the mean
+    absolute difference to ``mi.render`` at 256 spp 9.1 % instead of 3.1 %)."""
+    import mitsuba as mi
+    from test_corpus_framing import Y, block_z, luminance_variance, mitsuba_direct
+
+    path = tmp_path / "thinlens.xml"
+    path.write_text(_THINLENS)
+    res, spp = (32, 24), 64
+    ref = get_reference(load_scene(str(path)), spp, 1, use_cache=False, pixel_centres=False)
+    mean, var = mitsuba_direct(mi.load_file(str(path)), False, res, spp, seed=777)
+    a, var_a = ref.image.astype(np.float64) @ Y, luminance_variance(ref.variance)
+    b, var_b = mean @ Y, luminance_variance(var)
+    assert np.abs(block_z(a, var_a, b, var_b, 4)).max() < 5.0

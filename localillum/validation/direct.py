@@ -181,18 +181,22 @@ def _float32(loaded: LoadedScene, what: str, value: np.ndarray, emitter: str | N
 
 
 def _jittered_rays(loaded: LoadedScene, resolution: tuple[int, int]):
-    """``jitter(pix, sampler)``: a primary ray through a uniform point of each pixel."""
+    """``jitter(pix, sampler)``: a primary ray through a uniform point of each
+    pixel and, for a sensor with an aperture (``thinlens``), a uniform point
+    of the aperture, as Mitsuba's film renders it (depth of field; through the
+    aperture's centre the box-filter reference of a thinlens scene was a
+    pinhole's, every out-of-focus edge sharp)."""
     w, h = resolution
     sensor = make_sensor(loaded.sensor, resolution, 1, 0, loaded.label)
+    aperture = bool(sensor.needs_aperture_sample())
 
     def jitter(pix, sampler):
         y = pix // w
         x = pix - y * w
         u = sampler.next_2d()
         pos = (mi.Point2f(mi.Float(x), mi.Float(y)) + u) * mi.ScalarVector2f(1 / w, 1 / h)
-        ray, _ = sensor.sample_ray_differential(
-            mi.Float(sensor.shutter_open()), 0.0, pos, mi.Point2f(0.5)
-        )
+        lens = sampler.next_2d() if aperture else mi.Point2f(0.5)
+        ray, _ = sensor.sample_ray_differential(mi.Float(sensor.shutter_open()), 0.0, pos, lens)
         return ray
 
     return jitter

@@ -60,7 +60,8 @@ def reference_key(
                 int(seed),
                 mi.__version__,
                 mi.variant(),
-                "direct-centres-v1" if pixel_centres else "direct-film-box-v2",
+                # v3: the box-filter path samples a thinlens aperture
+                "direct-centres-v1" if pixel_centres else "direct-film-box-v3",
                 # visible emitters follow the scene's hide_emitters (was: always hidden)
                 "hidden-emitters" if loaded.hide_emitters else "visible-emitters-v1",
             ]
