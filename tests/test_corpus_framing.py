@@ -21,11 +21,22 @@ Per scene and per film (wide 32×16 and tall 16×32; the corpus' films are
 
 Scenes that neither Mitsuba (in this variant) nor localillum can load are
 :data:`NOT_LOADABLE`, each with its reason; the test checks both refuse them.
+
+Framing is a function of the sensor and the film alone, and the 86 loadable
+scenes have 10 distinct ones (66 share ``include/matpreview.xml``'s). Rendering every
+scene costs ~40 minutes of kernel compilation on a cold 2-core machine, so by
+default a scene whose sensor and film equal (:func:`sensor_signature`, their
+parsed properties) those of a scene checked before it in this run asserts
+that equality instead of rendering again; ``LOCALILLUM_CORPUS_FULL=1``
+renders every scene (measured once: 86 passed, 11 refused by both). A scene
+run alone (``-k NAME``) is always rendered.
 """
 
 from __future__ import annotations
 
 import importlib.util
+import os
+import re
 import sys
 from pathlib import Path
 
@@ -116,6 +127,33 @@ def mitsuba_scene(scene: Path, resolution: tuple[int, int], defines: dict):
     finally:
         mi.set_file_resolver(previous)
     return loaded, hide
+
+
+#: render every scene, not one per distinct sensor and film
+FULL = os.environ.get("LOCALILLUM_CORPUS_FULL", "") not in ("", "0")
+#: sensor signature → the scene of this run whose framing was checked with it
+_CHECKED: dict[str, str] = {}
+
+
+def sensor_signature(scene: Path, defines: dict) -> str:
+    """The parsed properties of the scene's sensors and films (includes and
+    ``$parameters`` resolved by Mitsuba's parser; references to other nodes,
+    whose indices differ between files, left out): equal signatures frame
+    every film size alike."""
+    import mitsuba as mi
+
+    config = mi.parser.ParserConfig(mi.variant())
+    resolver = mi.FileResolver(mi.file_resolver())
+    resolver.prepend(str(scene.parent))
+    previous = mi.file_resolver()
+    mi.set_file_resolver(resolver)
+    try:
+        state = mi.parser.parse_file(config, str(scene), **defines)
+    finally:
+        mi.set_file_resolver(previous)
+    kinds = (mi.ObjectType.Sensor, mi.ObjectType.Film)
+    props = [repr(n.props) for n in state.nodes if n.type in kinds]
+    return re.sub(r".*resolved ref.*\n?", "", "\n".join(props))
 
 
 def _pixel_positions(resolution, spp: int, sampler=None):
@@ -209,6 +247,10 @@ def test_docs_scene_on_another_aspect_is_framed_as_mitsuba_frames_it(name):
             mi.load_file(str(path), optimize=False, **corpus_table.PARAMETER_VALUES)
         pytest.skip(NOT_LOADABLE[name])
     loaded, defines = load_with_defines(path)
+    signature = sensor_signature(path, defines)
+    if not FULL and _CHECKED.get(signature, name) != name:
+        return  # framed as _CHECKED[signature] (the same sensor and film) was
+    _CHECKED[signature] = name
     for res in RESOLUTIONS:
         scene, hide = mitsuba_scene(path, res, defines)
         assert hide == loaded.hide_emitters, name

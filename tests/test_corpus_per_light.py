@@ -26,7 +26,14 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-from test_corpus_framing import CORPUS, NOT_LOADABLE, SCENES, load_with_defines, mitsuba_scene
+from test_corpus_framing import (
+    CORPUS,
+    FULL,
+    NOT_LOADABLE,
+    SCENES,
+    load_with_defines,
+    mitsuba_scene,
+)
 
 #: a small film of the corpus' 4:3 aspect (docs scenes are 4:3, 3:2, 1:1)
 RESOLUTION = (16, 12)
@@ -88,7 +95,9 @@ def test_per_light_images_and_emission_sum_to_the_render(name):
         pytest.skip(f"{n} emitter: no breakdown to add up")
     emission_mitsuba = _mitsuba_visible_emission(path, defines)
     entry = {"resolution": list(RESOLUTION), "reference": {"spp": 4}, "results": []}
-    for config in CONFIGS:
+    # one configuration per scene, alternating (both on ~8 scenes each): each
+    # adds n + 2 renders' kernels to compile, minutes on a cold 2-core machine
+    for config in CONFIGS if FULL else [CONFIGS[SCENES.index(name) % len(CONFIGS)]]:
         cfg = RenderConfig(**config, resolution=RESOLUTION, layers=PARTS)
         full = render_layers(loaded, cfg).layers
         beauty, emission = full["beauty"].astype(np.float64), full["emission"].astype(np.float64)
