@@ -54,7 +54,8 @@ def scene_row(report: dict) -> dict:
     best = min(results, key=lambda r: (r["metrics"][de], r["time_s"]))
     row = {
         "scene": Path(sc["scene"]).name,
-        "resolution": sc["resolution"],
+        "resolution": (sc.get("timing_method") or {}).get("resolution", sc["resolution"]),
+        "error_resolution": sc["resolution"],
         "best": best["label"],
         "best_time_s": best["time_s"],
         "best_delta_e": best["metrics"][de],
@@ -93,7 +94,7 @@ def _num(x, fmt=".2f") -> str:
 def markdown(rows: list[dict]) -> str:
     """The README's table."""
     out = [
-        "| scene | size | most accurate local config | time | ΔE | mean ratio "
+        "| scene | timed at (errors at) | most accurate local config | time | ΔE | mean ratio "
         f"| Mitsuba {TARGET_SPP} spp | ΔE | noise floor | dominates |",
         "|---|---|---|---|---|---|---|---|---|---|",
     ]
@@ -110,8 +111,9 @@ def markdown(rows: list[dict]) -> str:
         else:
             verdict = f"no: best ΔE {r['best_delta_e']:.2f} > {r['mitsuba_delta_e']:.2f}"
         w, h = r["resolution"]
+        ew, eh = r.get("error_resolution", r["resolution"])
         out.append(
-            f"| `{r['scene']}` | {w}×{h} | `{r['best']}` | {_ms(r['best_time_s'])} "
+            f"| `{r['scene']}` | {w}×{h} ({ew}×{eh}) | `{r['best']}` | {_ms(r['best_time_s'])} "
             f"| {_num(r['best_delta_e'])} | {_num(r['best_mean_ratio'], '.3f')} "
             f"| {_ms(r['mitsuba_time_s'])} | {_num(r['mitsuba_delta_e'])} "
             f"| {_num(r['noise_floor'])} | {verdict} |"
