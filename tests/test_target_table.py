@@ -23,6 +23,7 @@ def _report(results, ladder):
             {
                 "scene": "/x/s.xml",
                 "resolution": [48, 36],
+                "timing_method": {"resolution": [96, 72]},
                 "reference": {"spp": 128, "noise_floor": {"delta_e2000_mean": 0.5}},
                 "results": [res(*r) for r in results],
                 "mitsuba_ladder": [
@@ -45,6 +46,7 @@ def test_dominates_with_the_cheapest_as_accurate_configuration():
     assert row["as_accurate"] == "c" and row["dominates"] is True
     assert abs(row["speedup"] - 2.5) < 1e-12
     assert "**yes**: `c` 2.50× faster" in target_table.markdown([row])
+    assert "| 96×72 (48×36) |" in target_table.markdown([row])  # timed frame (errors)
 
 
 def test_as_accurate_but_slower_is_not_dominance():
