@@ -90,6 +90,12 @@ def test_ambient_and_area_ladders_follow_the_emitters():
     area = replace(PLUGIN_SCENE, light_kinds=("area",))
     ks = {c.config.area_samples for c in sweep.auto_candidates(area)}
     assert ks == set(sweep.AREA_LADDER)
+    # --quick tries 64 area points too (it won on docs scenes with mesh lamps),
+    # its other configurations keep 16
+    quick = sweep.validate_candidates(area, quick=True)
+    assert {c.config.area_samples for c in quick} == {4, 16, 64}
+    assert [c.config.area_samples for c in quick].count(64) == 1
+    assert sweep.ladders(area, quick=True).default.area_samples == 16
     # nothing occludes: auto does not try shadows
     open_scene = replace(PLUGIN_SCENE, has_occluders=False)
     assert {c.config.shadows for c in sweep.auto_candidates(open_scene)} == {False}

@@ -101,7 +101,11 @@ AO_LADDER = (4, 16, 64)
 AO_LADDER_QUICK = (16,)
 #: point lights per area emitter (scenes with ``area`` emitters)
 AREA_LADDER = (1, 4, 16, 64)
-AREA_LADDER_QUICK = (4, 16)
+#: --quick tries 64 too: on docs scenes with a mesh lamp the 16-point
+#: configuration was less accurate than Mitsuba at 16 spp (shape_sphere_light_mesh:
+#: ΔE 1.33 against 0.89; tools/target_table.py) where 64 points cost ~4× its
+#: shadow rays and cut the lamp's sampling error ~5× (issue 18.6)
+AREA_LADDER_QUICK = (4, 16, 64)
 #: local representations of an ``envmap`` emitter: (RenderConfig.environment,
 #: env_samples); None keeps RenderConfig's env_samples (only ``directional`` uses it)
 ENV_LADDER = (
@@ -433,8 +437,9 @@ class Candidate:
 class Ladders:
     """The values of every sweep axis this scene can use.
 
-    The default candidate takes the last (most samples) of the AO and area
-    ladders, RenderConfig's environment (``sh9``) and ``materials="auto"``.
+    The default candidate takes the last (most samples) of the AO ladder,
+    ``area_default`` or else the last of the area ladder, RenderConfig's
+    environment (``sh9``) and ``materials="auto"``.
     """
 
     shadings: tuple[str, ...]
@@ -442,13 +447,16 @@ class Ladders:
     area: tuple[int, ...]
     environment: tuple[tuple[str, int | None], ...]
     materials: tuple[str, ...]
+    #: area points of the default candidate (None: ``area[-1]``); --quick keeps
+    #: 16 so that its one extra rung of 64 does not make every shading
+    #: configuration trace 4× the shadow rays
+    area_default: int | None = None
 
     @property
     def default(self) -> RenderConfig:
+        area = self.area[-1] if self.area_default is None else self.area_default
         return _with_environment(
-            RenderConfig(
-                ao_samples=self.ao[-1], area_samples=self.area[-1], materials=self.materials[0]
-            ),
+            RenderConfig(ao_samples=self.ao[-1], area_samples=area, materials=self.materials[0]),
             ENV_DEFAULT,
         )
 
@@ -469,6 +477,7 @@ def ladders(an: SceneAnalysis, quick: bool = False) -> Ladders:
         else (DEFAULT_AREA_SAMPLES,),
         environment=tuple(env),
         materials=MATERIAL_LADDER if an.approximated_materials else ("auto",),
+        area_default=DEFAULT_AREA_SAMPLES if quick and an.has_area else None,
     )
 
 
