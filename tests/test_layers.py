@@ -292,3 +292,33 @@ def test_the_beauty_alone_is_summed_in_the_kernel_with_the_same_values():
             alone.variance, every.variance
         )
         assert np.array_equal(alone.layers["coverage"], every.layers["coverage"])
+
+
+def test_the_writer_does_not_wait_while_a_result_is_reported(tmp_path, monkeypatch):
+    """Job N+1's write is handed to the writer before job N's result is
+    reported (summary.json and .csv, ``on_progress``): reporting a job never
+    leaves the writer idle, and the results still come in job order."""
+    import localillum.batch.jobs as jobs_module
+    from localillum.batch import run_batch
+
+    real_write = jobs_module._write_render
+    events: list[tuple[str, str, float]] = []
+
+    def traced_write(job, result, out_dir, gbuffer=None):
+        events.append(("write", job["id"], time.perf_counter()))
+        return real_write(job, result, out_dir, gbuffer)
+
+    def slow_report(result):
+        events.append(("report", result["id"], time.perf_counter()))
+        time.sleep(0.25)  # a slow summary write
+
+    monkeypatch.setattr(jobs_module, "_write_render", traced_write)
+    manifest = tmp_path / "m.toml"
+    manifest.write_text(SWEEP.replace('shading = ["phong", "flat"]\n', ""))
+    order = [j.id for j in load_manifest(manifest).jobs]
+    run_batch(load_manifest(manifest), tmp_path / "out", on_progress=slow_report)
+    reports = [(i, t) for kind, i, t in events if kind == "report"]
+    writes = {i: t for kind, i, t in events if kind == "write"}
+    assert [i for i, _ in reports] == order
+    first_reported = reports[0][1]
+    assert writes[order[1]] < first_reported + 0.2  # began while job 1 was reported

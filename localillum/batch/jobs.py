@@ -335,9 +335,11 @@ def _run_render_group(jobs: list[dict], idx: list[int], out: Path, done, max_mem
             loaded, cfgs, max_memory=max_memory, on_error=lambda k, e: failed(idx[k], e)
         ):
             i = idx[k]
-            drain(WRITE_QUEUE - 1)
+            # submit first, then wait for the write before it: the writer never
+            # idles while this thread reports a result (summary.json, .csv)
             writes.append((i, pool.submit(_write_render, jobs[i], result, out, gbuffers[i])))
             del result
+            drain(WRITE_QUEUE)
         drain(0)
     except Exception as e:  # noqa: BLE001 - the scene failed: its remaining jobs
         drain(0)
