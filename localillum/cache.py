@@ -114,6 +114,7 @@ def read_exr(
     kind: str,
     key: str,
     shapes: Mapping[str, tuple[int, ...]],
+    data: bytes | None = None,
 ) -> tuple[dict[str, np.ndarray], dict[str, Any]] | None:
     """A verified EXR entry, or ``None`` (absent, or bad: warned).
 
@@ -124,6 +125,9 @@ def read_exr(
     shapes
         Layer name → the array shape it must have, e.g.
         ``{"beauty": (h, w, 3), "variance": (h, w, 3)}``.
+    data
+        The entry file's bytes when a read-ahead already read them (None:
+        read the file); decoded and verified exactly as the file.
 
     Returns
     -------
@@ -134,9 +138,9 @@ def read_exr(
 
     path = entry_path(kind, key, ".exr")
     try:
-        if not path.is_file():
+        if data is None and not path.is_file():
             return None
-        layers, attrs = read(path)
+        layers, attrs = read(path, data)
     except (OSError, BadInputError) as exc:
         _bad_entry(path, f"unreadable: {_reason(exc)}")
         return None

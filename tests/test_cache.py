@@ -332,3 +332,59 @@ def test_an_empty_planner_entry_is_recomputed(planner_entry, monkeypatch, caplog
     _one_warning(caplog, path, "recomputing")
     again = planner.plan(PLANNED, resolution=(16, 16))
     assert again.cached and again.chosen.label == first.chosen.label
+
+
+# --------------------------------------------------------------------------- read-ahead
+
+
+def test_a_read_ahead_reference_equals_the_plain_read(cache_root, spheres):
+    """The bytes a ReferenceReadAhead read in its thread decode to the same
+    arrays and attributes as the file read by get_reference itself."""
+    from localillum.validation.references import ReferenceReadAhead, reference_key
+
+    made = [get_reference(spheres, 1, s, resolution=RES) for s in (0, 1)]
+    assert not any(r.cached for r in made)
+    ahead = ReferenceReadAhead(spheres, 1, (0, 1), RES)
+    for s, m in zip((0, 1), made):
+        plain = get_reference(spheres, 1, s, resolution=RES)
+        key = reference_key(spheres, 1, s, True, RES)
+        assert ahead._futures[key].result() is not None  # the thread read the file
+        early = get_reference(spheres, 1, s, resolution=RES, read_ahead=ahead)
+        assert plain.cached and early.cached
+        for r in (plain, early):
+            assert np.array_equal(r.image, m.image) and np.array_equal(r.variance, m.variance)
+            assert r.render_time_s == plain.render_time_s
+    assert not ahead._futures  # each entry is handed out once, then dropped
+    a, b = read_exr(made[0].path), read_exr(made[0].path, made[0].path.read_bytes())
+    assert sorted(a[0]) == sorted(b[0]) and all(np.array_equal(a[0][k], b[0][k]) for k in a[0])
+    assert {k: str(v) for k, v in a[1].items()} == {k: str(v) for k, v in b[1].items()}
+
+
+@pytest.mark.parametrize("damage", ["truncated", "other key"])
+def test_a_bad_entry_read_ahead_is_recomputed_and_rewritten(
+    damage, cache_root, spheres, caplog, capfd
+):
+    """A corrupt cache file read ahead is one warning naming the file, is
+    rendered again (the same image as the first time) and overwritten."""
+    from localillum.validation.references import ReferenceReadAhead
+
+    first = get_reference(spheres, 1, 0, resolution=RES)
+    data = first.path.read_bytes()
+    if damage == "truncated":
+        first.path.write_bytes(data[: len(data) // 2])
+    else:
+        key = first.path.stem
+        first.path.write_bytes(data.replace(key.encode(), b"0" * len(key)))
+    ahead = ReferenceReadAhead(spheres, 1, (0,), RES)
+    capfd.readouterr()
+    with caplog.at_level(logging.WARNING, logger="localillum.cache"):
+        again = get_reference(spheres, 1, 0, resolution=RES, read_ahead=ahead)
+    assert not again.cached
+    _one_warning(caplog, first.path)
+    out, err = capfd.readouterr()
+    assert "EXR_ERR" not in out + err  # OpenEXR's raw lines are captured, not shown
+    assert np.array_equal(again.image, first.image)
+    third = get_reference(
+        spheres, 1, 0, resolution=RES, read_ahead=ReferenceReadAhead(spheres, 1, (0,), RES)
+    )
+    assert third.cached and np.array_equal(third.image, first.image)

@@ -458,6 +458,7 @@ def _order_suffixes(path: Path, layer: str, suffixes: set[str]) -> tuple[str, ..
 
 def read_exr(
     path: str | os.PathLike[str],
+    data: bytes | None = None,
 ) -> tuple[dict[str, np.ndarray], dict[str, str]]:
     """Read a file written by :func:`write_exr`.
 
@@ -465,6 +466,10 @@ def read_exr(
     ----------
     path
         Path of an OpenEXR file.
+    data
+        The file's bytes, already read (a read-ahead thread's,
+        :class:`localillum.validation.references.ReferenceReadAhead`): decoded
+        from memory as the file would be; ``path`` names it in errors.
 
     Returns
     -------
@@ -491,7 +496,7 @@ def read_exr(
     channels are converted to float32.
     """
     path = Path(path)
-    if not path.is_file():
+    if data is None and not path.is_file():
         if not os.path.lexists(path):
             raise BadInputError(f"Cannot read {path}: the file does not exist.")
         kind = "a directory" if path.is_dir() else "not a regular file (a FIFO, socket or device)"
@@ -500,7 +505,8 @@ def read_exr(
     try:
         # Copy out inside the block: leaving it clears the header and channels.
         with _c_output_captured() as said:
-            with OpenEXR.File(str(path), separate_channels=True) as image:
+            source = str(path) if data is None else io.BytesIO(data)
+            with OpenEXR.File(source, separate_channels=True) as image:
                 header = dict(image.header())
                 planes = {name: c.pixels for name, c in image.channels().items()}
     except Exception as exc:  # the bindings raise RuntimeError and ValueError

@@ -10,6 +10,14 @@ resolution, spp, seed, Mitsuba version and variant) in ``$LOCALILLUM_CACHE``
 carries its key and has the expected shape and finite values
 (verified by :mod:`localillum.cache`: key, schema, shapes, finite values,
 variance >= 0); anything else is rendered again and overwritten.
+
+Read-ahead (:class:`ReferenceReadAhead`): ``validate`` starts reading the
+cache files of the references it will need (the seed and the next one) in a
+thread before it analyses the scene, so that the disk read overlaps that
+work; the bytes are decoded and verified by :func:`get_reference` in the
+calling thread, exactly as a plain read (OpenEXR prints a corrupt file's
+messages on the process's stdout/stderr, which only the calling thread may
+capture). Memory is bounded by the files asked for (two compressed entries).
 """
 
 from __future__ import annotations
@@ -17,6 +25,7 @@ from __future__ import annotations
 import hashlib
 import json
 import time
+from concurrent.futures import Future, ThreadPoolExecutor
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -29,6 +38,7 @@ from .direct import render_direct_centres
 
 __all__ = [
     "Reference",
+    "ReferenceReadAhead",
     "cache_dir",
     "reference_key",
     "get_reference",
@@ -82,6 +92,45 @@ class Reference:
     path: Path
 
 
+def _read_bytes(path: Path) -> bytes | None:
+    """The file's bytes, or None (absent or unreadable: the plain read reports it)."""
+    try:
+        return path.read_bytes()
+    except OSError:
+        return None
+
+
+class ReferenceReadAhead:
+    """The cache files of references, read in a thread while the caller works.
+
+    ``ReferenceReadAhead(loaded, spp, seeds, resolution)`` starts reading the
+    entry of each seed (in order, one thread); :func:`get_reference` with
+    ``read_ahead=`` takes an entry's bytes (waiting for them if the read is
+    not done) and decodes them as it would decode the file. Each entry is
+    handed out once, then dropped: at most ``len(seeds)`` files are held.
+    """
+
+    def __init__(
+        self,
+        loaded: LoadedScene,
+        spp: int,
+        seeds,
+        resolution: tuple[int, int] | None = None,
+        pixel_centres: bool = True,
+    ):
+        keys = [reference_key(loaded, spp, s, pixel_centres, resolution) for s in seeds]
+        pool = ThreadPoolExecutor(max_workers=1, thread_name_prefix="localillum-read-ahead")
+        self._futures: dict[str, Future] = {
+            k: pool.submit(_read_bytes, cache.entry_path("references", k, ".exr")) for k in keys
+        }
+        pool.shutdown(wait=False)  # the thread ends after the last read
+
+    def take(self, key: str) -> bytes | None:
+        """The bytes read for ``key`` (None: not asked for, absent or unreadable)."""
+        future = self._futures.pop(key, None)
+        return None if future is None else future.result()
+
+
 def get_reference(
     loaded: LoadedScene,
     spp: int,
@@ -91,6 +140,7 @@ def get_reference(
     use_cache: bool = True,
     progress=None,
     pixel_centres: bool = True,
+    read_ahead: ReferenceReadAhead | None = None,
 ) -> Reference:
     """The reference of ``loaded`` at ``spp`` and ``seed``, from the cache if present.
 
@@ -98,12 +148,15 @@ def get_reference(
     primary ray goes through the pixel centre, so only the lighting is
     integrated. ``False``: Mitsuba's film with a box filter and random
     positions in the pixel (``moment``-wrapped), the pixel-area integral.
+    ``read_ahead``: the cache file as a :class:`ReferenceReadAhead` read it
+    (the same verification; a bad entry is rendered again and overwritten).
     """
     key = reference_key(loaded, spp, seed, pixel_centres, resolution)
     path = cache.entry_path("references", key, ".exr")
     w, h = loaded.resolution(resolution)
     shapes = {"beauty": (h, w, 3), "variance": (h, w, 3)}
-    entry = cache.read_exr("references", key, shapes) if use_cache else None
+    data = read_ahead.take(key) if read_ahead is not None and use_cache else None
+    entry = cache.read_exr("references", key, shapes, data) if use_cache else None
     if entry is not None and not np.all(entry[0]["variance"] >= 0):
         entry = None  # a variance below 0 is no reference's: render again
     if entry is not None:

@@ -31,12 +31,13 @@ from typing import Any
 
 from ..outputs.exr import write_exr
 from ..outputs.safety import claim
+from ..scene.emitters import DELTA_KINDS
 from ..scene.loader import LoadedScene, load_scene
 from ..timing import Resolve, Timing
 from . import sweep
 from .direct import ladder_spps, render_direct_centres, user_render
 from .metrics import ZTEST_REQUIRED_PASS_FRACTION
-from .references import get_reference, reference_attributes
+from .references import ReferenceReadAhead, get_reference, reference_attributes
 
 __all__ = ["validate_scene", "ZTEST_PASS", "LADDER_MAX_DELTA", "timing_entry", "materials_report"]
 
@@ -116,10 +117,13 @@ def validate_scene(
     # --runs N: exactly N warm runs; otherwise at least RUNS, more until resolved
     resolve = None if runs else (RESOLVE_QUICK if quick else RESOLVE)
     runs = runs or (RUNS_QUICK if quick else RUNS)
+    # the cached references are read from disk while the scene is analysed
+    delta_only = set(loaded.light_kinds) <= set(DELTA_KINDS)  # as SceneAnalysis.delta_only
+    ref_spp = sweep.reference_spp(delta_only, quick=quick, override=reference_spp)
+    ahead = ReferenceReadAhead(loaded, ref_spp, (seed, seed + 1), res) if use_cache else None
     an = sweep.analyze(loaded, res)
     candidates = [c.at(res, seed) for c in sweep.validate_candidates(an, quick)]
     deterministic = an.delta_only
-    ref_spp = sweep.reference_spp(an.delta_only, quick=quick, override=reference_spp)
     spps = ladder_spps(
         deterministic, ref_spp, LADDER_MAX_DELTA_QUICK if quick else LADDER_MAX_DELTA
     )
@@ -129,7 +133,7 @@ def validate_scene(
 
     # 1. references and the noise floor
     ref, floor_all = _references(
-        loaded, ref_spp, seed, res, use_cache, deterministic, exact_rtol, scene_dir
+        loaded, ref_spp, seed, res, use_cache, deterministic, exact_rtol, scene_dir, ahead
     )
 
     # 2. timing at the film's resolution (or --resolution): local configurations and
@@ -174,9 +178,12 @@ def validate_scene(
     )
 
 
-def _references(loaded, ref_spp, seed, res, use_cache, deterministic, exact_rtol, scene_dir):
+def _references(
+    loaded, ref_spp, seed, res, use_cache, deterministic, exact_rtol, scene_dir, ahead=None
+):
     """1. The reference (written as ``reference.exr``), a second one of the next
-    seed, and the noise floor: the metrics between the two."""
+    seed, and the noise floor: the metrics between the two (the cache files
+    from ``ahead``, a :class:`~.references.ReferenceReadAhead`, when given)."""
     label = loaded.label
     bar = sweep.stage(label, "references", 2 * len(loaded.emitters))
     try:
@@ -188,6 +195,7 @@ def _references(loaded, ref_spp, seed, res, use_cache, deterministic, exact_rtol
                 resolution=res,
                 use_cache=use_cache,
                 progress=lambda _key: bar.update(1),
+                read_ahead=ahead,
             )
             for s in (seed, seed + 1)
         ]
