@@ -388,3 +388,19 @@ def test_a_bad_entry_read_ahead_is_recomputed_and_rewritten(
         spheres, 1, 0, resolution=RES, read_ahead=ReferenceReadAhead(spheres, 1, (0,), RES)
     )
     assert third.cached and np.array_equal(third.image, first.image)
+
+
+def test_a_reference_over_the_read_ahead_limit_is_read_from_its_file(
+    cache_root, spheres, monkeypatch
+):
+    """Bounded memory: a cache file larger than READ_AHEAD_MAX_BYTES is not
+    held by the read-ahead; get_reference reads the file itself, the same."""
+    from localillum.validation import references
+    from localillum.validation.references import ReferenceReadAhead, reference_key
+
+    made = get_reference(spheres, 1, 0, resolution=RES)
+    monkeypatch.setattr(references, "READ_AHEAD_MAX_BYTES", made.path.stat().st_size - 1)
+    ahead = ReferenceReadAhead(spheres, 1, (0,), RES)
+    assert ahead._futures[reference_key(spheres, 1, 0, True, RES)].result() is None
+    got = get_reference(spheres, 1, 0, resolution=RES, read_ahead=ahead)
+    assert got.cached and np.array_equal(got.image, made.image)

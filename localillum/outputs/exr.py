@@ -105,7 +105,19 @@ channels of a render): ``zip`` is the fastest lossless codec that compresses
 (about 3:1, 30 MB per megapixel), ``zips`` is as large and about 10 % slower,
 ``piz`` 4 % smaller but about twice as slow to write, ``dwaa`` lossy
 (positions, depths and normals change), ``none`` about 5x faster to write but
-3x larger. It is also docs/design.md §6's contract."""
+3x larger. It is also docs/design.md §6's contract.
+
+Measured again on a real 1024×768 render's default layers (beauty +
+coverage, 4 float32 channels; 2 threads, a shared 2-core machine, medians of
+7 interleaved writes, CPU time): ZIP 128 ms and 5.27 MB, ZIPS 145 ms / 6.01
+MB, PIZ 304 ms / 5.05 MB, RLE 57 ms / 7.77 MB, none 30 ms / 12.6 MB. OpenEXR
+3.4's ZSTD (86 ms / 2.72 MB) and HTJ2K (61 ms / 2.10 MB) are lossless on
+these data, faster and smaller, but Mitsuba 3.9.1's ``mi.Bitmap`` (and every
+reader before OpenEXR 3.4) cannot open them, so ZIP stays. The binding
+releases the GIL while it compresses (a thread sleeping 1 ms at a time woke
+at most ~4 ms late during a 250 ms write to a file object, as here): a
+batch's writer thread does not block the shading thread; it competes with
+it for the CPUs."""
 
 COVERAGE = "coverage"
 """Name of the layer stored in the top-level ``A`` channel (alpha)."""

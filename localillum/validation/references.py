@@ -17,13 +17,15 @@ thread before it analyses the scene, so that the disk read overlaps that
 work; the bytes are decoded and verified by :func:`get_reference` in the
 calling thread, exactly as a plain read (OpenEXR prints a corrupt file's
 messages on the process's stdout/stderr, which only the calling thread may
-capture). Memory is bounded by the files asked for (two compressed entries).
+capture). Memory is bounded by the files asked for (two compressed entries,
+each at most :data:`READ_AHEAD_MAX_BYTES`).
 """
 
 from __future__ import annotations
 
 import hashlib
 import json
+import os
 import time
 from concurrent.futures import Future, ThreadPoolExecutor
 from dataclasses import dataclass
@@ -92,10 +94,19 @@ class Reference:
     path: Path
 
 
+#: the largest cache file a read-ahead holds in memory [B] (a larger one is
+#: read from the file by :func:`get_reference`, as without read-ahead)
+READ_AHEAD_MAX_BYTES = 256 << 20
+
+
 def _read_bytes(path: Path) -> bytes | None:
-    """The file's bytes, or None (absent or unreadable: the plain read reports it)."""
+    """The file's bytes, or None (absent, unreadable or over
+    :data:`READ_AHEAD_MAX_BYTES`: the plain read handles and reports it)."""
     try:
-        return path.read_bytes()
+        with path.open("rb") as f:
+            if os.fstat(f.fileno()).st_size > READ_AHEAD_MAX_BYTES:
+                return None
+            return f.read()
     except OSError:
         return None
 
