@@ -629,3 +629,29 @@ def test_threaded_writes_are_byte_identical(tmp_path, monkeypatch):
         files.append(write_exr(tmp_path / f"t{threads}.exr", layers, {"x": 1}).read_bytes())
         assert OpenEXR.global_thread_count() == threads
     assert files[0] == files[1]
+
+
+def test_zip_blocks_use_the_fast_deflate_level_and_stay_lossless(tmp_path: Path) -> None:
+    """write_exr deflates ZIP blocks at ZIP_LEVEL (1, the fastest): the file
+    differs from the one it writes at OpenEXR's default level (-1), its
+    pixels do not."""
+    import localillum.outputs.exr as exr
+
+    rng = np.random.default_rng(7)
+    y, x = np.mgrid[0:96, 0:128].astype(np.float32)
+    beauty = np.stack([np.sin(x / 9) + 1.5, np.cos(y / 7) + 1.5, x / 128], -1).astype(np.float32)
+    beauty += rng.normal(0, 1e-3, beauty.shape).astype(np.float32)
+    layers = {"beauty": beauty, "depth": (x + y).astype(np.float32)}
+    fast = write_exr(tmp_path / "fast.exr", layers)
+    assert exr.ZIP_LEVEL == 1 and exr._ZIP_LEVEL_SET == [1]
+    assert exr._set_zip_level(-1)  # OpenEXR's default, until the next write sets ZIP_LEVEL
+    try:
+        default = write_exr(tmp_path / "default.exr", layers)
+    finally:
+        exr._ZIP_LEVEL_SET.clear()
+    assert fast.stat().st_size != default.stat().st_size
+    for path in (fast, default):
+        got, _ = read_exr(path)
+        assert np.array_equal(got["beauty"], beauty)
+        assert np.array_equal(got["depth"], layers["depth"])
+    assert write_exr(tmp_path / "again.exr", layers).read_bytes() == fast.read_bytes()

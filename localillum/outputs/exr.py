@@ -66,6 +66,7 @@ __all__ = [
     "LAYER_CHANNELS",
     "REC709_CHROMATICITIES",
     "TEMPORARY_NAME",
+    "ZIP_LEVEL",
     "atomic_output",
     "atomic_write",
     "channel_names",
@@ -93,10 +94,41 @@ COMPRESSIONS: Mapping[str, object] = {
 EXR_THREADS = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count()
 
 
+ZIP_LEVEL = 1
+"""Deflate level of ZIP / ZIPS blocks: 1, the fastest. On a 1024×768 render's
+default layers (4 float32 channels, 2 threads, 15 interleaved writes) it
+takes 101 ms of CPU against 121 ms at OpenEXR's default level, for a file
+1.4 % larger (5.35 vs 5.28 MB); the pixels are the same (deflate is
+lossless) and any ZIP reader reads it. A batch sweep's marginal cost per job
+is mostly this compression (docs/design.md §6)."""
+
+_ZIP_LEVEL_SET: list[int] = []
+
+
+def _set_zip_level(level: int) -> bool:
+    """Set the default deflate level of new ZIP parts through OpenEXR's C API
+    (``exr_set_default_zip_compression_level``, which the Python binding does
+    not wrap) in the binding's own library; False where it lacks the call
+    (then OpenEXR's default level is used: the same pixels, a slower write)."""
+    import ctypes
+
+    try:
+        setter = ctypes.CDLL(OpenEXR.__file__).exr_set_default_zip_compression_level
+    except (OSError, AttributeError):
+        return False
+    setter.argtypes, setter.restype = [ctypes.c_int], None
+    setter(int(level))
+    return True
+
+
 def _use_threads() -> None:
-    """Give OpenEXR's global thread pool :data:`EXR_THREADS` threads (once)."""
+    """Give OpenEXR's global thread pool :data:`EXR_THREADS` threads, and its
+    ZIP blocks :data:`ZIP_LEVEL` (once)."""
     if OpenEXR.global_thread_count() != EXR_THREADS:
         OpenEXR.set_global_thread_count(int(EXR_THREADS or 1))
+    if _ZIP_LEVEL_SET != [ZIP_LEVEL]:
+        _set_zip_level(ZIP_LEVEL)
+        _ZIP_LEVEL_SET[:] = [ZIP_LEVEL]
 
 
 DEFAULT_COMPRESSION = "zip"
