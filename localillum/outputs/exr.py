@@ -66,6 +66,7 @@ __all__ = [
     "LAYER_CHANNELS",
     "REC709_CHROMATICITIES",
     "TEMPORARY_NAME",
+    "ZIP_LEVEL",
     "atomic_output",
     "atomic_write",
     "channel_names",
@@ -93,10 +94,41 @@ COMPRESSIONS: Mapping[str, object] = {
 EXR_THREADS = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count()
 
 
+ZIP_LEVEL = 1
+"""Deflate level of ZIP / ZIPS blocks: 1, the fastest. On a 1024×768 render's
+default layers (4 float32 channels, 2 threads, 15 interleaved writes) it
+takes 101 ms of CPU against 121 ms at OpenEXR's default level, for a file
+1.4 % larger (5.35 vs 5.28 MB); the pixels are the same (deflate is
+lossless) and any ZIP reader reads it. A batch sweep's marginal cost per job
+is mostly this compression (docs/design.md §6)."""
+
+_ZIP_LEVEL_SET: list[int] = []
+
+
+def _set_zip_level(level: int) -> bool:
+    """Set the default deflate level of new ZIP parts through OpenEXR's C API
+    (``exr_set_default_zip_compression_level``, which the Python binding does
+    not wrap) in the binding's own library; False where it lacks the call
+    (then OpenEXR's default level is used: the same pixels, a slower write)."""
+    import ctypes
+
+    try:
+        setter = ctypes.CDLL(OpenEXR.__file__).exr_set_default_zip_compression_level
+    except (OSError, AttributeError):
+        return False
+    setter.argtypes, setter.restype = [ctypes.c_int], None
+    setter(int(level))
+    return True
+
+
 def _use_threads() -> None:
-    """Give OpenEXR's global thread pool :data:`EXR_THREADS` threads (once)."""
+    """Give OpenEXR's global thread pool :data:`EXR_THREADS` threads, and its
+    ZIP blocks :data:`ZIP_LEVEL` (once)."""
     if OpenEXR.global_thread_count() != EXR_THREADS:
         OpenEXR.set_global_thread_count(int(EXR_THREADS or 1))
+    if _ZIP_LEVEL_SET != [ZIP_LEVEL]:
+        _set_zip_level(ZIP_LEVEL)
+        _ZIP_LEVEL_SET[:] = [ZIP_LEVEL]
 
 
 DEFAULT_COMPRESSION = "zip"
@@ -105,7 +137,19 @@ channels of a render): ``zip`` is the fastest lossless codec that compresses
 (about 3:1, 30 MB per megapixel), ``zips`` is as large and about 10 % slower,
 ``piz`` 4 % smaller but about twice as slow to write, ``dwaa`` lossy
 (positions, depths and normals change), ``none`` about 5x faster to write but
-3x larger. It is also docs/design.md §6's contract."""
+3x larger. It is also docs/design.md §6's contract.
+
+Measured again on a real 1024×768 render's default layers (beauty +
+coverage, 4 float32 channels; 2 threads, a shared 2-core machine, medians of
+7 interleaved writes, CPU time): ZIP 128 ms and 5.27 MB, ZIPS 145 ms / 6.01
+MB, PIZ 304 ms / 5.05 MB, RLE 57 ms / 7.77 MB, none 30 ms / 12.6 MB. OpenEXR
+3.4's ZSTD (86 ms / 2.72 MB) and HTJ2K (61 ms / 2.10 MB) are lossless on
+these data, faster and smaller, but Mitsuba 3.9.1's ``mi.Bitmap`` (and every
+reader before OpenEXR 3.4) cannot open them, so ZIP stays. The binding
+releases the GIL while it compresses (a thread sleeping 1 ms at a time woke
+at most ~4 ms late during a 250 ms write to a file object, as here): a
+batch's writer thread does not block the shading thread; it competes with
+it for the CPUs."""
 
 COVERAGE = "coverage"
 """Name of the layer stored in the top-level ``A`` channel (alpha)."""
@@ -458,6 +502,7 @@ def _order_suffixes(path: Path, layer: str, suffixes: set[str]) -> tuple[str, ..
 
 def read_exr(
     path: str | os.PathLike[str],
+    data: bytes | None = None,
 ) -> tuple[dict[str, np.ndarray], dict[str, str]]:
     """Read a file written by :func:`write_exr`.
 
@@ -465,6 +510,10 @@ def read_exr(
     ----------
     path
         Path of an OpenEXR file.
+    data
+        The file's bytes, already read (a read-ahead thread's,
+        :class:`localillum.validation.references.ReferenceReadAhead`): decoded
+        from memory as the file would be; ``path`` names it in errors.
 
     Returns
     -------
@@ -491,7 +540,7 @@ def read_exr(
     channels are converted to float32.
     """
     path = Path(path)
-    if not path.is_file():
+    if data is None and not path.is_file():
         if not os.path.lexists(path):
             raise BadInputError(f"Cannot read {path}: the file does not exist.")
         kind = "a directory" if path.is_dir() else "not a regular file (a FIFO, socket or device)"
@@ -500,7 +549,8 @@ def read_exr(
     try:
         # Copy out inside the block: leaving it clears the header and channels.
         with _c_output_captured() as said:
-            with OpenEXR.File(str(path), separate_channels=True) as image:
+            source = str(path) if data is None else io.BytesIO(data)
+            with OpenEXR.File(source, separate_channels=True) as image:
                 header = dict(image.header())
                 planes = {name: c.pixels for name, c in image.channels().items()}
     except Exception as exc:  # the bindings raise RuntimeError and ValueError
