@@ -301,3 +301,47 @@ def floating_sphere_scene(tmp: Path, w: int = 128, h: int = 96) -> Path:
     path = tmp / "floating_sphere.xml"
     path.write_text(FLOATING_SPHERE.format(w=w, h=h, plane=plane, ball=ball))
     return path
+
+
+MIRROR_SPHERE = """<scene version="3.0.0">
+  <sensor type="perspective">
+    <float name="fov" value="45"/>
+    <transform name="to_world"><lookat origin="0,-4,1.2" target="0,0,0.6" up="0,0,1"/></transform>
+    <film type="hdrfilm"><integer name="width" value="{w}"/><integer name="height" value="{h}"/>
+      <rfilter type="box"/></film>
+  </sensor>{emitter}
+  <shape type="rectangle" id="ground">
+    <transform name="to_world"><scale value="3"/></transform>
+    <bsdf type="diffuse"><rgb name="reflectance" value="0.5"/></bsdf>
+  </shape>
+  <shape type="sphere" id="ball">
+    <point name="center" value="0,0,0.7"/><float name="radius" value="0.7"/>
+    {bsdf}
+  </shape>
+</scene>
+"""
+
+#: the emitters of :func:`mirror_sphere_scene`
+MIRROR_EMITTERS = {
+    "constant": '\n  <emitter type="constant" id="sky"><rgb name="radiance" value="0.8,1.0,1.2"/></emitter>',
+    "envmap": '\n  <emitter type="envmap" id="sky"><string name="filename" value="{exr}"/>\n'
+    '    <transform name="to_world"><rotate x="1" angle="90"/><rotate z="1" angle="30"/>'
+    "</transform></emitter>",
+    "point": '\n  <emitter type="point" id="key"><point name="position" x="-1" y="-2" z="3"/>\n'
+    '    <rgb name="intensity" value="8"/></emitter>',
+}
+
+#: a smooth gold conductor (Mitsuba's tabulated ``Au``)
+GOLD = '<bsdf type="conductor" id="gold"><string name="material" value="Au"/></bsdf>'
+
+
+def mirror_sphere_scene(
+    tmp: Path, bsdf: str = GOLD, emitters=("constant",), w: int = 40, h: int = 30
+) -> Path:
+    """A sphere of ``bsdf`` (XML) on a diffuse ground, lit by ``emitters``
+    (keys of :data:`MIRROR_EMITTERS`; ``envmap`` is :func:`envmap_image`)."""
+    exr = envmap_image(tmp / "sky.exr") if "envmap" in emitters else ""
+    em = "".join(MIRROR_EMITTERS[e].format(exr=exr) for e in emitters)
+    path = tmp / f"mirror_{'_'.join(emitters)}_{abs(hash(bsdf)) % 10**8}.xml"
+    path.write_text(MIRROR_SPHERE.format(w=w, h=h, emitter=em, bsdf=bsdf))
+    return path

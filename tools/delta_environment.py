@@ -1,30 +1,26 @@
-"""Measure what smooth dielectrics' local materials leave out under an environment.
+"""Measure the environment's mirror reflection in delta-reflection lobes.
 
 For each documentation scene named on the command line (under
 ``$MITSUBA_DATA/docs/scenes``, default /work/shared/scenes/mitsuba-data), at
-120×90 with the default render configuration, against a 256-spp Mitsuba
-``direct`` reference at pixel centres: ΔE2000 and mean ratio of the local
-render alone, and with the environment seen through the BSDF's delta lobes
-added — Mitsuba's own ``bsdf.sample`` restricted to ``DeltaReflection`` and
-to ``DeltaTransmission | Null`` at each pixel centre's hit, ``envmap.eval``
-along the sampled direction, zero where a visibility ray is blocked (what
-``direct``'s BSDF sampling adds for a delta lobe) — and with the thin-surface
-approximation (the environment along the transmitted direction — straight
-through for ``thindielectric``, refracted for ``dielectric`` — never occluded).
+120×90, against a 256-spp Mitsuba ``direct`` reference at pixel centres:
+ΔE2000 and mean ratio of the local render *before* (the mirror term off:
+:mod:`localillum.renderer.mirror` disabled) and *after* (the renderer as it
+is), for each ``--environment`` mode given with ``--modes`` (default sh9,
+the default mode). The numbers in README ("Mirror reflection of the
+environment") and in materials._DIELECTRIC_MEASURED come from::
 
-The numbers in materials._DIELECTRIC_MEASURED come from::
-
-    python tools/delta_environment.py bsdf_dielectric_glass.xml \\
-        bsdf_thindielectric_glass.xml bsdf_dielectric_diamond.xml
+    python tools/delta_environment.py bsdf_conductor_gold.xml \\
+        bsdf_conductor_aluminium.xml bsdf_dielectric_glass.xml \\
+        bsdf_thindielectric_glass.xml bsdf_dielectric_diamond.xml \\
+        bsdf_plastic_shiny.xml bsdf_plastic_default.xml bsdf_pplastic_specular.xml
 """
 
 from __future__ import annotations
 
+import argparse
 import json
 import os
-import sys
-
-import numpy as np
+import time
 
 import localillum  # noqa: F401  (finds libLLVM before Dr.Jit loads: import it first)
 
@@ -32,69 +28,42 @@ RES = (120, 90)
 REF_SPP = 256
 
 
-def delta_term(loaded, frame, kinds, occluded=True):
-    """The environment through the delta lobes ``kinds`` at each pixel centre (H, W, 3)."""
-    import drjit as dr
-    import mitsuba as mi
-
-    scene = loaded.mi_scene
-    w, h = RES
-    idx = dr.arange(mi.UInt32, w * h)
-    pos = mi.Point2f((mi.Float(idx % w) + 0.5) / w, (mi.Float(idx // w) + 0.5) / h)
-    ray, _ = frame.sensor.sample_ray(0.0, 0.5, pos, mi.Point2f(0.5, 0.5))
-    si = scene.ray_intersect(mi.Ray3f(ray))
-    env = scene.environment()
-    out = mi.Color3f(0.0)
-    if env is None:
-        return np.zeros((h, w, 3))
-    bsdf = si.bsdf(ray)
-    for kind, mask in kinds:
-        ctx = mi.BSDFContext()
-        ctx.type_mask = mask
-        bs, weight = bsdf.sample(ctx, si, 0.5, mi.Point2f(0.5, 0.5), si.is_valid())
-        ok = si.is_valid() & (bs.pdf > 0) & dr.all(dr.isfinite(weight))
-        r2 = si.spawn_ray(si.to_world(bs.wo))
-        if occluded or kind == "reflection":
-            ok &= ~scene.ray_test(r2, ok)
-        ei = dr.zeros(mi.SurfaceInteraction3f)
-        ei.wi = -r2.d
-        ei.wavelengths = si.wavelengths
-        out += dr.select(ok, weight * env.eval(ei, ok), 0.0)
-    return np.asarray(out).T.reshape(h, w, 3)
-
-
-def main(names) -> None:
+def main(argv=None) -> None:
     import mitsuba as mi
 
     mi.set_variant("llvm_ad_rgb")
-    from localillum.gbuffer import make_frame
+    import localillum.renderer as R
     from localillum.renderer import RenderConfig, render
     from localillum.scene.loader import load_scene
     from localillum.validation.metrics.colour import delta_e2000_mean
     from localillum.validation.references import get_reference
 
+    ap = argparse.ArgumentParser()
+    ap.add_argument("scenes", nargs="+")
+    ap.add_argument("--modes", default="sh9")
+    args = ap.parse_args(argv)
     root = os.environ.get("MITSUBA_DATA", "/work/shared/scenes/mitsuba-data")
-    refl = ("reflection", mi.BSDFFlags.DeltaReflection)
-    trans = ("transmission", mi.BSDFFlags.DeltaTransmission | mi.BSDFFlags.Null)
-    for name in names:
+    on = R._mirror
+    for name in args.scenes:
         loaded = load_scene(f"{root}/docs/scenes/{name}", {"spp": "16"})
         ref = get_reference(loaded, REF_SPP, 0, resolution=RES).image
-        local = render(loaded, RenderConfig(resolution=RES)).beauty
-        frame = make_frame(loaded, RES)
-        rows = {"local": local}
-        rows["+ mirror reflection"] = local + delta_term(loaded, frame, [refl])
-        rows["+ reflection + transmission (as direct)"] = local + delta_term(
-            loaded, frame, [refl, trans]
-        )
-        thin = "+ reflection + transmitted direction unoccluded (thin-surface approximation)"
-        rows[thin] = local + delta_term(loaded, frame, [refl, trans], occluded=False)
-        out = {
-            k: {"delta_e2000": round(delta_e2000_mean(v, ref), 3),
-                "mean_ratio": round(float(v.mean() / ref.mean()), 3)}
-            for k, v in rows.items()
-        }  # fmt: skip
-        print(name, json.dumps(out), flush=True)
+        for mode in args.modes.split(","):
+            cfg = RenderConfig(resolution=RES, environment=mode)
+            row = {}
+            for label, fn in (("before", lambda loaded: None), ("after", on)):
+                R._mirror = fn
+                loaded.caches.clear()
+                render(loaded, cfg)  # warm (kernel compilation)
+                t0 = time.perf_counter()
+                img = render(loaded, cfg).beauty
+                row[label] = {
+                    "delta_e2000": round(delta_e2000_mean(img, ref), 3),
+                    "mean_ratio": round(float(img.mean() / ref.mean()), 3),
+                    "render_s": round(time.perf_counter() - t0, 4),
+                }
+            R._mirror = on
+            print(name, mode, json.dumps(row), flush=True)
 
 
 if __name__ == "__main__":
-    main(sys.argv[1:])
+    main()

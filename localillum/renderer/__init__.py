@@ -50,6 +50,7 @@ from .elements import (
     shade_elements,
 )
 from .environment import environment_lights
+from .mirror import MirrorEmitters, mirror_emitters, mirror_reflection
 from .occlusion import AO_STREAM, ambient_occlusion, ao_variance, lane_rng, visibility
 from .point_materials import MaterialTable, material_table, point_materials
 from .shadow_table import ShadowTable, table_bytes
@@ -265,6 +266,17 @@ class _Prepared:
     #: shadow rays traced once for a sweep's configurations on a shared
     #: G-buffer (:mod:`.shadow_table`; used only with that G-buffer)
     shadow_table: ShadowTable | None = None
+    #: the environment's mirror reflection in delta-reflection lobes
+    #: (:mod:`.mirror`; ``None``: the scene has no such lobe or no environment)
+    mirror: MirrorEmitters | None = None
+
+
+def _mirror(loaded: LoadedScene) -> MirrorEmitters | None:
+    """The scene's mirror-term emitters (cached: it reads every shape's BSDF)."""
+    cache = loaded.caches.setdefault("mirror", {})
+    if "m" not in cache:
+        cache["m"] = mirror_emitters(loaded)
+    return cache["m"]
 
 
 def _packed_lights(loaded: LoadedScene, cfg: RenderConfig) -> PackedLights:
@@ -331,6 +343,7 @@ def _prepare(loaded: LoadedScene, cfg: RenderConfig, frame: Frame) -> _Prepared:
         (lights.has_ambient or lights.has_sh) and rays > 0,
         ao_samples=rays,
         emission=not loaded.hide_emitters and bool(loaded.light_kinds & set(VISIBLE_KINDS)),
+        mirror=_mirror(loaded),
     )
     if cfg.shading != "phong":
         prep.elements = shade_elements(loaded, prep, frame)
@@ -445,6 +458,9 @@ def _surface_values(loaded: LoadedScene, prep: _Prepared, hit: Hit, rng):
             parts = [x * opacity for x in parts]
             if variance is not None:
                 variance = variance * (opacity * opacity)
+    if prep.mirror is not None:  # Mitsuba's sample of a mask's delta branch has its opacity
+        mirror = mirror_reflection(loaded.mi_scene, si, prep.mirror, cfg.shadows, valid)
+        parts = [parts[0], parts[1], parts[2] + mirror]
 
     def z(x):
         return dr.select(valid, x, 0)
