@@ -253,3 +253,30 @@ def test_per_light_images_sum_to_the_render(tmp_path):
         else:
             assert lay["specular"][ball].mean() > 0.05
     np.testing.assert_allclose(total, full["beauty"], rtol=1e-5, atol=1e-6)
+
+
+def test_prefiltered_does_not_count_the_mirror_twice(tmp_path):
+    """``plastic``'s coating is mapped as a Blinn-Phong lobe of α ≈ 2·10⁴;
+    under ``--environment prefiltered`` that lobe's lookup is the mirror
+    image again. On the ball the specular layer is the mirror term alone:
+    what sh9 (no environment specular of its own) gives."""
+    bsdf = '<bsdf type="plastic"><rgb name="diffuse_reflectance" value="0.2,0.4,0.6"/></bsdf>'
+    loaded = load_scene(str(mirror_sphere_scene(tmp_path, bsdf, ("envmap",))))
+    assert mirror_emitters(loaded).mirror_only == (False, True)  # ground, ball
+    ball = _ball_pixels(loaded, loaded.resolution())
+    spec = {}
+    for mode in ("sh9", "prefiltered"):
+        cfg = RenderConfig(environment=mode, materials="mapped", layers="specular")
+        spec[mode] = render(loaded, cfg).layers["specular"][ball]
+    assert spec["sh9"].mean() > 0.01
+    np.testing.assert_array_equal(spec["prefiltered"], spec["sh9"])
+
+
+def test_a_glossy_lobe_beside_the_mirror_keeps_its_prefiltered_reflection(tmp_path):
+    bsdf = (
+        '<bsdf type="blendbsdf"><float name="weight" value="0.5"/><bsdf type="conductor"/>'
+        '<bsdf type="roughconductor"><float name="alpha" value="0.2"/></bsdf></bsdf>'
+    )
+    loaded = load_scene(str(mirror_sphere_scene(tmp_path, bsdf, ("envmap",))))
+    m = mirror_emitters(loaded)
+    assert m.mirror_only == (False, False) and len(m.probes) == len(PROBES)

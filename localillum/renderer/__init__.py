@@ -50,7 +50,7 @@ from .elements import (
     shade_elements,
 )
 from .environment import environment_lights
-from .mirror import MirrorEmitters, mirror_emitters, mirror_reflection
+from .mirror import MirrorEmitters, mirror_emitters, mirror_reflection, prefiltered_allowed
 from .occlusion import AO_STREAM, ambient_occlusion, ao_variance, lane_rng, visibility
 from .point_materials import MaterialTable, material_table, point_materials
 from .shadow_table import ShadowTable, table_bytes
@@ -409,6 +409,8 @@ def _surface_values(loaded: LoadedScene, prep: _Prepared, hit: Hit, rng):
         k_d = si.bsdf().eval_diffuse_reflectance(si, valid)
         k_d = dr.select(valid, k_d, 0)
         mat = point_materials(table, hit.shape_index, k_d, si, valid)
+        if prep.mirror is not None and lights.prefiltered:
+            mat["env_specular"] = prefiltered_allowed(prep.mirror, hit.shape_index)
         sp = surface_points(loaded, si, hit.v, hit.shape_index, valid, mat["two_sided"])
         mat["two_sided"] = sp.two_sided
         pts = ShadingPoints(

@@ -77,6 +77,7 @@ from ..shading.model import (
     shade,
 )
 from ..shading.normals import unit_face_normal, vertex_normals
+from .mirror import prefiltered_allowed
 from .occlusion import ambient_occlusion, ao_variance, lane_rng, visibility
 from .point_materials import MaterialTable, point_materials
 
@@ -301,6 +302,8 @@ def shade_elements(loaded, prep, frame) -> ElementShade:
     esi = _surface_interaction(p, n, uv, mi.Vector3f(v), frame.sensor.shutter_open())
     k_d = _element_kd(loaded, shape_index, esi)
     mat = point_materials(table, shape_index, k_d, esi, True)
+    if prep.mirror is not None and lights.prefiltered:  # the mirror term's own (.mirror)
+        mat["env_specular"] = prefiltered_allowed(prep.mirror, shape_index)
     pts = ShadingPoints(p=p, n=n, v=mi.Vector3f(v), valid=lit, **mat)
     at_fragment = cfg.visibility == "fragment"
     fragment_shadows = cfg.shadows and at_fragment

@@ -52,7 +52,14 @@ import mitsuba as mi
 
 from ..shading import kernels as K
 
-__all__ = ["PROBES", "PLAIN_DELTA_BSDFS", "MirrorEmitters", "mirror_emitters", "mirror_reflection"]
+__all__ = [
+    "PROBES",
+    "PLAIN_DELTA_BSDFS",
+    "MirrorEmitters",
+    "mirror_emitters",
+    "mirror_reflection",
+    "prefiltered_allowed",
+]
 
 #: first-sample values probed in turn for a compound BSDF's delta branch: the
 #: midpoints of 8 strata of [0, 1), 0.5 first (a branch picked with
@@ -67,10 +74,16 @@ PLAIN_DELTA_BSDFS = ("SmoothConductor", "SmoothDielectric", "ThinDielectric", "S
 class MirrorEmitters:
     """What the mirror term of a scene needs: its infinite emitters (the
     ``mi.Emitter``\\ s among the scene's local emitters: a per-light breakdown
-    of one emitter keeps only that one) and the first-sample probes."""
+    of one emitter keeps only that one), the first-sample probes and, per
+    shape of ``loaded.shapes``, whether its BSDF's reflection of the
+    environment is the mirror term alone (a delta reflection lobe and no
+    glossy one: a prefiltered lookup of its local lobe — ``plastic``'s
+    coating, mapped as a Blinn-Phong lobe of α ≈ 2·10⁴ — would count the
+    mirror image twice)."""
 
     emitters: tuple
     probes: tuple[float, ...]
+    mirror_only: tuple[bool, ...] = ()
 
 
 def _delta_reflecting(bsdf) -> bool:
@@ -85,12 +98,24 @@ def mirror_emitters(loaded) -> MirrorEmitters | None:
     emitters = tuple(e.emitter for e in loaded.emitters if int(e.emitter.flags()) & infinite)
     if not emitters:
         return None
-    bsdfs = [sh.bsdf() for sh in loaded.shapes if sh.bsdf() is not None]
-    delta = [b for b in bsdfs if _delta_reflecting(b)]
+    bsdfs = [sh.bsdf() for sh in loaded.shapes]
+    delta = [b for b in bsdfs if b is not None and _delta_reflecting(b)]
     if not delta:
         return None
     plain = all(b.class_name() in PLAIN_DELTA_BSDFS for b in delta)
-    return MirrorEmitters(emitters, PROBES[:1] if plain else PROBES)
+    glossy = int(mi.BSDFFlags.Glossy)
+    only = tuple(
+        b is not None and _delta_reflecting(b) and not int(b.flags()) & glossy for b in bsdfs
+    )
+    return MirrorEmitters(emitters, PROBES[:1] if plain else PROBES, only)
+
+
+def prefiltered_allowed(mirror: MirrorEmitters, shape_index):
+    """Per lane: the prefiltered environment may reflect in the local lobe
+    (False on shapes whose environment reflection is the mirror term alone:
+    :class:`MirrorEmitters`)."""
+    table = mi.Bool(list(mirror.mirror_only))
+    return ~dr.gather(mi.Bool, table, shape_index)
 
 
 def environment_radiance(emitters, d, wavelengths, active):

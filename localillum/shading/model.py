@@ -89,6 +89,10 @@ class ShadingPoints:
     n_base: Any = None
     perturbed: Any = None
     terminator_a2: Any = None
+    #: the prefiltered environment reflects in the local lobe here (``Bool``
+    #: or True): False where the environment's reflection is the mirror
+    #: term of :mod:`localillum.renderer.mirror` alone
+    env_specular: Any = True
 
 
 @dataclass
@@ -680,7 +684,8 @@ def shade(
     if specular:  # the reflection of prefiltered environments, times A (specular occlusion ≈ AO)
         A = 1.0 if occlusion is None else occlusion
         for pf in lights.prefiltered:
-            L_s = L_s + prefiltered_specular(pts, n, pf, normalization, active) * A
+            on = active if pts.env_specular is True else active & pts.env_specular
+            L_s = L_s + prefiltered_specular(pts, n, pf, normalization, on) * A
     if lights.has_ambient:
         A = 1.0 if occlusion is None else occlusion
         L_amb = L_amb + K.ambient_term(pts.k_a, lights.ambient_radiance, A, active)
