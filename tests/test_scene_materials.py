@@ -346,9 +346,11 @@ def test_delta_only_bsdfs_are_exactly_black_and_say_what_is_not_modelled():
     for kind in ("conductor", "dielectric", "thindielectric"):
         m = mapped({"type": kind})
         assert m.mode == "exact" and m.kd_zero and not m.has_specular
-        assert "mirror image of area and environment lights" in " ".join(m.approximations)
+        text = " ".join(m.approximations)
+        assert "mirror image of the environment" in text and "rendered exactly" in text
+        assert "mirror image of area lights is not modelled" in text
         if kind != "conductor":  # issue 20 item 4: the transmission note carries its error
-            assert "ΔE2000 6.4 / 7.1 / 7.5 vs Mitsuba direct" in " ".join(m.approximations)
+            assert "ΔE2000 4.6 / 4.6 / 4.3 vs Mitsuba direct" in text
 
 
 def test_hand_rules_spot_values():

@@ -137,7 +137,8 @@ def scene_emitter(label: str, emitter, key: str, params: dict | None = None) -> 
             f"emitter '{eid}' (envmap): represented as --environment "
             "ambient (mean radiance × k_a), sh9 (9 SH irradiance coefficients, diffuse "
             "only) or directional (K shadowed directional lights from Mitsuba's "
-            "importance sampling); the background shows the map exactly"
+            "importance sampling); the background, and its mirror image in delta-reflection "
+            "lobes (smooth conductors, dielectrics, plastic's coating), show the map exactly"
         )
         return SceneEmitter(key, "environment", emitter, area_where=where, note=note)
     if kind == "directionalarea":

@@ -302,8 +302,8 @@ def _seen_through_notes(infos, shapes) -> list[str]:
     """A note when a visible background (``envmap``, ``constant``) lies behind
     a delta-transmission surface (``dielectric``, ``thindielectric``, …):
     neither Mitsuba ``direct`` nor the local model shows it through the
-    glass, where a user expects it, and the local model also lacks the
-    background's mirror image that ``direct`` draws there."""
+    glass, where a user expects it (the background's mirror image in the
+    surface both draw: :mod:`localillum.renderer.mirror`)."""
     import mitsuba as mi
 
     backgrounds = [e for e in infos if e.kind in ("environment", "ambient") and not e.is_delta]
@@ -321,8 +321,8 @@ def _seen_through_notes(infos, shapes) -> list[str]:
     kinds = ", ".join(sorted({_plugin_name(e.emitter) or e.kind for e in backgrounds}))
     return [
         f"the background ({kinds}) behind {', '.join(through[:2])}{more} (delta "
-        "transmission) is not seen through it, as in Mitsuba's direct integrator, and its "
-        "mirror image in that surface, which Mitsuba shows, is not modelled"
+        "transmission) is not seen through it, as in Mitsuba's direct integrator; its "
+        "mirror image in that surface is rendered, as Mitsuba does"
     ]
 
 

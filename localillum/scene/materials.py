@@ -30,8 +30,9 @@ per shape. Three ways to get them (``RenderConfig.materials``):
   reflectance → its mean (recorded).
 - ``conductor``, ``dielectric``, ``thindielectric``: delta lobes only, which
   have no response to point, spot or directional lights in Mitsuba either:
-  k_d = k_s = 0 is exact there (recorded: the mirror image of area and
-  environment lights is not modelled).
+  k_d = k_s = 0 is exact there. Under an environment their mirror image is
+  the renderer's mirror term (:mod:`localillum.renderer.mirror`, exact for
+  the delta reflection); of area lights it is not modelled (recorded).
 - ``twosided``: its (front) BSDF, two-sided; ``normalmap`` / ``bumpmap`` /
   ``mask``: the nested BSDF's material, their perturbed normal and opacity
   evaluated per point exactly as Mitsuba does (:mod:`localillum.scene.surfaces`,
@@ -162,8 +163,11 @@ _DELTA_ONLY = {
     "dielectric": ("int_ior", "ext_ior", "specular_reflectance", "specular_transmittance"),
     "thindielectric": ("int_ior", "ext_ior", "specular_reflectance", "specular_transmittance"),
 }
-_MIRROR_NOT_MODELLED = (
-    "the mirror image of area and environment lights (delta lobe) is not modelled"
+_MIRROR_NOTE = (
+    "the mirror image of the environment (envmap, constant) in the delta lobe is rendered "
+    "exactly (Mitsuba's bsdf.sample of the delta reflection × the environment along the "
+    "mirror direction, occluded when shadows are on: renderer/mirror.py); the mirror image "
+    "of area lights is not modelled"
 )
 
 
@@ -559,7 +563,7 @@ def _wrapped_material(label: str, shape, bsdf, two_sided: bool = False) -> Shape
             f"{kind} → black under point/spot/directional lights (exact: delta lobes only)",
             mode="exact",
             kd_scale=0.0,
-            extra=[f"{kind}'s {names} shape only its delta lobes: {_MIRROR_NOT_MODELLED}"]
+            extra=[f"{kind}'s {names} shape only its delta lobes: {_MIRROR_NOTE}"]
             + _transmission_notes(inner),
         )
     if kind in ("roughplastic", "plastic"):
@@ -580,7 +584,7 @@ def _wrapped_material(label: str, shape, bsdf, two_sided: bool = False) -> Shape
             r.notes.append(
                 "plastic's delta coating is drawn as a Blinn-Phong lobe of α_b = 0.01: Mitsuba "
                 "shows it from no point/spot/directional light (fitted: k_s = 0, exact); "
-                + _MIRROR_NOT_MODELLED
+                + _MIRROR_NOTE
             )
         else:
             r.distribution()
@@ -630,16 +634,16 @@ def _wrapped_material(label: str, shape, bsdf, two_sided: bool = False) -> Shape
 # ----------------------------------------------------------------- fitted materials
 
 
-#: the measured error of what a smooth dielectric's local material leaves out
-#: (tools/delta_environment.py on the documentation envmap scenes, 120×90,
-#: default environment, against a 256-spp Mitsuba direct reference)
+#: the measured error of a smooth dielectric's local material under an
+#: environment (tools/delta_environment.py on the documentation envmap scenes,
+#: 120×90, default configuration, against a 256-spp Mitsuba direct reference)
 _DIELECTRIC_MEASURED = (
     "measured under an environment (documentation scenes glass, thin glass, diamond): "
-    "ΔE2000 6.4 / 7.1 / 7.5 vs Mitsuba direct, 4.6 / 4.6 / 4.3 with the environment's "
-    "Fresnel mirror reflection, which is the missing part; Mitsuba direct shows no "
-    "transmission through these closed meshes (the transmitted ray meets the object), "
-    "and adding the environment along the transmitted direction unoccluded (a "
-    "thin-surface approximation) would raise ΔE2000 to 17 / 21 / 9"
+    "ΔE2000 4.6 / 4.6 / 4.3 vs Mitsuba direct with the environment's Fresnel mirror "
+    "reflection (6.4 / 7.1 / 7.5 without it); Mitsuba direct shows no transmission through "
+    "these closed meshes (the transmitted ray meets the object), and adding the environment "
+    "along the transmitted direction unoccluded (a thin-surface approximation) would raise "
+    "ΔE2000 to 17 / 21 / 9 (measured with the tool's earlier version, at 2ab24ef)"
 )
 
 
@@ -666,7 +670,7 @@ def _fit_notes(bsdf, point_fit=None) -> list[str]:
     flags = int(bsdf.flags())
     notes = []
     if flags & int(mi.BSDFFlags.DeltaReflection):
-        notes.append(f"{kind} has a delta reflection lobe: {_MIRROR_NOT_MODELLED}")
+        notes.append(f"{kind} has a delta reflection lobe: {_MIRROR_NOTE}")
     notes += _transmission_notes(bsdf)
     if flags & int(mi.BSDFFlags.Anisotropic):
         notes.append(f"{kind} is anisotropic: fitted by one isotropic lobe")
