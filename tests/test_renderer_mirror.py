@@ -280,3 +280,16 @@ def test_a_glossy_lobe_beside_the_mirror_keeps_its_prefiltered_reflection(tmp_pa
     loaded = load_scene(str(mirror_sphere_scene(tmp_path, bsdf, ("envmap",))))
     m = mirror_emitters(loaded)
     assert m.mirror_only == (False, False) and len(m.probes) == len(PROBES)
+
+
+@pytest.mark.parametrize("bsdf", [GOLD, '<bsdf type="thindielectric"/>', '<bsdf type="plastic"/>'])
+def test_validate_never_calls_a_delta_bsdf_an_implementation(tmp_path, bsdf):
+    """A delta BSDF under a constant background and a point light is not
+    checked as exact (docstring of ``is_implementation``: transmission and
+    blends are not), whatever the configuration."""
+    from localillum.validation import sweep
+
+    loaded = load_scene(str(mirror_sphere_scene(tmp_path, bsdf, ("constant", "point"))))
+    an = sweep.analyze(loaded, probe=False)
+    for cfg in (RenderConfig(), RenderConfig(ao_samples=16), RenderConfig(ao_samples=64)):
+        assert not sweep.is_implementation(an, cfg)

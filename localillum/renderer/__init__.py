@@ -681,6 +681,8 @@ def _cost(prep: _Prepared) -> float:
     shadows (only the first launch's size; later ones are timed)."""
     c = prep.cfg
     rays = prep.lights.count * (2 if c.shadows else 1) + 2 * (prep.ao_samples if prep.use_ao else 0)
+    if prep.mirror is not None:  # the delta sample(s) and the reflection's visibility ray
+        rays += len(prep.mirror.probes) + (1 if c.shadows else 0)
     return max(1.0, (1 + rays) / 9)
 
 

@@ -498,6 +498,17 @@ def is_implementation(an: SceneAnalysis, c: RenderConfig) -> bool:
     The classic normalization and forced lobes are exact too when no material
     has a specular lobe (classic diffuse is Lambert's E/π·k_d·cos θ) and no
     light has a per-light ambient term.
+
+    BSDFs with delta lobes (``conductor``, ``dielectric``, ``thindielectric``,
+    ``plastic``) are never exact materials here, although the environment's
+    mirror image in them is Mitsuba's own delta sample
+    (:mod:`localillum.renderer.mirror`): ``direct`` sees a ``constant``
+    background *through* delta transmission where the transmitted ray
+    escapes (open surfaces, thin dielectrics), which the local model does
+    not draw, and Mitsuba 3.9's ``blendbsdf`` sample of a delta branch mixes
+    its probability with the other branch's continuous pdf, so ``direct``
+    reads less than the blend's own reflectance (measured at blend weight
+    0.5 over a smooth conductor and a black diffuse: 0.83×).
     """
     if not an.exact_materials or an.has_area or an.has_envmap:
         return False
