@@ -270,6 +270,13 @@ def test_prefiltered_does_not_count_the_mirror_twice(tmp_path):
         spec[mode] = render(loaded, cfg).layers["specular"][ball]
     assert spec["sh9"].mean() > 0.01
     np.testing.assert_array_equal(spec["prefiltered"], spec["sh9"])
+    # the fitted plastic's lobe is fitted to bsdf.eval (no delta lobe: it
+    # carries the diffuse term) and keeps its prefiltered reflection
+    fit = {}
+    for mode in ("sh9", "prefiltered"):
+        cfg = RenderConfig(environment=mode, materials="fitted", layers="specular")
+        fit[mode] = render(loaded, cfg).layers["specular"][ball]
+    assert fit["prefiltered"].mean() > fit["sh9"].mean() + 0.01
 
 
 def test_a_glossy_lobe_beside_the_mirror_keeps_its_prefiltered_reflection(tmp_path):

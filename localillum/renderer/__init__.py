@@ -50,7 +50,13 @@ from .elements import (
     shade_elements,
 )
 from .environment import environment_lights
-from .mirror import MirrorEmitters, mirror_emitters, mirror_reflection, prefiltered_allowed
+from .mirror import (
+    MirrorEmitters,
+    coat_lobes,
+    mirror_emitters,
+    mirror_reflection,
+    prefiltered_allowed,
+)
 from .occlusion import AO_STREAM, ambient_occlusion, ao_variance, lane_rng, visibility
 from .point_materials import MaterialTable, material_table, point_materials
 from .shadow_table import ShadowTable, table_bytes
@@ -269,6 +275,10 @@ class _Prepared:
     #: the environment's mirror reflection in delta-reflection lobes
     #: (:mod:`.mirror`; ``None``: the scene has no such lobe or no environment)
     mirror: MirrorEmitters | None = None
+    #: per shape: the prefiltered environment skips its local lobe, which
+    #: stands for the mirror term's delta reflection (:func:`.mirror.coat_lobes`;
+    #: ``None``: no such shape or no prefiltered environment)
+    coat: tuple[bool, ...] | None = None
 
 
 def _mirror(loaded: LoadedScene) -> MirrorEmitters | None:
@@ -345,6 +355,8 @@ def _prepare(loaded: LoadedScene, cfg: RenderConfig, frame: Frame) -> _Prepared:
         emission=not loaded.hide_emitters and bool(loaded.light_kinds & set(VISIBLE_KINDS)),
         mirror=_mirror(loaded),
     )
+    if prep.mirror is not None and lights.prefiltered:
+        prep.coat = coat_lobes(prep.mirror, prep.table.materials)
     if cfg.shading != "phong":
         prep.elements = shade_elements(loaded, prep, frame)
     return prep
@@ -409,8 +421,8 @@ def _surface_values(loaded: LoadedScene, prep: _Prepared, hit: Hit, rng):
         k_d = si.bsdf().eval_diffuse_reflectance(si, valid)
         k_d = dr.select(valid, k_d, 0)
         mat = point_materials(table, hit.shape_index, k_d, si, valid)
-        if prep.mirror is not None and lights.prefiltered:
-            mat["env_specular"] = prefiltered_allowed(prep.mirror, hit.shape_index)
+        if prep.coat is not None:
+            mat["env_specular"] = prefiltered_allowed(prep.coat, hit.shape_index)
         sp = surface_points(loaded, si, hit.v, hit.shape_index, valid, mat["two_sided"])
         mat["two_sided"] = sp.two_sided
         pts = ShadingPoints(

@@ -302,8 +302,8 @@ def shade_elements(loaded, prep, frame) -> ElementShade:
     esi = _surface_interaction(p, n, uv, mi.Vector3f(v), frame.sensor.shutter_open())
     k_d = _element_kd(loaded, shape_index, esi)
     mat = point_materials(table, shape_index, k_d, esi, True)
-    if prep.mirror is not None and lights.prefiltered:  # the mirror term's own (.mirror)
-        mat["env_specular"] = prefiltered_allowed(prep.mirror, shape_index)
+    if prep.coat is not None:  # lobes standing for the mirror term's reflection (.mirror)
+        mat["env_specular"] = prefiltered_allowed(prep.coat, shape_index)
     pts = ShadingPoints(p=p, n=n, v=mi.Vector3f(v), valid=lit, **mat)
     at_fragment = cfg.visibility == "fragment"
     fragment_shadows = cfg.shadows and at_fragment

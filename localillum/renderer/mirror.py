@@ -49,6 +49,7 @@ from dataclasses import dataclass
 
 import drjit as dr
 import mitsuba as mi
+import numpy as np
 
 from ..shading import kernels as K
 
@@ -58,6 +59,7 @@ __all__ = [
     "MirrorEmitters",
     "mirror_emitters",
     "mirror_reflection",
+    "coat_lobes",
     "prefiltered_allowed",
 ]
 
@@ -77,9 +79,8 @@ class MirrorEmitters:
     of one emitter keeps only that one), the first-sample probes and, per
     shape of ``loaded.shapes``, whether its BSDF's reflection of the
     environment is the mirror term alone (a delta reflection lobe and no
-    glossy one: a prefiltered lookup of its local lobe — ``plastic``'s
-    coating, mapped as a Blinn-Phong lobe of α ≈ 2·10⁴ — would count the
-    mirror image twice)."""
+    glossy one: a lobe that stands for it would count the mirror image twice
+    under a prefiltered environment, :func:`coat_lobes`)."""
 
     emitters: tuple
     probes: tuple[float, ...]
@@ -110,12 +111,25 @@ def mirror_emitters(loaded) -> MirrorEmitters | None:
     return MirrorEmitters(emitters, PROBES[:1] if plain else PROBES, only)
 
 
-def prefiltered_allowed(mirror: MirrorEmitters, shape_index):
+def coat_lobes(mirror: MirrorEmitters, materials) -> tuple[bool, ...] | None:
+    """Per shape: its local lobe stands for the delta reflection the mirror
+    term already draws — a *mapped* material (``plastic``'s coating drawn as
+    a Blinn-Phong lobe of α ≈ 2·10⁴) on a BSDF whose environment reflection
+    is the mirror term alone (:class:`MirrorEmitters`). A fitted material's
+    lobe is fitted to ``bsdf.eval``, which has no delta lobe (for ``plastic``
+    it carries the diffuse term), so it keeps its prefiltered reflection.
+    ``None`` when no shape is such (the kernels are then unchanged)."""
+    out = tuple(
+        bool(only) and m.mode == "mapped" and bool(np.any(np.asarray(m.k_s) > 0))
+        for only, m in zip(mirror.mirror_only, materials)
+    )
+    return out if any(out) else None
+
+
+def prefiltered_allowed(coat: tuple[bool, ...], shape_index):
     """Per lane: the prefiltered environment may reflect in the local lobe
-    (False on shapes whose environment reflection is the mirror term alone:
-    :class:`MirrorEmitters`)."""
-    table = mi.Bool(list(mirror.mirror_only))
-    return ~dr.gather(mi.Bool, table, shape_index)
+    (False on the shapes of :func:`coat_lobes`)."""
+    return ~dr.gather(mi.Bool, mi.Bool(list(coat)), shape_index)
 
 
 def environment_radiance(emitters, d, wavelengths, active):
