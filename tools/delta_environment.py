@@ -20,12 +20,15 @@ from __future__ import annotations
 import argparse
 import json
 import os
+import statistics
 import time
 
 import localillum  # noqa: F401  (finds libLLVM before Dr.Jit loads: import it first)
 
 RES = (120, 90)
 REF_SPP = 256
+#: timed renders per configuration and variant (median reported)
+REPEATS = 5
 
 
 def main(argv=None) -> None:
@@ -41,6 +44,7 @@ def main(argv=None) -> None:
     ap = argparse.ArgumentParser()
     ap.add_argument("scenes", nargs="+")
     ap.add_argument("--modes", default="sh9")
+    ap.add_argument("--materials", default="auto")
     args = ap.parse_args(argv)
     root = os.environ.get("MITSUBA_DATA", "/work/shared/scenes/mitsuba-data")
     on = R._mirror
@@ -48,21 +52,30 @@ def main(argv=None) -> None:
         loaded = load_scene(f"{root}/docs/scenes/{name}", {"spp": "16"})
         ref = get_reference(loaded, REF_SPP, 0, resolution=RES).image
         for mode in args.modes.split(","):
-            cfg = RenderConfig(resolution=RES, environment=mode)
-            row = {}
-            for label, fn in (("before", lambda loaded: None), ("after", on)):
+            cfg = RenderConfig(resolution=RES, environment=mode, materials=args.materials)
+            row, images, times = {}, {}, {"before": [], "after": []}
+            fns = (("before", lambda loaded: None), ("after", on))
+            for label, fn in fns:  # warm: kernel compilation, caches
                 R._mirror = fn
                 loaded.caches.clear()
-                render(loaded, cfg)  # warm (kernel compilation)
-                t0 = time.perf_counter()
-                img = render(loaded, cfg).beauty
+                images[label] = render(loaded, cfg).beauty
+            for _ in range(REPEATS):  # interleaved, so machine load hits both alike
+                for label, fn in fns:
+                    R._mirror = fn
+                    loaded.caches.clear()
+                    render(loaded, cfg)  # the caches (SH grid, prefilter) rebuilt
+                    t0 = time.perf_counter()
+                    render(loaded, cfg)
+                    times[label].append(time.perf_counter() - t0)
+            for label, img in images.items():
                 row[label] = {
                     "delta_e2000": round(delta_e2000_mean(img, ref), 3),
                     "mean_ratio": round(float(img.mean() / ref.mean()), 3),
-                    "render_s": round(time.perf_counter() - t0, 4),
+                    "render_s": round(statistics.median(times[label]), 4),
                 }
+            row["time_ratio"] = round(row["after"]["render_s"] / row["before"]["render_s"], 3)
             R._mirror = on
-            print(name, mode, json.dumps(row), flush=True)
+            print(name, mode, args.materials, json.dumps(row), flush=True)
 
 
 if __name__ == "__main__":
