@@ -22,6 +22,9 @@ of four ways, each a render-time setting:
   environment analogue of an area light as K point lights). Deterministic by
   seed.
 
+In every mode, the environment's mirror image in delta-reflection lobes is
+added by :mod:`.mirror` (``envmap.eval`` along the reflected direction).
+
 The integrals (mean, SH projection) are a product quadrature over the
 sphere in the *emitter's* frame: :data:`SUBDIVISIONS` × the map's texel grid
 in each axis, cells uniform in θ and φ, each cell with 2 Gauss–Legendre nodes
