@@ -300,3 +300,30 @@ def test_validate_never_calls_a_delta_bsdf_an_implementation(tmp_path, bsdf):
     an = sweep.analyze(loaded, probe=False)
     for cfg in (RenderConfig(), RenderConfig(ao_samples=16), RenderConfig(ao_samples=64)):
         assert not sweep.is_implementation(an, cfg)
+
+
+def test_many_samples_and_tiles_carry_the_term(tmp_path):
+    """At spp > 1 the term is inside the sample loop: tiles and sample
+    batches give the same bits as one launch, and the ball keeps the
+    pixel-centre render's brightness (same mirror, jittered samples)."""
+    from localillum.renderer.tiles import LaunchLimits
+
+    loaded = load_scene(str(mirror_sphere_scene(tmp_path, GOLD, ("envmap",))))
+    ball = _ball_pixels(loaded, loaded.resolution())
+    cfg = RenderConfig(spp=4)
+    one = render(loaded, cfg, limits=LaunchLimits.one_launch()).beauty
+    tiled = render(loaded, cfg, limits=LaunchLimits(lanes=37, samples=2, seconds=None)).beauty
+    np.testing.assert_array_equal(one, tiled)
+    # under the constant sky the mirror is smooth (F(θ)·L): the pixel means
+    # over jittered samples are those at the pixel centres (the envmap's
+    # small bright sun is not: its reflection is aliased at pixel centres)
+    loaded = load_scene(str(mirror_sphere_scene(tmp_path, GOLD, ("constant",))))
+    one = render(loaded, cfg).beauty
+    centre = render(loaded, RenderConfig()).beauty
+    # the ball's interior (its edge pixels' samples also see the sky)
+    inner = ball.copy()
+    for axis in (0, 1):
+        for shift in (1, -1):
+            inner &= np.roll(ball, shift, axis)
+    assert inner.sum() > 50 and centre[inner].mean() > 0.05
+    assert one[inner].mean() == pytest.approx(centre[inner].mean(), rel=0.05)
