@@ -50,6 +50,13 @@ from .elements import (
     shade_elements,
 )
 from .environment import environment_lights
+from .mirror import (
+    MirrorEmitters,
+    coat_lobes,
+    mirror_emitters,
+    mirror_reflection,
+    prefiltered_allowed,
+)
 from .occlusion import AO_STREAM, ambient_occlusion, ao_variance, lane_rng, visibility
 from .point_materials import MaterialTable, material_table, point_materials
 from .shadow_table import ShadowTable, table_bytes
@@ -265,6 +272,21 @@ class _Prepared:
     #: shadow rays traced once for a sweep's configurations on a shared
     #: G-buffer (:mod:`.shadow_table`; used only with that G-buffer)
     shadow_table: ShadowTable | None = None
+    #: the environment's mirror reflection in delta-reflection lobes
+    #: (:mod:`.mirror`; ``None``: the scene has no such lobe or no environment)
+    mirror: MirrorEmitters | None = None
+    #: per shape: the prefiltered environment skips its local lobe, which
+    #: stands for the mirror term's delta reflection (:func:`.mirror.coat_lobes`;
+    #: ``None``: no such shape or no prefiltered environment)
+    coat: tuple[bool, ...] | None = None
+
+
+def _mirror(loaded: LoadedScene) -> MirrorEmitters | None:
+    """The scene's mirror-term emitters (cached: it reads every shape's BSDF)."""
+    cache = loaded.caches.setdefault("mirror", {})
+    if "m" not in cache:
+        cache["m"] = mirror_emitters(loaded)
+    return cache["m"]
 
 
 def _packed_lights(loaded: LoadedScene, cfg: RenderConfig) -> PackedLights:
@@ -331,7 +353,10 @@ def _prepare(loaded: LoadedScene, cfg: RenderConfig, frame: Frame) -> _Prepared:
         (lights.has_ambient or lights.has_sh) and rays > 0,
         ao_samples=rays,
         emission=not loaded.hide_emitters and bool(loaded.light_kinds & set(VISIBLE_KINDS)),
+        mirror=_mirror(loaded),
     )
+    if prep.mirror is not None and lights.prefiltered:
+        prep.coat = coat_lobes(prep.mirror, prep.table.materials)
     if cfg.shading != "phong":
         prep.elements = shade_elements(loaded, prep, frame)
     return prep
@@ -396,6 +421,8 @@ def _surface_values(loaded: LoadedScene, prep: _Prepared, hit: Hit, rng):
         k_d = si.bsdf().eval_diffuse_reflectance(si, valid)
         k_d = dr.select(valid, k_d, 0)
         mat = point_materials(table, hit.shape_index, k_d, si, valid)
+        if prep.coat is not None:
+            mat["env_specular"] = prefiltered_allowed(prep.coat, hit.shape_index)
         sp = surface_points(loaded, si, hit.v, hit.shape_index, valid, mat["two_sided"])
         mat["two_sided"] = sp.two_sided
         pts = ShadingPoints(
@@ -445,6 +472,9 @@ def _surface_values(loaded: LoadedScene, prep: _Prepared, hit: Hit, rng):
             parts = [x * opacity for x in parts]
             if variance is not None:
                 variance = variance * (opacity * opacity)
+    if prep.mirror is not None:  # Mitsuba's sample of a mask's delta branch has its opacity
+        mirror = mirror_reflection(loaded.mi_scene, si, prep.mirror, cfg.shadows, valid)
+        parts = [parts[0], parts[1], parts[2] + mirror]
 
     def z(x):
         return dr.select(valid, x, 0)
@@ -663,6 +693,8 @@ def _cost(prep: _Prepared) -> float:
     shadows (only the first launch's size; later ones are timed)."""
     c = prep.cfg
     rays = prep.lights.count * (2 if c.shadows else 1) + 2 * (prep.ao_samples if prep.use_ao else 0)
+    if prep.mirror is not None:  # the delta sample(s) and the reflection's visibility ray
+        rays += len(prep.mirror.probes) + (1 if c.shadows else 0)
     return max(1.0, (1 + rays) / 9)
 
 
