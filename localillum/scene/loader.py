@@ -393,14 +393,19 @@ class EmitterScenes:
     number of emitters (renders under :meth:`calls`). Its images are bit-identical to
     :func:`scene_copy_with_emitter`'s (tests/test_reference_per_emitter.py).
     A scene with area lights (a shape and its emitter are one object: the
-    shape cannot be shared without its light): :func:`scene_copy_with_emitter`,
+    shape cannot be shared without its light) or with instances (their shape
+    groups are not among the scene's shapes): :func:`scene_copy_with_emitter`,
     the source instantiated again per emitter.
     """
 
     def __init__(self, loaded: LoadedScene):
         self.loaded = loaded
         shapes = list(loaded.mi_scene.shapes())
-        self.shared = all(sh.emitter() is None for sh in shapes)
+        # an instance refers to its shape group, which load_dict cannot take
+        # from the loaded scene ("Couldn't find key"): instantiate as for area lights
+        self.shared = all(
+            sh.emitter() is None and sh.class_name() != "Instance" for sh in shapes
+        )
         self._shapes = shapes
         self._emitters = {e.key: e.emitter for e in loaded.emitters}
 
