@@ -403,9 +403,7 @@ class EmitterScenes:
         shapes = list(loaded.mi_scene.shapes())
         # an instance refers to its shape group, which load_dict cannot take
         # from the loaded scene ("Couldn't find key"): instantiate as for area lights
-        self.shared = all(
-            sh.emitter() is None and sh.class_name() != "Instance" for sh in shapes
-        )
+        self.shared = all(sh.emitter() is None and sh.class_name() != "Instance" for sh in shapes)
         self._shapes = shapes
         self._emitters = {e.key: e.emitter for e in loaded.emitters}
 
