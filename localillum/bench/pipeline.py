@@ -20,7 +20,6 @@ from __future__ import annotations
 
 import os
 import statistics
-import subprocess
 import sys
 import tempfile
 import time
@@ -28,7 +27,7 @@ from pathlib import Path
 
 from .config import BenchConfig
 from .measure import _measure, _stats, bench_scene
-from .probes import CHECKOUT, STARTUP_CODE, cli, python_env
+from .probes import STARTUP_CODE, cli, python_env, wall_time
 
 #: Mitsuba ``direct`` as the references use it (docs/design.md §3)
 _DIRECT = {"type": "direct", "hide_emitters": True, "emitter_samples": 1, "bsdf_samples": 1}
@@ -182,16 +181,6 @@ def _manifest(scene: str, resolution: tuple[int, int], exponents: list[float]) -
     )
 
 
-def _wall(cmd: list[str], env: dict) -> float:
-    t0 = time.perf_counter()
-    p = subprocess.run(cmd, env=env, capture_output=True, text=True, cwd=CHECKOUT)
-    t = time.perf_counter() - t0
-    if p.returncode != 0:
-        tail = " ".join(p.stderr.strip().splitlines()[-2:])[:300]
-        raise RuntimeError(f"bench: {' '.join(cmd[2:4])} failed ({p.returncode}): {tail}")
-    return t
-
-
 def _sweep_section(cfg: BenchConfig, variant: str, step) -> dict:
     """One batch of ``sweep_jobs`` exponents vs as many single-job batches."""
     import drjit as dr
@@ -216,8 +205,8 @@ def _sweep_section(cfg: BenchConfig, variant: str, step) -> dict:
             m = t / f"single{k}.toml"
             m.write_text(_manifest(scene, size, [e]))
             cmd = [py, "-m", "localillum", "batch", str(m), "-o", str(t / f"single{k}")]
-            singles.append(_wall([*cmd, "--variant", variant], env))
-            startups.append(_wall(startup_cmd, env))  # interleaved: the same load
+            singles.append(wall_time([*cmd, "--variant", variant], env))
+            startups.append(wall_time(startup_cmd, env))  # interleaved: the same load
 
         def batch(label: str) -> None:
             step(f"sweep: {n} jobs in one batch ({label})")

@@ -40,6 +40,18 @@ def python_env() -> dict:
     return env
 
 
+def wall_time(cmd: list[str], env: dict) -> float:
+    """Wall time [s] of ``cmd``, a child process started in :data:`CHECKOUT`
+    (a failure is an error of the bench)."""
+    t0 = time.perf_counter()
+    p = subprocess.run(cmd, env=env, capture_output=True, text=True, cwd=CHECKOUT)
+    t = time.perf_counter() - t0
+    if p.returncode != 0:
+        tail = " ".join(p.stderr.strip().splitlines()[-2:])[:300]
+        raise RuntimeError(f"bench: {' '.join(cmd[1:5])} failed ({p.returncode}): {tail}")
+    return t
+
+
 def _run_child(cmd: list[str], env: dict, tmp: str) -> tuple[int, str, str, int]:
     """Run ``cmd``: its exit status, stdout, stderr and peak RSS [B].
 

@@ -36,7 +36,7 @@ from pathlib import Path
 
 from .config import BenchConfig
 from .measure import _stats
-from .probes import CHECKOUT, python_env
+from .probes import CHECKOUT, python_env, wall_time
 
 #: the film size the start-up of a process is measured at ("net of an 8×8 run")
 SMALL = (8, 8)
@@ -148,17 +148,6 @@ mi.Bitmap(img).write(out)
 _CWD = CHECKOUT
 
 
-def _wall(cmd: list[str], env: dict) -> float:
-    """Wall time [s] of ``cmd`` (a child process; a failure is an error of the bench)."""
-    t0 = time.perf_counter()
-    p = subprocess.run(cmd, env=env, capture_output=True, text=True, cwd=_CWD)
-    t = time.perf_counter() - t0
-    if p.returncode != 0:
-        tail = " ".join(p.stderr.strip().splitlines()[-2:])[:300]
-        raise RuntimeError(f"bench: {' '.join(cmd[1:5])} failed ({p.returncode}): {tail}")
-    return t
-
-
 def _mitsuba_env() -> dict:
     """A plain-Mitsuba child's environment: the libLLVM localillum found (a
     Mitsuba user on this machine sets ``DRJIT_LIBLLVM_PATH`` by hand)."""
@@ -178,10 +167,10 @@ def _interleaved(cases: dict[str, Callable[[], tuple[list[str], dict]]], cfg: Be
     times: dict[str, list[float]] = {k: [] for k in cases}
     names, runs = list(cases), cfg.process_runs
     for k in names if cfg.process_warmup else ():  # kernels into Dr.Jit's disk cache
-        _wall(*cases[k]())
+        wall_time(*cases[k]())
     for r in range(runs):
         for k in names[r % len(names) :] + names[: r % len(names)]:
-            times[k].append(_wall(*cases[k]()))
+            times[k].append(wall_time(*cases[k]()))
     return {k: _stats(v) for k, v in times.items()}
 
 
