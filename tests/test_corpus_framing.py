@@ -34,22 +34,15 @@ run alone (``-k NAME``) is always rendered.
 
 from __future__ import annotations
 
-import importlib.util
+import contextlib
 import os
 import re
-import sys
 from pathlib import Path
 
 import numpy as np
 import pytest
+from test_corpus import CORPUS, SCENES, corpus_table  # the corpus walk's tool and scenes
 
-_TOOL = Path(__file__).resolve().parents[1] / "tools" / "corpus_table.py"
-_spec = importlib.util.spec_from_file_location("corpus_table", _TOOL)
-corpus_table = sys.modules.setdefault("corpus_table", importlib.util.module_from_spec(_spec))
-_spec.loader.exec_module(corpus_table)
-
-CORPUS = corpus_table.find_corpus()
-SCENES = sorted(p.name for p in CORPUS.glob("*.xml")) if CORPUS else []
 #: films of an aspect ratio none of the corpus' films has (4:3, 1:1, 3:2);
 #: 4 × 4 blocks of 8 × 4 and 4 × 8 pixels
 RESOLUTIONS = ((32, 16), (16, 32))
@@ -103,6 +96,22 @@ def load_with_defines(scene: Path):
             defines[m.group(1)] = corpus_table.PARAMETER_VALUES.get(m.group(1), "1")
 
 
+@contextlib.contextmanager
+def _files_of(scene: Path):
+    """Mitsuba's file resolver with the scene's folder first (as
+    ``mi.load_file`` has it while it parses and instantiates)."""
+    import mitsuba as mi
+
+    resolver = mi.FileResolver(mi.file_resolver())
+    resolver.prepend(str(scene.parent))
+    previous = mi.file_resolver()
+    mi.set_file_resolver(resolver)
+    try:
+        yield
+    finally:
+        mi.set_file_resolver(previous)
+
+
 def mitsuba_scene(scene: Path, resolution: tuple[int, int], defines: dict):
     """The scene as Mitsuba loads it with its film ``resolution`` pixels
     (``mi.load_file(optimize=False)`` with the film node's ``width`` and
@@ -111,11 +120,7 @@ def mitsuba_scene(scene: Path, resolution: tuple[int, int], defines: dict):
 
     config = mi.parser.ParserConfig(mi.variant())
     config.merge_equivalent = config.merge_meshes = False
-    resolver = mi.FileResolver(mi.file_resolver())
-    resolver.prepend(str(scene.parent))
-    previous = mi.file_resolver()
-    mi.set_file_resolver(resolver)
-    try:
+    with _files_of(scene):
         state = mi.parser.parse_file(config, str(scene), **defines)
         films = [n for n in state.nodes if n.type == mi.ObjectType.Film]
         assert len(films) == 1, f"{scene.name}: {len(films)} films"
@@ -124,8 +129,6 @@ def mitsuba_scene(scene: Path, resolution: tuple[int, int], defines: dict):
         hide = bool(integrators[0].props.get("hide_emitters", False)) if integrators else False
         mi.parser.transform_all(config, state)
         loaded = mi.parser.instantiate(config, state)
-    finally:
-        mi.set_file_resolver(previous)
     return loaded, hide
 
 
@@ -142,15 +145,8 @@ def sensor_signature(scene: Path, defines: dict) -> str:
     every film size alike."""
     import mitsuba as mi
 
-    config = mi.parser.ParserConfig(mi.variant())
-    resolver = mi.FileResolver(mi.file_resolver())
-    resolver.prepend(str(scene.parent))
-    previous = mi.file_resolver()
-    mi.set_file_resolver(resolver)
-    try:
-        state = mi.parser.parse_file(config, str(scene), **defines)
-    finally:
-        mi.set_file_resolver(previous)
+    with _files_of(scene):
+        state = mi.parser.parse_file(mi.parser.ParserConfig(mi.variant()), str(scene), **defines)
     kinds = (mi.ObjectType.Sensor, mi.ObjectType.Film)
     props = [repr(n.props) for n in state.nodes if n.type in kinds]
     return re.sub(r".*resolved ref.*\n?", "", "\n".join(props))
