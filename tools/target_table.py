@@ -125,15 +125,16 @@ def markdown(rows: list[dict]) -> str:
 
 
 def scaled_resolution(scene: str, side: int) -> str | None:
-    """``"WxH"``: the scene's film scaled to ``side`` on its long side."""
+    """``"WxH"``: the scene's film scaled to ``side`` on its long side, as
+    validate's ``--max-side`` scales it (:func:`localillum.validation.sweep.downscale`)."""
     import localillum as li
+    from localillum.validation.sweep import downscale
 
     try:
-        w, h = li.load(scene).resolution
+        w, h = downscale(li.load(scene).resolution, side)
     except li.BadInputError:
         return None  # validate names the problem
-    s = min(1.0, side / max(w, h))
-    return f"{max(1, round(w * s))}x{max(1, round(h * s))}"
+    return f"{w}x{h}"
 
 
 def run_scene(scene: str, out: Path, extra: list[str], side: int | None = None) -> dict:
