@@ -15,6 +15,7 @@ Every message is one line; bad input is exit 2 with nothing destroyed.
 
 from __future__ import annotations
 
+import concurrent.futures
 import hashlib
 import json
 import os
@@ -682,6 +683,52 @@ def test_a_lost_dask_worker_or_scheduler_is_one_line_and_resume_is_identical(tmp
         lines = [ln for ln in err.splitlines() if ln.strip()]
         assert len([ln for ln in lines if "error" in ln]) == 1, err
         assert "scheduler" in err and "Traceback" not in err and len(lines) <= 3, err
+    finally:
+        for proc in procs:
+            _stop(proc)
+
+
+@pytest.mark.slow
+def test_a_result_held_by_a_lost_worker_is_not_waited_for_forever():
+    """A task done on a worker that is then killed before its result is
+    gathered (the race CI hit: the batch hung past its --worker-timeout in
+    ``fut.result()``, which waits for the task to run again): the result is
+    "not yet" within the poll interval, and the batch's loop goes on counting
+    the time with no worker."""
+    pytest.importorskip("distributed")
+    from distributed import Client
+
+    from localillum.batch import cluster
+
+    port = _free_port()
+    scheduler = _spawn(["distributed.cli.dask_scheduler", "--host", "127.0.0.1",
+                        "--port", str(port), "--no-dashboard"])  # fmt: skip
+    procs = [scheduler]
+    try:
+        _wait_for_port(port, scheduler)
+        worker = _spawn(["distributed.cli.dask_worker", f"tcp://127.0.0.1:{port}",
+                         "--nthreads", "1", "--no-nanny"])  # fmt: skip
+        procs.append(worker)
+        client = Client(f"tcp://127.0.0.1:{port}", timeout=60, set_as_default=False)
+        try:
+            client.wait_for_workers(1, timeout=TIMEOUT_S)
+            fut = client.submit(abs, -3, pure=False)
+            deadline = time.monotonic() + TIMEOUT_S
+            while not fut.done():
+                assert time.monotonic() < deadline
+                time.sleep(0.05)
+            worker.kill()
+            worker.wait(timeout=30)
+            pool = concurrent.futures.ThreadPoolExecutor(1)  # a hang fails, not blocks
+            with cluster._quiet_distributed():
+                got = pool.submit(cluster._result, fut, None)
+                try:
+                    assert got.result(timeout=cluster.POLL_S + 60) is None
+                except concurrent.futures.TimeoutError:
+                    pytest.fail("the result of a lost worker was waited for (no bound)")
+            pool.shutdown(wait=False)
+        finally:
+            cluster.close(client)
     finally:
         for proc in procs:
             _stop(proc)

@@ -108,7 +108,11 @@ class ClusterError(ConnectionError):
 def _quiet_distributed():
     """distributed's own log lines (a lost worker or scheduler is dozens of
     them) are off while the batch runs: localillum reports it in one line."""
-    loggers = [logging.getLogger(n) for n in ("distributed", "tornado", "asyncio")]
+    names = {"distributed", "tornado", "asyncio"}
+    names |= {  # its modules' loggers may carry levels of their own (its config)
+        n for n in logging.root.manager.loggerDict if n.split(".")[0] in names
+    }
+    loggers = [logging.getLogger(n) for n in sorted(names)]
     levels = [lg.level for lg in loggers]
     for lg in loggers:
         lg.setLevel(logging.CRITICAL + 1)
@@ -173,8 +177,10 @@ def _run_on_cluster(client, manifest, pending, out, finished, worker_timeout, ad
     while waiting:
         done = [f for f in futures if f in waiting and f.done()]  # in submission order
         for fut in done:
-            waiting.discard(fut)
-            finished(_result(fut, futures[fut]))
+            result = _result(fut, futures[fut])
+            if result is not None:  # None: its result was on a worker now lost
+                waiting.discard(fut)
+                finished(result)
         if not waiting:
             break
         if not done:
@@ -192,11 +198,17 @@ def _run_on_cluster(client, manifest, pending, out, finished, worker_timeout, ad
             raise lost(f"no Dask worker for {worker_timeout:g} s (--worker-timeout)", len(waiting))
 
 
-def _result(fut, job: Job) -> dict:
+def _result(fut, job: Job) -> dict | None:
     """A finished task's result; a task that failed on the cluster (its
-    workers died: KilledWorker) is a failed job with the reason."""
+    workers died: KilledWorker) is a failed job with the reason. None when
+    the result cannot be gathered within :data:`POLL_S`: the worker that held
+    it is gone and the scheduler runs the task again (``fut.result()`` with
+    no timeout waits for that run, forever when no worker is left, so the
+    batch would never reach its ``--worker-timeout``)."""
     try:
-        return fut.result()
+        return fut.result(timeout=POLL_S)
+    except TimeoutError:  # distributed.TimeoutError is the builtin
+        return None
     except Exception as e:  # noqa: BLE001 - a worker died or the task was lost
         msg = " ".join(str(e).split())[:300]
         return {
