@@ -384,6 +384,51 @@ def test_an_interrupt_removes_the_open_temporary_file(mode, sig, tmp_path):
     assert list(out.parent.iterdir()) == []
 
 
+_SIGNAL_IN_AN_IMPORT = """
+import sys
+from pathlib import Path
+sys.path.insert(0, sys.argv[2])
+import localillum
+from localillum.commands import interruptible
+from localillum.outputs.exr import atomic_output
+out = Path(sys.argv[1])
+with interruptible("probe", own_process=True):
+    with atomic_output(out) as f:
+        f.write(b"partial data")
+        import signals_itself  # its import is where the signal comes
+"""
+
+_SIGNALS_ITSELF = """
+import os, signal, sys, time
+os.kill(os.getpid(), signal.SIG{sig})
+time.sleep(0.2)  # the handler runs at the next bytecode: here
+(__import__("pathlib").Path(sys.argv[1]).parent / "unwound").write_text("the import went on")
+"""
+
+
+@SIGNALS
+def test_a_signal_inside_an_import_ends_the_process_there(sig, tmp_path):
+    """Found: SIGTERM 0.3 s into ``validate`` (Dr.Jit and Mitsuba loading)
+    aborted the process (exit -6, a traceback through enum.py) or crashed it
+    at exit (-11) in 6 of 60 trials: an exception raised while an extension
+    module builds its types cannot be unwound. A signal inside an import now
+    ends the process where it is: exit 128 + N, the one line, the open
+    temporary removed, and nothing after the signal runs."""
+    (tmp_path / "mods").mkdir()
+    (tmp_path / "mods" / "signals_itself.py").write_text(_SIGNALS_ITSELF.format(sig=sig.name[3:]))
+    script = tmp_path / "probe.py"
+    script.write_text(_SIGNAL_IN_AN_IMPORT)
+    out = tmp_path / "out" / "x.exr"
+    out.parent.mkdir()
+    argv = [sys.executable, str(script), str(out), str(tmp_path / "mods")]
+    r = subprocess.run(argv, cwd=ROOT, env=_env(tmp_path / "cache"), capture_output=True,
+                       text=True, timeout=RUN_TIMEOUT_S)  # fmt: skip
+    assert r.returncode == 128 + sig, r.stderr
+    line = f"localillum probe: interrupted by {sig.name}; incomplete outputs removed"
+    assert r.stderr.strip() == line
+    assert list(out.parent.iterdir()) == []  # no temporary, and no "unwound"
+
+
 @SIGNALS
 def test_in_process_an_interrupt_returns_the_status_and_restores_the_handlers(
     sig, tmp_path, monkeypatch, capfd

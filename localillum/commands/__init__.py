@@ -144,6 +144,20 @@ def _end_process(command: str, signum: int) -> None:
     os._exit(128 + signum)
 
 
+def _importing(frame) -> bool:
+    """Whether ``frame`` runs inside an import. An exception raised there
+    unwinds through the import of an extension module (Dr.Jit's and
+    Mitsuba's C++ create their enums and types through Python while they
+    load), which cannot be unwound: the process aborted (exit -6) or crashed
+    at exit (-11) for a signal 0.3 s into a command. The process ends at
+    once instead (:func:`_end_process`: nothing of an import is an output)."""
+    while frame is not None:
+        if frame.f_code.co_filename.startswith("<frozen importlib."):
+            return True
+        frame = frame.f_back
+    return False
+
+
 def _watch(fd: int, command: str, done: threading.Event) -> None:
     """The watchdog (see the module docs): wake on a signal, give the main
     thread :data:`GRACE_S` to end the process, else end it here."""
@@ -184,6 +198,8 @@ def interruptible(command: str, *, own_process: bool) -> Iterator[None]:
 
     def raise_interrupted(signum, frame):
         _RECEIVED.append(signum)
+        if own_process and _importing(frame):
+            _end_process(command, signum)
         raise Interrupted(signum)
 
     # An Interrupted raised inside a weakref callback or a __del__ cannot
