@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import re
 import shutil
 import subprocess
 import xml.etree.ElementTree as ET
@@ -109,7 +110,8 @@ def test_mitsubas_own_executable_cannot_see_python_plugins(tmp_path):
         text=True,
         timeout=120,
     )
-    assert 'Plugin "attenuated_point" not found' in r.stdout + r.stderr
+    # its parser instantiates in parallel: either plugin is the first it misses
+    assert re.search(r'Plugin "attenuated_(point|spot)" not found', r.stdout + r.stderr)
     assert not (tmp_path / "x.exr").exists()
 
 

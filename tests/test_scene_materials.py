@@ -452,6 +452,73 @@ def test_scene_materials_modes(tmp_path, monkeypatch):
         M.scene_materials(lo, "measured")
 
 
+def test_auto_keeps_the_hand_rules_where_no_lobe_is_lit(tmp_path, monkeypatch):
+    """Under a light seen through k_d only (lobes_lit False) auto is the hand
+    rule wherever there is one, even where the fit's residual is smaller; a
+    material with no hand rule stays fitted; the other modes do not change."""
+    monkeypatch.setenv("LOCALILLUM_CACHE", str(tmp_path))
+    monkeypatch.setattr(M._fit, "ISOTROPIC_GRID", SMALL)
+    specs = [{"type": "diffuse"}, {"type": "plastic"}, {"type": "principled"}]
+    lo = _Loaded(specs)
+    lit = M.scene_materials(lo, "auto")
+    assert lit[1].mode == "fitted"  # the smaller residual: what lit lobes choose
+    unlit = M.scene_materials(lo, "auto", lobes_lit=False)
+    assert [m.mode for m in unlit] == ["exact", "mapped", "fitted"]
+    assert M.scene_materials(lo, "auto") is lit  # cached apart
+    for mode in ("mapped", "fitted"):
+        assert M.scene_materials(lo, mode, lobes_lit=False) is M.scene_materials(lo, mode)
+
+
+@pytest.mark.parametrize(
+    "kinds, environment, want",
+    [
+        ({"constant"}, "sh9", False),
+        ({"environment"}, "sh9", False),
+        ({"environment"}, "ambient", False),
+        ({"environment", "constant"}, "sh9", False),
+        ({"environment"}, "prefiltered", True),
+        ({"environment"}, "directional", True),
+        ({"environment", "point"}, "sh9", True),
+        ({"area"}, "sh9", True),
+        (set(), "sh9", True),
+    ],
+)
+def test_which_lights_leave_the_lobes_unlit(kinds, environment, want):
+    from types import SimpleNamespace
+
+    from localillum.renderer import RenderConfig, lobes_lit
+
+    loaded = SimpleNamespace(emitters=list(kinds), light_kinds=set(kinds))
+    assert lobes_lit(loaded, RenderConfig(environment=environment)) is want
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("name", ["bsdf_plastic_shiny.xml", "bsdf_plastic_default.xml"])
+def test_auto_under_sh9_is_no_worse_than_the_hand_rule(name, tmp_path, monkeypatch):
+    """Found: under the documentation scenes' envmap, lit as SH9 (k_d only),
+    auto chose the fitted plastic (a wide lobe holding reflectance SH9 does
+    not light): mean ΔE2000 11.7 and 14.6 against the hand rule's 6.5 and 6.3."""
+    from test_scene_source import _corpus
+
+    from localillum.renderer import RenderConfig, render
+    from localillum.scene.loader import load_scene
+    from localillum.validation.metrics.colour import delta_e2000_mean
+    from localillum.validation.references import get_reference
+
+    monkeypatch.setenv("LOCALILLUM_CACHE", str(tmp_path))
+    loaded = load_scene(_corpus() / name)
+    res = (48, 36)
+    ref = get_reference(loaded, 16, 0, resolution=res)
+    de = {
+        mode: delta_e2000_mean(
+            render(loaded, RenderConfig(resolution=res, materials=mode, environment="sh9")).beauty,
+            ref.image,
+        )
+        for mode in M.MATERIAL_MODES
+    }
+    assert de["auto"] == de["mapped"] < de["fitted"] - 2, de
+
+
 # ----------------------------------------------------------------- in renders
 
 #: the issue's target for builtin:physically-based (mean ΔE2000 at the validate --quick size)

@@ -335,10 +335,23 @@ def _material_table(loaded: LoadedScene, cfg: RenderConfig) -> MaterialTable:
     """The material table of ``cfg`` (cached per the settings it depends on:
     building it uploads seven arrays, a fixed cost every frame would pay)."""
     cache = loaded.caches.setdefault("material_table", {})
-    key = (cfg.model, cfg.exponent, cfg.materials)
+    lit = lobes_lit(loaded, cfg)
+    key = (cfg.model, cfg.exponent, cfg.materials, lit)
     if key not in cache:
-        cache[key] = material_table(loaded, cfg.model, cfg.exponent, cfg.materials)
+        cache[key] = material_table(loaded, cfg.model, cfg.exponent, cfg.materials, lobes_lit=lit)
     return cache[key]
+
+
+def lobes_lit(loaded: LoadedScene, cfg: RenderConfig) -> bool:
+    """False where every emitter of the scene is lit through k_d only: a
+    ``constant`` background (the ambient term) and environment maps under
+    ``--environment sh9`` / ``ambient``. ``--materials auto`` then keeps the
+    hand rules (:func:`~localillum.scene.materials.scene_materials`); with a
+    point, spot, area or prefiltered light beside them the lobes are lit."""
+    diffuse_only = {"constant"} | (
+        {"environment"} if cfg.environment in ("sh9", "ambient") else set()
+    )
+    return not (loaded.emitters and loaded.light_kinds <= diffuse_only)
 
 
 def _prepare(loaded: LoadedScene, cfg: RenderConfig, frame: Frame) -> _Prepared:

@@ -51,14 +51,20 @@ class MaterialTable:
 
 
 def material_table(
-    loaded, model: str, exponent: float | None = None, materials: str = "auto"
+    loaded,
+    model: str,
+    exponent: float | None = None,
+    materials: str = "auto",
+    *,
+    lobes_lit: bool = True,
 ) -> MaterialTable:
     """The table of ``loaded``'s materials under ``model`` (``scene``: each
     material's own lobe; ``phong`` / ``blinn-phong``: that lobe everywhere,
     a fitted material taking that lobe's fit) and ``materials`` (``auto`` /
     ``mapped`` / ``fitted``), with ``exponent`` replacing α of every
-    ``phong`` / ``blinnphong`` BSDF."""
-    mats = scene_materials(loaded, materials)
+    ``phong`` / ``blinnphong`` BSDF; ``lobes_lit`` as
+    :func:`~localillum.scene.materials.scene_materials`."""
+    mats = scene_materials(loaded, materials, lobes_lit=lobes_lit)
     if model != "scene":
         mats = [m.with_lobe(model) for m in mats]
     phong = [m.lobe == "phong" for m in mats]

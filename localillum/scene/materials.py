@@ -53,7 +53,12 @@ can evaluate; exact materials stay exact. ``--model phong`` /
 (:attr:`ShapeMaterial.point_fit`, :mod:`localillum.scene.point_fit`).
 
 ``auto`` (the default) — per material, the one of the two with the smaller
-fit residual (a hand rule that is exact has residual 0).
+fit residual (a hand rule that is exact has residual 0). The residual weighs
+every lobe as lit; where the scene's light is an environment lit through
+k_d only (``--environment sh9`` / ``ambient``: no local lobe sees it),
+``lobes_lit=False`` keeps the hand rule wherever there is one: a fit moves
+reflectance from k_d into a wide lobe, which that light then drops
+(``bsdf_plastic_shiny`` under SH9: fitted ΔE 11.9, the hand rule 5.5).
 
 Every material records how it was obtained (:attr:`ShapeMaterial.mapped_from`,
 :attr:`mode`, :attr:`approximations`, :attr:`fit`; :meth:`report_dict` for
@@ -800,14 +805,20 @@ def _is_rule_note(note: str) -> bool:
     ) or ("α_b = √" in note)
 
 
-def scene_materials(loaded, mode: str = "auto", use_cache: bool = True) -> list[ShapeMaterial]:
+def scene_materials(
+    loaded, mode: str = "auto", use_cache: bool = True, *, lobes_lit: bool = True
+) -> list[ShapeMaterial]:
     """The materials of ``loaded`` (one per shape) under ``mode`` (module docs),
-    computed once per scene and mode (``loaded.caches``; fits also on disk)."""
+    computed once per scene and mode (``loaded.caches``; fits also on disk).
+    ``lobes_lit`` False: the light is mostly seen through k_d only, and
+    ``auto`` keeps the hand rules (module docs)."""
     if mode not in MATERIAL_MODES:
         raise BadInputError(f"--materials {mode!r}: choose one of {', '.join(MATERIAL_MODES)}")
+    if mode != "auto":
+        lobes_lit = True  # only auto's choice depends on the light
     cache = loaded.caches.setdefault("materials", {})
-    if mode in cache:
-        return cache[mode]
+    if (mode, lobes_lit) in cache:
+        return cache[mode, lobes_lit]
     fits = loaded.caches.setdefault("material_fits", {})
     out = []
     for m in loaded.materials:
@@ -819,9 +830,10 @@ def scene_materials(loaded, mode: str = "auto", use_cache: bool = True) -> list[
             fits[key] = (m.bsdf, fitted_material(loaded.label, m, use_cache))
         f = dataclasses.replace(fits[key][1], shape_id=m.shape_id, two_sided=m.two_sided)
         fitted = f.fit.residual if f.point_fit is None else f.point_fit.mean_residual
-        if mode == "auto" and not m.needs_fit and (f.mapped_residual or 0.0) <= fitted:
+        rule_wins = not lobes_lit or (f.mapped_residual or 0.0) <= fitted
+        if mode == "auto" and not m.needs_fit and rule_wins:
             out.append(dataclasses.replace(m, mapped_residual=f.mapped_residual, fit=f.fit))
             continue
         out.append(f)
-    cache[mode] = out
+    cache[mode, lobes_lit] = out
     return out
