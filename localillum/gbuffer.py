@@ -88,11 +88,18 @@ def pixel_centre_sampler() -> dict:
 
 
 #: ``sensor.ptr`` → (class name, fov, fov_axis, aspect of its film, x_fov at
-#: load) of the perspective and thinlens sensors instantiated in this process:
-#: what the XML said (Mitsuba keeps only the horizontal field of view it
-#: derived for its own film), so that a film of another size is framed as
-#: Mitsuba frames it (:func:`x_fov_for_aspect`)
-_FOV_SPECS: dict[int, tuple[str, float, str, float, float]] = {}
+#: load, the sensor) of the perspective and thinlens sensors instantiated in
+#: this process: what the XML said (Mitsuba keeps only the horizontal field of
+#: view it derived for its own film), so that a film of another size is framed
+#: as Mitsuba frames it (:func:`x_fov_for_aspect`). The entry holds the sensor
+#: itself: while it is registered its address cannot be reused. Keyed by the
+#: address alone, a sensor freed with its scene left its entry to the next
+#: sensor allocated there, one that :func:`~localillum.scene.source.instantiate`
+#: did not make (``mi.load_file``): a camera framed with another scene's field
+#: of view, silently (Mitsuba objects take no weak references; a sensor is a
+#: few hundred bytes, its film's storage unallocated until Mitsuba renders
+#: through it, which localillum never does: :func:`make_sensor` copies it).
+_FOV_SPECS: dict[int, tuple] = {}
 
 
 def _axis_fov(axis: str, x_fov: float, aspect: float) -> float:
@@ -153,7 +160,7 @@ def register_sensor_fov(sensor, props) -> None:
     size = sensor.film().size()
     aspect = int(size[0]) / float(int(size[1]))
     x_fov = float(dr.ravel(mi.traverse(sensor)["x_fov"])[0])
-    _FOV_SPECS[int(sensor.ptr)] = (cls, fov, axis, aspect, x_fov)
+    _FOV_SPECS[int(sensor.ptr)] = (cls, fov, axis, aspect, x_fov, sensor)
 
 
 def _x_fov(sensor, x_fov: float, resolution: tuple[int, int]) -> float:
@@ -163,9 +170,9 @@ def _x_fov(sensor, x_fov: float, resolution: tuple[int, int]) -> float:
     is unknown (made outside :func:`~localillum.scene.source.instantiate`)
     keeps its horizontal field of view (Mitsuba's default axis, ``x``)."""
     spec = _FOV_SPECS.get(int(sensor.ptr))
-    if spec is None or spec[0] != sensor.class_name():
+    if spec is None:  # (its entry holds the sensor: the same address is the same sensor)
         return x_fov
-    _, fov, axis, aspect0, x_fov0 = spec
+    _, fov, axis, aspect0, x_fov0, _ = spec
     if x_fov != x_fov0:  # edited: the same axis, the edited extent
         fov = _axis_fov(_resolve_axis(axis, aspect0), x_fov, aspect0)
     aspect = resolution[0] / float(resolution[1])

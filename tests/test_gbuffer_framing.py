@@ -125,3 +125,30 @@ def test_cropped_film_keeps_its_window(tmp_path):
         np.testing.assert_allclose(d1, d2, atol=2e-6)
     with pytest.raises(BadInputError, match="crop window 20x15"):
         make_sensor(loaded.sensor, (17, 15))
+
+
+def test_a_sensor_at_a_freed_sensors_address_keeps_its_own_framing(tmp_path):
+    """Found (CI): a scene with ``fov_axis="smaller"`` loaded and freed, then
+    ``mi.load_file`` of another: its sensor, allocated at the freed one's
+    address, was framed with the first scene's field of view (the registry of
+    parsed fields of view was keyed by address alone), 1.8x brighter, exit 0.
+    Each round frees a registered sensor and makes one outside the loader;
+    its rays at another aspect are Mitsuba's for that film."""
+    import gc
+
+    first, other = tmp_path / "first.xml", tmp_path / "other.xml"
+    first.write_text(_xml("smaller", (30, 40)))
+    other.write_text(_xml("x", (40, 30)))
+    resolution = (48, 24)
+    wide = tmp_path / "wide.xml"
+    wide.write_text(_xml("x", resolution))
+    want = _rays(mi.load_file(str(wide)).sensors()[0])
+    for _ in range(8):
+        loaded = load_scene(first)
+        del loaded
+        gc.collect()
+        theirs = mi.load_file(str(other))
+        got = _rays(make_sensor(theirs.sensors()[0], resolution))
+        np.testing.assert_allclose(got[1], want[1], atol=1e-5)
+        del theirs
+        gc.collect()
