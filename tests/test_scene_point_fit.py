@@ -251,7 +251,7 @@ def test_a_mesh_attribute_blend_of_glossy_bsdfs_is_fitted_per_face(tmp_path, sma
     cfg = RenderConfig(shadows=True, materials="fitted")
     ref = render_direct_centres(loaded, 1, 0).image
     per_point = delta_e2000_mean(render(loaded, cfg).beauty, ref)
-    loaded.caches["materials"]["fitted"] = [dataclasses.replace(m, point_fit=None)]
+    loaded.caches["materials"]["fitted", True] = [dataclasses.replace(m, point_fit=None)]
     loaded.caches.pop("material_table", None)
     per_material = delta_e2000_mean(render(loaded, cfg).beauty, ref)
     print(f"ΔE per point {per_point:.3f}, per material {per_material:.3f}")

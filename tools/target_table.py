@@ -167,8 +167,8 @@ def main(argv=None) -> int:
         rows.append(run_scene(scene, args.output, extra, args.side))
         r = rows[-1]
         print(f"{r['scene']}: {r.get('dominates', r.get('refused'))}", file=sys.stderr)
-    if args.json:
-        args.json.write_text(json.dumps(rows, indent=2))
+        if args.json:  # after every scene: a walk of hours keeps what it measured
+            args.json.write_text(json.dumps(rows, indent=2))
     print(markdown(rows))
     return 0
 
