@@ -90,12 +90,23 @@ def test_ambient_and_area_ladders_follow_the_emitters():
     area = replace(PLUGIN_SCENE, light_kinds=("area",))
     ks = {c.config.area_samples for c in sweep.auto_candidates(area)}
     assert ks == set(sweep.AREA_LADDER)
-    # --quick tries 64 area points too (it won on docs scenes with mesh lamps),
-    # its other configurations keep 16
+    # --quick tries 64 and 256 area points too (they won on docs scenes with
+    # mesh lamps), its other configurations keep 16; the full grid's keep 64
     quick = sweep.validate_candidates(area, quick=True)
-    assert {c.config.area_samples for c in quick} == {4, 16, 64}
+    assert {c.config.area_samples for c in quick} == {4, 16, 64, 256}
     assert [c.config.area_samples for c in quick].count(64) == 1
+    assert [c.config.area_samples for c in quick].count(256) == 1
     assert sweep.ladders(area, quick=True).default.area_samples == 16
+    assert sweep.ladders(area).default.area_samples == 64
+    full = sweep.validate_candidates(area)
+    assert [c.config.area_samples for c in full].count(256) == 2  # shadows on and off
+    # --quick tries 64 AO rays too (they won on a constant-lit docs scene),
+    # its other configurations keep 16
+    quick = sweep.validate_candidates(amb, quick=True)
+    assert {c.config.ao_samples for c in quick} == {0, 16, 64}
+    assert [c.config.ao_samples for c in quick].count(64) == 1
+    assert sweep.ladders(amb, quick=True).default.ao_samples == 16
+    assert sweep.ladders(amb).default.ao_samples == 64
     # nothing occludes: auto does not try shadows
     open_scene = replace(PLUGIN_SCENE, has_occluders=False)
     assert {c.config.shadows for c in sweep.auto_candidates(open_scene)} == {False}

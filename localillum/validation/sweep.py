@@ -98,14 +98,22 @@ __all__ = [
 
 #: cosine-weighted AO rays per pixel (scenes with a ``constant`` emitter)
 AO_LADDER = (4, 16, 64)
-AO_LADDER_QUICK = (16,)
+#: --quick tries 64 rays too (its default candidate keeps 16): on
+#: bsdf_twosided_cbox (a constant background) 16 rays were less accurate than
+#: Mitsuba at 16 spp (ΔE 2.60 against 2.41), 64 rays give 1.38 (160×160, 128-spp
+#: reference; 57–71 ms against 25–30 ms)
+AO_LADDER_QUICK = (16, 64)
 #: point lights per area emitter (scenes with ``area`` emitters)
-AREA_LADDER = (1, 4, 16, 64)
-#: --quick tries 64 too: on docs scenes with a mesh lamp the 16-point
-#: configuration was less accurate than Mitsuba at 16 spp (shape_sphere_light_mesh:
-#: ΔE 1.33 against 0.89; tools/target_table.py) where 64 points cost ~4× its
-#: shadow rays and cut the lamp's sampling error ~5× (issue 18.6)
-AREA_LADDER_QUICK = (4, 16, 64)
+AREA_LADDER = (1, 4, 16, 64, 256)
+#: --quick tries 64 and 256 too (its default candidate keeps 16): on docs
+#: scenes with a mesh lamp 16 points were less accurate than Mitsuba at 16 spp
+#: (shape_sphere_light_mesh: ΔE 1.43 against 0.89), 64 points 0.95 and 256
+#: points 0.63 (160×120, 128-spp reference; 47 and 191 ms against 11 ms, where
+#: Mitsuba's 16 spp took 3.8 s at 240×180; tools/target_table.py, issue 20.5)
+AREA_LADDER_QUICK = (4, 16, 64, 256)
+#: area points of the full grid's default candidate (its ladder's 256 rung is
+#: one configuration; every other one keeps 64, as before that rung)
+AREA_DEFAULT_FULL = 64
 #: local representations of an ``envmap`` emitter: (RenderConfig.environment,
 #: env_samples); None keeps RenderConfig's env_samples (only ``directional`` uses it)
 ENV_LADDER = (
@@ -448,15 +456,18 @@ class Ladders:
     environment: tuple[tuple[str, int | None], ...]
     materials: tuple[str, ...]
     #: area points of the default candidate (None: ``area[-1]``); --quick keeps
-    #: 16 so that its one extra rung of 64 does not make every shading
-    #: configuration trace 4× the shadow rays
+    #: 16 so that its extra rungs of 64 and 256 do not make every shading
+    #: configuration trace 4-16× the shadow rays
     area_default: int | None = None
+    #: AO rays of the default candidate (None: ``ao[-1]``); --quick keeps 16
+    ao_default: int | None = None
 
     @property
     def default(self) -> RenderConfig:
         area = self.area[-1] if self.area_default is None else self.area_default
+        ao = self.ao[-1] if self.ao_default is None else self.ao_default
         return _with_environment(
-            RenderConfig(ao_samples=self.ao[-1], area_samples=area, materials=self.materials[0]),
+            RenderConfig(ao_samples=ao, area_samples=area, materials=self.materials[0]),
             ENV_DEFAULT,
         )
 
@@ -477,7 +488,10 @@ def ladders(an: SceneAnalysis, quick: bool = False) -> Ladders:
         else (DEFAULT_AREA_SAMPLES,),
         environment=tuple(env),
         materials=MATERIAL_LADDER if an.approximated_materials else ("auto",),
-        area_default=DEFAULT_AREA_SAMPLES if quick and an.has_area else None,
+        area_default=(DEFAULT_AREA_SAMPLES if quick else AREA_DEFAULT_FULL)
+        if an.has_area
+        else None,
+        ao_default=AO_LADDER_QUICK[0] if quick and an.has_ambient else None,
     )
 
 
