@@ -87,8 +87,8 @@ def pixel_centre_sampler() -> dict:
     return {"type": "stratified", "sample_count": 1, "jitter": False}
 
 
-#: ``sensor.ptr`` → (class name, fov, fov_axis, aspect of its film, x_fov at
-#: load, the sensor) of the perspective and thinlens sensors instantiated in
+#: ``sensor.ptr`` → (fov, fov_axis, aspect of its film, x_fov at load, the
+#: sensor) of the perspective and thinlens sensors instantiated in
 #: this process: what the XML said (Mitsuba keeps only the horizontal field of
 #: view it derived for its own film), so that a film of another size is framed
 #: as Mitsuba frames it (:func:`x_fov_for_aspect`). The entry holds the sensor
@@ -160,7 +160,7 @@ def register_sensor_fov(sensor, props) -> None:
     size = sensor.film().size()
     aspect = int(size[0]) / float(int(size[1]))
     x_fov = float(dr.ravel(mi.traverse(sensor)["x_fov"])[0])
-    _FOV_SPECS[int(sensor.ptr)] = (cls, fov, axis, aspect, x_fov, sensor)
+    _FOV_SPECS[int(sensor.ptr)] = (fov, axis, aspect, x_fov, sensor)
 
 
 def _x_fov(sensor, x_fov: float, resolution: tuple[int, int]) -> float:
@@ -172,7 +172,7 @@ def _x_fov(sensor, x_fov: float, resolution: tuple[int, int]) -> float:
     spec = _FOV_SPECS.get(int(sensor.ptr))
     if spec is None:  # (its entry holds the sensor: the same address is the same sensor)
         return x_fov
-    _, fov, axis, aspect0, x_fov0, _ = spec
+    fov, axis, aspect0, x_fov0, _ = spec
     if x_fov != x_fov0:  # edited: the same axis, the edited extent
         fov = _axis_fov(_resolve_axis(axis, aspect0), x_fov, aspect0)
     aspect = resolution[0] / float(resolution[1])

@@ -810,8 +810,8 @@ def scene_materials(
 ) -> list[ShapeMaterial]:
     """The materials of ``loaded`` (one per shape) under ``mode`` (module docs),
     computed once per scene and mode (``loaded.caches``; fits also on disk).
-    ``lobes_lit`` False: the light is mostly seen through k_d only, and
-    ``auto`` keeps the hand rules (module docs)."""
+    ``lobes_lit`` False: every light is seen through k_d only, and ``auto``
+    keeps the hand rules (module docs)."""
     if mode not in MATERIAL_MODES:
         raise BadInputError(f"--materials {mode!r}: choose one of {', '.join(MATERIAL_MODES)}")
     if mode != "auto":
