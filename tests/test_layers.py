@@ -304,9 +304,9 @@ def test_the_writer_does_not_wait_while_a_result_is_reported(tmp_path, monkeypat
     real_write = jobs_module._write_render
     events: list[tuple[str, str, float]] = []
 
-    def traced_write(job, result, out_dir, gbuffer=None):
+    def traced_write(job, result, out_dir, gbuffer=None, ticket=None):
         events.append(("write", job["id"], time.perf_counter()))
-        return real_write(job, result, out_dir, gbuffer)
+        return real_write(job, result, out_dir, gbuffer, ticket)
 
     def slow_report(result):
         events.append(("report", result["id"], time.perf_counter()))
@@ -322,3 +322,90 @@ def test_the_writer_does_not_wait_while_a_result_is_reported(tmp_path, monkeypat
     assert [i for i, _ in reports] == order
     first_reported = reports[0][1]
     assert writes[order[1]] < first_reported + 0.2  # began while job 1 was reported
+
+
+def test_gbuffer_splits_run_in_ticket_order_whatever_thread_comes_first(tmp_path):
+    """Two writer threads: the job queued first puts its layers in the G-buffer
+    even when the second job's thread reaches ``split`` first, so the files
+    are those of jobs written one by one (found: without the tickets, the
+    later job's normals could become the G-buffer's)."""
+    import threading
+
+    from localillum.batch.gbuffer import GroupGBuffer
+
+    first = {"beauty": np.zeros((4, 5, 3), np.float32), "normal": np.ones((4, 5, 3), np.float32)}
+    second = {"beauty": np.ones((4, 5, 3), np.float32), "normal": np.full((4, 5, 3), 2, np.float32)}
+    g = GroupGBuffer(tmp_path, "scene", "key", ("normal",))
+    t0, t1 = g.ticket(), g.ticket()
+    results = {}
+    late = threading.Event()
+
+    def split(name, layers, ticket, wait=None):
+        if wait is not None:
+            wait.wait(5)
+        results[name] = g.split(layers, ticket)
+
+    b = threading.Thread(target=split, args=("second", second, t1))
+    b.start()  # reaches split first and waits for ticket 0
+    time.sleep(0.1)
+    assert b.is_alive() and "second" not in results
+    late.set()
+    split("first", first, t0, late)
+    b.join(5)
+    own0, ref0 = results["first"]
+    own1, ref1 = results["second"]
+    assert "normal" not in own0 and ref0[ATTR_LAYERS] == "normal"  # the G-buffer is job 0's
+    assert np.array_equal(own1["normal"], second["normal"]) and ref1 == {}
+    assert np.array_equal(read_exr(g.path)[0]["normal"], first["normal"])
+
+
+def test_a_sweep_written_by_two_writers_equals_one_written_by_one(tmp_path, monkeypatch):
+    import localillum.batch.jobs as jobs_module
+
+    (tmp_path / "two").mkdir()
+    (tmp_path / "one").mkdir()
+    out2, jobs = _batch(tmp_path / "two")
+    monkeypatch.setattr(jobs_module, "WRITERS", 1)
+    monkeypatch.setattr(jobs_module, "WRITE_QUEUE", 1)
+    out1, _ = _batch(tmp_path / "one")
+    names = sorted(p.relative_to(out1).as_posix() for p in out1.rglob("*.exr"))
+    assert names == sorted(p.relative_to(out2).as_posix() for p in out2.rglob("*.exr"))
+    for n in names:
+        a, b = read_exr(out1 / n), read_exr(out2 / n)
+        assert sorted(a[0]) == sorted(b[0]), n
+        assert all(a[0][k].tobytes() == b[0][k].tobytes() for k in a[0]), n
+        assert a[1].keys() == b[1].keys(), n
+        for k in (ATTR_PATH, ATTR_HASH, ATTR_LAYERS):
+            assert a[1].get(k) == b[1].get(k), (n, k)
+
+
+def test_render_metrics_equal_the_float64_definition():
+    """The batch's metrics (computed without a float64 copy of the image) equal
+    the float64 mean and peak of 0.2126 R + 0.7152 G + 0.0722 B: the peak
+    exactly, the mean to 1e-12; ties, zeros, a negative channel, huge values
+    and the render's planar layout."""
+    from localillum.batch.jobs import _render_metrics
+
+    def definition(rgb):
+        x = rgb.astype(np.float64)
+        lum = 0.2126 * x[..., 0] + 0.7152 * x[..., 1] + 0.0722 * x[..., 2]
+        return lum.mean(), lum.max()
+
+    rng = np.random.default_rng(7)
+    for k in range(300):
+        rgb = rng.random((24, 32, 3), dtype=np.float32) * rng.choice([1e-6, 1.0, 1e4, 1e30])
+        rgb = rgb.astype(np.float32)
+        if k % 3 == 0:
+            rgb[...] = rgb[0, 0]  # every pixel ties
+        if k % 5 == 0:
+            rgb[rng.random((24, 32)) < 0.5] = 0
+        if k % 7 == 0:
+            rgb[3, 4, 1] = -0.25
+        if k % 2:
+            rgb = np.ascontiguousarray(rgb.transpose(2, 0, 1)).transpose(1, 2, 0)
+        m = _render_metrics({"beauty": rgb, "coverage": (rgb[..., 0] > 0).astype(np.float32)})
+        mean, peak = definition(rgb)
+        assert m["max_luminance"] == peak, k
+        assert abs(m["mean_luminance"] - mean) <= 1e-12 * abs(mean), k
+        assert m["coverage"] == np.mean(rgb[..., 0] > 0)
+    assert _render_metrics({"beauty": np.zeros((2, 3, 3), np.float32)})["max_luminance"] == 0.0

@@ -655,3 +655,13 @@ def test_zip_blocks_use_the_fast_deflate_level_and_stay_lossless(tmp_path: Path)
         assert np.array_equal(got["beauty"], beauty)
         assert np.array_equal(got["depth"], layers["depth"])
     assert write_exr(tmp_path / "again.exr", layers).read_bytes() == fast.read_bytes()
+
+
+def test_a_file_encoded_in_memory_is_the_file_streamed(tmp_path: Path, monkeypatch) -> None:
+    """Small files are encoded into memory and written at once, large ones
+    streamed (``ENCODE_IN_MEMORY_BYTES``): the bytes are the same."""
+    layers = _layers(seed=3)
+    a = write_exr(tmp_path / "memory.exr", layers, ATTRIBUTES).read_bytes()
+    monkeypatch.setattr(exr, "ENCODE_IN_MEMORY_BYTES", 0)
+    b = write_exr(tmp_path / "streamed.exr", layers, ATTRIBUTES).read_bytes()
+    assert a == b

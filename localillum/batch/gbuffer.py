@@ -26,6 +26,7 @@ from __future__ import annotations
 
 import hashlib
 import os
+import threading
 from pathlib import Path
 
 import numpy as np
@@ -60,7 +61,13 @@ class GroupGBuffer:
 
     ``split(job_layers)`` takes a job's layers and returns what the job's own
     file holds and the attributes naming the G-buffer; the G-buffer file is
-    written (atomically) the first time a job uses it."""
+    written (atomically) the first time a job uses it.
+
+    A batch's writer threads may split several jobs at once: each job takes
+    a :meth:`ticket` when it is queued (in job order, on one thread), and
+    ``split(layers, ticket)`` runs the splits in ticket order, so the jobs
+    that put their layers in the G-buffer, and every file, are the same as
+    when the jobs are written one by one."""
 
     def __init__(self, out_dir: Path, stem: str, key: str, candidates: tuple[str, ...]):
         self.out_dir, self.stem, self.key = out_dir, stem, key
@@ -69,8 +76,26 @@ class GroupGBuffer:
         self.layers: dict[str, np.ndarray] = {}
         self.path: Path | None = None
         self.digest = ""
+        self._turn = threading.Condition()
+        self._issued = self._next = 0
 
-    def split(self, layers: dict[str, np.ndarray]) -> tuple[dict, dict]:
+    def ticket(self) -> int:
+        """The next job's place in the order of splits."""
+        self._issued += 1
+        return self._issued - 1
+
+    def split(self, layers: dict[str, np.ndarray], ticket: int | None = None) -> tuple[dict, dict]:
+        if ticket is None:
+            return self._split(layers)
+        with self._turn:
+            self._turn.wait_for(lambda: self._next == ticket)
+            try:
+                return self._split(layers)
+            finally:
+                self._next += 1
+                self._turn.notify_all()
+
+    def _split(self, layers: dict[str, np.ndarray]) -> tuple[dict, dict]:
         if self.path is None:
             shared = {k: layers[k] for k in self.candidates if k in layers}
             if not shared:

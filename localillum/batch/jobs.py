@@ -31,9 +31,14 @@ __all__ = [
 #: setting's default); a job's resume checks the layers it asked for
 #: (:func:`job_layers`)
 REQUIRED_LAYERS = ("beauty", "coverage")
-#: finished renders waiting for the writer thread (bounded memory: a batch
-#: holds at most this many frames besides the one it shades)
-WRITE_QUEUE = 1
+#: writer threads of a batch: two, so that one job's serial part of a write
+#: (the encoder's set-up, the file's write and fsync, the metrics) overlaps
+#: another's compression; a 12-job 1024×768 sweep wrote a job every 98-108 ms
+#: with two against 126-140 ms with one (docs/design.md §6)
+WRITERS = 2
+#: finished renders being written or waiting for a writer (bounded memory: a
+#: batch holds at most this many frames besides the one it shades)
+WRITE_QUEUE = WRITERS
 _REPORTS = ("report.json", "report.md", "report.html")
 _MARKER = ".complete"
 
@@ -112,18 +117,40 @@ def job_layers(job) -> tuple[str, ...]:
 
 
 def _render_metrics(layers: dict) -> dict:
+    """A render job's summary metrics: size, mean and peak luminance
+    (Rec. 709 weights, in float64), coverage.
+
+    A batch's writer threads compute them for every job, so no float64 copy
+    of the image is made (at 1024×768 it was 19 MB of fresh pages per job, a
+    third of a sweep job's kernel time, ``perf``): the mean luminance is the
+    weighted sum of the float64 channel means, the peak the float64
+    luminance of the pixels whose float32 luminance is within 1e-5 of the
+    float32 peak (the float32 luminance of non-negative channels is within
+    1e-6 of the float64 one, so the float64 peak is among them; a negative
+    channel keeps the float64 path).
+    """
     import numpy as np
 
     h, w = next(iter(layers.values())).shape[:2]
     m: dict = {"width": int(w), "height": int(h)}
     if "beauty" in layers:
-        rgb = np.asarray(layers["beauty"], np.float32).astype(np.float64)
-        lum = 0.2126 * rgb[..., 0] + 0.7152 * rgb[..., 1] + 0.0722 * rgb[..., 2]
-        m.update(mean_luminance=float(lum.mean()), max_luminance=float(lum.max()))
+        rgb = np.asarray(layers["beauty"], np.float32)
+        weights = (0.2126, 0.7152, 0.0722)
+        lum = np.multiply(rgb[..., 0], np.float32(weights[0]))
+        for c in (1, 2):
+            lum += np.multiply(rgb[..., c], np.float32(weights[c]))
+        peak = lum.max()
+        near = rgb[lum >= peak - 1e-5 * abs(peak)] if rgb.min() >= 0 else rgb.reshape(-1, 3)
+        near = near.astype(np.float64)
+        lum64 = weights[0] * near[:, 0] + weights[1] * near[:, 1] + weights[2] * near[:, 2]
+        mean = sum(wc * np.mean(rgb[..., c], dtype=np.float64) for c, wc in enumerate(weights))
+        m.update(mean_luminance=float(mean), max_luminance=float(lum64.max()))
     if "coverage" in layers:  # the fraction of pixels a primary ray hit
-        m["coverage"] = float(np.mean(np.asarray(layers["coverage"]) > 0))
+        a = np.asarray(layers["coverage"])
+        m["coverage"] = float(np.count_nonzero(a > 0) / a.size)
     elif "depth" in layers:
-        m["coverage"] = float(np.mean(np.asarray(layers["depth"]) > 0))
+        d = np.asarray(layers["depth"])
+        m["coverage"] = float(np.count_nonzero(d > 0) / d.size)
     return m
 
 
@@ -142,12 +169,16 @@ def _validate_metrics(report: dict) -> dict:
     }
 
 
-def _write_render(job: dict, result, out_dir: Path, gbuffer=None) -> dict:
+def _write_render(job: dict, result, out_dir: Path, gbuffer=None, ticket=None) -> dict:
     """Write a render job's EXR (its own layers; those a sweep shares go to
-    the group's G-buffer file, :mod:`localillum.batch.gbuffer`)."""
+    the group's G-buffer file, :mod:`localillum.batch.gbuffer`, in the order
+    of ``ticket``)."""
     from ..outputs.exr import write_exr
 
-    own, refer = (result.layers, {}) if gbuffer is None else gbuffer.split(result.layers)
+    if gbuffer is None:
+        own, refer = result.layers, {}
+    else:
+        own, refer = gbuffer.split(result.layers, ticket)
     attrs = {
         **result.attributes,
         **refer,
@@ -289,10 +320,10 @@ def _run_render_group(jobs: list[dict], idx: list[int], out: Path, done, max_mem
     """The render jobs ``idx`` of one scene: one load, :func:`render_iter`
     (trace once per camera), one EXR per job; ``done(i, result)`` per job.
 
-    A writer thread writes job N's EXR while job N+1 shades (at most
-    :data:`WRITE_QUEUE` finished frames wait). Results are reported here, in
-    job order. An interrupt or error cancels the writes not yet begun; the
-    one in flight completes or leaves nothing (``atomic_output``)."""
+    :data:`WRITERS` writer threads write jobs N-1 and N while job N+1 shades
+    (at most :data:`WRITE_QUEUE` finished frames wait). Results are reported
+    here, in job order. An interrupt or error cancels the writes not yet
+    begun; those in flight complete or leave nothing (``atomic_output``)."""
     from concurrent.futures import ThreadPoolExecutor
 
     from ..renderer import render_iter
@@ -326,7 +357,7 @@ def _run_render_group(jobs: list[dict], idx: list[int], out: Path, done, max_mem
         drain(0)  # results stay in order
         report(i, error=e)
 
-    pool = ThreadPoolExecutor(max_workers=1, thread_name_prefix="localillum-exr")
+    pool = ThreadPoolExecutor(max_workers=WRITERS, thread_name_prefix="localillum-exr")
     try:
         ensure_variant(jobs[idx[0]]["variant"])
         loaded = load_for_job(jobs[idx[0]])
@@ -337,7 +368,8 @@ def _run_render_group(jobs: list[dict], idx: list[int], out: Path, done, max_mem
             i = idx[k]
             # submit first, then wait for the write before it: the writer never
             # idles while this thread reports a result (summary.json, .csv)
-            writes.append((i, pool.submit(_write_render, jobs[i], result, out, gbuffers[i])))
+            g = gbuffers[i]
+            writes.append((i, pool.submit(_write_render, jobs[i], result, out, g, g.ticket())))
             del result
             drain(WRITE_QUEUE)
         drain(0)
@@ -345,7 +377,7 @@ def _run_render_group(jobs: list[dict], idx: list[int], out: Path, done, max_mem
         drain(0)
         for i in list(pending):
             report(i, error=e)
-    finally:  # an interrupt: cancel what has not begun, let the write in flight end
+    finally:  # an interrupt: cancel what has not begun, let the writes in flight end
         pool.shutdown(wait=True, cancel_futures=True)
 
 

@@ -151,6 +151,15 @@ at most ~4 ms late during a 250 ms write to a file object, as here): a
 batch's writer thread does not block the shading thread; it competes with
 it for the CPUs."""
 
+ENCODE_IN_MEMORY_BYTES = 256 * 2**20
+"""Files of up to this many bytes of pixel data are encoded into memory and
+written with one ``write``; larger ones are streamed to the file. The binding
+writes a file object chunk by chunk, taking the GIL for each chunk: in a
+batch, whose main thread shades while the writer thread writes, that waiting
+made a 1024×768 RGBA ZIP write 91 ms instead of 78 (quiet machine, medians
+of 9); the compressed copy is at most about this size (ZIP compresses
+render layers about 3:1, docs/design.md §6)."""
+
 COVERAGE = "coverage"
 """Name of the layer stored in the top-level ``A`` channel (alpha)."""
 
@@ -386,8 +395,14 @@ def write_exr(
 
     image = OpenEXR.File(header, channels)
     _use_threads()
+    raw = 4 * sum(np.asarray(a).size for a in layers.values())  # float32 pixel bytes
     with atomic_output(path) as file:
-        image.write(file)
+        if raw > ENCODE_IN_MEMORY_BYTES:
+            image.write(file)  # streamed: no second copy of a large file
+        else:
+            encoded = io.BytesIO()
+            image.write(encoded)
+            file.write(encoded.getbuffer())
     return path
 
 
