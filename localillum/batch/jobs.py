@@ -39,6 +39,10 @@ WRITERS = 2
 #: finished renders being written or waiting for a writer (bounded memory: a
 #: batch holds at most this many frames besides the one it shades)
 WRITE_QUEUE = WRITERS
+#: frames whose layers are larger than this are written one at a time (one
+#: frame waits besides the one shading): a 3840×2160 frame of every layer is
+#: about 900 MB
+PARALLEL_WRITE_BYTES = 256 * 2**20
 _REPORTS = ("report.json", "report.md", "report.html")
 _MARKER = ".complete"
 
@@ -321,10 +325,13 @@ def _run_render_group(jobs: list[dict], idx: list[int], out: Path, done, max_mem
     (trace once per camera), one EXR per job; ``done(i, result)`` per job.
 
     :data:`WRITERS` writer threads write jobs N-1 and N while job N+1 shades
-    (at most :data:`WRITE_QUEUE` finished frames wait). Results are reported
+    (at most :data:`WRITE_QUEUE` finished frames wait; one where a frame is
+    over :data:`PARALLEL_WRITE_BYTES`). Results are reported
     here, in job order. An interrupt or error cancels the writes not yet
     begun; those in flight complete or leave nothing (``atomic_output``)."""
     from concurrent.futures import ThreadPoolExecutor
+
+    import numpy as np
 
     from ..renderer import render_iter
 
@@ -369,9 +376,10 @@ def _run_render_group(jobs: list[dict], idx: list[int], out: Path, done, max_mem
             # submit first, then wait for the write before it: the writer never
             # idles while this thread reports a result (summary.json, .csv)
             g = gbuffers[i]
+            size = sum(np.asarray(a).nbytes for a in result.layers.values())
             writes.append((i, pool.submit(_write_render, jobs[i], result, out, g, g.ticket())))
             del result
-            drain(WRITE_QUEUE)
+            drain(WRITE_QUEUE if size <= PARALLEL_WRITE_BYTES else 1)
         drain(0)
     except Exception as e:  # noqa: BLE001 - the scene failed: its remaining jobs
         drain(0)
