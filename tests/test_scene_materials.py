@@ -469,6 +469,25 @@ def test_auto_keeps_the_hand_rules_where_no_lobe_is_lit(tmp_path, monkeypatch):
         assert M.scene_materials(lo, mode, lobes_lit=False) is M.scene_materials(lo, mode)
 
 
+def test_auto_keeps_the_hand_rule_of_an_anisotropic_bsdf(tmp_path, monkeypatch):
+    """An anisotropic rough conductor: both rules are one isotropic lobe, and
+    auto keeps the hand rule (α = √(α_u α_v)) even where the fit's residual is
+    smaller and the lobes are lit; the isotropic one keeps the residual's choice."""
+    monkeypatch.setenv("LOCALILLUM_CACHE", str(tmp_path))
+    monkeypatch.setattr(M._fit, "ISOTROPIC_GRID", SMALL)
+    monkeypatch.setattr(M._fit, "ANISOTROPIC_GRID", SMALL)
+    aniso = {"type": "roughconductor", "alpha_u": 0.05, "alpha_v": 0.3}
+    iso = {"type": "roughconductor", "alpha": 0.2}
+    lo = _Loaded([aniso, iso])
+    assert M._anisotropic(lo.materials[0].bsdf) and not M._anisotropic(lo.materials[1].bsdf)
+    ft = M.scene_materials(lo, "fitted")
+    assert ft[0].fit.residual < ft[0].mapped_residual  # the fit is closer by its measure
+    au = M.scene_materials(lo, "auto")
+    assert au[0].mode == "mapped" and au[0].exponent == M.scene_materials(lo, "mapped")[0].exponent
+    want = "fitted" if ft[1].fit.residual < ft[1].mapped_residual else "mapped"
+    assert au[1].mode == want
+
+
 @pytest.mark.parametrize(
     "kinds, environment, want",
     [
@@ -476,7 +495,8 @@ def test_auto_keeps_the_hand_rules_where_no_lobe_is_lit(tmp_path, monkeypatch):
         ({"environment"}, "sh9", False),
         ({"environment"}, "ambient", False),
         ({"environment", "constant"}, "sh9", False),
-        ({"environment"}, "prefiltered", True),
+        ({"environment"}, "prefiltered", False),
+        ({"environment", "spot"}, "prefiltered", True),
         ({"environment"}, "directional", True),
         ({"environment", "point"}, "sh9", True),
         ({"area"}, "sh9", True),
@@ -493,11 +513,16 @@ def test_which_lights_leave_the_lobes_unlit(kinds, environment, want):
 
 
 @pytest.mark.slow
+@pytest.mark.parametrize("environment", ["sh9", "prefiltered"])
 @pytest.mark.parametrize("name", ["bsdf_plastic_shiny.xml", "bsdf_plastic_default.xml"])
-def test_auto_under_sh9_is_no_worse_than_the_hand_rule(name, tmp_path, monkeypatch):
+def test_auto_under_an_environment_is_no_worse_than_the_hand_rule(
+    name, environment, tmp_path, monkeypatch
+):
     """Found: under the documentation scenes' envmap, lit as SH9 (k_d only),
     auto chose the fitted plastic (a wide lobe holding reflectance SH9 does
-    not light): mean ΔE2000 11.7 and 14.6 against the hand rule's 6.5 and 6.3."""
+    not light): mean ΔE2000 11.7 and 14.6 against the hand rule's 6.5 and 6.3;
+    prefiltered, the wide lobe is looked up about the reflected direction:
+    6.67 and 6.82 against 6.06 and 6.12 (96×72)."""
     from test_scene_source import _corpus
 
     from localillum.renderer import RenderConfig, render
@@ -509,14 +534,13 @@ def test_auto_under_sh9_is_no_worse_than_the_hand_rule(name, tmp_path, monkeypat
     loaded = load_scene(_corpus() / name)
     res = (48, 36)
     ref = get_reference(loaded, 16, 0, resolution=res)
-    de = {
-        mode: delta_e2000_mean(
-            render(loaded, RenderConfig(resolution=res, materials=mode, environment="sh9")).beauty,
-            ref.image,
-        )
-        for mode in M.MATERIAL_MODES
-    }
-    assert de["auto"] == de["mapped"] < de["fitted"] - 2, de
+
+    def cfg(mode):
+        return RenderConfig(resolution=res, materials=mode, environment=environment)
+
+    de = {m: delta_e2000_mean(render(loaded, cfg(m)).beauty, ref.image) for m in M.MATERIAL_MODES}
+    margin = {"sh9": 2.0, "prefiltered": 0.2}[environment]
+    assert de["auto"] == de["mapped"] < de["fitted"] - margin, de
 
 
 # ----------------------------------------------------------------- in renders

@@ -343,15 +343,25 @@ def _material_table(loaded: LoadedScene, cfg: RenderConfig) -> MaterialTable:
 
 
 def lobes_lit(loaded: LoadedScene, cfg: RenderConfig) -> bool:
-    """False where every emitter of the scene is lit through k_d only: a
-    ``constant`` background (the ambient term) and environment maps under
-    ``--environment sh9`` / ``ambient``. ``--materials auto`` then keeps the
-    hand rules (:func:`~localillum.scene.materials.scene_materials`); with a
-    point, spot, area or prefiltered light beside them the lobes are lit."""
-    diffuse_only = {"constant"} | (
-        {"environment"} if cfg.environment in ("sh9", "ambient") else set()
+    """Whether some light of the scene lights the local lobes as the fit
+    residual weighs them (per direction, as a point, spot, area light or an
+    environment's directional samples do). False where every emitter is a
+    ``constant`` background (the ambient term) or an environment map under
+    ``--environment sh9`` / ``ambient`` (k_d only) or ``prefiltered`` (k_d
+    through SH9, the lobe through a prefiltered lookup about the reflected
+    direction, which is poorest for the wide lobes a fit moves k_d into).
+    ``--materials auto`` then keeps the hand rules
+    (:func:`~localillum.scene.materials.scene_materials`). Measured, 96×72, 4
+    spp, against 64 spp, under ``prefiltered``: hand rule / fit ΔE2000
+    ``bsdf_plastic_shiny`` 6.06 / 6.67, ``bsdf_plastic_default`` 6.12 / 6.82,
+    ``bsdf_roughplastic_beckmann`` 7.12 / 7.19, ``bsdf_roughconductor_copper``
+    6.61 / 6.76, ``bsdf_roughplastic_ggx`` 6.91 / 6.77 (the one the fit
+    wins); under ``directional`` the fit wins all five (3.83-4.81 against
+    4.00-5.43), so directional samples keep the residual's choice."""
+    unlit = {"constant"} | (
+        {"environment"} if cfg.environment in ("sh9", "ambient", "prefiltered") else set()
     )
-    return not (loaded.emitters and loaded.light_kinds <= diffuse_only)
+    return not (loaded.emitters and loaded.light_kinds <= unlit)
 
 
 def _prepare(loaded: LoadedScene, cfg: RenderConfig, frame: Frame) -> _Prepared:

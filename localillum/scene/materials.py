@@ -58,7 +58,16 @@ every lobe as lit; where the scene's light is an environment lit through
 k_d only (``--environment sh9`` / ``ambient``: no local lobe sees it),
 ``lobes_lit=False`` keeps the hand rule wherever there is one: a fit moves
 reflectance from k_d into a wide lobe, which that light then drops
-(``bsdf_plastic_shiny`` under SH9: fitted ΔE 11.9, the hand rule 5.5).
+(``bsdf_plastic_shiny`` under SH9: fitted ΔE 11.9, the hand rule 5.5), or
+which a prefiltered lookup approximates poorly
+(:func:`localillum.renderer.lobes_lit`). An anisotropic BSDF keeps its hand
+rule (α = √(α_u·α_v)) under any light: both rules are one isotropic lobe,
+and the fit's smaller residual made worse images on both anisotropic
+documentation scenes (96×72, 4 spp, against 64 spp; hand rule / fit ΔE2000
+under ``--environment directional`` with 64 samples:
+``bsdf_roughconductor_anisotropic_aluminium`` 4.88 / 5.60,
+``bsdf_roughconductor_textured_carbon`` 5.88 / 7.11; under ``prefiltered``
+5.94 / 6.28 and 7.96 / 8.38).
 
 Every material records how it was obtained (:attr:`ShapeMaterial.mapped_from`,
 :attr:`mode`, :attr:`approximations`, :attr:`fit`; :meth:`report_dict` for
@@ -830,7 +839,7 @@ def scene_materials(
             fits[key] = (m.bsdf, fitted_material(loaded.label, m, use_cache))
         f = dataclasses.replace(fits[key][1], shape_id=m.shape_id, two_sided=m.two_sided)
         fitted = f.fit.residual if f.point_fit is None else f.point_fit.mean_residual
-        rule_wins = not lobes_lit or (f.mapped_residual or 0.0) <= fitted
+        rule_wins = not lobes_lit or _anisotropic(m.bsdf) or (f.mapped_residual or 0.0) <= fitted
         if mode == "auto" and not m.needs_fit and rule_wins:
             out.append(dataclasses.replace(m, mapped_residual=f.mapped_residual, fit=f.fit))
             continue
