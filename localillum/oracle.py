@@ -21,6 +21,7 @@ __all__ = [
     "clamped_power",
     "phong_lobe",
     "blinn_phong_lobe",
+    "anisotropic_blinn_phong_lobe",
     "attenuation",
     "spot_linear",
     "spot_cosine",
@@ -80,6 +81,26 @@ def blinn_phong_lobe(n, l, v, exponent):
     return clamped_power(dot(n, half_vector(l, v)), exponent)
 
 
+def anisotropic_blinn_phong_lobe(n, l, v, t, exponent_u, exponent_v):
+    """max(n·h, 0)^e, e = (α_u (h·t)² + α_v (h·b)²) / (1 − (n·h)²), with t
+    made orthogonal to n and b = n × t (Ashikhmin & Shirley 2000); where
+    n·h = 1, h is undefined (l = −v) or t ∥ n the exponent is (α_u + α_v)/2."""
+    n = np.asarray(n, np.float64)
+    h = half_vector(l, v)
+    nh = dot(n, h)
+    t = np.asarray(t, np.float64)
+    t = normalize(t - dot(t, n)[..., None] * n)
+    b = np.cross(n, t)
+    ht, hb = dot(h, t), dot(h, b)
+    eu, ev = np.asarray(exponent_u, np.float64), np.asarray(exponent_v, np.float64)
+    sin2 = 1.0 - nh * nh
+    # h undefined (l = −v: the zero vector) or along n, or t ∥ n: the mean exponent
+    ok = (sin2 > 1e-12) & (np.linalg.norm(t, axis=-1) > 0) & (dot(h, h) > 0)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        e = np.where(ok, (eu * ht * ht + ev * hb * hb) / np.where(ok, sin2, 1.0), 0.5 * (eu + ev))
+    return clamped_power(nh, e)
+
+
 def attenuation(d, a, b, c):
     den = a + b * d + c * np.asarray(d, np.float64) ** 2
     with np.errstate(divide="ignore", invalid="ignore"):
@@ -104,18 +125,28 @@ def spot_cosine(cos_theta, cos_cutoff, exponent, has_cone=True):
     return np.where(has_cone, s, 1.0)
 
 
-def shade_light(n, v, l, E, k_d, k_s, exponent, is_phong, normalization="energy"):
-    """(L_d, L_s) of one light with light term E, as docs/design.md §5."""
+def shade_light(n, v, l, E, k_d, k_s, exponent, is_phong, normalization="energy", anisotropic=None):
+    """(L_d, L_s) of one light with light term E, as docs/design.md §5;
+    ``anisotropic=(t, α_u, α_v)``: the Blinn-Phong lobe is the anisotropic one,
+    normalized by √((α_u + 8)(α_v + 8))/(8π)."""
     cos_l = dot(n, l)
     lit = (cos_l > 0)[..., None]
     c = np.maximum(cos_l, 0.0)[..., None]
     E = np.asarray(E, np.float64)
     exponent = np.asarray(exponent, np.float64)
     is_phong = np.asarray(is_phong, bool)
-    lobe = np.where(is_phong, phong_lobe(n, l, v, exponent), blinn_phong_lobe(n, l, v, exponent))
+    if anisotropic is None:
+        bp = blinn_phong_lobe(n, l, v, exponent)
+        bp_norm = (exponent + 8) / (8 * np.pi)
+    else:
+        t, eu, ev = anisotropic
+        bp = anisotropic_blinn_phong_lobe(n, l, v, t, eu, ev)
+        bp_norm = np.sqrt((np.asarray(eu, np.float64) + 8) * (np.asarray(ev, np.float64) + 8))
+        bp_norm = bp_norm / (8 * np.pi)
+    lobe = np.where(is_phong, phong_lobe(n, l, v, exponent), bp)
     L_d = E / np.pi * k_d * c
     if normalization == "energy":
-        norm = np.where(is_phong, (exponent + 2) / (2 * np.pi), (exponent + 8) / (8 * np.pi))
+        norm = np.where(is_phong, (exponent + 2) / (2 * np.pi), bp_norm)
         L_s = k_s * (norm * lobe)[..., None] * E * c
     else:
         L_s = E / np.pi * k_s * lobe[..., None]

@@ -6,6 +6,7 @@ from __future__ import annotations
 
 import math
 import re
+from pathlib import Path
 
 import mitsuba as mi
 import numpy as np
@@ -730,3 +731,79 @@ def test_blend_of_diffuse_bsdfs_follows_its_weight_texture_per_point(tmp_path, w
     an = sweep.analyze(loaded, (16, 16), probe=False)
     assert an.exact_materials
     assert any(c.kind == "implementation" for c in sweep.auto_candidates(an))
+
+
+def test_an_anisotropic_hand_rule_has_both_exponents(tmp_path, monkeypatch):
+    """roughconductor α_u = 0.05, α_v = 0.3: the hand rule keeps the
+    isotropic exponent from √(α_u α_v) and adds (2/α_u² − 2, 2/α_v² − 2); the
+    Phong lobe (``--model phong``) and a fit are isotropic."""
+    monkeypatch.setenv("LOCALILLUM_CACHE", str(tmp_path))
+    monkeypatch.setattr(M._fit, "ANISOTROPIC_GRID", SMALL)
+    lo = _Loaded([{"type": "roughconductor", "alpha_u": 0.05, "alpha_v": 0.3}])
+    (m,) = M.scene_materials(lo, "mapped")
+    assert m.exponent == pytest.approx(2 / (0.05 * 0.3) - 2, rel=1e-6)
+    assert m.exponent_uv == pytest.approx((2 / 0.05**2 - 2, 2 / 0.3**2 - 2), rel=1e-6)
+    assert "anisotropic" in m.mapped_from and m.report_dict()["exponent_uv"] is not None
+    assert m.with_lobe("phong").exponent_uv is None
+    assert m.with_lobe("blinn-phong").exponent_uv == m.exponent_uv
+    (f,) = M.scene_materials(lo, "fitted")
+    assert f.exponent_uv is None
+    iso = _Loaded([{"type": "roughconductor", "alpha_u": 0.2, "alpha_v": 0.2}])
+    assert M.scene_materials(iso, "mapped")[0].exponent_uv is None
+
+
+def _docs_copy(tmp_path: Path, name: str, replace: dict) -> Path:
+    """The documentation scene ``name`` with text replaced, beside links to
+    its includes and the common folder (so its relative paths resolve)."""
+    from test_scene_source import _corpus
+
+    src = _corpus()
+    scenes = tmp_path / "docs" / "scenes"
+    scenes.mkdir(parents=True)
+    (scenes / "include").symlink_to(src / "include")
+    (tmp_path / "common").symlink_to(src.parent.parent / "common")
+    text = (src / name).read_text()
+    for a, b in replace.items():
+        assert a in text
+        text = text.replace(a, b)
+    (scenes / name).write_text(text)
+    return scenes / name
+
+
+@pytest.mark.slow
+def test_the_anisotropic_lobe_is_closer_to_mitsuba_than_one_isotropic_lobe(tmp_path, monkeypatch):
+    """``bsdf_roughconductor_anisotropic_aluminium`` (α_u 0.05, α_v 0.3) under
+    its envmap as 64 directional lights: the anisotropic lobe, oriented as
+    Mitsuba's α_u (the shading frame's first tangent), is closer to Mitsuba
+    ``direct`` than the isotropic lobe of √(α_u α_v) and than the same lobe
+    with its axes swapped (96×72 measured: 4.39 against 4.88 and 5.51)."""
+    from localillum.renderer import RenderConfig, render
+    from localillum.scene.loader import load_scene
+    from localillum.validation.metrics.colour import delta_e2000_mean
+    from localillum.validation.references import get_reference
+
+    monkeypatch.setenv("LOCALILLUM_CACHE", str(tmp_path / "cache"))
+    name = "bsdf_roughconductor_anisotropic_aluminium.xml"
+    u, v = '<float name="alpha_u" value="0.05"/>', '<float name="alpha_v" value="0.3"/>'
+    ab = f"{math.sqrt(0.05 * 0.3):.6f}"
+    scenes = {
+        "anisotropic": _docs_copy(tmp_path / "a", name, {}),
+        "isotropic": _docs_copy(
+            tmp_path / "i", name, {u: f'<float name="alpha" value="{ab}"/>', v: ""}
+        ),
+        "swapped": _docs_copy(
+            tmp_path / "s", name, {u: u.replace("0.05", "0.3"), v: v.replace("0.3", "0.05")}
+        ),
+    }
+    res = (64, 48)
+    reference = get_reference(
+        load_scene(scenes["anisotropic"], {"spp": "4"}), 32, 0, resolution=res
+    )
+    cfg = RenderConfig(
+        resolution=res, environment="directional", env_samples=64, materials="mapped"
+    )
+    de = {}
+    for k, path in scenes.items():
+        loaded = load_scene(path, {"spp": "4"})
+        de[k] = delta_e2000_mean(render(loaded, cfg).beauty, reference.image)
+    assert de["anisotropic"] < de["isotropic"] - 0.2 and de["anisotropic"] < de["swapped"] - 0.4, de

@@ -360,3 +360,132 @@ def test_specular_false_builds_no_specular():
         specular=False,
     )
     assert np3(s)[0].tolist() == [0, 0, 0] and np3(d)[0, 0] == pytest.approx(INV_PI)
+
+
+# ----------------------------------------------------------------- anisotropic lobe
+
+
+@pytest.fixture(scope="module")
+def anisotropic_inputs(random_inputs):
+    rng = np.random.default_rng(4321)
+    t = _f32(unit(rng, N_RANDOM))
+    e_u = _f32(np.exp(rng.uniform(np.log(0.1), np.log(1e3), N_RANDOM)))
+    e_v = _f32(np.exp(rng.uniform(np.log(0.1), np.log(1e3), N_RANDOM)))
+    return (*random_inputs, t, e_u, e_v)
+
+
+@pytest.mark.parametrize("normalization", ["energy", "classic"])
+def test_anisotropic_shade_light_matches_oracle(anisotropic_inputs, normalization):
+    """1e5 seeded inputs, random tangents and exponent pairs 0.1–1000: the
+    anisotropic Blinn-Phong radiance equals the NumPy oracle; the conditioning
+    of c^e in c is e/c (e the per-direction exponent, at most max(α_u, α_v))."""
+    n, v, l, E, k_d, k_s, exponent, t, e_u, e_v = anisotropic_inputs
+    d, s = K.shade_light(
+        vec(n), vec(v), vec(l), col(E), col(k_d), col(k_s), flt(exponent),
+        normalization=normalization, anisotropic=(vec(t), flt(e_u), flt(e_v)),
+    )  # fmt: skip
+    od, os_ = O.shade_light(
+        n, v, l, E, k_d, k_s, exponent, False, normalization, anisotropic=(t, e_u, e_v)
+    )
+    s = np3(s)
+    c = np.abs(O.dot(n, O.half_vector(l, v)))
+    cos_l = np.abs(O.dot(n, l))
+    tol_d = RTOL + DOT_EPS / np.maximum(cos_l, 1e-12)
+    assert np.all(np.abs(np3(d) - od) <= tol_d[:, None] * np.abs(od) + 1e-12)
+    e_max = np.maximum(e_u, e_v)
+    # the exponent's own rounding: e·ln(c) of a float32 e and (h·t)² terms
+    tol = RTOL + DOT_EPS * (1 / np.maximum(cos_l, 1e-12) + 4 * e_max / np.maximum(c, 1e-12))
+    tol += 4e-7 * e_max * np.abs(np.log(np.maximum(c, 1e-30)))
+    assert np.all(np.abs(s - os_) <= tol[:, None] * np.abs(os_) + 1e-12)
+    assert (os_ > 0).mean() > 0.2
+
+
+def test_anisotropic_lobe_spot_values():
+    """Hand-computed: n = z, t = x, l and v symmetric about h. h along n: 1
+    whatever the exponents; h tilted by θ in the x-z plane: cos θ^α_u; in the
+    y-z plane: cos θ^α_v; at 45° azimuth: cos θ^((α_u+α_v)/2); a tangent given
+    off the tangent plane is made orthogonal to n first."""
+    th = 0.3
+    c, s_ = math.cos(th), math.sin(th)
+
+    def lobe(h, t=(1, 0, 0), eu=100.0, ev=4.0):
+        h = np.asarray(h, np.float64) / np.linalg.norm(h)
+        n = np.array([0.0, 0, 1])
+        v = np.array([0.0, 0, 1]) if np.allclose(h, n) else 2 * h[2] * h - n  # h = (l+v)/|l+v|
+        lv = 2 * np.dot(n, h) * h - v
+        args = (vec([0, 0, 1]), vec(lv), vec(v), vec(t), flt([eu]), flt([ev]))
+        return np1(K.anisotropic_blinn_phong_lobe(*args))[0]
+
+    assert lobe([0, 0, 1]) == pytest.approx(1.0)
+    assert lobe([s_, 0, c]) == pytest.approx(c**100, rel=1e-4)
+    assert lobe([0, s_, c]) == pytest.approx(c**4, rel=1e-5)
+    r = s_ / math.sqrt(2)
+    assert lobe([r, r, c]) == pytest.approx(c**52, rel=1e-4)
+    assert lobe([s_, 0, c], t=(1, 0, 0.7)) == pytest.approx(c**100, rel=1e-4)
+    assert lobe([s_, 0, c], t=(0, 1, 0)) == pytest.approx(c**4, rel=1e-5)  # axes swapped
+    norm = np1(K.anisotropic_blinn_phong_normalization(flt([100.0]), flt([4.0])))[0]
+    assert norm == pytest.approx(math.sqrt(108 * 12) / (8 * math.pi), rel=1e-6)
+
+
+def test_anisotropic_lobe_with_equal_exponents_is_blinn_phong(random_inputs):
+    n, v, l, *_, exponent = random_inputs
+    t = unit(np.random.default_rng(9), N_RANDOM)
+    a = np1(
+        K.anisotropic_blinn_phong_lobe(vec(n), vec(l), vec(v), vec(t), flt(exponent), flt(exponent))
+    )
+    b = np1(K.blinn_phong_lobe(vec(n), vec(l), vec(v), flt(exponent)))
+    assert np.allclose(a, b, rtol=2e-5, atol=1e-7)
+    an = np1(K.anisotropic_blinn_phong_normalization(flt(exponent), flt(exponent)))
+    bn = np1(K.blinn_phong_normalization(flt(exponent)))
+    assert np.allclose(an, bn, rtol=1e-6)
+
+
+@pytest.mark.parametrize(
+    "case",
+    [
+        "h_along_n",
+        "l_opposite_v",
+        "below_horizon",
+        "t_along_n",
+        "t_zero",
+        "alpha_0",
+        "alpha_1e4",
+        "nan",
+    ],
+)
+def test_anisotropic_lobe_edge_cases(case):
+    """n·l < 0, |l + v| = 0, α = 0, α = 10⁴, a tangent parallel to n or zero,
+    NaN input: finite, and the limits the docstring gives."""
+    n, l, v, t = [0.0, 0, 1], [0.6, 0, 0.8], [-0.6, 0, 0.8], [1.0, 0, 0]
+    eu = ev = 50.0
+    want = 1.0
+    if case == "l_opposite_v":
+        l, v, want = [0.6, 0, 0.8], [-0.6, 0, -0.8], 0.0
+    elif case == "below_horizon":
+        l, v = [0.6, 0, -0.8], [-0.6, 0, -0.8]
+        want = 0.0
+    elif case in ("t_along_n", "t_zero"):
+        t = [0, 0, 2.0] if case == "t_along_n" else [0, 0, 0.0]
+        l, v = [0.6, 0, 0.8], [0.0, 0, 1]
+        h = np.array([0.6, 0, 1.8]) / np.linalg.norm([0.6, 0, 1.8])
+        eu, ev, want = 10.0, 30.0, h[2] ** 20
+    elif case == "alpha_0":
+        l, v, eu, ev = [0.6, 0, 0.8], [0.0, 0.6, 0.8], 0.0, 0.0
+    elif case == "alpha_1e4":
+        l, v, eu, ev, want = [0.6, 0, 0.8], [0.0, 0.6, 0.8], 1e4, 1e4, 0.0
+    elif case == "nan":
+        l = [math.nan, 0, 0.8]
+    got = np1(K.anisotropic_blinn_phong_lobe(vec(n), vec(l), vec(v), vec(t), flt([eu]), flt([ev])))
+    if case == "nan":
+        _, s = K.shade_light(
+            vec(n), vec(v), vec(l), col([1, 1, 1]), col([0, 0, 0]), col([1, 1, 1]), flt([eu]),
+            anisotropic=(vec(t), flt([eu]), flt([ev])),
+        )  # fmt: skip
+        assert np.all(np3(s) == 0)
+        return
+    assert np.isfinite(got).all()
+    assert got[0] == pytest.approx(want, rel=1e-4, abs=1e-12)
+    ref = O.anisotropic_blinn_phong_lobe(
+        np.array([n]), np.array([l]), np.array([v]), np.array([t]), eu, ev
+    )
+    assert got[0] == pytest.approx(ref[0], rel=1e-4, abs=1e-12)

@@ -301,7 +301,8 @@ def shade_elements(loaded, prep, frame) -> ElementShade:
         v = K.safe_normalize(mi.Point3f(frame.eye) - p)
     esi = _surface_interaction(p, n, uv, mi.Vector3f(v), frame.sensor.shutter_open())
     k_d = _element_kd(loaded, shape_index, esi)
-    mat = point_materials(table, shape_index, k_d, esi, True)
+    # per vertex: one isotropic lobe (exponent √(α_u·α_v)), no shading frame here
+    mat = point_materials(table, shape_index, k_d, esi, True, anisotropic=False)
     if prep.coat is not None:  # lobes standing for the mirror term's reflection (.mirror)
         mat["env_specular"] = prefiltered_allowed(prep.coat, shape_index)
     pts = ShadingPoints(p=p, n=n, v=mi.Vector3f(v), valid=lit, **mat)

@@ -48,6 +48,10 @@ class MaterialTable:
     ks_textures: list  # (shape index, texture): spatially varying specular_reflectance
     materials: list = None  # the ShapeMaterials the table was built from
     point_fits: list = None  # (shape index, PointFit): fits interpolated per point
+    #: Float per shape: anisotropic Blinn-Phong exponents (both = exponent
+    #: where isotropic); None where no shape is anisotropic (no such code)
+    exponent_u: Any = None
+    exponent_v: Any = None
 
 
 def material_table(
@@ -84,6 +88,12 @@ def material_table(
         ]
 
     point_fits = [(i, m.point_fit) for i, m in enumerate(mats) if m.point_fit is not None]
+    uv = [m.exponent_uv if m.lobe == "blinn-phong" else None for m in mats]
+    aniso = None
+    if any(x is not None for x in uv):
+        e_u = [a if x is None else x[0] for a, x in zip(exponents, uv)]
+        e_v = [a if x is None else x[1] for a, x in zip(exponents, uv)]
+        aniso = tuple(mi.Float(np.array(e, np.float32)) for e in (e_u, e_v))
 
     def static(values):
         return values[0] if len(set(values)) == 1 else None
@@ -103,14 +113,20 @@ def material_table(
         ks_textures=[(i, m.k_s_texture) for i, m in enumerate(mats) if m.k_s_texture is not None],
         materials=mats,
         point_fits=point_fits,
+        exponent_u=None if aniso is None else aniso[0],
+        exponent_v=None if aniso is None else aniso[1],
     )
 
 
-def point_materials(table: MaterialTable, shape_index, k_d, si, active) -> dict:
+def point_materials(
+    table: MaterialTable, shape_index, k_d, si, active, *, anisotropic: bool = True
+) -> dict:
     """Per-point material fields: k_d = scale·``k_d`` + offset (``k_d`` the
     BSDF's ``eval_diffuse_reflectance`` per point, scale and offset per
     shape), k_a and k_s from their textures where a plugin BSDF has them, the
-    rest gathered from the per-shape table."""
+    rest gathered from the per-shape table; where the table has anisotropic
+    lobes (and ``anisotropic``), the tangent of α_u and both exponents
+    (:class:`~localillum.shading.model.ShadingPoints`)."""
     g = lambda t, v: dr.gather(t, v, shape_index)  # noqa: E731
     basis = k_d
     if not table.kd_identity:
@@ -119,6 +135,9 @@ def point_materials(table: MaterialTable, shape_index, k_d, si, active) -> dict:
     k_s = g(mi.Color3f, table.k_s)
     exponent = g(mi.Float, table.exponent)
     is_phong = table.static_phong if table.static_phong is not None else g(mi.Bool, table.is_phong)
+    aniso = anisotropic and table.exponent_u is not None
+    if aniso:
+        e_u, e_v = g(mi.Float, table.exponent_u), g(mi.Float, table.exponent_v)
     for i, pf in table.point_fits or ():
         m = active & (shape_index == i)
         p = _point_fit(pf, basis, si, m)
@@ -126,9 +145,15 @@ def point_materials(table: MaterialTable, shape_index, k_d, si, active) -> dict:
         k_s = dr.select(m, p["k_s"], k_s)
         exponent = dr.select(m, p["exponent"], exponent)
         is_phong = dr.select(m, p["is_phong"], is_phong)
+        if aniso:  # a fitted lobe is isotropic
+            e_u, e_v = (dr.select(m, p["exponent"], e) for e in (e_u, e_v))
     k_a = _textured(k_d, table.ka_textures, si, shape_index, active)
     k_s = _textured(k_s, table.ks_textures, si, shape_index, active)
+    extra = {}
+    if aniso:  # α_u along the shading frame's first tangent, as Mitsuba's alpha_u
+        extra = dict(tangent=mi.Vector3f(si.sh_frame.s), exponent_u=e_u, exponent_v=e_v)
     return dict(
+        **extra,
         k_d=k_d,
         k_a=k_a,
         k_s=k_s,

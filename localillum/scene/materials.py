@@ -234,6 +234,13 @@ class ShapeMaterial:
     surface: Surface = field(repr=False, default_factory=Surface)
     #: textured scalar parameters: the fit interpolated per point (:mod:`.point_fit`)
     point_fit: Any = field(repr=False, default=None)
+    #: an anisotropic hand rule's Blinn-Phong exponents ``(α_u, α_v)`` from
+    #: Mitsuba's ``alpha_u`` / ``alpha_v`` (2/α² − 2 each; α_u along the
+    #: shading frame's first tangent), for the lights evaluated per direction;
+    #: ``exponent`` (from √(α_u·α_v)) is the lobe wherever one isotropic lobe
+    #: is needed (prefiltered environment, mirror term, per-vertex shading).
+    #: None: isotropic
+    exponent_uv: tuple[float, float] | None = None
 
     def __post_init__(self) -> None:
         owner = f"{shape_ref(self.shape_id)}, BSDF '{self.bsdf_id}'"
@@ -270,7 +277,9 @@ class ShapeMaterial:
             return self
         if self.mode == "fitted" and self.fit is not None:
             return _from_lobe_fit(self, self.fit, lobe)
-        return dataclasses.replace(self, lobe=lobe)
+        # the Phong lobe has no anisotropic form here: its isotropic exponent
+        uv = self.exponent_uv if lobe == "blinn-phong" else None
+        return dataclasses.replace(self, lobe=lobe, exponent_uv=uv)
 
     def with_lobe_of_fit(self, lobe: str) -> ShapeMaterial:
         """This fitted material with ``lobe``'s own per-material fit."""
@@ -289,6 +298,9 @@ class ShapeMaterial:
             "k_d_offset": [float(x) for x in self.kd_offset],
             "k_s": [float(x) for x in self.k_s],
             "exponent": float(self.exponent),
+            "exponent_uv": None
+            if self.exponent_uv is None
+            else [float(x) for x in self.exponent_uv],
             "two_sided": self.two_sided,
             "approximations": list(self.approximations),
             "fit": None if self.fit is None else self.fit.report_dict(),
@@ -366,8 +378,10 @@ class _Reader:
             ab = math.sqrt(au * av)
             if au != av:
                 self.notes.append(
-                    f"anisotropic alpha_u = {au:.4g}, alpha_v = {av:.4g}: an isotropic "
-                    f"lobe with α_b = √(α_u·α_v) = {ab:.4g}"
+                    f"anisotropic alpha_u = {au:.4g}, alpha_v = {av:.4g}: the anisotropic "
+                    "Blinn-Phong lobe for point, spot, area and directional lights; an "
+                    f"isotropic lobe with α_b = √(α_u·α_v) = {ab:.4g} for the prefiltered "
+                    "environment, the mirror term and per-vertex (Gouraud, flat) shading"
                 )
             return ab
         return 0.1
@@ -380,6 +394,18 @@ class _Reader:
             "toward grazing are not represented"
         )
         return d
+
+    def anisotropic_exponents(self) -> tuple[float, float] | None:
+        """``(2/α_u² − 2, 2/α_v² − 2)`` where ``alpha_u`` ≠ ``alpha_v`` (their
+        means where textured), else None; each α clamped as :meth:`walter`."""
+        if "alpha_u" not in self.children:
+            return None
+        au = float(_texture_rgb(self.children["alpha_u"])[0][0])
+        av = float(_texture_rgb(self.children["alpha_v"])[0][0])
+        if au == av:
+            return None
+        a_u, a_v = (max(x, MIN_ROUGHNESS) for x in (au, av))
+        return (max(2.0 / (a_u * a_u) - 2.0, 0.0), max(2.0 / (a_v * a_v) - 2.0, 0.0))
 
     def walter(self, alpha_b: float) -> float:
         """Phong exponent α_p = 2/α_b² − 2 (Walter et al. 2007), α_b clamped to
@@ -623,15 +649,20 @@ def _wrapped_material(label: str, shape, bsdf, two_sided: bool = False) -> Shape
         r.distribution()
         alpha_b = r.roughness()
         a = r.walter(alpha_b)
+        uv = r.anisotropic_exponents()
+        lobe = f"α = {a:.4g} from α_b = {alpha_b:.4g}"
+        if uv is not None:
+            lobe = f"anisotropic α_u, α_v = {uv[0]:.4g}, {uv[1]:.4g} ({lobe} where isotropic)"
         return make(
             "blinn-phong",
             f0,
             a,
             f"roughconductor → Blinn-Phong lobe (k_s = F0 = {np.round(f0, 4).tolist()}, "
-            f"α = {a:.4g} from α_b = {alpha_b:.4g}), k_d = 0",
+            f"{lobe}), k_d = 0",
             extra=r.notes,
             kd_scale=0.0,
             glossy=True,
+            exponent_uv=uv,
         )
     # no hand rule: the fit gives the material (scene_materials)
     return make(
@@ -746,6 +777,7 @@ def _from_lobe_fit(base: ShapeMaterial, fit, lobe: str) -> ShapeMaterial:
         needs_fit=False,
         k_a_texture=None,
         k_s_texture=None,
+        exponent_uv=None,  # a fitted lobe is isotropic
         mapped_from=(
             f"{base.bsdf_type} fitted → {lobe} (k_d = {np.round(lf.k_d, 4).tolist()} "
             f"[{basis}], k_s = {np.round(lf.k_s, 4).tolist()}, α = {lf.exponent:.4g}; "

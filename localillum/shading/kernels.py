@@ -47,6 +47,8 @@ __all__ = [
     "spot_falloff_cosine",
     "orient_normal",
     "shade_light",
+    "anisotropic_blinn_phong_lobe",
+    "anisotropic_blinn_phong_normalization",
     "light_ambient",
     "ambient_term",
     "energy_brdf",
@@ -130,6 +132,44 @@ def phong_lobe(n: ArrayT, l: ArrayT, v: ArrayT, exponent) -> Any:
 def blinn_phong_lobe(n: ArrayT, l: ArrayT, v: ArrayT, exponent) -> Any:
     r"""Blinn's lobe :math:`\max(\mathbf n\cdot\mathbf h, 0)^\alpha` (Blinn 1977)."""
     return clamped_power(dr.dot(n, half_vector(l, v)), exponent)
+
+
+def anisotropic_blinn_phong_lobe(n, l, v, t, exponent_u, exponent_v) -> Any:
+    r"""The anisotropic Blinn-Phong lobe (Ashikhmin & Shirley 2000)
+    :math:`\max(\mathbf n\cdot\mathbf h, 0)^{e(\mathbf h)}`,
+    :math:`e = (\alpha_u (\mathbf h\cdot\mathbf t)^2 + \alpha_v (\mathbf h\cdot\mathbf b)^2)
+    / (1 - (\mathbf n\cdot\mathbf h)^2)`.
+
+    ``t`` is the direction of α_u (the shading frame's first tangent, as
+    Mitsuba's ``alpha_u``), made orthogonal to ``n`` here; ``b = n × t``.
+    With α_u = α_v = α, e = α: the isotropic lobe. Where ``h = n`` the
+    power is 1 whatever e (the limit); a degenerate ``t`` (parallel to
+    ``n``) gives the isotropic lobe of exponent (α_u + α_v)/2.
+    """
+    h = half_vector(l, v)
+    nh = dr.dot(n, h)
+    t = t - dr.dot(t, n) * n
+    t2 = dr.squared_norm(t)
+    ok = t2 > 1e-12
+    t = t * dr.rsqrt(dr.select(ok, t2, 1))
+    ht, hb = dr.dot(h, t), dr.dot(h, dr.cross(n, t))
+    sin2 = ht * ht + hb * hb  # = 1 - (n·h)² for a unit h, without its cancellation
+    mean = 0.5 * (exponent_u + exponent_v)
+    e = dr.select(
+        ok & (sin2 > 1e-12),
+        (exponent_u * ht * ht + exponent_v * hb * hb) / dr.select(sin2 > 1e-12, sin2, 1),
+        mean,
+    )
+    return clamped_power(nh, e)
+
+
+def anisotropic_blinn_phong_normalization(exponent_u, exponent_v):
+    r"""Energy normalization of the anisotropic Blinn-Phong lobe,
+    :math:`\sqrt{(\alpha_u+8)(\alpha_v+8)}/(8\pi)` [1/sr]: Blinn-Phong's
+    :math:`(\alpha+8)/(8\pi)` when α_u = α_v, the lobe's solid angle
+    scaling as :math:`1/\sqrt{\alpha_u\alpha_v}` otherwise (as Ashikhmin &
+    Shirley's :math:`\sqrt{(\alpha_u+1)(\alpha_v+1)}/(8\pi)`)."""
+    return dr.sqrt((exponent_u + 8) * (exponent_v + 8)) * (0.125 * dr.inv_pi)
 
 
 def specular_lobe(n, l, v, exponent, is_phong) -> Any:
@@ -261,6 +301,7 @@ def shade_light(
     normalization: str = "energy",
     specular: bool = True,
     active=True,
+    anisotropic=None,
 ):
     r"""Diffuse and specular radiance from one light [W/(m²·sr)].
 
@@ -278,8 +319,11 @@ def shade_light(
               L_s = \frac{E}{\pi} k_s\,\mathrm{lobe}\,[\mathbf n\cdot\mathbf l > 0]
 
     Below the horizon (``n·l <= 0``) both are 0. ``specular=False`` omits the
-    specular code entirely (a kernel specialized to k_s = 0). Returns
-    ``(L_d, L_s)``, finite.
+    specular code entirely (a kernel specialized to k_s = 0).
+    ``anisotropic=(t, α_u, α_v)``: the Blinn-Phong lobe and its normalization
+    are :func:`anisotropic_blinn_phong_lobe`'s (where ``is_phong`` the Phong
+    lobe of ``exponent`` stays); None (default) builds no anisotropic code.
+    Returns ``(L_d, L_s)``, finite.
     """
     cos_l = dr.dot(n, l)
     lit = active & (cos_l > 0)
@@ -289,8 +333,20 @@ def shade_light(
     if not specular:
         return L_d, full_like(L_d, 0.0)
     lobe = specular_lobe(n, l, v, exponent, is_phong)
+    norm = None
+    if anisotropic is not None:
+        t, e_u, e_v = anisotropic
+        a_lobe = anisotropic_blinn_phong_lobe(n, l, v, t, e_u, e_v)
+        a_norm = anisotropic_blinn_phong_normalization(e_u, e_v)
+        if isinstance(is_phong, bool):
+            lobe, norm = (lobe, None) if is_phong else (a_lobe, a_norm)
+        else:
+            lobe = dr.select(is_phong, lobe, a_lobe)
+            norm = dr.select(is_phong, phong_normalization(exponent), a_norm)
     if normalization == "energy":
-        s = lobe_normalization(exponent, is_phong) * lobe * cos_c
+        if norm is None:
+            norm = lobe_normalization(exponent, is_phong)
+        s = norm * lobe * cos_c
         L_s = E * (k_s * s)
     elif normalization == "classic":
         L_s = e_pi * (k_s * lobe)

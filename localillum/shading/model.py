@@ -93,6 +93,14 @@ class ShadingPoints:
     #: or True): False where the environment's reflection is the mirror
     #: term of :mod:`localillum.renderer.mirror` alone
     env_specular: Any = True
+    #: anisotropic Blinn-Phong lobes (None: none in the scene, no such code):
+    #: the direction of ``exponent_u`` (the shading frame's first tangent)
+    #: and the two exponents; isotropic materials have both = ``exponent``.
+    #: Lights evaluated per direction use them; the prefiltered environment,
+    #: the mirror term and per-vertex shading use ``exponent``
+    tangent: Any = None
+    exponent_u: Any = None
+    exponent_v: Any = None
 
 
 @dataclass
@@ -479,6 +487,7 @@ def light_terms(pts: ShadingPoints, n, l, E, *, normalization: str, specular: bo
         normalization=normalization,
         specular=specular,
         active=active,
+        anisotropic=None if pts.tangent is None else (pts.tangent, pts.exponent_u, pts.exponent_v),
     )
 
 
