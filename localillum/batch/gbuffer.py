@@ -59,7 +59,7 @@ def content_hash(layers: dict[str, np.ndarray]) -> str:
 class GroupGBuffer:
     """The shared layers of one camera group of a batch (see the module docs).
 
-    ``split(job_layers)`` takes a job's layers and returns what the job's own
+    ``split(job_layers, ticket)`` takes a job's layers and returns what the job's own
     file holds and the attributes naming the G-buffer; the G-buffer file is
     written (atomically) the first time a job uses it.
 
@@ -84,9 +84,7 @@ class GroupGBuffer:
         self._issued += 1
         return self._issued - 1
 
-    def split(self, layers: dict[str, np.ndarray], ticket: int | None = None) -> tuple[dict, dict]:
-        if ticket is None:
-            return self._split(layers)
+    def split(self, layers: dict[str, np.ndarray], ticket: int) -> tuple[dict, dict]:
         with self._turn:
             self._turn.wait_for(lambda: self._next == ticket)
             try:

@@ -173,16 +173,13 @@ def _validate_metrics(report: dict) -> dict:
     }
 
 
-def _write_render(job: dict, result, out_dir: Path, gbuffer=None, ticket=None) -> dict:
+def _write_render(job: dict, result, out_dir: Path, gbuffer, ticket: int) -> dict:
     """Write a render job's EXR (its own layers; those a sweep shares go to
     the group's G-buffer file, :mod:`localillum.batch.gbuffer`, in the order
     of ``ticket``)."""
     from ..outputs.exr import write_exr
 
-    if gbuffer is None:
-        own, refer = result.layers, {}
-    else:
-        own, refer = gbuffer.split(result.layers, ticket)
+    own, refer = gbuffer.split(result.layers, ticket)
     attrs = {
         **result.attributes,
         **refer,

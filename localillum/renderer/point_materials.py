@@ -88,7 +88,7 @@ def material_table(
         ]
 
     point_fits = [(i, m.point_fit) for i, m in enumerate(mats) if m.point_fit is not None]
-    uv = [m.exponent_uv if m.lobe == "blinn-phong" else None for m in mats]
+    uv = [m.exponent_uv for m in mats]  # None on Phong lobes (ShapeMaterial.with_lobe)
     aniso = None
     if any(x is not None for x in uv):
         e_u = [a if x is None else x[0] for a, x in zip(exponents, uv)]

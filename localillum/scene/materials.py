@@ -404,19 +404,23 @@ class _Reader:
         av = float(_texture_rgb(self.children["alpha_v"])[0][0])
         if au == av:
             return None
-        a_u, a_v = (max(x, MIN_ROUGHNESS) for x in (au, av))
-        return (max(2.0 / (a_u * a_u) - 2.0, 0.0), max(2.0 / (a_v * a_v) - 2.0, 0.0))
+        return (_walter_exponent(au), _walter_exponent(av))
 
     def walter(self, alpha_b: float) -> float:
         """Phong exponent α_p = 2/α_b² − 2 (Walter et al. 2007), α_b clamped to
-        ≥ :data:`MIN_ROUGHNESS`."""
+        ≥ :data:`MIN_ROUGHNESS` (noted)."""
         if alpha_b < MIN_ROUGHNESS:
             self.notes.append(
                 f"alpha = {alpha_b:.4g} below {MIN_ROUGHNESS}: clamped (α = "
                 f"{2 / MIN_ROUGHNESS**2 - 2:.0f})"
             )
-        a = max(float(alpha_b), MIN_ROUGHNESS)
-        return max(2.0 / (a * a) - 2.0, 0.0)
+        return _walter_exponent(alpha_b)
+
+
+def _walter_exponent(alpha_b: float) -> float:
+    """2/α_b² − 2 with α_b clamped to ≥ :data:`MIN_ROUGHNESS` (Walter et al. 2007)."""
+    a = max(float(alpha_b), MIN_ROUGHNESS)
+    return max(2.0 / (a * a) - 2.0, 0.0)
 
 
 def _fresnel_f0_dielectric(eta: float) -> float:

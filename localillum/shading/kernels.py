@@ -333,19 +333,17 @@ def shade_light(
     if not specular:
         return L_d, full_like(L_d, 0.0)
     lobe = specular_lobe(n, l, v, exponent, is_phong)
-    norm = None
-    if anisotropic is not None:
+    norm = lobe_normalization(exponent, is_phong)
+    static = isinstance(is_phong, bool)
+    if anisotropic is not None and not (static and is_phong):  # the Blinn-Phong lanes
         t, e_u, e_v = anisotropic
         a_lobe = anisotropic_blinn_phong_lobe(n, l, v, t, e_u, e_v)
         a_norm = anisotropic_blinn_phong_normalization(e_u, e_v)
-        if isinstance(is_phong, bool):
-            lobe, norm = (lobe, None) if is_phong else (a_lobe, a_norm)
+        if static:
+            lobe, norm = a_lobe, a_norm
         else:
-            lobe = dr.select(is_phong, lobe, a_lobe)
-            norm = dr.select(is_phong, phong_normalization(exponent), a_norm)
+            lobe, norm = dr.select(is_phong, lobe, a_lobe), dr.select(is_phong, norm, a_norm)
     if normalization == "energy":
-        if norm is None:
-            norm = lobe_normalization(exponent, is_phong)
         s = norm * lobe * cos_c
         L_s = E * (k_s * s)
     elif normalization == "classic":
