@@ -23,6 +23,8 @@ __all__ = [
     "blinn_phong_lobe",
     "anisotropic_blinn_phong_lobe",
     "attenuation",
+    "sphere_light_direction",
+    "sphere_irradiance",
     "spot_linear",
     "spot_cosine",
     "shade_light",
@@ -106,6 +108,64 @@ def attenuation(d, a, b, c):
     with np.errstate(divide="ignore", invalid="ignore"):
         out = 1.0 / den
     return np.where(den > 0, _finite(out), 0.0)
+
+
+def _frame(z):
+    """Duff et al. 2017's orthonormal basis (s, t) of unit z (Mitsuba's)."""
+    sign = np.where(z[..., 2] >= 0, 1.0, -1.0)
+    a = -1.0 / (sign + z[..., 2])
+    b = z[..., 0] * z[..., 1] * a
+    s = np.stack([1 + sign * z[..., 0] ** 2 * a, sign * b, -sign * z[..., 0]], axis=-1)
+    t = np.stack([b, sign + z[..., 1] ** 2 * a, -z[..., 1]], axis=-1)
+    return s, t
+
+
+def sphere_light_direction(p, center, radius, u, margin=1e-4):
+    """(l, d, Ω) of the sphere lamp's direction u from p: the cone of half-angle
+    σ (sin σ = r/|c − p|) about c − p, 1 − cos θ = u₁(1 − cos σ), φ = 2π u₂;
+    d the ray's distance to the sphere; 0 on or inside the lamp."""
+    p, c = np.asarray(p, np.float64), np.asarray(center, np.float64)
+    u = np.asarray(u, np.float64)
+    r = np.asarray(radius, np.float64)
+    w = c - p
+    dc = np.linalg.norm(w, axis=-1)
+    ok = dc > r * (1 + margin)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        z = w / dc[..., None]
+        cos_s = np.sqrt(np.clip(1 - (r / dc) ** 2, 0, 1))
+        cos_t = 1 - u[..., 0] * (1 - cos_s)
+        sin_t = np.sqrt(np.clip(1 - cos_t**2, 0, 1))
+        phi = 2 * np.pi * u[..., 1]
+        s, t = _frame(z)
+        l = (s * (sin_t * np.cos(phi))[..., None] + t * (sin_t * np.sin(phi))[..., None]
+             + z * cos_t[..., None])  # fmt: skip
+        b = dot(l, w)
+        d = b - np.sqrt(np.clip(b * b - (dc * dc - r * r), 0, None))
+        omega = 2 * np.pi * (1 - cos_s)
+    ok = ok & np.isfinite(omega) & np.isfinite(d) & np.all(np.isfinite(l), axis=-1)
+    return np.where(ok[..., None], l, 0.0), np.where(ok, d, 0.0), np.where(ok, omega, 0.0)
+
+
+def sphere_irradiance(p, n, center, radius, radiance):
+    """Irradiance [W/m²] at p (unit normal n) of a sphere of uniform radiance,
+    clipped by the horizon of n: the cap's cosine-weighted solid angle in
+    closed form (Snyder 1996, "Area light sources for real-time graphics";
+    as written in Lagarde & de Rousiers 2014, "Moving Frostbite to PBR",
+    listing 7). E = π L sin²σ cos θ while the cap is above the horizon."""
+    p, n, c = (np.asarray(x, np.float64) for x in (p, n, center))
+    w = c - p
+    dc = np.linalg.norm(w, axis=-1)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        cos_t = np.clip(dot(n, w) / dc, -1, 1)
+        sin2 = np.clip((np.asarray(radius, np.float64) / dc) ** 2, 0, 1)
+        sin_t = np.sqrt(1 - cos_t**2)
+        x = np.sqrt(np.maximum(1 / sin2 - 1, 0))
+        y = np.clip(-x * cos_t / sin_t, -1, 1)
+        st_y = sin_t * np.sqrt(np.maximum(1 - y * y, 0))
+        clipped = (cos_t * np.arccos(y) - x * st_y) * sin2 + np.arctan(st_y / x)
+    e = np.where(cos_t**2 > sin2, np.pi * sin2 * np.maximum(cos_t, 0), np.maximum(clipped, 0))
+    e = np.where(dc > radius, _finite(e), 0.0)
+    return e[..., None] * np.asarray(radiance, np.float64)
 
 
 def spot_linear(cos_theta, cutoff, beam):

@@ -19,12 +19,13 @@ import pytest
 from helpers import np3, vec
 from scenes import checker_texture, envmap_scene, textured_delta_light_scene
 
+from localillum import oracle as O
 from localillum.errors import BadInputError
 from localillum.renderer import RenderConfig, render
 from localillum.scene.emitters import SUPPORTED_EMITTERS, stratified_unit_square
 from localillum.scene.loader import load_scene
 from localillum.shading import model as M
-from localillum.shading.lights import EmitterLight
+from localillum.shading.lights import EmitterLight, SphereLight
 from localillum.validation.direct import render_direct
 
 #: docs/design.md §5: delta lights, plugin BSDFs → local = Mitsuba to float precision
@@ -313,9 +314,14 @@ _RECEIVER_SCENE = """<scene version="3.0.0">
 
 
 def _irradiance_at_origin(lights) -> float:
-    """E at the origin, normal +y, of a set of area-sample point lights (NumPy oracle)."""
+    """E at the origin, normal +y, of a set of area-sample point lights or a
+    sphere lamp's directions (NumPy oracle)."""
     e = 0.0
     for x in lights:
+        if isinstance(x, SphereLight):
+            l, _, omega = O.sphere_light_direction(np.zeros(3), x.center, x.radius, x.samples)
+            e += float(np.sum(x.radiance[0] * omega / len(x.samples) * np.maximum(l[:, 1], 0)))
+            continue
         d = np.asarray(x.position, np.float64)
         r = np.linalg.norm(d)
         w = d / r
@@ -361,8 +367,11 @@ def test_mesh_area_light_is_stratified_in_space_and_unbiased(tmp_path):
     a16 = _spread(tmp_path, "analytic", analytic)
     r16 = _spread(tmp_path, "rect", rect)
     rel = {n: v.std() / v.mean() for n, v in (("mesh", m16), ("analytic", a16), ("rect", r16))}
-    assert rel["mesh"] < 0.3 and rel["mesh"] < 1.25 * rel["analytic"], rel
+    assert rel["mesh"] < 0.3, rel
     assert rel["rect"] < 0.03, rel
+    # the analytic sphere is K directions on its cone (SphereLight), not K points:
+    # on its axis every direction faces the receiver; measured 0.0005 at K = 16
+    assert rel["analytic"] < 0.005 and abs(a16.mean() / (math.pi * 0.25**2) - 1) < 0.002, rel
     m64 = _spread(tmp_path, "mesh", mesh, k=64)
     m256 = _spread(tmp_path, "mesh", mesh, k=256)
     #: spread bounds between the k-d strata's and the Morton order's (above)

@@ -110,6 +110,15 @@ def test_ambient_and_area_ladders_follow_the_emitters():
     # nothing occludes: auto does not try shadows
     open_scene = replace(PLUGIN_SCENE, has_occluders=False)
     assert {c.config.shadows for c in sweep.auto_candidates(open_scene)} == {False}
+    # … and --quick times every area rung without them too (the same image:
+    # on the analytic sphere lamp's docs scene, 64 directions with shadow
+    # rays were 1.04x slower than Mitsuba at 16 spp, and as accurate)
+    open_area = replace(area, has_occluders=False)
+    quick = sweep.validate_candidates(open_area, quick=True)
+    unshadowed = {c.config.area_samples for c in quick if not c.config.shadows}
+    assert unshadowed == {4, 16, 64, 256}
+    assert not any(not c.config.shadows and c.config.area_samples == 64 for c in
+                   sweep.validate_candidates(area, quick=True))  # fmt: skip
 
 
 @pytest.mark.parametrize(

@@ -11,7 +11,8 @@ __all__ = ["visibility", "ambient_occlusion", "ao_variance", "lane_rng", "AO_STR
 
 
 def visibility(scene, si, lights: PackedLights, active):
-    """Shadow test per light: Mitsuba's ``spawn_ray_to`` the light position.
+    """Shadow test per light: Mitsuba's ``spawn_ray_to`` the light position
+    (for a sphere lamp's direction ``l``: to its surface, ``p + d·l``).
 
     ``vis(kind, i, l, d, need=True)``: ``i`` is a Python ``int`` or a ``UInt32``
     (inside :func:`~localillum.shading.model.shade`'s symbolic light loop).
@@ -24,6 +25,8 @@ def visibility(scene, si, lights: PackedLights, active):
     def vis(kind: str, i, l, d, need=True):
         if kind == "directional":
             ray = si.spawn_ray(mi.Vector3f(l))
+        elif kind == "sphere":  # to the lamp's surface along the cone direction
+            ray = si.spawn_ray_to(si.p + mi.Vector3f(l) * d)
         else:
             group = getattr(lights, kind)
             p_light = dr.gather(mi.Point3f, group["position"], mi.UInt32(i))

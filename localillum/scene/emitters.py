@@ -3,9 +3,12 @@
 ``point``, ``spot``, ``directional``, ``constant``, ``attenuated_point`` and
 ``attenuated_spot`` map to one light each; an ``area`` emitter becomes K
 point lights stratified on its surface, each with intensity L(x_k)·A/K (the
-emitter's radiance, textured or not, at the sample) and a cosine lobe. K
-(``area_samples``) and the stratification seed are render-time settings:
-:meth:`SceneEmitter.lights` draws them on demand.
+emitter's radiance, textured or not, at the sample) and a cosine lobe, except
+on an analytic ``sphere`` of uniform radiance: there it is one
+:class:`~localillum.shading.lights.SphereLight`, K directions on the cone the
+sphere subtends at each shading point. K (``area_samples``) and the
+stratification seed are render-time settings: :meth:`SceneEmitter.lights`
+draws them on demand.
 
 Delta emitters that the local formulas do not describe — ``projector``, a
 ``spot`` with a texture, a ``point`` or ``spot`` whose intensity is a
@@ -40,6 +43,7 @@ from ..shading.lights import (
     DirectionalLight,
     EmitterLight,
     PointLight,
+    SphereLight,
     SpotLight,
 )
 from .names import object_name, plugin_name
@@ -423,9 +427,53 @@ def _mitsuba_evaluated(where: str, emitter, p: dict) -> EmitterLight:
     return EmitterLight(emitter, position, name=where)
 
 
+def _sphere_lamp(where: str, emitter, shape, k: int, seed: int) -> SphereLight | None:
+    """The :class:`SphereLight` of an area emitter on an analytic ``sphere``
+    of uniform radiance that emits outward, or ``None`` (another shape, a
+    textured radiance, ``flip_normals``: those are K points on the surface).
+
+    Its K directions per shading point are the stratified unit square mapped
+    onto the cone the sphere subtends there. On the documentation scene
+    ``shape_sphere_light_analytic`` (a sphere lamp over a glossy floor,
+    160×120 against 1024 spp, mean ΔE2000) 64 directions give 0.42, as 256
+    do (the floor of the local material), where K points on the surface gave
+    0.73 and 0.53 (half of them face away from any receiver; README, "Area
+    lights").
+    """
+    import drjit as dr
+    import mitsuba as mi
+
+    if shape.class_name() != "Sphere":
+        return None
+    params = mi.traverse(emitter)
+    if set(params.keys()) - {"sampling_weight"} != {"radiance.value"}:
+        return None  # a textured radiance varies over the sphere
+    box = shape.bbox()
+    lo, hi = np.asarray(box.min, np.float64).ravel(), np.asarray(box.max, np.float64).ravel()
+    half = 0.5 * (hi - lo)
+    radius = float(half.mean())
+    if not radius > 0 or np.max(np.abs(half - radius)) > 1e-5 * radius:
+        return None
+    center = 0.5 * (lo + hi)
+    ps = shape.sample_position(0.0, mi.Point2f(0.3, 0.6))
+    p = np.asarray(ps.p.numpy(), np.float64).ravel()
+    n = np.asarray(ps.n.numpy(), np.float64).ravel()
+    if not np.dot(n, p - center) > 0:
+        return None  # flip_normals: it emits inward
+    si = mi.SurfaceInteraction3f(ps, dr.zeros(mi.Color0f))
+    si.wi = mi.Vector3f(0, 0, 1)
+    L = np.asarray(mi.Color3f(emitter.eval(si)).numpy(), np.float64).ravel()
+    if not np.all(np.isfinite(L)) or np.any(L < 0):
+        raise BadInputError(f"{where}: radiance {L.tolist()} is negative or not finite")
+    samples = stratified_unit_square(k, seed)
+    return SphereLight(center, radius, L, samples, name=where)
+
+
 def _area_lights(where: str, emitter, k: int, seed: int) -> list:
     """K stratified samples x_k on the emitter's shape, each a point light of
-    intensity I_k = L(x_k)·A/K [W/sr] with a cosine lobe.
+    intensity I_k = L(x_k)·A/K [W/sr] with a cosine lobe; for an analytic
+    sphere of uniform radiance, one :class:`SphereLight` of K directions
+    (:func:`_sphere_lamp`).
 
     L(x_k) is Mitsuba's ``emitter.eval`` at the sample (the radiance texture
     at its uv, seen along the normal), so a textured area light is its
@@ -441,6 +489,9 @@ def _area_lights(where: str, emitter, k: int, seed: int) -> list:
     shape = emitter.get_shape()
     if k < 1:
         raise BadInputError(f"{where}: --area-samples = {k} must be >= 1")
+    sphere = _sphere_lamp(where, emitter, shape, k, seed)
+    if sphere is not None:
+        return [sphere]
     if isinstance(shape, mi.Mesh) and "vertex_positions" in mi.traverse(shape).keys():
         u = mesh_strata(shape, k, seed).astype(np.float32)
     else:

@@ -43,6 +43,8 @@ __all__ = [
     "lobe_normalization",
     "attenuation",
     "point_light_geometry",
+    "SPHERE_SURFACE_MARGIN",
+    "sphere_light_direction",
     "spot_falloff_linear",
     "spot_falloff_cosine",
     "orient_normal",
@@ -235,6 +237,63 @@ def point_light_geometry(p: ArrayT, p_light: ArrayT) -> tuple[ArrayT, Any]:
     ok = d > 0
     l = dr.select(ok, delta * dr.rcp(dr.select(ok, d, 1)), 0)
     return l, d
+
+
+#: a point closer to a sphere lamp's centre than (1 + this)·r is on (or in)
+#: the lamp: the convex lamp does not light it (a point on its surface sees
+#: it below the horizon; rounding must not make a tangent ray count)
+SPHERE_SURFACE_MARGIN = 1e-4
+
+
+def _coordinate_frame(z):
+    """Two unit tangents ``(s, t)`` completing unit ``z`` to a right-handed
+    frame (Duff et al. 2017, "Building an orthonormal basis, revisited";
+    Mitsuba's ``coordinate_system``)."""
+    sign = dr.select(z.z >= 0, 1.0, -1.0)
+    a = -1.0 / (sign + z.z)
+    b = z.x * z.y * a
+    s = type(z)(1.0 + sign * z.x * z.x * a, sign * b, -sign * z.x)
+    t = type(z)(b, sign + z.y * z.y * a, -z.y)
+    return s, t
+
+
+def sphere_light_direction(p, center, radius, u) -> tuple[Any, Any, Any]:
+    r"""``(l, d, Ω)``: direction ``u`` of a sphere lamp's cone seen from ``p``.
+
+    The sphere (``center``, ``radius`` r) covers the cone about
+    :math:`\mathbf z = (\mathbf c - \mathbf p)/\lVert\mathbf c - \mathbf p\rVert`
+    of half-angle σ, :math:`\sin^2\sigma = r^2/d_c^2`, solid angle
+    :math:`\Omega = 2\pi(1-\cos\sigma)`. ``u = (u_1, u_2)`` in [0, 1)² maps
+    uniformly in solid angle onto it: :math:`1-\cos\theta = u_1(1-\cos\sigma)`,
+    φ = 2π u₂ about z (``l`` unit). ``d`` is the distance along ``l`` to the
+    sphere's near surface (where a shadow ray ends). Written without
+    cancellation: :math:`1-\cos\sigma = \sin^2\sigma/(1+\cos\sigma)` and
+    :math:`d = (d_c^2-r^2)/(\mathbf l\cdot\mathbf w + \sqrt{\Delta})` with
+    :math:`\mathbf w = \mathbf c - \mathbf p`,
+    :math:`\Delta = r^2 - \lVert\mathbf w\times\mathbf l\rVert^2`.
+    ``Ω = 0`` and ``l = 0`` where the point is on or inside the lamp
+    (:data:`SPHERE_SURFACE_MARGIN`) or an input is not finite.
+    """
+    w = center - p
+    d2 = dr.squared_norm(w)
+    r2 = radius * radius
+    ok = d2 > r2 * ((1.0 + SPHERE_SURFACE_MARGIN) ** 2)
+    inv = dr.rsqrt(dr.select(ok, d2, 1.0))
+    z = w * inv
+    sin2 = dr.minimum(r2 * (inv * inv), 1.0)
+    omc = sin2 / (1.0 + dr.safe_sqrt(1.0 - sin2))  # 1 − cos σ
+    x = u.x * omc  # 1 − cos θ
+    cos_t = 1.0 - x
+    sin_t = dr.safe_sqrt(x * (2.0 - x))
+    sin_p, cos_p = dr.sincos(2.0 * dr.pi * u.y)
+    s, t = _coordinate_frame(z)
+    l = s * (sin_t * cos_p) + t * (sin_t * sin_p) + z * cos_t
+    b = dr.dot(l, w)
+    disc = dr.maximum(r2 - dr.squared_norm(dr.cross(w, l)), 0.0)  # r² − (ray–centre distance)²
+    d = (d2 - r2) / (b + dr.sqrt(disc))
+    omega = (2.0 * dr.pi) * omc
+    ok = ok & dr.isfinite(omega) & dr.isfinite(d) & dr.all(dr.isfinite(l))
+    return dr.select(ok, l, 0), dr.select(ok, d, 0), dr.select(ok, omega, 0)
 
 
 def spot_falloff_linear(cos_theta, cutoff, beam):

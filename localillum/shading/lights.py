@@ -37,6 +37,7 @@ __all__ = [
     "SpotLight",
     "DirectionalLight",
     "AreaSampleLight",
+    "SphereLight",
     "AmbientLight",
     "SHEnvironmentLight",
     "PrefilteredEnvironmentLight",
@@ -231,6 +232,46 @@ class AreaSampleLight:
 
 
 @dataclass(frozen=True)
+class SphereLight:
+    """An ``area`` emitter on an analytic sphere of uniform radiance (docs/design.md §4).
+
+    Seen from a point ``p`` at distance ``d > r`` from the ``center``, the
+    sphere covers a cone of half-angle σ, sin σ = r/d, of solid angle
+    Ω = 2π(1 − cos σ); it emits ``radiance`` L [W/(m²·sr)] toward every
+    direction in it (only outward: its front side). It is K light directions
+    per shading point, one per row of ``samples`` ((K, 2) in [0, 1)², the
+    stratified unit square of the emitter), mapped uniformly in solid angle
+    onto the point's own cone (Mitsuba's ``warp.square_to_uniform_cone``),
+    each with the light term E = L·Ω/K [W/m²]: every direction lands on the
+    visible cap (points on the sphere's back add nothing and waste nothing),
+    and the sum of the diffuse terms is exactly the sphere's irradiance
+    π L sin²σ cos θ when the cap is above the horizon and the samples are
+    the cell centres of a grid (cos θ is linear in u₁); jittered strata are
+    unbiased. A shadow ray goes to the sphere's surface along each direction.
+    """
+
+    center: np.ndarray
+    radius: float
+    radiance: np.ndarray
+    samples: np.ndarray
+    name: str = "sphere"
+    kind: Literal["sphere"] = field(default="sphere", init=False)
+
+    def __post_init__(self) -> None:
+        object.__setattr__(self, "center", check_vec3(self.name, "center", self.center))
+        object.__setattr__(self, "radius", check_scalar(self.name, "radius", self.radius))
+        if self.radius <= 0:
+            raise BadInputError(f"{self.name}: radius = {self.radius} must be > 0")
+        object.__setattr__(self, "radiance", _rgb(self.name, "radiance", self.radiance))
+        u = np.asarray(self.samples, np.float64)
+        if u.ndim != 2 or u.shape[1] != 2 or len(u) < 1:
+            raise BadInputError(f"{self.name}: samples of shape {u.shape} must be (K >= 1, 2)")
+        if not np.all((u >= 0) & (u <= 1)):
+            raise BadInputError(f"{self.name}: samples must lie in [0, 1]²")
+        object.__setattr__(self, "samples", u)
+
+
+@dataclass(frozen=True)
 class AmbientLight:
     """Global ambient radiance ``L_a`` [W/(m²·sr)] (Mitsuba ``constant``)."""
 
@@ -342,6 +383,7 @@ Light = (
     | SpotLight
     | DirectionalLight
     | AreaSampleLight
+    | SphereLight
     | AmbientLight
     | SHEnvironmentLight
     | PrefilteredEnvironmentLight

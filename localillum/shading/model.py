@@ -5,8 +5,10 @@ normal, view direction, material); :class:`PackedLights` holds the lights as
 Dr.Jit arrays grouped by type; :func:`shade` sums every light's diffuse and
 specular terms and the ambient term, each as a separate :class:`Shade` part.
 
-Light groups: ``point``, ``spot``, ``directional`` and ``area`` (area-light
-samples) are evaluated by the local formulas (:mod:`.kernels`); ``emitter``
+Light groups: ``point``, ``spot``, ``directional``, ``area`` (area-light
+samples) and ``sphere`` (directions on a sphere lamp's cone, one entry per
+direction: :class:`~.lights.SphereLight`) are evaluated by the local
+formulas (:mod:`.kernels`); ``emitter``
 lights (projectors, textured spots: :class:`~.lights.EmitterLight`) by
 Mitsuba's own ``sample_direction``; a spherical-harmonic environment
 (:class:`~.lights.SHEnvironmentLight`) adds its irradiance to the diffuse
@@ -42,6 +44,7 @@ from .lights import (
     PointLight,
     PrefilteredEnvironmentLight,
     SHEnvironmentLight,
+    SphereLight,
     SpotLight,
 )
 from .lobe_weights import LEVELS_PER_OCTAVE, lobe_weight_table
@@ -128,6 +131,10 @@ class PackedLights:
     sh: Any = None
     #: prefiltered environments (:func:`pack_prefiltered` of each), summed in :func:`shade`
     prefiltered: tuple = ()
+    #: sphere lamps, one entry per direction of each (K entries for K samples):
+    #: centre, radius, radiance, weight 1/K and the unit-square sample u
+    n_sphere: int = 0
+    sphere: dict[str, Any] = field(default_factory=dict)
 
     @property
     def has_sh(self) -> bool:
@@ -135,7 +142,8 @@ class PackedLights:
 
     @property
     def count(self) -> int:
-        return self.n_point + self.n_spot + self.n_directional + self.n_area + self.n_emitter
+        counts = (self.n_point, self.n_spot, self.n_directional, self.n_area, self.n_sphere)
+        return sum(counts) + self.n_emitter
 
     def groups(self) -> tuple[tuple[str, int], ...]:
         """``(kind, count)`` of every light group present."""
@@ -144,6 +152,7 @@ class PackedLights:
             ("spot", self.n_spot),
             ("directional", self.n_directional),
             ("area", self.n_area),
+            ("sphere", self.n_sphere),
             ("emitter", self.n_emitter),
         )
         return tuple((k, c) for k, c in counts if c)
@@ -184,6 +193,7 @@ def pack_lights(lights: Sequence[Any]) -> PackedLights:
     dirs = [x for x in lights if isinstance(x, DirectionalLight)]
     amb = [x for x in lights if isinstance(x, AmbientLight)]
     areas = [x for x in lights if isinstance(x, AreaSampleLight)]
+    spheres = [x for x in lights if isinstance(x, SphereLight)]
     emitters = [x for x in lights if isinstance(x, EmitterLight)]
     shs = [x for x in lights if isinstance(x, SHEnvironmentLight)]
     pfs = [x for x in lights if isinstance(x, PrefilteredEnvironmentLight)]
@@ -194,6 +204,7 @@ def pack_lights(lights: Sequence[Any]) -> PackedLights:
         DirectionalLight,
         AmbientLight,
         AreaSampleLight,
+        SphereLight,
         EmitterLight,
         SHEnvironmentLight,
     )
@@ -248,6 +259,16 @@ def pack_lights(lights: Sequence[Any]) -> PackedLights:
             "normal": _col(mi, [x.normal for x in areas], V),
             "intensity": _col(mi, [x.intensity for x in areas], C),
         }
+    sphere = {}
+    if spheres:
+        rows = [(x, u) for x in spheres for u in x.samples]
+        sphere = {
+            "center": _col(mi, [x.center for x, _ in rows], P),
+            "radius": _arr(F, [x.radius for x, _ in rows]),
+            "radiance": _col(mi, [x.radiance for x, _ in rows], C),
+            "weight": _arr(F, [1.0 / len(x.samples) for x, _ in rows]),
+            "u": _opaque(mi.Point2f(*(np.float32([u for _, u in rows]).T.tolist()))),
+        }
     L_a = np.sum([x.radiance for x in amb], axis=0) if amb else np.zeros(3)
     sh = None
     if shs:  # irradiance is linear in L: several environments add their coefficients
@@ -273,6 +294,8 @@ def pack_lights(lights: Sequence[Any]) -> PackedLights:
         emitters=tuple(x.emitter for x in emitters),
         sh=sh,
         prefiltered=tuple(pack_prefiltered(x.levels) for x in pfs),
+        n_sphere=sum(len(x.samples) for x in spheres),
+        sphere=sphere,
     )
 
 
@@ -417,6 +440,13 @@ def light_sample(lights: PackedLights, kind: str, i, p):
         l = _get(g, "l", i)
         E = _get(g, "irradiance", i)
         return mi.Vector3f(l), dr.full(mi.Float, dr.inf, 1), mi.Color3f(E), mi.Float(1)
+    if kind == "sphere":  # one direction of a sphere lamp's cone: E = L·Ω/K
+        g = lights.sphere
+        l, d, omega = K.sphere_light_direction(
+            p, _get(g, "center", i), _get(g, "radius", i), _get(g, "u", i)
+        )
+        w = omega * _get(g, "weight", i)
+        return l, d, _get(g, "radiance", i) * w, w
     if kind == "area":
         g = lights.area
         l, d = K.point_light_geometry(p, _get(g, "position", i))

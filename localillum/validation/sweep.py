@@ -579,7 +579,7 @@ def validate_candidates(an: SceneAnalysis, quick: bool = False) -> list[Candidat
     if an.has_area:
         for k in lad.area:
             cfgs.append(replace(base, area_samples=k))
-            if not quick:
+            if not quick or an.has_occluders is False:  # unoccluded: the same image, cheaper
                 cfgs.append(replace(base, area_samples=k, shadows=False))
     if an.has_envmap:
         cfgs += [_with_environment(base, e) for e in lad.environment]
