@@ -354,7 +354,9 @@ def _render_settings() -> dict[str, Setting]:
           unit="pixels", help="film size (the camera framed as Mitsuba frames a film of that "
           "size) [the scene's film]"),
         S("area_samples", "int", 16, minimum=1, maximum=MAX_SAMPLES, flag="area-samples",
-          metavar="K", unit="points per emitter", help="point lights per area emitter"),
+          metavar="K", unit="points per emitter",
+          help="point lights per area emitter (on an analytic sphere lamp: directions on its "
+          "cone per shading point)"),
         S("exponent", "float", None, optional=True, minimum=0.0, maximum=1e6, flag="exponent",
           metavar="ALPHA", unit="dimensionless",
           help="Phong exponent of every phong / blinnphong BSDF [the scene's]"),

@@ -293,3 +293,14 @@ def test_sphere_lamp_directions_beat_points_on_the_lamp(tmp_path):
         floor = _floor(lay, centre=(0.0, 0.8, 0.0))
         errors[name] = np.abs(lay["beauty"][floor] - ref[floor]).sum() / ref[floor].sum()
     assert errors["analytic"] < 0.5 * errors["mesh"], errors
+
+
+def test_the_scene_analysis_measures_the_distance_to_a_sphere_lamp(tmp_path):
+    """validate's note "nearest visible surface … area-light sizes from the
+    light" for a sphere lamp: its surface, in diameters (the floor under a
+    lamp raised 0.3 above it: 0.3; a sunk lamp touches the floor: 0)."""
+    from localillum.validation.sweep import analyze
+
+    raised = analyze(_scene(tmp_path, y=0.8), (64, 48))
+    assert 0.3 <= raised.area_distance_in_sizes < 0.4
+    assert analyze(_scene(tmp_path), (64, 48)).area_distance_in_sizes < 0.01

@@ -331,20 +331,15 @@ def analyze(
             [
                 RenderConfig(shadows=True, resolution=resolution),
                 RenderConfig(
-                    shadows=False, resolution=resolution, layers=("beauty", "position", "depth")
+                    shadows=False,
+                    resolution=resolution,
+                    layers=("beauty", "position", "depth", "emission"),
                 ),
             ],
         )
         occluders = not np.array_equal(lit.beauty, unshadowed.beauty)
         if "area" in kinds:
-            from ..shading.lights import AreaSampleLight
-
-            pts = np.array([x.position for x in loaded.lights() if isinstance(x, AreaSampleLight)])
-            size = float(np.max(np.ptp(pts, axis=0))) if len(pts) > 1 else 1.0
-            p = unshadowed.layers["position"][unshadowed.layers["depth"] > 0].reshape(-1, 3)
-            if len(p) and len(pts):
-                d = np.min(np.linalg.norm(p[:, None, :] - pts[None, :, :], axis=-1))
-                area_d = float(d / max(size, 1e-9))
+            area_d = _area_distance(loaded, unshadowed.layers)
     notes = [f"lights: {', '.join(kinds)}", f"BSDFs: {', '.join(sorted(set(bsdfs)))}"]
     notes.append("specular materials" if spec else "no specular material: specular code omitted")
     exact = all(_exact_bsdf(m) for m in loaded.materials if m.bsdf_type != "instance")
@@ -475,6 +470,28 @@ class Ladders:
 def _with_environment(c: RenderConfig, env: tuple[str, int | None]) -> RenderConfig:
     mode, k = env
     return replace(c, environment=mode, env_samples=RenderConfig.env_samples if k is None else k)
+
+
+def _area_distance(loaded: LoadedScene, layers: dict) -> float | None:
+    """The nearest visible surface's distance to an area light (its sample
+    points, or a sphere lamp's surface) in sizes of the lights (the extent of
+    the points, or a sphere's diameter); None without visible surfaces.
+    Emitting surfaces (the lamps themselves) are not receivers."""
+    from ..shading.lights import AreaSampleLight, SphereLight
+
+    lights = loaded.lights()
+    pts = np.array([x.position for x in lights if isinstance(x, AreaSampleLight)])
+    spheres = [x for x in lights if isinstance(x, SphereLight)]
+    receiver = (layers["depth"] > 0) & ~np.any(layers["emission"] > 0, axis=-1)
+    p = layers["position"][receiver].reshape(-1, 3)
+    if not len(p) or not (len(pts) or spheres):
+        return None
+    sizes = [2 * x.radius for x in spheres]
+    d = [np.min(np.linalg.norm(p - x.center, axis=-1)) - x.radius for x in spheres]
+    if len(pts):
+        sizes.append(float(np.max(np.ptp(pts, axis=0))) if len(pts) > 1 else 1.0)
+        d.append(np.min(np.linalg.norm(p[:, None, :] - pts[None, :, :], axis=-1)))
+    return float(max(min(d), 0.0) / max(max(sizes), 1e-9))
 
 
 def ladders(an: SceneAnalysis, quick: bool = False) -> Ladders:
