@@ -290,6 +290,7 @@ def run_bench(cfg: BenchConfig, variant: str | None = None, *, subprocesses: boo
     report["light_loop_policy"] = {
         "unroll_max": model.UNROLL_MAX,
         "loop_chunk": model.LOOP_CHUNK,
+        "loop_chunk_shadowed": model.LOOP_CHUNK_SHADOWED,
     }
     report["targets"] = _targets(report, cfg)
     report["machine"]["load_average_end"] = list(os.getloadavg())

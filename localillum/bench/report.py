@@ -99,7 +99,8 @@ def _light_loop_table(r: dict) -> list[str]:
     pol = r.get("light_loop_policy", {})
     out.append(
         f"  policy: unroll groups of <= {pol.get('unroll_max')} lights, else loop "
-        f"({pol.get('loop_chunk')} lights per iteration)"
+        f"({pol.get('loop_chunk')} lights per iteration, "
+        f"{pol.get('loop_chunk_shadowed')} with shadow rays)"
     )
     return out
 

@@ -62,6 +62,8 @@ __all__ = [
     "shade",
     "LIGHT_LOOPS",
     "UNROLL_MAX",
+    "LOOP_CHUNK",
+    "LOOP_CHUNK_SHADOWED",
 ]
 
 
@@ -565,10 +567,18 @@ LIGHT_LOOPS = ("auto", "unroll", "loop")
 #: ≈ 140 ms at any count; 8 is where the two compile times meet.
 UNROLL_MAX = 8
 
-#: lights evaluated per iteration of the symbolic loop (unrolled inside the
-#: body): amortizes the loop's per-iteration cost (1.3–1.5× faster than one
-#: light per iteration); 4 is no faster than 2 and compiles twice as long.
-LOOP_CHUNK = 2
+#: lights evaluated per iteration of the symbolic loop without shadow rays.
+#: Measured (Dr.Jit 1.5, LLVM 19, 2 cores, mixed point / spot / directional
+#: lights, 512×512 points, 5 interleaved rounds): one light per iteration is
+#: 15–25 % faster than two (64 lights 186–280 against 225–329 ms; 512 lights
+#: 1.61–1.86 against 1.92–2.28 s) and compiles in half the time (512 lights
+#: 260 against 560–660 ms; 8 unrolled lights 280–330 ms)
+LOOP_CHUNK = 1
+#: … and with shadow rays, where two per iteration stay 5–8 % faster warm
+#: (a 640×480 scene with 16 / 64 shadowed point lights: 169–206 against
+#: 195–201 ms, 529–653 against 570–675 ms), the ray tests of two lights
+#: overlapping; they compile slower, which Dr.Jit's disk cache pays once
+LOOP_CHUNK_SHADOWED = 2
 
 
 def _takes_mask(visibility) -> bool:
@@ -649,7 +659,8 @@ def shade(
         lights, loop over larger ones), ``"unroll"`` (a Python loop: one
         straight-line kernel whose compile time grows with the count) or
         ``"loop"`` (a Dr.Jit symbolic ``while_loop`` over the light index,
-        :data:`LOOP_CHUNK` lights per iteration: compile time flat). All give
+        :data:`LOOP_CHUNK` lights per iteration, :data:`LOOP_CHUNK_SHADOWED`
+        with shadow rays: compile time flat). All give
         the same values: the lights are summed in the same order. ``emitter``
         lights are always unrolled (each is its own Mitsuba code).
     orient : ``True`` (per fragment, as Mitsuba): face ``n`` toward the viewer
@@ -715,7 +726,8 @@ def shade(
             for i in range(count):
                 acc = add_light(kind, i, mi.UInt32(i), acc)
         else:
-            acc = _light_loop(kind, count, add_light, acc, specular, per_light_ambient)
+            chunk = LOOP_CHUNK if visibility is None else LOOP_CHUNK_SHADOWED
+            acc = _light_loop(kind, count, add_light, acc, specular, per_light_ambient, chunk)
     L_d, L_s, L_amb = acc
     if lights.has_sh:  # Lambert under the SH environment: k_d E(n) / π, times A
         A = 1.0 if occlusion is None else occlusion
@@ -731,17 +743,17 @@ def shade(
     return K.Shade(L_amb, L_d, L_s)
 
 
-def _light_loop(kind: str, count: int, add_light, acc, specular: bool, per_light_ambient: bool):
+def _light_loop(kind: str, count: int, add_light, acc, specular, per_light_ambient, chunk):
     """Sum the ``count`` lights of a group in a Dr.Jit symbolic loop.
 
-    Each iteration adds :data:`LOOP_CHUNK` consecutive lights (in index
+    Each iteration adds ``chunk`` consecutive lights (in index
     order, as the unrolled sum); slots past the last light are masked to an
     exact 0. The count is an opaque variable, so one compiled kernel serves
     every light count; only the accumulators that change are loop state.
     """
     import mitsuba as mi
 
-    chunk = max(int(LOOP_CHUNK), 1)
+    chunk = max(int(chunk), 1)
     n_lights = dr.opaque(mi.UInt32, count)
     last = dr.opaque(mi.UInt32, count - 1)
     n_iter = dr.opaque(mi.UInt32, -(-count // chunk))
