@@ -174,6 +174,59 @@ def test_the_directions_sum_to_the_sphere_irradiance():
     assert _diffuse_sum(p, np.array([0, 1.0, 0]), below, 1.0, L, u) == 0
 
 
+@pytest.mark.parametrize("k,light_loop", [(4, "unroll"), (9, "loop"), (9, "unroll")])
+@pytest.mark.parametrize("normalization", ["energy", "classic"])
+def test_shade_with_sphere_lamps_matches_oracle(rng, k, light_loop, normalization):
+    """Two sphere lamps of K directions each (and a point light between them)
+    through :func:`~localillum.shading.model.shade`, against the oracle's sum
+    of ``shade_light`` over every direction with E = L·Ω/K: random points
+    around the lamps (some near, some inside one), normals, views, materials."""
+    from localillum.shading import model as M
+    from localillum.shading.lights import PointLight
+
+    n_pts = 20_000
+    lamps = [
+        SphereLight([0.0, 2.0, 0.0], 0.5, [4.0, 3.0, 2.0], rng.uniform(0, 1, (k, 2)), name="a"),
+        SphereLight([1.5, 0.5, -1.0], 0.2, [9.0, 9.0, 9.0], rng.uniform(0, 1, (k, 2)), name="b"),
+    ]
+    point = PointLight([-1.0, 1.0, 1.0], [2.0, 2.0, 2.0])
+    f = lambda a: np.asarray(a, np.float32).astype(np.float64)  # noqa: E731
+    p = f(rng.uniform(-2, 2, (n_pts, 3)) * [1, 0.5, 1] + [0, 1.0, 0])
+    n, v = f(O.normalize(rng.normal(size=(n_pts, 3)))), f(O.normalize(rng.normal(size=(n_pts, 3))))
+    k_d, k_s = f(rng.uniform(0, 1, (n_pts, 3))), f(rng.uniform(0, 1, (n_pts, 3)))
+    exponent = f(np.exp(rng.uniform(0, np.log(500), n_pts)))
+    is_phong = rng.uniform(size=n_pts) < 0.5
+    pts = M.ShadingPoints(
+        p=mi.Point3f(*p.T.astype(np.float32)), n=mi.Vector3f(*n.T.astype(np.float32)),
+        v=mi.Vector3f(*v.T.astype(np.float32)), k_a=mi.Color3f(*k_d.T.astype(np.float32)),
+        k_d=mi.Color3f(*k_d.T.astype(np.float32)), k_s=mi.Color3f(*k_s.T.astype(np.float32)),
+        exponent=mi.Float(exponent.astype(np.float32)), is_phong=mi.Bool(is_phong),
+        two_sided=True,
+    )  # fmt: skip
+    packed = M.pack_lights([lamps[0], point, lamps[1]])
+    assert packed.n_sphere == 2 * k
+    out = M.shade(pts, packed, normalization=normalization, light_loop=light_loop)
+    n_o = np.where((O.dot(n, v) < 0)[:, None], -n, n)  # two-sided: toward the viewer
+    L_d = np.zeros((n_pts, 3))
+    L_s = np.zeros((n_pts, 3))
+    for lamp in lamps:
+        for u in lamp.samples:
+            l, _, omega = O.sphere_light_direction(p, lamp.center, lamp.radius, f(u))
+            E = lamp.radiance * (omega / k)[:, None]
+            d_i, s_i = O.shade_light(n_o, v, l, E, k_d, k_s, exponent, is_phong, normalization)
+            L_d, L_s = L_d + d_i, L_s + s_i
+    w = point.position - p
+    dist = np.linalg.norm(w, axis=1)
+    E = point.intensity / dist[:, None] ** 2
+    d_i, s_i = O.shade_light(n_o, v, w / dist[:, None], E, k_d, k_s, exponent, is_phong,
+                             normalization)  # fmt: skip
+    L_d, L_s = L_d + d_i, L_s + s_i
+    inside = np.linalg.norm(p - lamps[0].center, axis=1) < lamps[0].radius
+    assert inside.sum() > 50 and np.mean(np.any(L_s > 0, axis=1)) > 0.2
+    np.testing.assert_allclose(np3(out.diffuse), L_d, rtol=5e-4, atol=1e-5)
+    np.testing.assert_allclose(np3(out.specular), L_s, rtol=5e-4, atol=1e-5)
+
+
 # ----------------------------------------------------------------- scenes
 
 _SCENE = """<scene version="3.0.0">
