@@ -437,8 +437,8 @@ def _sphere_lamp(where: str, emitter, shape, k: int, seed: int) -> SphereLight |
     ``shape_sphere_light_analytic`` (a sphere lamp over a glossy floor,
     160×120 against 1024 spp, mean ΔE2000) 64 directions give 0.42, as 256
     do (the floor of the local material), where K points on the surface gave
-    0.73 and 0.53 (half of them face away from any receiver; README, "Area
-    lights").
+    0.73 and 0.53 (half of them face away from any receiver; README, "Lights
+    and environment maps").
     """
     import drjit as dr
     import mitsuba as mi
