@@ -212,3 +212,19 @@ def test_huge_spp_is_split_into_short_batches():
     start, lanes = next(sched.tiles())
     s0, s1 = next(sched.batches(lanes))
     assert lanes <= 384 * 256 and lanes * (s1 - s0) <= sched.target
+
+
+def test_a_rest_of_at_most_half_a_tile_joins_the_last_tile():
+    """1024×768 at 16 spp with 4 shadowed lights (cost 1): one launch where
+    the 2^19-lane tile would have left a 2^18-lane rest (a launch traces its
+    kernel again: ≈ 40 ms); 1024×1024 leaves a whole tile and stays two; the
+    memory cap is never exceeded for it."""
+    plan = plan_frame(1024, 768, 16, 26, 23, 500, 0, 1 << 40)
+    sched = Schedule(plan)
+    tiles = list(sched.tiles())
+    assert tiles == [(0, 1024 * 768)]
+    assert list(sched.batches(1024 * 768)) == [(0, 16)]
+    sched = Schedule(plan_frame(1024, 1024, 16, 26, 23, 500, 0, 1 << 40))
+    assert [lanes for _, lanes in sched.tiles()] == [1 << 19, 1 << 19]
+    sched = Schedule(plan, LaunchLimits(lanes=1 << 19))  # the cap: no joining past it
+    assert [lanes for _, lanes in sched.tiles()] == [1 << 19, 1 << 18]

@@ -60,11 +60,15 @@ __all__ = [
 
 #: share of the available memory a render may use by default
 DEFAULT_FRACTION = 0.8
-#: wall time a launch aims at [s] (Ctrl-C is handled between launches)
-TARGET_LAUNCH_S = 0.5
+#: wall time a launch aims at [s] (Ctrl-C is handled between launches). Each
+#: launch traces its kernel again in Python (≈ 40 ms for a 16-spp frame with 4
+#: shadowed lights, 1024×768, 2 cores): at 0.5 s that frame took 4 launches
+#: and render() was 1.22× its own rays, in one launch 1.11×
+TARGET_LAUNCH_S = 1.0
 #: lane-samples of the first launch of a frame (before any launch was timed),
-#: divided by the configuration's cost hint
-INITIAL_LANE_SAMPLES = 1 << 22
+#: divided by the configuration's cost hint (≈ 0.8 s on an idle 2-core machine
+#: with 4 lights and shadows)
+INITIAL_LANE_SAMPLES = 1 << 23
 #: fewest lane-samples of a timed launch: a launch also costs Python tracing
 #: (tens of ms), so on a loaded machine launches grow rather than multiply
 #: (about 0.3 s on an idle 2-core machine with 4 lights and shadows)
@@ -318,8 +322,9 @@ class Schedule:
     is ``INITIAL_LANE_SAMPLES / cost``, later ones follow the measured rate so
     that a launch takes about ``limits.seconds``. A tile takes every sample of
     its pixels when that fits (no loop state to carry), else sample batches.
-    Tiles are a power of two of lanes (except the last), so Dr.Jit's allocator
-    reuses its blocks. The split never changes the result (module docs).
+    Tiles are a power of two of lanes (except the last, which takes in a rest
+    of at most half a tile rather than leave it a launch of its own), so Dr.Jit's
+    allocator reuses its blocks. The split never changes the result (module docs).
     """
 
     def __init__(self, plan: FramePlan, limits: LaunchLimits | None = None, cost: float = 1.0):
@@ -333,6 +338,7 @@ class Schedule:
         self.max_lanes = max(1, min(cap, plan.pixels))
         self.launches = 0
         self.tile_sizes: list[int] = []
+        self._joined = False  # the current tile took in the rest of the frame
 
     def _timed(self) -> bool:
         return self.limits.seconds is not None
@@ -347,6 +353,10 @@ class Schedule:
                 want = max(int(self.target // spp), MIN_LANES)
                 lanes = min(lanes, 1 << max(want.bit_length() - 1, 0))
             lanes = max(1, min(lanes, p - start))
+            rest = p - start - lanes
+            self._joined = 0 < rest <= lanes // 2 and p - start <= self.max_lanes
+            if self._joined:
+                lanes = p - start  # a last tile of at most half a tile joins this one
             self.tile_sizes.append(lanes)
             yield start, lanes
             start += lanes
@@ -359,8 +369,9 @@ class Schedule:
             n = spp - s0
             if self.limits.samples is not None:
                 n = min(n, self.limits.samples)
-            if self._timed():
-                n = min(n, max(int(self.target // lanes), 1))
+            if self._timed():  # (a joined tile may take 1.5 launches' worth)
+                target = self.target * (1.5 if self._joined else 1.0)
+                n = min(n, max(int(target // lanes), 1))
             yield s0, s0 + n
             s0 += n
 
