@@ -440,7 +440,6 @@ def _sphere_lamp(where: str, emitter, shape, k: int, seed: int) -> SphereLight |
     0.73 and 0.53 (half of them face away from any receiver; README, "Lights
     and environment maps").
     """
-    import drjit as dr
     import mitsuba as mi
 
     if shape.class_name() != "Sphere":
@@ -460,13 +459,25 @@ def _sphere_lamp(where: str, emitter, shape, k: int, seed: int) -> SphereLight |
     n = np.asarray(ps.n.numpy(), np.float64).ravel()
     if not np.dot(n, p - center) > 0:
         return None  # flip_normals: it emits inward
+    (L,) = _emitted(where, emitter, ps, 1)
+    return SphereLight(center, radius, L, stratified_unit_square(k, seed), name=where)
+
+
+def _emitted(where: str, emitter, ps, k: int) -> np.ndarray:
+    """(k, 3) radiance of ``emitter`` at its ``k`` sampled positions ``ps``,
+    seen along the normal (the front side, which emits); a negative or
+    non-finite value is bad input."""
+    import drjit as dr
+    import mitsuba as mi
+
     si = mi.SurfaceInteraction3f(ps, dr.zeros(mi.Color0f))
     si.wi = mi.Vector3f(0, 0, 1)
-    L = np.asarray(mi.Color3f(emitter.eval(si)).numpy(), np.float64).ravel()
+    L = np.asarray(mi.Color3f(emitter.eval(si)).numpy(), np.float64).reshape(3, -1).T
+    L = np.broadcast_to(L, (k, 3))
     if not np.all(np.isfinite(L)) or np.any(L < 0):
-        raise BadInputError(f"{where}: radiance {L.tolist()} is negative or not finite")
-    samples = stratified_unit_square(k, seed)
-    return SphereLight(center, radius, L, samples, name=where)
+        bad = L[~np.all(np.isfinite(L) & (L >= 0), axis=1)][0]
+        raise BadInputError(f"{where}: radiance {bad.tolist()} is negative or not finite")
+    return L
 
 
 def _area_lights(where: str, emitter, k: int, seed: int) -> list:
@@ -497,15 +508,9 @@ def _area_lights(where: str, emitter, k: int, seed: int) -> list:
     else:
         u = stratified_unit_square(k, seed).astype(np.float32)
     ps = shape.sample_position(0.0, mi.Point2f(u[:, 0], u[:, 1]))
-    si = mi.SurfaceInteraction3f(ps, dr.zeros(mi.Color0f))
-    si.wi = mi.Vector3f(0, 0, 1)  # along the normal: the front side, which emits
-    L = emitter.eval(si)
+    Lk = _emitted(where, emitter, ps, k)
     sa = shape.surface_area()
     area = float(sa[0]) if dr.is_array_v(sa) else float(sa)
     P = np.broadcast_to(np.asarray(ps.p.numpy(), np.float64).reshape(3, -1).T, (k, 3))
     N = np.broadcast_to(np.asarray(ps.n.numpy(), np.float64).reshape(3, -1).T, (k, 3))
-    Lk = np.broadcast_to(np.asarray(mi.Color3f(L).numpy(), np.float64).reshape(3, -1).T, (k, 3))
-    if not np.all(np.isfinite(Lk)) or np.any(Lk < 0):
-        bad = Lk[~np.all(np.isfinite(Lk) & (Lk >= 0), axis=1)][0]
-        raise BadInputError(f"{where}: radiance {bad.tolist()} is negative or not finite")
     return [AreaSampleLight(P[j], N[j], Lk[j] * area / k, name=f"{where}[{j}]") for j in range(k)]

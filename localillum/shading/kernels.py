@@ -245,18 +245,6 @@ def point_light_geometry(p: ArrayT, p_light: ArrayT) -> tuple[ArrayT, Any]:
 SPHERE_SURFACE_MARGIN = 1e-4
 
 
-def _coordinate_frame(z):
-    """Two unit tangents ``(s, t)`` completing unit ``z`` to a right-handed
-    frame (Duff et al. 2017, "Building an orthonormal basis, revisited";
-    Mitsuba's ``coordinate_system``)."""
-    sign = dr.select(z.z >= 0, 1.0, -1.0)
-    a = -1.0 / (sign + z.z)
-    b = z.x * z.y * a
-    s = type(z)(1.0 + sign * z.x * z.x * a, sign * b, -sign * z.x)
-    t = type(z)(b, sign + z.y * z.y * a, -z.y)
-    return s, t
-
-
 def sphere_light_direction(p, center, radius, u) -> tuple[Any, Any, Any]:
     r"""``(l, d, Ω)``: direction ``u`` of a sphere lamp's cone seen from ``p``.
 
@@ -274,6 +262,8 @@ def sphere_light_direction(p, center, radius, u) -> tuple[Any, Any, Any]:
     ``Ω = 0`` and ``l = 0`` where the point is on or inside the lamp
     (:data:`SPHERE_SURFACE_MARGIN`) or an input is not finite.
     """
+    import mitsuba as mi
+
     w = center - p
     d2 = dr.squared_norm(w)
     r2 = radius * radius
@@ -286,7 +276,7 @@ def sphere_light_direction(p, center, radius, u) -> tuple[Any, Any, Any]:
     cos_t = 1.0 - x
     sin_t = dr.safe_sqrt(x * (2.0 - x))
     sin_p, cos_p = dr.sincos(2.0 * dr.pi * u.y)
-    s, t = _coordinate_frame(z)
+    s, t = mi.coordinate_system(z)  # Duff et al. 2017's frame
     l = s * (sin_t * cos_p) + t * (sin_t * sin_p) + z * cos_t
     b = dr.dot(l, w)
     disc = dr.maximum(r2 - dr.squared_norm(dr.cross(w, l)), 0.0)  # r² − (ray–centre distance)²
