@@ -134,7 +134,7 @@ class PackedLights:
     #: prefiltered environments (:func:`pack_prefiltered` of each), summed in :func:`shade`
     prefiltered: tuple = ()
     #: sphere lamps, one entry per direction of each (K entries for K samples):
-    #: centre, radius, radiance, weight 1/K and the unit-square sample u
+    #: centre, radius, radiance / K and the unit-square sample u
     n_sphere: int = 0
     sphere: dict[str, Any] = field(default_factory=dict)
 
@@ -267,8 +267,7 @@ def pack_lights(lights: Sequence[Any]) -> PackedLights:
         sphere = {
             "center": _col(mi, [x.center for x, _ in rows], P),
             "radius": _arr(F, [x.radius for x, _ in rows]),
-            "radiance": _col(mi, [x.radiance for x, _ in rows], C),
-            "weight": _arr(F, [1.0 / len(x.samples) for x, _ in rows]),
+            "radiance": _col(mi, [x.radiance / len(x.samples) for x, _ in rows], C),  # L/K
             "u": _opaque(mi.Point2f(*(np.float32([u for _, u in rows]).T.tolist()))),
         }
     L_a = np.sum([x.radiance for x in amb], axis=0) if amb else np.zeros(3)
@@ -442,13 +441,12 @@ def light_sample(lights: PackedLights, kind: str, i, p):
         l = _get(g, "l", i)
         E = _get(g, "irradiance", i)
         return mi.Vector3f(l), dr.full(mi.Float, dr.inf, 1), mi.Color3f(E), mi.Float(1)
-    if kind == "sphere":  # one direction of a sphere lamp's cone: E = L·Ω/K
+    if kind == "sphere":  # one direction of a sphere lamp's cone: E = (L/K)·Ω
         g = lights.sphere
         l, d, omega = K.sphere_light_direction(
             p, _get(g, "center", i), _get(g, "radius", i), _get(g, "u", i)
         )
-        w = omega * _get(g, "weight", i)
-        return l, d, _get(g, "radiance", i) * w, w
+        return l, d, _get(g, "radiance", i) * omega, omega
     if kind == "area":
         g = lights.area
         l, d = K.point_light_geometry(p, _get(g, "position", i))
