@@ -30,7 +30,9 @@ Outputs in ``DIR``:
   then ``DIR/<job>/.complete`` (the job's hash) last;
 - ``DIR/summary.json`` and ``DIR/summary.csv`` list every job with its
   status (``done``, ``skipped``, ``failed``, ``pending``), time and metrics;
-  they are rewritten (atomically) each time a job finishes.
+  they are rewritten (atomically) as jobs finish — at most once a second, and
+  at most a tenth of the time (a summary lists every job, so a rewrite after
+  each job made a batch O(N²)) — and when the batch ends, however it ends.
 
 Resume: a job is skipped when its outputs are complete *and valid* — the EXR
 decodes, has every layer, is finite and carries the job's hash; the report
@@ -288,7 +290,7 @@ def run_batch(
 
         def finished(result: dict) -> None:
             summary.finished(result)
-            summary.write()
+            summary.write_soon()
             bar.update(1)
             if result["status"] == "failed":
                 failures.append(result)
@@ -317,6 +319,7 @@ def run_batch(
                 )
         finally:
             bar.close()
+            summary.write()  # every finished job, however the batch ends
         return BatchResult(
             out,
             list(summary.rows.values()),

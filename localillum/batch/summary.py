@@ -1,4 +1,7 @@
-"""``summary.json`` / ``summary.csv`` of a batch, rewritten after every job."""
+"""``summary.json`` / ``summary.csv`` of a batch: written when the batch
+starts, while it runs (at most once per :data:`SUMMARY_INTERVAL_S`, and never
+spending more than about a tenth of the batch's time on it) and when it ends,
+however it ends."""
 
 from __future__ import annotations
 
@@ -15,9 +18,17 @@ from .manifest import RENDER_KEYS, VALIDATE_KEYS, Job, Manifest
 
 __all__ = ["Summary"]
 
+#: the least time between two rewrites of the summaries while jobs finish [s]
+SUMMARY_INTERVAL_S = 1.0
+#: and at least this many times the last rewrite's own duration: a rewrite
+#: serializes every job's row, so rewriting after each of N jobs cost O(N²)
+#: (a 1000-job summary takes ~110 ms to write; 1000 rewrites ~1 min)
+SUMMARY_COST_FACTOR = 10.0
+
 
 class Summary:
-    """``summary.json`` / ``summary.csv``, rewritten atomically after every job."""
+    """``summary.json`` / ``summary.csv``, each rewritten atomically: by
+    :meth:`write` (now) and :meth:`write_soon` (throttled)."""
 
     def __init__(self, manifest: Manifest, out_dir: Path, scheduler: str | None):
         import mitsuba as mi
@@ -52,6 +63,8 @@ class Summary:
             for j in manifest.jobs
         }
         self.previous = self._previous_rows()
+        self.last_write = -float("inf")  # perf_counter() when the last rewrite ended
+        self.write_cost = 0.0  # how long it took [s]
 
     def _previous_rows(self) -> dict[tuple[str, str], dict]:
         """Rows of an earlier summary.json (their times and metrics), by (id, hash)."""
@@ -85,7 +98,19 @@ class Summary:
             c[r["status"]] += 1
         return c
 
+    def write_soon(self) -> bool:
+        """Rewrite the summaries if :data:`SUMMARY_INTERVAL_S` and
+        :data:`SUMMARY_COST_FACTOR` times the last rewrite have passed since
+        it; True if it did. The batch calls :meth:`write` when it ends."""
+        wait = max(SUMMARY_INTERVAL_S, SUMMARY_COST_FACTOR * self.write_cost)
+        if time.perf_counter() - self.last_write < wait:
+            return False
+        self.write()
+        return True
+
     def write(self) -> None:
+        """Rewrite both summaries now."""
+        t0 = time.perf_counter()
         doc = {
             **self.head,
             "wall_s": time.perf_counter() - self.t0,
@@ -94,6 +119,8 @@ class Summary:
         }
         atomic_write(self.out_dir / "summary.json", json.dumps(doc, indent=1, allow_nan=False))
         atomic_write(self.out_dir / "summary.csv", self._csv())
+        self.last_write = time.perf_counter()
+        self.write_cost = self.last_write - t0
 
     def _csv(self) -> str:
         fixed = ["id", "kind", "status", "scene", "time_s", "output", "error", "worker"]
