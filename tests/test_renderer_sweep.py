@@ -208,3 +208,31 @@ def test_one_configuration_makes_no_shadow_table():
         [RenderConfig(resolution=(16, 12)), RenderConfig(resolution=(16, 12), shadows=False)],
     )
     assert counters.counts().get("shadow_table", 0) == 0
+
+
+def test_an_exponent_sweep_traces_its_layer_types_once():
+    """The layer types (read from a one-lane trace of the shading graph) do
+    not depend on the exponent, seed or resolution: an exponent sweep traces
+    them once, not once a job (1.7 ms a job of an 8x8 batch); other layers, or
+    AO (its variance), are traced on their own, and every render's layers have
+    the types of a fresh trace."""
+    from localillum.scene.loader import load_scene
+
+    loaded = load_scene("builtin:spheres")
+    cfgs = [
+        RenderConfig(resolution=(16, 12), exponent=e, seed=s) for e in (2.0, 50.0) for s in (0, 3)
+    ]
+    cfgs += [RenderConfig(resolution=(8, 6)), RenderConfig(resolution=(16, 12), layers="all")]
+    cfgs += [RenderConfig(resolution=(16, 12), layers="all", ao_samples=2)]
+    outs = render_many(loaded, cfgs)
+    # the four swept jobs; the scene's own exponents; all layers; all layers with AO
+    assert len(loaded.caches["layer_types"]) == 4
+    fresh = load_scene("builtin:spheres")
+    for cfg, got in zip(cfgs, outs):
+        alone = render(fresh, cfg)
+        fresh.caches.pop("layer_types")
+        assert sorted(got.layers) == sorted(alone.layers)
+        for k in alone.layers:
+            assert got.layers[k].dtype == alone.layers[k].dtype, k
+            assert got.layers[k].shape == alone.layers[k].shape, k
+        assert (got.variance is None) == (alone.variance is None)

@@ -228,3 +228,33 @@ def test_a_rest_of_at_most_half_a_tile_joins_the_last_tile():
     assert [lanes for _, lanes in sched.tiles()] == [1 << 19, 1 << 19]
     sched = Schedule(plan, LaunchLimits(lanes=1 << 19))  # the cap: no joining past it
     assert [lanes for _, lanes in sched.tiles()] == [1 << 19, 1 << 18]
+
+
+def test_available_memory_is_read_again_after_its_ttl(monkeypatch):
+    """/proc/meminfo is read once per :data:`AVAILABLE_MEMORY_TTL_S` (a batch
+    of small frames read it 3 times a job), and read again after it: a fall
+    in free memory shows within a quarter second."""
+    from localillum.renderer import tiles
+
+    clock = {"t": 1000.0}
+    free = {"kib": 4 << 20}
+    reads = []
+
+    def fake_field(path, key):
+        reads.append(path)
+        return free["kib"] * 1024 if key == "MemAvailable:" else None
+
+    monkeypatch.setattr(tiles.time, "monotonic", lambda: clock["t"])
+    monkeypatch.setattr(tiles, "_kib_field", fake_field)
+    monkeypatch.setattr(tiles, "_cgroup_free", lambda: None)
+    monkeypatch.setattr(tiles, "_AVAILABLE", {})
+    assert tiles.available_memory() == (4 << 30, "MemAvailable")
+    free["kib"] = 1 << 20
+    clock["t"] += 0.1
+    assert tiles.available_memory() == (4 << 30, "MemAvailable")  # within the TTL
+    assert len(reads) == 1
+    clock["t"] += tiles.AVAILABLE_MEMORY_TTL_S
+    assert tiles.available_memory() == (1 << 30, "MemAvailable")
+    clock["t"] -= 5.0  # a clock that went back: read again, never trust the old answer
+    free["kib"] = 2 << 20
+    assert tiles.available_memory() == (2 << 30, "MemAvailable")

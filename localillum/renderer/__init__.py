@@ -28,7 +28,7 @@ from __future__ import annotations
 
 import time
 from collections.abc import Callable, Sequence
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import drjit as dr
 import mitsuba as mi
@@ -545,9 +545,13 @@ def _components(v) -> list:
 def _layer_types(loaded: LoadedScene, prep: _Prepared, frame: Frame) -> dict[str, type]:
     """Each layer of this configuration and its Dr.Jit type, in the order of
     :func:`_sample_values` (read from one pixel-centre lane, never evaluated;
-    cached per configuration)."""
+    cached per configuration up to the values that change no layer's type:
+    the exponent, seed and resolution, so the jobs of an exponent sweep trace
+    it once)."""
     cache = loaded.caches.setdefault("layer_types", {})
-    key = (prep.cfg, frame.spp > 1)
+    cfg = prep.cfg
+    same_types = replace(cfg, exponent=None if cfg.exponent is None else 1.0, seed=0)
+    key = (replace(same_types, resolution=None), frame.spp > 1)
     if key not in cache:
         pixel = dr.zeros(mi.UInt32, 1)
         hit = trace(loaded.mi_scene, frame, pixel, _lookup(loaded))

@@ -34,6 +34,7 @@ from __future__ import annotations
 import functools
 import re
 import resource
+import time
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -190,8 +191,26 @@ def _cgroup_free() -> int | None:
     return None
 
 
+#: how long :func:`available_memory`'s answer is reused [s]: reading
+#: /proc/meminfo takes ~0.5 ms, and a batch of small frames asked 3 times a
+#: job (1200 reads, 0.9 s of a 400-job batch of 8x8 frames)
+AVAILABLE_MEMORY_TTL_S = 0.25
+_AVAILABLE: dict[str, tuple[float, tuple[int, str]]] = {}
+
+
 def available_memory() -> tuple[int, str]:
-    """Bytes this process can still allocate, and where the bound comes from."""
+    """Bytes this process can still allocate, and where the bound comes from
+    (read again after :data:`AVAILABLE_MEMORY_TTL_S`)."""
+    now = time.monotonic()
+    last = _AVAILABLE.get("last")
+    if last is not None and 0 <= now - last[0] < AVAILABLE_MEMORY_TTL_S:
+        return last[1]
+    answer = _available_memory()
+    _AVAILABLE["last"] = (now, answer)
+    return answer
+
+
+def _available_memory() -> tuple[int, str]:
     found: list[tuple[int, str]] = []
     avail = _kib_field("/proc/meminfo", "MemAvailable:")
     if avail is not None:
