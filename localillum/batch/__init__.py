@@ -173,10 +173,11 @@ def _precheck(manifest: Manifest) -> list[Path]:
     inputs: dict[Path, None] = {}
     for job in manifest.jobs:
         try:
-            loaded = load_for_job(asdict(job))
+            as_dict = asdict(job)  # a deep copy: once per job
+            loaded = load_for_job(as_dict)
             inputs.update(dict.fromkeys(loaded.dependencies))
             if job.kind == "render":
-                cfg = config_for_job(asdict(job))
+                cfg = config_for_job(as_dict)
                 check_shading(loaded, cfg.shading)
                 loaded.resolution(cfg.resolution)
                 material_table(loaded, cfg.model, cfg.exponent, cfg.materials)
