@@ -25,6 +25,7 @@ __all__ = [
     "load_for_job",
     "config_for_job",
     "check_shading",
+    "retain_freed_memory",
 ]
 
 #: layers every render output has when the job chose none (the ``layers``
@@ -45,6 +46,44 @@ WRITE_QUEUE = WRITERS
 PARALLEL_WRITE_BYTES = 256 * 2**20
 _REPORTS = ("report.json", "report.md", "report.html")
 _MARKER = ".complete"
+
+#: glibc ``malloc`` settings of a batch process (:func:`retain_freed_memory`):
+#: blocks under this size come from malloc's heaps, not fresh mappings
+MALLOC_MMAP_THRESHOLD = 32 * 2**20
+#: and up to this much freed memory stays mapped for the next job
+MALLOC_TRIM_THRESHOLD = 256 * 2**20
+
+
+def retain_freed_memory() -> bool:
+    """Let this process reuse freed memory instead of returning it to the
+    kernel (glibc ``mallopt``: :data:`MALLOC_MMAP_THRESHOLD`,
+    :data:`MALLOC_TRIM_THRESHOLD`); True if set, False without glibc.
+
+    A batch allocates the same buffers every job (a 1024×768 job's layers,
+    12.6 MB; its encoded file, ~5 MB; OpenEXR's block buffers) in one thread
+    and frees them in a writer thread. With glibc's defaults much of that
+    memory went back to the kernel and came back as fresh pages, each
+    faulted and zeroed: 460-650 page faults a job against 70-80 with these
+    settings (``tests/test_batch_memory.py``). On the bench's 12-job
+    1024×768 sweep (``perf``): the kernel's page zeroing (``clear_page_erms``)
+    10.1 % -> 5.0 % of the batch's CPU samples, page faults 30-32 k -> 23-25
+    k; the batch's wall time moved less than this machine's noise (±10 %,
+    5 interleaved pairs). The price: up to :data:`MALLOC_TRIM_THRESHOLD` of
+    freed memory stays in the
+    process (its peak is unchanged). Called by the ``batch`` command, not by
+    the API (a setting of the whole process is the caller's choice there).
+    """
+    import ctypes
+
+    try:
+        mallopt = ctypes.CDLL(None).mallopt  # the C library this process runs on
+    except (OSError, AttributeError, TypeError):
+        return False
+    mallopt.argtypes, mallopt.restype = [ctypes.c_int, ctypes.c_int], ctypes.c_int
+    m_trim_threshold, m_mmap_threshold = -1, -3  # <malloc.h>
+    # both or neither: setting one turns off glibc's adaptive thresholds
+    ok = mallopt(m_mmap_threshold, MALLOC_MMAP_THRESHOLD) == 1
+    return ok and mallopt(m_trim_threshold, MALLOC_TRIM_THRESHOLD) == 1
 
 
 _VARIANT_SET: dict[str, str] = {}

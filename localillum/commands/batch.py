@@ -59,6 +59,10 @@ def run(args) -> int:
     from .arguments import apply_memory_arg
 
     max_memory = apply_memory_arg(args)
+    if args.scheduler is None:  # the jobs run in this process
+        from ..batch.jobs import retain_freed_memory
+
+        retain_freed_memory()
     manifest = load_manifest(args.manifest, variant=args.variant)
     check_output_dir(args.output)
     if args.worker_timeout is not None and args.scheduler is None:
