@@ -236,3 +236,97 @@ def test_an_exponent_sweep_traces_its_layer_types_once():
             assert got.layers[k].dtype == alone.layers[k].dtype, k
             assert got.layers[k].shape == alone.layers[k].shape, k
         assert (got.variance is None) == (alone.variance is None)
+
+
+def _sweep_cfgs(n: int = 4):
+    return [RenderConfig(resolution=(24, 16), exponent=float(2 + 40 * k)) for k in range(n)]
+
+
+def test_the_next_kernel_starts_before_a_frame_is_handed_on(monkeypatch):
+    """On a shared G-buffer, frame k+1 is launched right after frame k is
+    read back, before k is yielded: the caller's work (a batch's writes)
+    overlaps the next kernel. Yields stay in configuration order."""
+    import localillum.renderer as R
+    from localillum.scene.loader import load_scene
+
+    events: list[tuple[str, int]] = []
+    real_launch = R._Ahead.launch
+    launched = [0]
+
+    def traced_launch(self):
+        events.append(("launch", launched[0]))
+        launched[0] += 1
+        return real_launch(self)
+
+    monkeypatch.setattr(R._Ahead, "launch", traced_launch)
+    loaded = load_scene("builtin:spheres")
+    for i, _ in R.render_iter(loaded, _sweep_cfgs()):
+        events.append(("yield", i))
+    assert events == [
+        ("launch", 0),
+        ("launch", 1),
+        ("yield", 0),
+        ("launch", 2),
+        ("yield", 1),
+        ("launch", 3),
+        ("yield", 2),
+        ("yield", 3),
+    ]
+
+
+def test_a_frame_s_time_is_its_own_not_the_caller_s():
+    """``timings['total_s']`` (a batch's ``render_s``) counts the frame's graph
+    and its kernel from its launch, not the caller's work between yields,
+    which the next kernel overlaps."""
+    import time as clock
+
+    import localillum.renderer as R
+    from localillum.scene.loader import load_scene
+
+    loaded = load_scene("builtin:spheres")
+    list(R.render_iter(loaded, _sweep_cfgs()))  # compiled
+    times = []
+    for _, out in R.render_iter(loaded, _sweep_cfgs()):
+        times.append(out.timings["total_s"])
+        clock.sleep(0.4)  # the caller writes its file
+    assert max(times) < 0.4, times
+
+
+def test_a_failing_frame_between_launched_ones_fails_alone_and_in_order(monkeypatch):
+    """A frame whose graph cannot be built, one whose launch fails and one
+    whose read-back fails are each reported in order between the others,
+    which stay bit-identical to render()."""
+    import localillum.renderer as R
+    from localillum.scene.loader import load_scene
+
+    loaded = load_scene("builtin:spheres")
+    cfgs = _sweep_cfgs(6)
+    want = [render(loaded, c).beauty for c in cfgs]
+    real_build, real_frame, real_launch = R._build_ahead, R._render_frame, R._Ahead.launch
+
+    def build(loaded_, prep, *a, **k):
+        if prep.cfg == cfgs[1]:
+            raise RuntimeError("graph of 1")
+        ahead = real_build(loaded_, prep, *a, **k)
+        ahead.test_cfg = prep.cfg
+        return ahead
+
+    def launch(self):
+        if self.test_cfg == cfgs[4]:
+            raise RuntimeError("launch of 4")
+        return real_launch(self)
+
+    def frame_(loaded_, prep, *a, **k):
+        out = real_frame(loaded_, prep, *a, **k)
+        if prep.cfg == cfgs[3]:
+            raise RuntimeError("read-back of 3")
+        return out
+
+    monkeypatch.setattr(R, "_build_ahead", build)
+    monkeypatch.setattr(R._Ahead, "launch", launch)
+    monkeypatch.setattr(R, "_render_frame", frame_)
+    order: list = []
+    for i, out in R.render_iter(loaded, cfgs, on_error=lambda i, e: order.append((i, str(e)))):
+        order.append(i)
+        assert np.array_equal(out.beauty, want[i])
+    assert order == [0, (1, "graph of 1"), 2, (3, "read-back of 3"), (4, "launch of 4"), 5]

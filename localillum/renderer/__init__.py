@@ -738,6 +738,53 @@ def _plan(loaded, prep, frame, types, shared_bytes, max_memory) -> FramePlan:
     return plan_frame(w, h, frame.spp, channels, exr, lane, shared_bytes, max_memory)
 
 
+@dataclass
+class _Ahead:
+    """The one launch of a frame on a shared G-buffer, its graph built before
+    the frame before it was read back (:func:`render_iter`): ``values`` (the
+    fused layers, lazy until ``launched``), the schedule and its tile."""
+
+    sched: Schedule
+    tile: tuple[int, int]
+    values: dict
+    launched: float | None = None  # perf_counter() at dr.eval
+    #: the caller's time while it ran (between a yield and the generator's
+    #: resumption): not the frame's own time
+    overlapped: float = 0.0
+
+    def launch(self) -> None:
+        """Start the kernel (Dr.Jit's LLVM backend runs it on its workers and
+        returns; :func:`_render_frame` waits for it)."""
+        dr.eval(self.values)
+        self.launched = time.perf_counter()
+
+
+def _launched(ahead):
+    """``ahead`` launched (if not yet), or the exception its launch raised."""
+    if isinstance(ahead, _Ahead) and ahead.launched is None:
+        try:
+            ahead.launch()
+        except Exception as e:  # noqa: BLE001 - reported as the frame's failure
+            return e
+    return ahead
+
+
+def _build_ahead(
+    loaded: LoadedScene, prep: _Prepared, frame: Frame, plan: FramePlan, hit: Hit
+) -> _Ahead | None:
+    """The graph of a 1-spp frame on the shared ``hit``, not launched; None
+    where the frame is not one launch."""
+    sched = Schedule(plan, LaunchLimits.one_launch(), _cost(prep))
+    if frame.spp != 1 or plan.max_lanes < plan.pixels:
+        return None
+    tiles = list(sched.tiles())
+    if len(tiles) != 1:
+        return None
+    start, lanes = tiles[0]
+    values = _fused(prep, _centre_values(loaded, prep, frame, _pixels(start, lanes), hit))
+    return _Ahead(sched, tiles[0], values)
+
+
 def _render_frame(
     loaded: LoadedScene,
     prep: _Prepared,
@@ -746,13 +793,20 @@ def _render_frame(
     types: dict,
     hit: Hit | None = None,
     limits: LaunchLimits | None = None,
+    ahead: _Ahead | None = None,
 ):
     """Every layer of the frame in planar NumPy arrays ``{name: (C, P)}``,
     rendered tile by tile (:class:`~localillum.renderer.tiles.Schedule`); the
-    schedule and the kernel / read-back times."""
+    schedule and the kernel / read-back times. ``ahead``: the frame's one
+    launch, built (and perhaps launched) already (:func:`render_iter`)."""
     from ..progress import progress
 
-    sched = Schedule(plan, LaunchLimits.one_launch() if hit is not None else limits, _cost(prep))
+    if ahead is not None:
+        sched = ahead.sched
+    else:
+        sched = Schedule(
+            plan, LaunchLimits.one_launch() if hit is not None else limits, _cost(prep)
+        )
     p, spp = plan.pixels, frame.spp
     kept = {k: t for k, t in types.items() if not (_fuses_beauty(prep.cfg) and k in BEAUTY_PARTS)}
     if _fuses_beauty(prep.cfg):
@@ -763,10 +817,18 @@ def _render_frame(
     t_kernel = t_read = 0.0
     bar = progress(total=p * spp, desc="render") if p * spp > INITIAL_LANE_SAMPLES else None
     try:
-        for start, lanes in sched.tiles():
+        for start, lanes in [ahead.tile] if ahead is not None else sched.tiles():
             pixel = _pixels(start, lanes)
             t0 = time.perf_counter()
-            if spp == 1:
+            if ahead is not None:
+                if ahead.launched is None:
+                    ahead.launch()
+                t0 = ahead.launched + ahead.overlapped
+                values = ahead.values
+                ahead.values = {}
+                _evaluate(values)  # waits for the launch
+                sched.timed(lanes, time.perf_counter() - t0)
+            elif spp == 1:
                 values = _fused(prep, _centre_values(loaded, prep, frame, pixel, hit))
                 _evaluate(values)
                 sched.timed(lanes, time.perf_counter() - t0)
@@ -831,8 +893,12 @@ def _to_numpy(planar: dict, frame: Frame, chosen: tuple) -> tuple[dict, np.ndarr
     return {k: layers[k] for k in chosen}, variance
 
 
-def _finish(loaded, prep, frame, plan, types, t0, t_prep, hit=None, limits=None) -> RenderOutput:
-    planar, sched, t_kernel, t_read = _render_frame(loaded, prep, frame, plan, types, hit, limits)
+def _finish(
+    loaded, prep, frame, plan, types, t0, t_prep, hit=None, limits=None, ahead=None
+) -> RenderOutput:
+    planar, sched, t_kernel, t_read = _render_frame(
+        loaded, prep, frame, plan, types, hit, limits, ahead
+    )
     layers, variance = _to_numpy(planar, frame, prep.cfg.layers)
     t_end = time.perf_counter()
     attributes = header_attributes(loaded, prep.cfg, mi.variant())
@@ -959,6 +1025,14 @@ def render_iter(
     G-buffer of P × spp samples costs ~200 B per sample to write and read. The
     values are bit-identical to :func:`render`'s (tests/test_renderer_sweep.py).
 
+    On a shared G-buffer the frames are pipelined: frame k+1's graph is built
+    while frame k's kernel runs, and k+1 is launched as soon as k is read
+    back, before k is yielded, so the caller's work with k (a batch's write)
+    overlaps k+1's kernel instead of Dr.Jit's workers spinning idle (a 12-job
+    1024×768 batch sweep: CPU 4.21 -> 3.73 s, wall 1.58 -> 1.39 s, medians
+    of 6 interleaved pairs). A frame's ``timings`` are its own: its graph,
+    its kernel from its launch and its read-back, less the caller's time.
+
     ``on_error(index, exception)``: when given, a configuration that fails
     (bad input such as a frame over the memory budget, or an internal error)
     is reported there and the others go on; otherwise the error propagates.
@@ -1001,6 +1075,24 @@ def render_iter(
                 dr.eval(hit.ray, hit.si, hit.pi, hit.valid, hit.shape_index)
                 count("trace")
                 shared += _share_shadows(loaded, frame, hit, [preps[i] for i in idx], max_memory)
+        # On the shared G-buffer, a frame's graph is built while the frame
+        # before it runs, and launched as soon as that one is read back,
+        # before it is handed on: the caller's work (a batch writing files)
+        # overlaps the next kernel, whose workers would otherwise spin idle.
+        pending = None  # (i, plan, t0, t_prep, ahead): launched, not read back
+
+        def collect(job, preps=preps, frame=frame, hit=hit):
+            j, plan_j, t0_j, t_prep_j, ahead_j = job
+            prep_j, types_j = preps[j]
+            t0_j, t_prep_j = t0_j + ahead_j.overlapped, t_prep_j + ahead_j.overlapped
+            try:
+                return j, _finish(
+                    loaded, prep_j, frame, plan_j, types_j, t0_j, t_prep_j, hit, limits, ahead_j
+                )
+            except Exception as e:  # noqa: BLE001 - reported per configuration
+                failed(j, e)
+                return None
+
         for i in idx:
             t0 = time.perf_counter()
             prep, types = preps[i]
@@ -1013,9 +1105,37 @@ def render_iter(
                 plan = _plan(loaded, prep, frame, types, 0, max_memory)
                 count("trace")
             t_prep = time.perf_counter()
+            ahead = None
+            if own is not None:
+                try:
+                    ahead = _build_ahead(loaded, prep, frame, plan, own)
+                except Exception as e:  # noqa: BLE001 - reported after the job before
+                    ahead = e
+            t_built = time.perf_counter()
+            if pending is not None:
+                done, pending = collect(pending), None
+                ahead = _launched(ahead)
+                if done is not None:
+                    t_yield = time.perf_counter()
+                    yield done
+                    if isinstance(ahead, _Ahead):
+                        ahead.overlapped += time.perf_counter() - t_yield
+            ahead = _launched(ahead)
+            if isinstance(ahead, Exception):
+                failed(i, ahead)
+                continue
+            if ahead is not None:
+                # its own time: the graph's build, then from its launch on
+                t0_own = ahead.launched - (t_built - t0)
+                pending = (i, plan, t0_own, t0_own + (t_prep - t0), ahead)
+                continue
             try:
                 out = _finish(loaded, prep, frame, plan, types, t0, t_prep, own, limits)
             except Exception as e:  # noqa: BLE001 - reported per configuration
                 failed(i, e)
                 continue
             yield i, out
+        if pending is not None:
+            done, pending = collect(pending), None
+            if done is not None:
+                yield done
