@@ -115,3 +115,29 @@ def test_write_soon_waits_the_interval_and_ten_times_the_last_rewrite(tmp_path, 
     assert not s.write_soon()  # 4 s < 10 x 0.5 s
     clock["t"] += 1.5
     assert s.write_soon()
+
+
+def test_a_summary_that_cannot_be_written_at_the_end_does_not_hide_what_ended_the_batch(
+    tmp_path, monkeypatch
+):
+    """The batch is interrupted and the disk is full: the interrupt is what
+    the caller sees, not the summary's OSError from the final rewrite."""
+    import errno
+
+    monkeypatch.setattr(summary_module, "SUMMARY_INTERVAL_S", 60.0)
+    real = summary_module.atomic_write
+    calls = []
+
+    def full_disk_after_the_start(path, text, *a, **k):
+        calls.append(path.name)
+        if len(calls) > 2:  # the start wrote both files
+            raise OSError(errno.ENOSPC, "No space left on device", str(path))
+        return real(path, text, *a, **k)
+
+    def interrupt(result):
+        raise KeyboardInterrupt
+
+    monkeypatch.setattr(summary_module, "atomic_write", full_disk_after_the_start)
+    with pytest.raises(KeyboardInterrupt):
+        run_batch(_manifest(tmp_path, 3), tmp_path / "out", on_progress=interrupt)
+    assert len(calls) == 3  # the final rewrite was tried

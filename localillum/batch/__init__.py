@@ -298,6 +298,7 @@ def run_batch(
             if on_progress is not None:
                 on_progress(result)
 
+        ran = False
         try:
             if client is None:
                 run_jobs(
@@ -318,9 +319,14 @@ def run_batch(
                     worker_timeout=WORKER_TIMEOUT_S if worker_timeout is None else worker_timeout,
                     address=label,
                 )
+            ran = True
         finally:
             bar.close()
-            summary.write()  # every finished job, however the batch ends
+            try:
+                summary.write()  # every finished job, however the batch ends
+            except OSError:
+                if ran:  # else the error that ended the batch is the one to report
+                    raise
         return BatchResult(
             out,
             list(summary.rows.values()),
