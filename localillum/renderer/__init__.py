@@ -550,8 +550,8 @@ def _layer_types(loaded: LoadedScene, prep: _Prepared, frame: Frame) -> dict[str
     it once)."""
     cache = loaded.caches.setdefault("layer_types", {})
     cfg = prep.cfg
-    same_types = replace(cfg, exponent=None if cfg.exponent is None else 1.0, seed=0)
-    key = (replace(same_types, resolution=None), frame.spp > 1)
+    exponent = None if cfg.exponent is None else 1.0
+    key = (replace(cfg, exponent=exponent, seed=0, resolution=None), frame.spp > 1)
     if key not in cache:
         pixel = dr.zeros(mi.UInt32, 1)
         hit = trace(loaded.mi_scene, frame, pixel, _lookup(loaded))
@@ -771,18 +771,14 @@ def _launched(ahead):
 
 def _build_ahead(
     loaded: LoadedScene, prep: _Prepared, frame: Frame, plan: FramePlan, hit: Hit
-) -> _Ahead | None:
-    """The graph of a 1-spp frame on the shared ``hit``, not launched; None
-    where the frame is not one launch."""
+) -> _Ahead:
+    """The graph of a 1-spp frame on the shared ``hit``, not launched (the
+    shared G-buffer exists only at 1 spp and for frames that fit one launch:
+    :func:`render_iter`)."""
     sched = Schedule(plan, LaunchLimits.one_launch(), _cost(prep))
-    if frame.spp != 1 or plan.max_lanes < plan.pixels:
-        return None
-    tiles = list(sched.tiles())
-    if len(tiles) != 1:
-        return None
-    start, lanes = tiles[0]
+    ((start, lanes),) = sched.tiles()
     values = _fused(prep, _centre_values(loaded, prep, frame, _pixels(start, lanes), hit))
-    return _Ahead(sched, tiles[0], values)
+    return _Ahead(sched, (start, lanes), values)
 
 
 def _render_frame(
@@ -791,22 +787,16 @@ def _render_frame(
     frame: Frame,
     plan: FramePlan,
     types: dict,
-    hit: Hit | None = None,
     limits: LaunchLimits | None = None,
     ahead: _Ahead | None = None,
 ):
     """Every layer of the frame in planar NumPy arrays ``{name: (C, P)}``,
     rendered tile by tile (:class:`~localillum.renderer.tiles.Schedule`); the
     schedule and the kernel / read-back times. ``ahead``: the frame's one
-    launch, built (and perhaps launched) already (:func:`render_iter`)."""
+    launch on a shared G-buffer, launched already (:func:`render_iter`)."""
     from ..progress import progress
 
-    if ahead is not None:
-        sched = ahead.sched
-    else:
-        sched = Schedule(
-            plan, LaunchLimits.one_launch() if hit is not None else limits, _cost(prep)
-        )
+    sched = ahead.sched if ahead is not None else Schedule(plan, limits, _cost(prep))
     p, spp = plan.pixels, frame.spp
     kept = {k: t for k, t in types.items() if not (_fuses_beauty(prep.cfg) and k in BEAUTY_PARTS)}
     if _fuses_beauty(prep.cfg):
@@ -821,15 +811,13 @@ def _render_frame(
             pixel = _pixels(start, lanes)
             t0 = time.perf_counter()
             if ahead is not None:
-                if ahead.launched is None:
-                    ahead.launch()
                 t0 = ahead.launched + ahead.overlapped
                 values = ahead.values
                 ahead.values = {}
                 _evaluate(values)  # waits for the launch
                 sched.timed(lanes, time.perf_counter() - t0)
             elif spp == 1:
-                values = _fused(prep, _centre_values(loaded, prep, frame, pixel, hit))
+                values = _fused(prep, _centre_values(loaded, prep, frame, pixel))
                 _evaluate(values)
                 sched.timed(lanes, time.perf_counter() - t0)
             else:
@@ -893,12 +881,8 @@ def _to_numpy(planar: dict, frame: Frame, chosen: tuple) -> tuple[dict, np.ndarr
     return {k: layers[k] for k in chosen}, variance
 
 
-def _finish(
-    loaded, prep, frame, plan, types, t0, t_prep, hit=None, limits=None, ahead=None
-) -> RenderOutput:
-    planar, sched, t_kernel, t_read = _render_frame(
-        loaded, prep, frame, plan, types, hit, limits, ahead
-    )
+def _finish(loaded, prep, frame, plan, types, t0, t_prep, limits=None, ahead=None) -> RenderOutput:
+    planar, sched, t_kernel, t_read = _render_frame(loaded, prep, frame, plan, types, limits, ahead)
     layers, variance = _to_numpy(planar, frame, prep.cfg.layers)
     t_end = time.perf_counter()
     attributes = header_attributes(loaded, prep.cfg, mi.variant())
@@ -960,7 +944,7 @@ def render(
         on_plan(plan)
     count("trace")
     t_prep = time.perf_counter()
-    return _finish(loaded, prep, frame, plan, types, t0, t_prep, None, limits)
+    return _finish(loaded, prep, frame, plan, types, t0, t_prep, limits)
 
 
 def render_many(
@@ -1081,13 +1065,13 @@ def render_iter(
         # overlaps the next kernel, whose workers would otherwise spin idle.
         pending = None  # (i, plan, t0, t_prep, ahead): launched, not read back
 
-        def collect(job, preps=preps, frame=frame, hit=hit):
+        def collect(job, preps=preps, frame=frame):
             j, plan_j, t0_j, t_prep_j, ahead_j = job
             prep_j, types_j = preps[j]
             t0_j, t_prep_j = t0_j + ahead_j.overlapped, t_prep_j + ahead_j.overlapped
             try:
                 return j, _finish(
-                    loaded, prep_j, frame, plan_j, types_j, t0_j, t_prep_j, hit, limits, ahead_j
+                    loaded, prep_j, frame, plan_j, types_j, t0_j, t_prep_j, limits, ahead_j
                 )
             except Exception as e:  # noqa: BLE001 - reported per configuration
                 failed(j, e)
@@ -1129,8 +1113,8 @@ def render_iter(
                 t0_own = ahead.launched - (t_built - t0)
                 pending = (i, plan, t0_own, t0_own + (t_prep - t0), ahead)
                 continue
-            try:
-                out = _finish(loaded, prep, frame, plan, types, t0, t_prep, own, limits)
+            try:  # no shared G-buffer: its own tiles
+                out = _finish(loaded, prep, frame, plan, types, t0, t_prep, limits)
             except Exception as e:  # noqa: BLE001 - reported per configuration
                 failed(i, e)
                 continue
